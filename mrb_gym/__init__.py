@@ -1,0 +1,28 @@
+"""mrb-gym: learned control of magnetorheological brakes.
+
+``import mrb_gym`` registers the Gymnasium ids:
+
+* ``MRBrake-v0``            paper preset, the paper's six tests, nominal plant, ideal sensors
+* ``MRBrakeRig-v0``         rig preset: hardware lags, load-cell clearance and noise, quantized speed
+* ``MRBrakeRandomized-v0``  rig preset, random scenarios (5-20 kg), domain randomization (training)
+"""
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+__version__ = "0.1.0"
+
+MAX_EPISODE_STEPS = 2000  # 20 s at the default dt = 0.01 s
+
+_IDS = {
+    "MRBrake-v0": dict(preset="paper", scenario="paper"),
+    "MRBrakeRig-v0": dict(preset="rig", scenario="paper"),
+    "MRBrakeRandomized-v0": dict(preset="rig", scenario="random", randomize=True),
+}
+for _id, _kw in _IDS.items():
+    if _id not in registry:
+        register(id=_id, entry_point="mrb_gym.envs.mrbrake:MRBrakeEnv",
+                 vector_entry_point="mrb_gym.envs.vector:MRBrakeVectorEnv",
+                 max_episode_steps=MAX_EPISODE_STEPS, kwargs=_kw)
+
+ENV_IDS = tuple(_IDS)

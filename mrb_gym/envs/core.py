@@ -1,0 +1,251 @@
+"""The composition every env shares: plant step → sensors → reference → reward → termination.
+
+``BatchSim`` runs n plants in lock-step.  With ``scalar=True`` the state is held in Python
+floats (n = 1), which is what makes the single env fast; otherwise fields are arrays of
+shape (n,).  The physics is ``mrb_gym.plant.dynamics.step`` in both cases.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from .. import presets
+from ..plant import dynamics
+from ..plant.params import PlantParams, SensorParams
+from ..plant.sensors import measure
+from ..scenarios import PAPER_TESTS, RandomScenarioSampler, Scenario, resolve
+from . import observation as ob
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """Relative half-widths of the uniform domain randomization around the preset (0: off).
+
+    Each episode draws ``value = nominal * U(1 − r, 1 + r)`` per field from the env's RNG.
+    The load is randomized by the ``random`` scenario sampler (5-20 kg), not here.
+    """
+
+    viscosity: float = 0.5  # μ_p, fluid viscosity
+    tau_coil: float = 0.3  # coil lag
+    tau_mag: float = 0.3  # magnetic lag
+    dead_time: float = 0.3  # dead time
+    tau_sat: float = 0.15  # brake gain (yield-stress scale)
+    drive_torque: float = 0.15  # motor/belt characteristic: traction limit
+    drive_slip_slope: float = 0.3  # motor/belt characteristic: slope
+    inertia: float = 0.05  # inertia beyond the load's own effect
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and 0.0 <= v < 1.0):
+                raise ValueError(f"Randomization.{f.name} must be in [0, 1), got {v!r}")
+
+    def items(self):
+        return [(f.name, getattr(self, f.name)) for f in fields(self) if getattr(self, f.name) > 0]
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """r = −min(|ω − ω_d| / error_scale, 1) − current_weight (u/i_max)² − slew_weight |Δu|/i_max."""
+
+    error_scale: float = 10.0  # rad/s; error at which the tracking penalty saturates at 1
+    current_weight: float = 0.0  # -, penalty on current (energy)
+    slew_weight: float = 0.002  # -, penalty on command changes (chattering)
+    stall_speed: float = 1.0  # rad/s; below it (with a target above 5 rad/s) the wheel is lost
+    stall_penalty: float = 100.0  # -, one-off penalty when the episode ends in a stall
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"RewardConfig.{f.name} must be a finite number >= 0, got {v!r}")
+        if self.error_scale <= 0:
+            raise ValueError("RewardConfig.error_scale must be > 0")
+
+
+def check_action(a: Any, shape: tuple) -> np.ndarray:
+    """The action as a float64 array; a NaN or infinite command is an error, never a current."""
+    arr = np.asarray(a, dtype=np.float64)
+    if arr.size != int(np.prod(shape)):
+        raise ValueError(f"action must have shape {shape} (coil current in A), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"action contains NaN or infinite coil-current commands: {arr.ravel()[:8]}")
+    return arr.reshape(shape)
+
+
+class BatchSim:
+    """n MR-brake rigs under one preset, scenario source, randomization and noise setting."""
+
+    def __init__(self, n: int = 1, *, preset: "str | PlantParams" = "paper", scenario: "str | Scenario" = "paper",
+                 randomize: "bool | Randomization" = False, noise: bool | None = None, dt: float = 0.01,
+                 reward: RewardConfig | None = None, substeps: int = 1, scalar: bool = False,
+                 sampler: RandomScenarioSampler | None = None) -> None:
+        if not (isinstance(dt, (int, float)) and 0 < dt <= 0.1):
+            raise ValueError(f"dt must be a control period in (0, 0.1] s, got {dt!r}")
+        if not (isinstance(n, int) and n >= 1) or (scalar and n != 1):
+            raise ValueError(f"n must be a positive int (1 when scalar), got {n!r}")
+        if not (isinstance(substeps, int) and substeps >= 1):
+            raise ValueError(f"substeps must be an int >= 1, got {substeps!r}")
+        self.n, self.dt, self.substeps, self.scalar = n, float(dt), substeps, scalar
+        self.nominal = presets.get_params(preset)
+        self.i_max = float(np.max(self.nominal.i_max))
+        self.fixed_scenario = resolve(scenario)
+        self.scenario_mode = scenario if self.fixed_scenario is None else "fixed"
+        if self.scenario_mode == "random":
+            self.sampler = sampler or RandomScenarioSampler()
+        elif self.scenario_mode == "multistep":
+            self.sampler = sampler or RandomScenarioSampler(multistep_prob=1.0)
+        else:
+            self.sampler = sampler
+        self.randomization = (Randomization() if randomize is True else randomize) or None
+        sens = self.nominal.sensors
+        self.noise = noise if noise is not None else True
+        self.sensors = sens if self.noise else dataclasses.replace(
+            sens, speed_noise=0.0, torque_noise=0.0, current_noise=0.0)
+        self.has_noise = any(v > 0 for v in (self.sensors.speed_noise, self.sensors.torque_noise,
+                                              self.sensors.current_noise))
+        self.reward_cfg = reward or RewardConfig()
+        max_dt = float(np.max(self.nominal.dead_time))
+        if self.randomization is not None:
+            max_dt *= 1.0 + self.randomization.dead_time
+        self.hist_len = dynamics.history_length(max_dt, self.dt)
+        self._per_env = ("inertia", "load_mass", "drive_speed") + tuple(
+            k for k, _ in (self.randomization.items() if self.randomization else ()) if k != "inertia")
+        self.scenarios: list[Scenario] = [PAPER_TESTS["paper-10kg-300rpm"]] * n
+        if scalar:
+            self.params = self.nominal
+        else:
+            arrays = {k: np.full(n, float(np.max(getattr(self.nominal, k)))) for k in self._per_env}
+            self.params = self.nominal.replace(**arrays)
+            self._arrays = arrays  # owned here, written in place at resets
+        self.state: dynamics.PlantState | None = None
+
+    # -- episode start ------------------------------------------------------
+    def _draw(self, rng: np.random.Generator) -> tuple[Scenario, PlantParams]:
+        if self.fixed_scenario is not None:
+            sc = self.fixed_scenario
+        elif self.scenario_mode == "paper":
+            sc = list(PAPER_TESTS.values())[int(rng.integers(len(PAPER_TESTS)))]
+        else:
+            sc = self.sampler.sample(rng)
+        p = self.nominal
+        if self.randomization is not None:
+            p = p.replace(**{k: getattr(p, k) * float(rng.uniform(1 - r, 1 + r))
+                             for k, r in self.randomization.items()})
+        return sc, presets.for_scenario(p, sc)
+
+    def reset(self, rng: np.random.Generator, mask: np.ndarray | None = None) -> None:
+        """Start new episodes (all, or where ``mask`` is True), drawing from ``rng``."""
+        idx = range(self.n) if mask is None else np.flatnonzero(mask)
+        draws = [(k, *self._draw(rng)) for k in idx]
+        if self.scalar:
+            _, sc, p = draws[0]
+            self.scenarios[0], self.params = sc, p
+            self.state = dynamics.initial_state(p, sc.omega0, None, dt=self.dt,
+                                                max_dead_time=(self.hist_len - 2) * self.dt)
+            self.t, self.target, self.next_switch = 0.0, sc.targets[0], self._switch_after(sc, 0.0)
+            self.last_cmd, self.steps = 0.0, 0
+            m = measure(self.state, self.sensors, self._noise(rng))
+            self.prev_speed, self.meas = m.speed, m
+            return
+        for k, sc, p in draws:
+            self.scenarios[k] = sc
+            for name in self._per_env:
+                self._arrays[name][k] = getattr(p, name)
+        if mask is None:
+            self.t = np.zeros(self.n)
+            self.target = np.array([s.targets[0] for s in self.scenarios])
+            self.next_switch = np.array([self._switch_after(s, 0.0) for s in self.scenarios])
+            self.last_cmd = np.zeros(self.n)
+            self.steps = np.zeros(self.n, dtype=np.int64)
+            self.state = dynamics.initial_state(self.params, np.array([s.omega0 for s in self.scenarios]),
+                                                self.n, dt=self.dt, max_dead_time=(self.hist_len - 2) * self.dt)
+            m = measure(self.state, self.sensors, self._noise(rng))
+            self.prev_speed, self.meas = m.speed, m
+            return
+        ii = np.flatnonzero(mask)
+        sub = self.params.replace(**{k: self._arrays[k][ii] for k in self._per_env})
+        fresh = dynamics.initial_state(sub, np.array([self.scenarios[k].omega0 for k in ii]), len(ii),
+                                       dt=self.dt, max_dead_time=(self.hist_len - 2) * self.dt)
+        st = self.state
+        for arr, new in zip(st[:5], fresh[:5]):
+            arr[ii] = new
+        for arr in st.u_hist:
+            arr[ii] = 0.0
+        self.t[ii] = 0.0
+        self.target[ii] = [self.scenarios[k].targets[0] for k in ii]
+        self.next_switch[ii] = [self._switch_after(self.scenarios[k], 0.0) for k in ii]
+        self.last_cmd[ii] = 0.0
+        self.steps[ii] = 0
+        m = measure(fresh, self.sensors, None)
+        self.prev_speed[ii] = m.speed
+        for arr, new in zip(self.meas, m):
+            arr[ii] = new
+
+    @staticmethod
+    def _switch_after(sc: Scenario, t: float) -> float:
+        later = [s for s in sc.times if s > t + 1e-12]
+        return later[0] if later else math.inf
+
+    def _noise(self, rng: np.random.Generator):
+        if not self.has_noise:
+            return None
+        z = rng.standard_normal(3) if self.scalar else rng.standard_normal((3, self.n))
+        return (float(z[0]), float(z[1]), float(z[2])) if self.scalar else (z[0], z[1], z[2])
+
+    # -- one control period ---------------------------------------------------
+    def observe(self) -> np.ndarray:
+        m = self.meas
+        return ob.build_observation(m.speed, self.prev_speed, self.target, self.last_cmd, m.current,
+                                    m.torque, self.dt, self.i_max)
+
+    def step(self, action, rng: np.random.Generator):
+        """Apply coil-current commands (A, already checked finite); returns (reward, terminated)."""
+        p, cfg = self.params, self.reward_cfg
+        if self.scalar:
+            u = min(max(float(action), 0.0), self.i_max)
+        else:
+            u = np.minimum(np.maximum(action, 0.0), self.nominal.i_max)
+        self.state = dynamics.step(self.state, p, u, self.dt, self.substeps)
+        self.t = self.t + self.dt
+        self.steps = self.steps + 1
+        if self.scalar:
+            if self.t >= self.next_switch - 1e-9:
+                sc = self.scenarios[0]
+                self.target = sc.target_at(self.t + 1e-9)
+                self.next_switch = self._switch_after(sc, self.t + 1e-9)
+        elif np.any(self.t >= self.next_switch - 1e-9):
+            for k in np.flatnonzero(self.t >= self.next_switch - 1e-9):
+                sc = self.scenarios[k]
+                self.target[k] = sc.target_at(self.t[k] + 1e-9)
+                self.next_switch[k] = self._switch_after(sc, self.t[k] + 1e-9)
+        w = self.state.omega
+        err = w - self.target
+        if self.scalar:
+            r = -min(abs(err) / cfg.error_scale, 1.0)
+            du = abs(u - self.last_cmd)
+            stalled = w < cfg.stall_speed and self.target > 5.0
+        else:
+            r = -np.minimum(np.abs(err) * (1.0 / cfg.error_scale), 1.0)
+            du = np.abs(u - self.last_cmd)
+            stalled = (w < cfg.stall_speed) & (self.target > 5.0)
+        if cfg.slew_weight:
+            r = r - cfg.slew_weight / self.i_max * du
+        if cfg.current_weight:
+            r = r - cfg.current_weight * (u / self.i_max) ** 2
+        r = r - cfg.stall_penalty * stalled
+        self.last_cmd = u
+        self.prev_speed = self.meas.speed
+        self.meas = measure(self.state, self.sensors, self._noise(rng))
+        return r, stalled
+
+    def info(self) -> dict:
+        """True physical signals (SI), for logging and metrics; the policy never sees these."""
+        s = self.state
+        return {"speed": s.omega, "torque": s.torque, "current": s.i_coil, "temperature": s.theta,
+                "target": self.target, "command": self.last_cmd, "time": self.t,
+                "speed_measured": self.meas.speed, "torque_measured": self.meas.torque}

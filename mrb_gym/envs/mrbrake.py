@@ -1,0 +1,105 @@
+"""``MRBrake-v0``: wheel-speed control of the MR-brake quarter-vehicle test rig."""
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from . import observation as ob
+from .core import BatchSim, RewardConfig, Randomization, check_action
+
+
+class MRBrakeEnv(gym.Env):
+    """MR-brake wheel-speed tracking.
+
+    Description
+    -----------
+    A motor drives a shaft and a steel load through a V-belt; an MR brake on the shaft
+    slows it.  The agent sets the brake's coil current to make the wheel speed follow a
+    target (the paper's sudden-braking tests: 127.5 rad/s down to 31.42, 52.37 or
+    73.31 rad/s at 10 or 15 kg).  The plant is ``mrb_gym.plant.dynamics.step``: drive,
+    bearings, Bingham brake torque from a yield-stress curve plus the viscous Eq. 7 term,
+    driver clip → dead time → coil lag → magnetic lag, fluid temperature with derating.
+
+    Action Space
+    ------------
+    ``Box(0, i_max, (1,), float32)``: coil-current command in A (i_max = 8 A by default).
+    Values outside are saturated as the driver would; NaN or inf raises ``ValueError``.
+
+    Observation Space
+    -----------------
+    ``Box(LOW, HIGH, (7,), float32)``, measured signals only (see ``observation.py``):
+    ``[ω/150, ω_d/150, (ω − ω_d)/10, (Δω/dt)/50, u_prev/i_max, i_meas/i_max, T_meas/10]``
+    with speeds in rad/s, torque in N·m (load cell × 238 mm arm), currents in A.
+
+    Rewards
+    -------
+    ``−min(|ω − ω_d| / 10 rad/s, 1) − slew_weight |Δu| / i_max − current_weight (u/i_max)²``
+    per step on the true speed; −stall_penalty once if the wheel stalls.  See ``RewardConfig``.
+
+    Starting State
+    --------------
+    Free running at the scenario's initial speed (the drive's set speed), zero current,
+    ambient temperature; the target steps at t = 0.
+
+    Episode End
+    -----------
+    Terminated when the wheel stalls (ω < 1 rad/s with a target above 5 rad/s).
+    Truncated by the registered TimeLimit (2000 steps = 20 s at dt = 0.01 s).
+
+    Arguments
+    ---------
+    preset : "paper" | "rig" | path to a parameter JSON | PlantParams
+    scenario : a paper test name (e.g. "paper-10kg-300rpm"), "paper" (one of the six at
+        random), "random" (seeded sampler), "multistep", a Scenario or a scenario .json
+    randomize : bool or Randomization, domain randomization drawn from the env's RNG
+    noise : bool or None, sensor noise of the preset (None: as the preset says)
+    dt : control period, s; reward : RewardConfig; render_mode : None | "rgb_array"
+
+    Version History
+    ---------------
+    v0: initial release.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, preset: Any = "paper", scenario: Any = "paper", randomize: bool | Randomization = False,
+                 noise: bool | None = None, dt: float = 0.01, reward: RewardConfig | None = None,
+                 substeps: int = 1, render_mode: str | None = None) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.sim = BatchSim(1, preset=preset, scenario=scenario, randomize=randomize, noise=noise, dt=dt,
+                            reward=reward, substeps=substeps, scalar=True)
+        self.render_mode = render_mode
+        self.i_max = self.sim.i_max
+        self.action_space = spaces.Box(0.0, self.i_max, (1,), np.float32)
+        self.observation_space = spaces.Box(ob.LOW, ob.HIGH, dtype=np.float32)
+        self._trace: list[tuple] = []
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.sim.reset(self.np_random)
+        self._trace = []
+        self._record()
+        info = self.sim.info()
+        info["scenario"] = self.sim.scenarios[0].name
+        return self.sim.observe(), info
+
+    def step(self, action):
+        a = check_action(action, (1,))
+        r, stalled = self.sim.step(a[0], self.np_random)
+        self._record()
+        return self.sim.observe(), float(r), bool(stalled), False, self.sim.info()
+
+    def _record(self) -> None:
+        if self.render_mode is not None:
+            s = self.sim
+            self._trace.append((s.t, s.state.omega, s.target, s.state.torque, s.state.i_coil))
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from ..plotting import trace_figure_rgb
+        return trace_figure_rgb(np.array(self._trace, dtype=float), self.i_max)

@@ -1,0 +1,227 @@
+"""The one plant step: a pure, batched function of (state, parameters, command, dt).
+
+It is called by the single env (Python floats, n = 1), the vector env (arrays of
+shape (n,)), the rig emulator and the identification fit.  Nothing else in the
+project integrates the physics.
+
+Model (see README "The model" for the derivation and departures from the paper)::
+
+    J dω/dt = T_drive(ω) − T_brake(ω, m, θ) − T_bearing(ω)
+    T_brake = T_H(m, θ) + T_μ(ω)                      (paper Eq. 5, for ω > 0)
+    T_H     = (2π/3) N (r_o³ − r_i³) τ_y(m) (1 − κ_θ (θ − θ_ref))   (Eq. 6, Bingham reading)
+    τ_y(m)  = τ_sat tanh(k_H α_i m)                    (Carlson's MRF-132 fit, H = α_i m)
+    T_μ     = (π / 2h) N μ_p (r_o⁴ − r_i⁴) ω          (Eq. 7)
+    T_bearing = n_b c ω + T_coulomb
+    T_drive = sign(x) min(k_s |x|, T_c + c_m m_load + b_c |x|),  x = ω_nl − ω
+    u = clip(i_cmd, 0, i_max) → dead time τ_d → di/dt = (u_d − i)/τ_i → dm/dt = (i − m)/τ_m
+    C dθ/dt = T_brake ω − (θ − θ_amb)/R
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from .params import TABLE_BANDS_RPM, PlantParams, Scalar
+
+RPM = 60.0 / (2.0 * math.pi)  # rpm per rad/s
+
+
+class PlantState(NamedTuple):
+    """Named plant state; every field is a float (n = 1) or an array of shape (n,)."""
+
+    omega: Scalar  # rad/s, shaft (wheel) speed
+    i_coil: Scalar  # A, coil current
+    m_mag: Scalar  # A, magnetic state: the current the fluid's field currently corresponds to
+    theta: Scalar  # °C, fluid temperature
+    torque: Scalar  # N·m, brake torque T_brake at this instant (a function of the fields above)
+    u_hist: tuple  # A, driver outputs of this and previous steps, newest first (dead-time line)
+
+
+class _ScalarOps:
+    """math-module versions of the few array functions the physics needs (fast for n = 1)."""
+
+    exp = staticmethod(math.exp)
+    tanh = staticmethod(math.tanh)
+    minimum = staticmethod(min)
+    maximum = staticmethod(max)
+    abs = staticmethod(abs)
+
+    @staticmethod
+    def where(c, a, b):
+        return a if c else b
+
+    @staticmethod
+    def floor_min(d):
+        return int(math.floor(d))
+
+    @staticmethod
+    def ceil_max(d):
+        return int(math.floor(d)) + 1
+
+
+class _ArrayOps:
+    exp = staticmethod(np.exp)
+    tanh = staticmethod(np.tanh)
+    minimum = staticmethod(np.minimum)
+    maximum = staticmethod(np.maximum)
+    abs = staticmethod(np.abs)
+    where = staticmethod(np.where)
+
+    @staticmethod
+    def floor_min(d):
+        return int(math.floor(float(np.min(d))))
+
+    @staticmethod
+    def ceil_max(d):
+        return int(math.floor(float(np.max(d)))) + 1
+
+
+def _ops(x):
+    return _ArrayOps if isinstance(x, np.ndarray) else _ScalarOps
+
+
+def history_length(max_dead_time: float, dt: float) -> int:
+    """Length of the dead-time line needed for delays up to ``max_dead_time`` s at step ``dt`` s."""
+    return int(math.floor(max_dead_time / dt)) + 2
+
+
+def initial_state(params: PlantParams, omega0: Scalar, n: int | None = None, *, dt: float,
+                  max_dead_time: float | None = None, theta0: Scalar | None = None) -> PlantState:
+    """State at rest electrically: zero current, speed ``omega0`` rad/s.
+
+    ``n=None`` gives Python floats (single plant); an int gives arrays of shape (n,).
+    """
+    L = history_length(float(np.max(params.dead_time)) if max_dead_time is None else max_dead_time, dt)
+    th = params.theta_ambient if theta0 is None else theta0
+    if n is None:
+        w = float(omega0)
+        st = PlantState(w, 0.0, 0.0, float(th), 0.0, (0.0,) * L)
+    else:
+        z = np.zeros(n)
+        w = np.broadcast_to(np.asarray(omega0, dtype=float), (n,)).copy()
+        st = PlantState(w, z, z.copy(), np.broadcast_to(np.asarray(th, float), (n,)).copy(), z.copy(),
+                        tuple(np.zeros(n) for _ in range(L)))
+    return st._replace(torque=brake_torque(st.omega, st.m_mag, st.theta, params))
+
+
+def field_torque(m: Scalar, theta: Scalar, omega: Scalar, p: PlantParams) -> Scalar:
+    """N·m, field-dependent brake torque T_H for magnetic state ``m`` (A) and temperature ``theta`` (°C)."""
+    xp = _ops(m if isinstance(m, np.ndarray) else omega)
+    derate = xp.maximum(1.0 - p.derate_per_k * (theta - p.theta_ref), 0.0)
+    if p.field_model == "table":
+        return _table_torque(m, omega, p) * derate
+    return p.field_gain * p.tau_sat * xp.tanh((p.k_field * p.alpha_i) * m) * derate
+
+
+def _table_torque(m: Scalar, omega: Scalar, p: PlantParams) -> Scalar:
+    # Fig. 4: the speed band nearest the wheel speed picks one measured torque-current curve.
+    cur = np.asarray(p.table_current, dtype=float)
+    tab = np.asarray(p.table_torque, dtype=float)
+    band = np.clip(np.rint(np.asarray(omega) * RPM / 200.0) - 1, 0, len(TABLE_BANDS_RPM) - 1).astype(int)
+    mm = np.asarray(m, dtype=float)
+    rows = np.stack([np.interp(mm, cur, tab[j]) for j in range(len(TABLE_BANDS_RPM))])
+    out = np.take_along_axis(rows.reshape(len(TABLE_BANDS_RPM), -1), band.reshape(1, -1), 0).reshape(mm.shape)
+    return float(out) if out.ndim == 0 else out
+
+
+def brake_torque(omega: Scalar, m: Scalar, theta: Scalar, p: PlantParams) -> Scalar:
+    """N·m, total brake torque T_H + T_μ resisting rotation (what the load cell reacts to)."""
+    return field_torque(m, theta, omega, p) + p.viscous_gain * omega
+
+
+def drive_torque(omega: Scalar, p: PlantParams) -> Scalar:
+    """N·m, motor torque at the shaft through the belt, for shaft speed ``omega`` rad/s."""
+    xp = _ops(omega)
+    x = p.drive_speed - omega
+    ax = xp.abs(x)
+    lim = p.drive_torque + p.drive_torque_per_kg * p.load_mass + p.drive_slip_slope * ax
+    return xp.minimum(xp.maximum(p.drive_stiffness * x, -lim), lim)
+
+
+def bearing_torque(omega: Scalar, p: PlantParams) -> Scalar:
+    """N·m, bearing friction (viscous per bearing plus Coulomb), resisting rotation."""
+    return (p.n_bearings * p.bearing_viscous) * omega + p.bearing_coulomb
+
+
+def _accel(omega: Scalar, t_field: Scalar, p: PlantParams) -> Scalar:
+    # rad/s²; the brake and bearings only resist (ω ≥ 0 here; the caller clamps at 0)
+    return (drive_torque(omega, p) - t_field - (p.viscous_gain + p.n_bearings * p.bearing_viscous) * omega
+            - p.bearing_coulomb) / p.inertia
+
+
+def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, substeps: int = 1) -> PlantState:
+    """Advance the plant by one control period.
+
+    Parameters
+    ----------
+    state : PlantState
+        Fields of shape (n,) or floats.
+    params : PlantParams
+        Fields float or shape (n,).
+    i_cmd : float or ndarray, shape (n,)
+        Coil-current command in A, held over the period (zero-order hold).  The driver
+        saturates it to [0, i_max]; NaN must be rejected by the caller.
+    dt : float
+        Control period in s.  The dead-time line holds one sample per period.
+    substeps : int
+        Heun substeps for the mechanics; the actuator chain is integrated exactly.
+
+    Returns
+    -------
+    PlantState
+        The state at t + dt.
+    """
+    p = params
+    xp = _ops(state.omega)
+    u = xp.minimum(xp.maximum(i_cmd, 0.0), p.i_max)
+    hist = (u,) + state.u_hist[:-1]
+    # Dead time τ_d = (D + f) dt: over this period the delayed ZOH command is u[k−D] for a
+    # fraction (1 − f) and u[k−D−1] for f; its period-average drives the coil lag.
+    d = p.dead_time / dt
+    j0, j1 = xp.floor_min(d), xp.ceil_max(d)
+    if j1 >= len(hist):
+        raise ValueError(f"dead_time {float(np.max(p.dead_time))} s exceeds the state's delay line "
+                         f"({len(hist) - 2} periods of {dt} s); rebuild the state with initial_state")
+    if j1 - j0 == 1:
+        f = d - j0
+        u_d = (1.0 - f) * hist[j0] + f * hist[j1]
+    else:
+        u_d = 0.0
+        for j in range(j0, j1 + 1):
+            u_d = u_d + xp.maximum(1.0 - xp.abs(d - j), 0.0) * hist[j]
+
+    h = dt / substeps
+    e_i = xp.exp(-h / p.tau_coil)
+    e_m = xp.exp(-h / p.tau_mag)
+    dtau = p.tau_coil - p.tau_mag
+    # exact cascade gain τ_i (e_i − e_m)/(τ_i − τ_m); its limit h/τ e^(−h/τ) when the lags coincide
+    safe = xp.where(xp.abs(dtau) > 1e-9, dtau, 1.0)
+    g = xp.where(xp.abs(dtau) > 1e-9, p.tau_coil * (e_i - e_m) / safe, (h / p.tau_mag) * e_m)
+
+    w, i, m, th = state.omega, state.i_coil, state.m_mag, state.theta
+    t_f0 = state.torque - p.viscous_gain * w  # field torque at the start of the period
+    for _ in range(substeps):
+        m1 = u_d + (i - u_d) * g + (m - u_d) * e_m
+        i = u_d + (i - u_d) * e_i
+        t_f1 = field_torque(m1, th, w, p)
+        k1 = _accel(w, t_f0, p)
+        wp = xp.maximum(w + h * k1, 0.0)
+        k2 = _accel(wp, t_f1, p)
+        w = xp.maximum(w + 0.5 * h * (k1 + k2), 0.0)
+        m, t_f0 = m1, t_f1
+    torque = t_f0 + p.viscous_gain * w
+    # Thermal: slow (C R ≈ 400 s), explicit Euler over the period is ample.
+    th = th + dt * (torque * w - (th - p.theta_ambient) / p.thermal_resistance) / p.heat_capacity
+    return PlantState(w, i, m, th, torque, hist)
+
+
+def simulate(state: PlantState, params: PlantParams, commands: Sequence, dt: float,
+             substeps: int = 1) -> list[PlantState]:
+    """Open-loop roll-out: one state per command (convenience for fits and tests)."""
+    out = []
+    for u in commands:
+        state = step(state, params, u, dt, substeps)
+        out.append(state)
+    return out

@@ -1,0 +1,69 @@
+"""Named parameter sets.  ``paper`` reproduces the paper's simulation columns (Tables 2, 3),
+``rig`` the experiment columns: the hardware's slower torque rise, load-cell clearance and
+noise, speed-sensor quantization.  The drive/belt values in ``data/*.json`` come from
+``scripts/fit_presets.py`` (rerunnable); everything else is set here with its reason.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .plant.params import PlantParams, SensorParams, inertia_for_load
+from .plant.dynamics import bearing_torque
+from .scenarios import Scenario
+
+DATA = Path(__file__).parent / "data"
+PRESET_NAMES = ("paper", "rig")
+
+# The paper's Simulink model: near-ideal actuator (torque follows current within ~15 ms), ideal sensors.
+PAPER_BASE = PlantParams(dead_time=0.0, tau_coil=0.01, tau_mag=0.005)
+# The hardware: 0.04 s + 0.15 s + 0.05 s chain, 63 % torque about 0.25 s after the command
+# (the paper's "0.25 s slower"); load cell 0.6 % of its range at 3 N·m, so clearance and noise
+# matter; speed sensor resolution 1 rpm.
+RIG_BASE = PlantParams(
+    dead_time=0.04, tau_coil=0.15, tau_mag=0.05,
+    sensors=SensorParams(speed_quant=0.1047, speed_noise=0.05, torque_clearance=0.15,
+                         torque_noise=0.08, torque_offset=0.0, current_noise=0.01))
+
+FITTED_FIELDS = ("drive_torque", "drive_torque_per_kg", "drive_slip_slope")
+
+
+def _fitted(name: str) -> dict:
+    path = DATA / f"{name}.json"
+    if not path.exists():
+        return {}
+    d = json.loads(path.read_text())
+    return {k: d[k] for k in FITTED_FIELDS if k in d}
+
+
+def get_params(spec: "str | Path | PlantParams" = "paper") -> PlantParams:
+    """Parameters for a preset name, a parameter-file path (JSON), or a PlantParams (returned as is)."""
+    if isinstance(spec, PlantParams):
+        return spec
+    s = str(spec)
+    if s == "paper":
+        return PAPER_BASE.replace(**_fitted("paper"))
+    if s == "rig":
+        return RIG_BASE.replace(**_fitted("rig"))
+    if s.endswith(".json") or Path(s).exists():
+        return PlantParams.load(s)
+    raise ValueError(f"unknown preset {s!r}; expected one of {PRESET_NAMES} or a parameter .json file")
+
+
+def with_load(p: PlantParams, mass: float) -> PlantParams:
+    """Same rig carrying ``mass`` kg: inertia moves along the paper's 0.104 kg·m² per 5 kg."""
+    return p.replace(load_mass=mass, inertia=p.inertia + (inertia_for_load(mass) - inertia_for_load(p.load_mass)))
+
+
+def drive_speed_for(omega0: float, p: PlantParams) -> float:
+    """rad/s, motor set speed whose free-running equilibrium (brake off) is ``omega0``."""
+    resist = bearing_torque(omega0, p) + p.viscous_gain * omega0
+    return float(omega0 + resist / p.drive_stiffness)
+
+
+def for_scenario(p: PlantParams, sc: Scenario) -> PlantParams:
+    """Parameters for one scenario: its load, its drive set speed, its overrides."""
+    q = with_load(p, sc.load_mass)
+    if sc.overrides:
+        q = q.replace(**dict(sc.overrides))
+    return q.replace(drive_speed=drive_speed_for(sc.omega0, q))

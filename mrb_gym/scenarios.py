@@ -1,0 +1,173 @@
+"""Test scenarios: the paper's six sudden-braking tests, a seeded random sampler, multi-step profiles.
+
+A scenario fixes the initial speed (which is also the motor drive's set speed), a
+piecewise-constant target-speed profile, the steel load and the duration.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One test.  ``targets[j]`` (rad/s) holds from ``times[j]`` (s) until the next time."""
+
+    name: str
+    omega0: float  # rad/s, initial wheel speed = motor drive set speed
+    times: tuple[float, ...]  # s, switching instants of the target profile, times[0] = 0
+    targets: tuple[float, ...]  # rad/s, target speed after each switching instant
+    load_mass: float = 10.0  # kg
+    duration: float = 20.0  # s
+    overrides: tuple = ()  # (name, value) pairs of PlantParams overrides
+
+    def __post_init__(self) -> None:
+        where = f"scenario {self.name!r}"
+        if len(self.times) != len(self.targets) or not self.times:
+            raise ValueError(f"{where}: times and targets must be non-empty and of equal length")
+        if self.times[0] != 0.0 or any(b <= a for a, b in zip(self.times, self.times[1:])):
+            raise ValueError(f"{where}: times must start at 0 and increase")
+        vals = (self.omega0, self.load_mass, self.duration, *self.targets)
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in vals):
+            raise ValueError(f"{where}: speeds, load and duration must be finite numbers")
+        if self.omega0 <= 0 or any(t < 0 for t in self.targets):
+            raise ValueError(f"{where}: omega0 must be > 0 and targets >= 0 rad/s")
+        if self.load_mass < 0 or self.duration <= 0:
+            raise ValueError(f"{where}: load_mass must be >= 0 kg and duration > 0 s")
+
+    def target_at(self, t: float) -> float:
+        """rad/s, the target at time ``t`` s."""
+        j = int(np.searchsorted(self.times, t, side="right")) - 1
+        return self.targets[max(j, 0)]
+
+    @property
+    def final_target(self) -> float:
+        return self.targets[-1]
+
+    def to_dict(self) -> dict:
+        d: dict[str, Any] = {"name": self.name, "omega0": self.omega0, "load_mass": self.load_mass,
+                             "duration": self.duration}
+        if len(self.targets) == 1:
+            d["target"] = self.targets[0]
+        else:
+            d["profile"] = [[t, w] for t, w in zip(self.times, self.targets)]
+        if self.overrides:
+            d["overrides"] = dict(self.overrides)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "scenario") -> "Scenario":
+        if not isinstance(d, dict):
+            raise ValueError(f"{where}: a scenario must be a JSON object")
+        known = {"name", "omega0", "target", "profile", "load_mass", "duration", "overrides"}
+        extra = set(d) - known
+        if extra:
+            raise ValueError(f"{where}: unknown key(s) {sorted(extra)}; expected {sorted(known)}")
+        for k in ("name", "omega0"):
+            if k not in d:
+                raise ValueError(f"{where}: missing key {k!r}")
+        if ("target" in d) == ("profile" in d):
+            raise ValueError(f"{where}: give exactly one of 'target' (rad/s) or 'profile' ([[t s, rad/s], ...])")
+        try:
+            if "target" in d:
+                times, targets = (0.0,), (float(d["target"]),)
+            else:
+                prof = d["profile"]
+                times = tuple(float(p[0]) for p in prof)
+                targets = tuple(float(p[1]) for p in prof)
+            ov = d.get("overrides", {})
+            if not isinstance(ov, dict):
+                raise ValueError("'overrides' must be an object")
+            return cls(str(d["name"]), float(d["omega0"]), times, targets, float(d.get("load_mass", 10.0)),
+                       float(d.get("duration", 20.0)), tuple(sorted((str(k), float(v)) for k, v in ov.items())))
+        except (TypeError, IndexError, KeyError) as e:
+            raise ValueError(f"{where}: malformed value ({e})") from None
+
+
+def _paper(load: float, rpm: int) -> Scenario:
+    return Scenario(f"paper-{load:g}kg-{rpm}rpm", 127.5, (0.0,), (round(rpm * RPM, 2),), load, 20.0)
+
+
+#: The paper's six sudden-braking tests: 127.5 rad/s to 31.42 / 52.37 / 73.31 rad/s at 10 / 15 kg.
+PAPER_TESTS: dict[str, Scenario] = {s.name: s for s in
+                                    (_paper(m, r) for m in (10.0, 15.0) for r in (300, 500, 700))}
+
+#: Paper's Tables 2 and 3: (RMS speed rad/s, RMS torque N·m), simulation and experiment columns.
+PAPER_TABLES = {
+    "paper-10kg-300rpm": {"sim": (31.57, 3.386), "exp": (31.93, 3.184)},
+    "paper-10kg-500rpm": {"sim": (52.52, 2.903), "exp": (52.31, 3.071)},
+    "paper-10kg-700rpm": {"sim": (73.48, 2.668), "exp": (70.05, 2.829)},
+    "paper-15kg-300rpm": {"sim": (30.56, 3.738), "exp": (29.67, 3.896)},
+    "paper-15kg-500rpm": {"sim": (52.54, 3.452), "exp": (53.68, 3.567)},
+    "paper-15kg-700rpm": {"sim": (73.46, 3.070), "exp": (72.92, 2.955)},
+}
+
+
+@dataclass(frozen=True)
+class RandomScenarioSampler:
+    """Seeded sampler of sudden-braking tests beyond the paper's six (for training and suites)."""
+
+    omega0_range: tuple[float, float] = (80.0, 140.0)  # rad/s
+    target_frac_range: tuple[float, float] = (0.2, 0.7)  # target as a fraction of omega0
+    load_range: tuple[float, float] = (5.0, 20.0)  # kg
+    duration: float = 20.0  # s
+    multistep_prob: float = 0.0  # chance of a multi-step profile instead of a single step
+    max_steps: int = 3
+
+    def sample(self, rng: np.random.Generator, name: str = "random") -> Scenario:
+        w0 = float(rng.uniform(*self.omega0_range))
+        load = float(rng.uniform(*self.load_range))
+        if rng.uniform() < self.multistep_prob:
+            k = int(rng.integers(2, self.max_steps + 1))
+            times = (0.0,) + tuple(sorted(float(t) for t in rng.uniform(4.0, self.duration - 4.0, k - 1)))
+            fr = np.sort(rng.uniform(*self.target_frac_range, k))[::-1]  # braking: descending steps
+            targets = tuple(float(round(f * w0, 3)) for f in fr)
+        else:
+            times, targets = (0.0,), (float(round(rng.uniform(*self.target_frac_range) * w0, 3)),)
+        return Scenario(name, round(w0, 3), times, targets, round(load, 3), self.duration)
+
+
+def suite(rng_seed: int, episodes: int, sampler: RandomScenarioSampler | None = None) -> list[Scenario]:
+    """A fixed, seeded suite of random scenarios."""
+    rng = np.random.default_rng(rng_seed)
+    s = sampler or RandomScenarioSampler()
+    return [s.sample(rng, name=f"random-{rng_seed}-{k:03d}") for k in range(episodes)]
+
+
+def load_scenarios(path: str | Path) -> list[Scenario]:
+    """Scenarios from a JSON file: one object or a list of objects (see README)."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"scenario file not found: {p}") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{p}: not valid JSON (line {e.lineno}: {e.msg})") from None
+    items = data if isinstance(data, list) else [data]
+    if not items:
+        raise ValueError(f"{p}: no scenarios in file")
+    return [Scenario.from_dict(d, where=f"{p}[{k}]") for k, d in enumerate(items)]
+
+
+def resolve(spec: "str | Scenario") -> Scenario | None:
+    """A named paper test, a Scenario, or None for the sampler names ('paper', 'random', 'multistep')."""
+    if isinstance(spec, Scenario):
+        return spec
+    if spec in PAPER_TESTS:
+        return PAPER_TESTS[spec]
+    if spec in ("paper", "random", "multistep"):
+        return None
+    if isinstance(spec, str) and spec.endswith(".json"):
+        sc = load_scenarios(spec)
+        if len(sc) != 1:
+            raise ValueError(f"{spec}: an env takes one scenario; the file holds {len(sc)}")
+        return sc[0]
+    raise ValueError(f"unknown scenario {spec!r}; expected one of {sorted(PAPER_TESTS)}, "
+                     "'paper', 'random', 'multistep', or a .json file")
