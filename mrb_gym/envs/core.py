@@ -67,6 +67,21 @@ class RewardConfig:
             raise ValueError("RewardConfig.error_scale must be > 0")
 
 
+def check_scalar_action(a: Any) -> float:
+    """One coil-current command in A from an action of shape (1,); NaN or inf is an error."""
+    if type(a) is np.ndarray and a.shape == (1,):
+        v = float(a[0])
+        if v - v == 0.0:  # finite (NaN and inf give NaN here)
+            return v
+    arr = np.asarray(a, dtype=np.float64)
+    if arr.size != 1:
+        raise ValueError(f"action must have shape (1,) (coil current in A), got shape {arr.shape}")
+    v = float(arr.reshape(-1)[0])
+    if not math.isfinite(v):
+        raise ValueError(f"action is not a finite coil-current command: {v!r}")
+    return v
+
+
 def check_action(a: Any, shape: tuple) -> np.ndarray:
     """The action as a float64 array; a NaN or infinite command is an error, never a current."""
     arr = np.asarray(a, dtype=np.float64)

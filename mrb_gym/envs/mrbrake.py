@@ -8,7 +8,7 @@ import numpy as np
 from gymnasium import spaces
 
 from . import observation as ob
-from .core import BatchSim, RewardConfig, Randomization, check_action
+from .core import BatchSim, RewardConfig, Randomization, check_scalar_action
 
 
 class MRBrakeEnv(gym.Env):
@@ -88,8 +88,7 @@ class MRBrakeEnv(gym.Env):
         return self.sim.observe(), info
 
     def step(self, action):
-        a = check_action(action, (1,))
-        r, stalled = self.sim.step(a[0], self.np_random)
+        r, stalled = self.sim.step(check_scalar_action(action), self.np_random)
         self._record()
         return self.sim.observe(), float(r), bool(stalled), False, self.sim.info()
 

@@ -43,11 +43,14 @@ def build_observation(speed, prev_speed, target, last_cmd, current, torque, dt: 
     ndarray, float32, shape (7,) or (n, 7)
         ``[ω/150, ω_d/150, (ω − ω_d)/10, (Δω/dt)/50, u/i_max, i/i_max, T/10]``, clipped to [LOW, HIGH].
     """
-    if np.ndim(speed) == 0:
-        o = np.array([speed / SPEED_SCALE, target / SPEED_SCALE, (speed - target) / ERROR_SCALE,
-                      (speed - prev_speed) / (dt * ACCEL_SCALE), last_cmd / i_scale, current / i_scale,
-                      torque / TORQUE_SCALE], dtype=np.float32)
-        return np.minimum(np.maximum(o, LOW), HIGH, out=o)
+    if not isinstance(speed, np.ndarray):
+        # n = 1: clamp in Python, one small array (this path sets the single env's speed)
+        vals = (speed / SPEED_SCALE, target / SPEED_SCALE, (speed - target) / ERROR_SCALE,
+                (speed - prev_speed) / (dt * ACCEL_SCALE), last_cmd / i_scale, current / i_scale,
+                torque / TORQUE_SCALE)
+        o = np.array(vals, dtype=np.float32)
+        np.minimum(o, HIGH, out=o)
+        return np.maximum(o, LOW, out=o)
     n = len(speed)
     o = np.empty((n, OBS_DIM), dtype=np.float32) if out is None else out
     o[:, SPEED] = speed

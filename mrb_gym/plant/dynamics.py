@@ -109,10 +109,14 @@ def initial_state(params: PlantParams, omega0: Scalar, n: int | None = None, *, 
 def field_torque(m: Scalar, theta: Scalar, omega: Scalar, p: PlantParams) -> Scalar:
     """N·m, field-dependent brake torque T_H for magnetic state ``m`` (A) and temperature ``theta`` (°C)."""
     xp = _ops(m if isinstance(m, np.ndarray) else omega)
+    return _field(m, theta, omega, p, xp, p.field_gain * p.tau_sat, p.k_field * p.alpha_i)
+
+
+def _field(m, theta, omega, p: PlantParams, xp, gain, k):
     derate = xp.maximum(1.0 - p.derate_per_k * (theta - p.theta_ref), 0.0)
     if p.field_model == "table":
         return _table_torque(m, omega, p) * derate
-    return p.field_gain * p.tau_sat * xp.tanh((p.k_field * p.alpha_i) * m) * derate
+    return gain * xp.tanh(k * m) * derate
 
 
 def _table_torque(m: Scalar, omega: Scalar, p: PlantParams) -> Scalar:
@@ -133,22 +137,18 @@ def brake_torque(omega: Scalar, m: Scalar, theta: Scalar, p: PlantParams) -> Sca
 
 def drive_torque(omega: Scalar, p: PlantParams) -> Scalar:
     """N·m, motor torque at the shaft through the belt, for shaft speed ``omega`` rad/s."""
-    xp = _ops(omega)
+    return _drive(omega, p, _ops(omega), p.drive_torque + p.drive_torque_per_kg * p.load_mass)
+
+
+def _drive(omega, p: PlantParams, xp, t_lim0):
     x = p.drive_speed - omega
-    ax = xp.abs(x)
-    lim = p.drive_torque + p.drive_torque_per_kg * p.load_mass + p.drive_slip_slope * ax
+    lim = t_lim0 + p.drive_slip_slope * xp.abs(x)
     return xp.minimum(xp.maximum(p.drive_stiffness * x, -lim), lim)
 
 
 def bearing_torque(omega: Scalar, p: PlantParams) -> Scalar:
     """N·m, bearing friction (viscous per bearing plus Coulomb), resisting rotation."""
     return (p.n_bearings * p.bearing_viscous) * omega + p.bearing_coulomb
-
-
-def _accel(omega: Scalar, t_field: Scalar, p: PlantParams) -> Scalar:
-    # rad/s²; the brake and bearings only resist (ω ≥ 0 here; the caller clamps at 0)
-    return (drive_torque(omega, p) - t_field - (p.viscous_gain + p.n_bearings * p.bearing_viscous) * omega
-            - p.bearing_coulomb) / p.inertia
 
 
 def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, substeps: int = 1) -> PlantState:
@@ -197,21 +197,31 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
     e_m = xp.exp(-h / p.tau_mag)
     dtau = p.tau_coil - p.tau_mag
     # exact cascade gain τ_i (e_i − e_m)/(τ_i − τ_m); its limit h/τ e^(−h/τ) when the lags coincide
-    safe = xp.where(xp.abs(dtau) > 1e-9, dtau, 1.0)
-    g = xp.where(xp.abs(dtau) > 1e-9, p.tau_coil * (e_i - e_m) / safe, (h / p.tau_mag) * e_m)
+    if xp is _ScalarOps:
+        g = p.tau_coil * (e_i - e_m) / dtau if abs(dtau) > 1e-9 else (h / p.tau_mag) * e_m
+    else:
+        safe = np.where(np.abs(dtau) > 1e-9, dtau, 1.0)
+        g = np.where(np.abs(dtau) > 1e-9, p.tau_coil * (e_i - e_m) / safe, (h / p.tau_mag) * e_m)
 
     w, i, m, th = state.omega, state.i_coil, state.m_mag, state.theta
-    t_f0 = state.torque - p.viscous_gain * w  # field torque at the start of the period
+    # constants of this period, computed once
+    vg = p.viscous_gain
+    lin = vg + p.n_bearings * p.bearing_viscous  # N·m·s/rad, all torque linear in ω
+    inv_j = 1.0 / p.inertia
+    t_lim0 = p.drive_torque + p.drive_torque_per_kg * p.load_mass
+    fgain, fk = p.field_gain * p.tau_sat, p.k_field * p.alpha_i
+    coul = p.bearing_coulomb
+    t_f0 = state.torque - vg * w  # field torque at the start of the period
     for _ in range(substeps):
         m1 = u_d + (i - u_d) * g + (m - u_d) * e_m
         i = u_d + (i - u_d) * e_i
-        t_f1 = field_torque(m1, th, w, p)
-        k1 = _accel(w, t_f0, p)
+        t_f1 = _field(m1, th, w, p, xp, fgain, fk)
+        k1 = (_drive(w, p, xp, t_lim0) - t_f0 - lin * w - coul) * inv_j
         wp = xp.maximum(w + h * k1, 0.0)
-        k2 = _accel(wp, t_f1, p)
+        k2 = (_drive(wp, p, xp, t_lim0) - t_f1 - lin * wp - coul) * inv_j
         w = xp.maximum(w + 0.5 * h * (k1 + k2), 0.0)
         m, t_f0 = m1, t_f1
-    torque = t_f0 + p.viscous_gain * w
+    torque = t_f0 + vg * w
     # Thermal: slow (C R ≈ 400 s), explicit Euler over the period is ample.
     th = th + dt * (torque * w - (th - p.theta_ambient) / p.thermal_resistance) / p.heat_capacity
     return PlantState(w, i, m, th, torque, hist)
