@@ -5,7 +5,6 @@ noise, speed-sensor quantization.  The drive/belt values in ``data/*.json`` come
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from .plant.params import PlantParams, SensorParams, inertia_for_load
@@ -25,15 +24,14 @@ RIG_BASE = PlantParams(
     sensors=SensorParams(speed_quant=0.1047, speed_noise=0.05, torque_clearance=0.15,
                          torque_noise=0.08, torque_offset=0.0, current_noise=0.01))
 
-FITTED_FIELDS = ("drive_torque", "drive_torque_per_kg", "drive_slip_slope")
+# What scripts/fit_presets.py fits per preset (the rest is set above, with its reason).
+FITTED = {"paper": ("drive_torque", "drive_torque_per_kg", "drive_slip_slope"),
+          "rig": ("drive_torque", "drive_torque_per_kg", "drive_slip_slope", "sensors.torque_clearance")}
+BASES = {"paper": PAPER_BASE, "rig": RIG_BASE}
 
 
-def _fitted(name: str) -> dict:
-    path = DATA / f"{name}.json"
-    if not path.exists():
-        return {}
-    d = json.loads(path.read_text())
-    return {k: d[k] for k in FITTED_FIELDS if k in d}
+def preset_file(name: str) -> Path:
+    return DATA / f"{name}.json"
 
 
 def get_params(spec: "str | Path | PlantParams" = "paper") -> PlantParams:
@@ -41,10 +39,9 @@ def get_params(spec: "str | Path | PlantParams" = "paper") -> PlantParams:
     if isinstance(spec, PlantParams):
         return spec
     s = str(spec)
-    if s == "paper":
-        return PAPER_BASE.replace(**_fitted("paper"))
-    if s == "rig":
-        return RIG_BASE.replace(**_fitted("rig"))
+    if s in BASES:
+        # the committed fit; the unfitted base only if the data file was removed
+        return PlantParams.load(preset_file(s)) if preset_file(s).exists() else BASES[s]
     if s.endswith(".json") or Path(s).exists():
         return PlantParams.load(s)
     raise ValueError(f"unknown preset {s!r}; expected one of {PRESET_NAMES} or a parameter .json file")

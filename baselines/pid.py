@@ -1,0 +1,72 @@
+"""The paper's controller: PID on e = ω_a − ω_d gated by the shifting rule (Eqs. 8-9)."""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mrb_gym.envs.observation import speeds_from_observation
+
+
+class PaperPID:
+    """PID + shifting rule, on the observation alone (as it would run on the rig).
+
+    Gains as printed in the paper, read in SI with the output in amperes:
+    ``kp = 44 A/(rad/s)``, ``ki = 0.001 A/rad`` (per rad/s·s), ``kd = 0.03 A·s/rad``.
+    Shifting (Eqs. 8-9): ω_a ≤ ω_d → brake off (0 A, integrator frozen); otherwise
+    u = clip(kp e + ki ∫e + kd ė_f, 0, i_max).  Anti-windup: the integrator only
+    integrates while the output is unsaturated (conditional integration) and is clamped
+    to [0, i_max/ki].  The derivative acts on the measured speed (no kick when the target
+    steps), filtered by a first-order low-pass of ``deriv_tau`` = 0.02 s.
+    """
+
+    name = "pid"
+
+    def __init__(self, dt: float = 0.01, i_max: float = 8.0, kp: float = 44.0, ki: float = 0.001,
+                 kd: float = 0.03, deriv_tau: float = 0.02) -> None:
+        for nm, v in (("dt", dt), ("i_max", i_max), ("deriv_tau", deriv_tau)):
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"PaperPID.{nm} must be > 0, got {v!r}")
+        for nm, v in (("kp", kp), ("ki", ki), ("kd", kd)):
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"PaperPID.{nm} must be >= 0, got {v!r}")
+        self.dt, self.i_max, self.kp, self.ki, self.kd, self.deriv_tau = dt, i_max, kp, ki, kd, deriv_tau
+        self._a = deriv_tau / (deriv_tau + dt)  # filter pole of the discrete derivative
+        self.reset()
+
+    def reset(self) -> None:
+        self._integ: NDArray | None = None
+        self._prev: NDArray | None = None
+        self._deriv: NDArray | None = None
+
+    def _ensure(self, n: int) -> None:
+        if self._integ is None or len(self._integ) != n:
+            self._integ, self._prev, self._deriv = np.zeros(n), np.full(n, np.nan), np.zeros(n)
+
+    def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
+                deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
+        o = np.asarray(obs, dtype=np.float64)
+        single = o.ndim == 1
+        o2 = o.reshape(1, -1) if single else o
+        if not np.all(np.isfinite(o2)):
+            raise ValueError("PaperPID: observation contains NaN or inf")
+        n = len(o2)
+        self._ensure(n)
+        if episode_start is not None:
+            es = np.asarray(episode_start, dtype=bool).reshape(n)
+            self._integ[es], self._prev[es], self._deriv[es] = 0.0, np.nan, 0.0
+        w, wd, e = speeds_from_observation(o2)
+        first = np.isnan(self._prev)
+        dw = np.where(first, 0.0, (w - np.where(first, w, self._prev)) / self.dt)
+        self._deriv = self._a * self._deriv + (1.0 - self._a) * dw
+        self._prev = w
+        on = e > 0.0  # Eq. 9: brake on only while the wheel is faster than desired
+        u_raw = self.kp * e + self.ki * self._integ + self.kd * self._deriv
+        u = np.clip(u_raw, 0.0, self.i_max)
+        unsat = (u_raw > 0.0) & (u_raw < self.i_max)
+        self._integ = np.where(on & unsat, self._integ + e * self.dt, self._integ)
+        if self.ki > 0:
+            np.clip(self._integ, 0.0, self.i_max / self.ki, out=self._integ)
+        u = np.where(on, u, 0.0).astype(np.float32)
+        return (u.reshape(1) if single else u.reshape(n, 1)), state
