@@ -1,5 +1,14 @@
-"""Response metrics.  The paper's RMS values (Tables 2, 3) use the window defined here."""
+"""Response metrics.  The paper's RMS values (Tables 2, 3) use the window defined here.
+
+Every metric of one episode is in :func:`episode_metrics` (names and units in ``METRICS``);
+:func:`suite_summary` gives the mean and the worst case over a suite.  Signals are sampled at
+the control period, so integrals are rectangle sums over the samples (exact for the
+zero-order-hold command).
+"""
 from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -9,6 +18,37 @@ from numpy.typing import NDArray
 #: the deceleration) and lasts RMS_WINDOW seconds.
 REACH_BAND = 0.01  # fraction of the target
 RMS_WINDOW = 5.0  # s
+#: Settling band: |ω − ω_d| ≤ SETTLE_BAND·ω_d (floored at SETTLE_FLOOR for targets near 0).
+SETTLE_BAND = 0.02  # fraction of the target
+SETTLE_FLOOR = 0.1  # rad/s
+#: Steady-state error: mean of ω − ω_d over the last SS_WINDOW of the episode.
+SS_WINDOW = 1.0  # s
+#: Coil resistance assumed for the electrical energy R ∫ i² dt.  PlantParams has no resistance
+#: (the paper gives none); 4 Ω is a typical small MR-brake coil.  A constant, independent of
+#: the preset, so energies compare across presets; scale the figure linearly for another R.
+COIL_RESISTANCE = 4.0  # Ω
+
+#: name -> (unit, how the worst case over a suite is taken, description).
+#: "max": largest value is worst; "absmax": largest magnitude; "": no meaningful worst case.
+METRICS: dict[str, tuple[str, str, str]] = {
+    "rms_speed": ("rad/s", "", "RMS measured speed over the paper window (Table 2)"),
+    "rms_torque": ("N·m", "", "RMS measured brake torque over the paper window (Table 3)"),
+    "paper_rms_speed": ("rad/s", "", "the paper's Table 2 value (null off the six tests)"),
+    "paper_rms_torque": ("N·m", "", "the paper's Table 3 value (null off the six tests)"),
+    "dev_rms_speed": ("%", "absmax", "(rms_speed − paper) / paper"),
+    "dev_rms_torque": ("%", "absmax", "(rms_torque − paper) / paper"),
+    "iae": ("rad", "max", "∫|ω − ω_d| dt over the episode"),
+    "itae": ("rad·s", "max", "∫ t |ω − ω_d| dt over the episode"),
+    "t_reach": ("s", "max", "time to first come within 1 % of the final target (or below it)"),
+    "t_settle": ("s", "max", "time after which |ω − ω_d| stays within the 2 % band"),
+    "excursion_below": ("rad/s", "max", "largest ω_d − ω after first reaching (undershoot)"),
+    "excursion_above": ("rad/s", "max", "largest ω − ω_d after first reaching"),
+    "ss_error": ("rad/s", "absmax", "mean ω − ω_d over the last 1 s"),
+    "rms_current": ("A", "max", "RMS coil current over the episode"),
+    "peak_current": ("A", "max", "largest coil current"),
+    "energy": ("J", "max", "coil dissipation R ∫ i² dt, R = COIL_RESISTANCE = 4 Ω"),
+    "current_tv": ("A", "max", "total variation Σ|Δu| of the current command (chattering)"),
+}
 
 
 def reach_index(speed: NDArray, target: NDArray, band: float = REACH_BAND) -> int | None:
@@ -26,3 +66,137 @@ def paper_rms(t: NDArray, speed: NDArray, torque: NDArray, target: NDArray,
         return float("nan"), float("nan")
     sel = (t >= t[k]) & (t < t[k] + window - 1e-9)
     return float(np.sqrt(np.mean(speed[sel] ** 2))), float(np.sqrt(np.mean(torque[sel] ** 2)))
+
+
+def last_segment_start(target: NDArray) -> int:
+    """Index of the first sample of the final target segment (0 for a single step)."""
+    ch = np.flatnonzero(np.diff(np.asarray(target, dtype=float)) != 0.0)
+    return int(ch[-1] + 1) if ch.size else 0
+
+
+def settling_index(speed: NDArray, target: NDArray, band: float = SETTLE_BAND,
+                   floor: float = SETTLE_FLOOR) -> int | None:
+    """First sample after which |ω − ω_d| ≤ max(band·ω_d, floor) holds to the end; None if never.
+
+    Parameters
+    ----------
+    speed, target : ndarray (k,)
+        Speed and target in rad/s.
+    band : float
+        Band as a fraction of the target (-).
+    floor : float
+        Smallest band half-width, rad/s.
+    """
+    inside = np.abs(speed - target) <= np.maximum(band * np.abs(target), floor)
+    if not inside.size or not inside[-1]:
+        return None
+    out = np.flatnonzero(~inside)
+    return int(out[-1] + 1) if out.size else 0
+
+
+def episode_metrics(t: NDArray, speed: NDArray, target: NDArray, current: NDArray, command: NDArray,
+                    speed_measured: NDArray | None = None, torque_measured: NDArray | None = None,
+                    paper: tuple[float, float] | None = None, dt: float | None = None) -> dict[str, float | None]:
+    """All metrics of one episode (names and units in ``METRICS``).
+
+    Parameters
+    ----------
+    t : ndarray (k,)
+        Sample times, s (after each control step).
+    speed, target : ndarray (k,)
+        True wheel speed and target speed, rad/s.  The tracking metrics use the true speed.
+    current, command : ndarray (k,)
+        True coil current and the command after the driver clip, A.
+    speed_measured, torque_measured : ndarray (k,), optional
+        Measured speed (rad/s) and load-cell torque (N·m) for the paper's RMS values (the
+        calibration uses measured signals, as the rig does); default: ``speed`` and no torque.
+    paper : (float, float), optional
+        The paper's (RMS speed rad/s, RMS torque N·m) for this test, for the deviations.
+    dt : float, optional
+        Sample period, s; default ``t[1] − t[0]``.
+
+    Returns
+    -------
+    dict
+        Metric name -> float, or None where undefined (never reached, not a paper test).
+    """
+    t, w, wd = (np.asarray(x, dtype=float) for x in (t, speed, target))
+    i, u = np.asarray(current, dtype=float), np.asarray(command, dtype=float)
+    if not (t.shape == w.shape == wd.shape == i.shape == u.shape) or t.ndim != 1 or t.size < 2:
+        raise ValueError("episode_metrics: t, speed, target, current and command must be 1-D, "
+                         f"equal length >= 2; got shapes {[x.shape for x in (t, w, wd, i, u)]}")
+    h = float(t[1] - t[0]) if dt is None else float(dt)
+    if not (math.isfinite(h) and h > 0):
+        raise ValueError(f"episode_metrics: dt must be > 0 s, got {h!r}")
+    e = w - wd
+    wm = w if speed_measured is None else np.asarray(speed_measured, dtype=float)
+    out: dict[str, float | None] = dict.fromkeys(METRICS)
+    if torque_measured is not None:
+        rs, rt = paper_rms(t, wm, np.asarray(torque_measured, dtype=float), wd)
+        out["rms_speed"], out["rms_torque"] = _num(rs), _num(rt)
+    if paper is not None:
+        out["paper_rms_speed"], out["paper_rms_torque"] = float(paper[0]), float(paper[1])
+        for key, ours, ref in (("dev_rms_speed", out["rms_speed"], paper[0]),
+                               ("dev_rms_torque", out["rms_torque"], paper[1])):
+            out[key] = None if ours is None else 100.0 * (ours - ref) / ref
+    out["iae"] = float(np.sum(np.abs(e)) * h)
+    out["itae"] = float(np.sum(t * np.abs(e)) * h)
+    # reach and settling count from the start of the final target segment
+    k0 = last_segment_start(wd)
+    t0 = t[k0] - h  # the segment's target took effect one period before its first sample
+    kr = reach_index(w[k0:], wd[k0:])
+    if kr is not None:
+        out["t_reach"] = float(t[k0 + kr] - t0)
+        after = e[k0 + kr:]
+        out["excursion_below"] = float(max(0.0, -np.min(after)))
+        out["excursion_above"] = float(max(0.0, np.max(after)))
+    ks = settling_index(w[k0:], wd[k0:])
+    out["t_settle"] = None if ks is None else float(t[k0 + ks] - t0)
+    out["ss_error"] = float(np.mean(e[t > t[-1] - SS_WINDOW + 1e-9]))
+    out["rms_current"] = float(np.sqrt(np.mean(i ** 2)))
+    out["peak_current"] = float(np.max(i))
+    out["energy"] = float(COIL_RESISTANCE * np.sum(i ** 2) * h)
+    out["current_tv"] = float(np.sum(np.abs(np.diff(u))) + abs(u[0]))  # the first step from 0 A counts
+    return out
+
+
+def trace_metrics(trace, paper: tuple[float, float] | None = None) -> dict[str, float | None]:
+    """:func:`episode_metrics` of a ``mrb_gym.rollout.Trace``."""
+    return episode_metrics(trace.t, trace.speed, trace.target, trace.current, trace.command,
+                           trace.speed_measured, trace.torque_measured, paper)
+
+
+def suite_summary(rows: Sequence[Mapping[str, float | None]]) -> dict[str, dict[str, float | None]]:
+    """Mean and worst case of each metric over a suite.
+
+    Parameters
+    ----------
+    rows : sequence of dict
+        One metrics dict per scenario (from :func:`episode_metrics`).
+
+    Returns
+    -------
+    dict
+        ``{"mean": {name: value}, "worst": {name: value}}``.  A metric that is None in some
+        scenario (e.g. the target never reached) has a None worst case for the cost-like
+        metrics, since the worst case there is unbounded; its mean covers the defined values.
+    """
+    if not rows:
+        raise ValueError("suite_summary: rows must hold at least one scenario's metrics")
+    mean: dict[str, float | None] = {}
+    worst: dict[str, float | None] = {}
+    for name, (_, how, _) in METRICS.items():
+        vals = [r.get(name) for r in rows]
+        got = np.array([v for v in vals if v is not None], dtype=float)
+        mean[name] = float(np.mean(got)) if got.size else None
+        if not how or not got.size or (how == "max" and len(got) < len(vals)):
+            worst[name] = None
+        elif how == "max":
+            worst[name] = float(np.max(got))
+        else:
+            worst[name] = float(got[np.argmax(np.abs(got))])
+    return {"mean": mean, "worst": worst}
+
+
+def _num(x: float) -> float | None:
+    return None if not math.isfinite(x) else float(x)

@@ -91,8 +91,12 @@ class Scenario:
             raise ValueError(f"{where}: malformed value ({e})") from None
 
 
+# The paper's printed targets (rad/s) for 300, 500 and 700 rpm, kept as printed.
+_PAPER_TARGETS = {300: 31.42, 500: 52.37, 700: 73.31}
+
+
 def _paper(load: float, rpm: int) -> Scenario:
-    return Scenario(f"paper-{load:g}kg-{rpm}rpm", 127.5, (0.0,), (round(rpm * RPM, 2),), load, 20.0)
+    return Scenario(f"paper-{load:g}kg-{rpm}rpm", 127.5, (0.0,), (_PAPER_TARGETS[rpm],), load, 20.0)
 
 
 #: The paper's six sudden-braking tests: 127.5 rad/s to 31.42 / 52.37 / 73.31 rad/s at 10 / 15 kg.

@@ -1,0 +1,43 @@
+"""The presets reproduce the paper's Tables 2 and 3 (RMS window: see mrb_gym.metrics)."""
+from __future__ import annotations
+
+import pytest
+
+from baselines import PaperPID
+from mrb_gym import metrics, presets, rollout
+from mrb_gym.scenarios import PAPER_TABLES, PAPER_TESTS
+
+
+def _cells(preset, column):
+    p = presets.get_params(preset)
+    out = {}
+    for name, sc in PAPER_TESTS.items():
+        tr = rollout.run(PaperPID(), sc, p, seed=0)
+        ours = metrics.paper_rms(tr.t, tr.speed_measured, tr.torque_measured, tr.target)
+        for q, ref, val in zip(("speed", "torque"), PAPER_TABLES[name][column], ours):
+            out[(name, q)] = 100.0 * (val - ref) / ref
+    return out
+
+
+def test_paper_preset_matches_simulation_columns_within_5_percent():
+    dev = _cells("paper", "sim")
+    bad = {k: round(v, 2) for k, v in dev.items() if abs(v) > 5.0}
+    assert not bad, f"cells beyond 5 %: {bad}"
+
+
+def test_rig_preset_matches_experiment_columns_within_documented_10_percent():
+    # README "Calibration": four rig torque cells and one speed cell miss 5 %; 10 % is what we claim.
+    dev = _cells("rig", "exp")
+    bad = {k: round(v, 2) for k, v in dev.items() if abs(v) > 10.0}
+    assert not bad, f"cells beyond 10 %: {bad}"
+    assert sum(abs(v) <= 5.0 for v in dev.values()) >= 6
+
+
+def test_rms_window_opens_at_reach():
+    import numpy as np
+    t = np.arange(0, 10, 0.01)
+    w = np.where(t < 2, 100 - 40 * t, 20.0)
+    target = np.full_like(t, 20.0)
+    rs, rt = metrics.paper_rms(t, w, np.full_like(t, 3.0), target)
+    assert rs == pytest.approx(20.0, rel=1e-3) and rt == pytest.approx(3.0)
+    assert np.isnan(metrics.paper_rms(t, w + 100, w, target)[0])

@@ -1,0 +1,173 @@
+"""Gymnasium/SB3 conformance, single-vs-vector equivalence, seeding, bad input."""
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import mrb_gym
+from mrb_gym.envs import MRBrakeEnv, MRBrakeVectorEnv, make_sb3_vec_env
+from mrb_gym.envs import observation as ob
+from mrb_gym.scenarios import PAPER_TESTS, Scenario
+
+
+@pytest.mark.parametrize("env_id", mrb_gym.ENV_IDS)
+def test_check_env_gymnasium_and_sb3(env_id):
+    from stable_baselines3.common.env_checker import check_env as sb3_check
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*symmetric and normalized.*")
+        env = gym.make(env_id)
+        check_env(env.unwrapped, skip_render_check=True)
+        sb3_check(env.unwrapped, warn=False)
+    assert env.spec.max_episode_steps == mrb_gym.MAX_EPISODE_STEPS
+
+
+@pytest.mark.parametrize("env_id", mrb_gym.ENV_IDS)
+def test_single_env_equals_vector_env_n1(env_id):
+    single = gym.make(env_id)
+    vec = gym.make_vec(env_id, num_envs=1, vectorization_mode="vector_entry_point")
+    assert isinstance(vec.unwrapped, MRBrakeVectorEnv)
+    o1, _ = single.reset(seed=7)
+    o2, _ = vec.reset(seed=7)
+    np.testing.assert_allclose(o1, o2[0], rtol=1e-6)
+    rng = np.random.default_rng(0)
+    for k in range(400):
+        a = rng.uniform(0, 8, 1).astype(np.float32)
+        o1, r1, t1, tr1, i1 = single.step(a)
+        o2, r2, t2, tr2, i2 = vec.step(a[None])
+        np.testing.assert_allclose(o1, o2[0], rtol=1e-5, atol=1e-6)
+        assert r1 == pytest.approx(r2[0], rel=1e-9, abs=1e-12)
+        assert i1["speed"] == pytest.approx(i2["speed"][0], rel=1e-10)
+        assert (t1, tr1) == (bool(t2[0]), bool(tr2[0]))
+
+
+def _rollout(env, seed, steps=300):
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for k in range(steps):
+        obs, *_ = env.step(np.array([4.0 if obs[ob.ERROR] > 0 else 0.0], np.float32))
+        out.append(obs)
+    return np.array(out)
+
+
+def test_same_seed_same_trajectory_other_seed_differs():
+    env = gym.make("MRBrakeRandomized-v0")
+    a, b, c = _rollout(env, 3), _rollout(env, 3), _rollout(env, 4)
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+
+
+def test_randomization_changes_the_plant_and_info_carries_truth():
+    env = MRBrakeEnv(preset="rig", scenario="paper-10kg-300rpm", randomize=True)
+    visc = set()
+    for s in range(4):
+        env.reset(seed=s)
+        visc.add(round(float(env.sim.params.viscosity), 6))
+    assert len(visc) == 4
+    _, _, _, _, info = env.step(np.array([2.0], np.float32))
+    for k in ("speed", "torque", "current", "temperature"):
+        assert np.isfinite(info[k])
+
+
+def test_action_saturates_like_the_driver():
+    env = MRBrakeEnv(scenario="paper-10kg-300rpm")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([100.0], np.float32))
+    assert info["command"] == pytest.approx(env.i_max)
+    _, _, _, _, info = env.step(np.array([-5.0], np.float32))
+    assert info["command"] == 0.0
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_nan_or_inf_action_raises(bad):
+    env = MRBrakeEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([bad], np.float32))
+    venv = MRBrakeVectorEnv(num_envs=3)
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        venv.step(np.array([[1.0], [bad], [2.0]]))
+
+
+def test_bad_arguments_have_clear_errors():
+    with pytest.raises(ValueError, match="unknown scenario"):
+        MRBrakeEnv(scenario="moon-landing")
+    with pytest.raises(ValueError, match="unknown preset"):
+        MRBrakeEnv(preset="fast")
+    with pytest.raises(ValueError, match="dt"):
+        MRBrakeEnv(dt=0.0)
+    with pytest.raises(ValueError, match="shape"):
+        e = MRBrakeEnv()
+        e.reset(seed=0)
+        e.step(np.array([1.0, 2.0]))
+    with pytest.raises(ValueError, match="render_mode"):
+        MRBrakeEnv(render_mode="human")
+
+
+def test_paper_scenario_runs_to_truncation():
+    env = gym.make("MRBrake-v0", scenario="paper-10kg-700rpm")
+    obs, info = env.reset(seed=0)
+    assert obs[ob.SPEED] * ob.SPEED_SCALE == pytest.approx(127.5, abs=0.01)
+    assert obs[ob.TARGET] * ob.SPEED_SCALE == pytest.approx(73.31, abs=1e-3)
+    n, trunc = 0, False
+    while not trunc:
+        obs, r, term, trunc, info = env.step(np.array([8.0 if obs[ob.ERROR] > 0 else 0.0], np.float32))
+        n += 1
+        assert not term
+    assert n == 2000 and abs(info["speed"] - 73.31) < 1.0
+
+
+def test_multistep_profile_changes_target():
+    sc = Scenario("two-step", 120.0, (0.0, 5.0), (80.0, 50.0), 10.0, 10.0)
+    env = MRBrakeEnv(scenario=sc)
+    env.reset(seed=0)
+    targets = [env.step(np.array([0.0], np.float32))[4]["target"] for _ in range(700)]
+    assert targets[0] == 80.0 and targets[-1] == 50.0 and targets[499] == 50.0 and targets[498] == 80.0
+
+
+def test_vector_env_autoreset_next_step():
+    venv = MRBrakeVectorEnv(num_envs=4, max_episode_steps=5, scenario="random")
+    venv.reset(seed=1)
+    a = np.zeros((4, 1), np.float32)
+    for k in range(4):
+        _, _, term, trunc, _ = venv.step(a)
+        assert not trunc.any()
+    _, _, _, trunc, _ = venv.step(a)
+    assert trunc.all()
+    obs, r, term, trunc, info = venv.step(a)  # the reset step
+    assert np.all(r == 0) and not trunc.any() and np.all(info["time"] == 0.0)
+
+
+def test_sb3_vec_env_adapter_trains():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_checker import check_env as sb3_check  # noqa: F401
+
+    venv = make_sb3_vec_env(4, seed=0, max_episode_steps=50, scenario="random")
+    obs = venv.reset()
+    assert obs.shape == (4, ob.OBS_DIM)
+    dones_seen = False
+    for _ in range(60):
+        venv.step_async(np.full((4, 1), 2.0, np.float32))
+        obs, r, done, infos = venv.step_wait()
+        if done.any():
+            dones_seen = True
+            k = int(np.flatnonzero(done)[0])
+            assert infos[k]["terminal_observation"].shape == (ob.OBS_DIM,)
+            assert infos[k]["TimeLimit.truncated"]
+    assert dones_seen
+    model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    model.learn(256)
+
+
+def test_render_rgb_array():
+    env = MRBrakeEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    for _ in range(20):
+        env.step(np.array([3.0], np.float32))
+    img = env.render()
+    assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8 and img.std() > 0

@@ -1,0 +1,178 @@
+"""Physics checks of the one plant step against closed-form results, and parameter validation."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from mrb_gym import presets
+from mrb_gym.plant import dynamics as D
+from mrb_gym.plant.params import PlantParams, SensorParams, stack_params
+from mrb_gym.plant.sensors import measure
+
+DT = 0.01
+
+
+def hold(p, omega0, u, steps):
+    s = D.initial_state(p, omega0, dt=DT)
+    for _ in range(steps):
+        s = D.step(s, p, u, DT)
+    return s
+
+
+def test_zero_current_torque_is_the_viscous_term():
+    p = presets.get_params("paper")
+    s = hold(p, 100.0, 0.0, 50)
+    expect = math.pi / (2 * p.gap) * p.n_surfaces * p.viscosity * (p.r_outer**4 - p.r_inner**4) * s.omega
+    assert s.torque == pytest.approx(expect, rel=1e-9)
+    assert expect == pytest.approx(3.2e-4 * s.omega, rel=0.01)  # 0.04 N·m at 127.5 rad/s (notes)
+
+
+def test_steady_state_torque_balance():
+    p = presets.get_params("paper").replace(drive_speed=127.5, derate_per_k=0.0)
+    s = hold(p, 127.5, 3.0, 40000)  # 400 s, ~20 mechanical time constants on the slip line
+    resid = D.drive_torque(s.omega, p) - s.torque - D.bearing_torque(s.omega, p)
+    assert abs(resid) < 1e-6
+    assert s.omega < 127.0  # the brake holds it below the set speed
+
+
+def test_field_torque_follows_yield_stress_curve():
+    p = presets.get_params("paper")
+    t1 = D.field_torque(1.0, p.theta_ref, 50.0, p)
+    # Bingham disc with Carlson's MRF-132 fit: about 1 N·m per ampere for this brake (notes §3)
+    assert t1 == pytest.approx(p.field_gain * p.tau_sat * math.tanh(p.k_field * p.alpha_i), rel=1e-12)
+    assert 0.9 < t1 < 1.1
+    # saturation: the curve bends over, never exceeds field_gain * tau_sat
+    assert D.field_torque(1e4, p.theta_ref, 50.0, p) <= p.field_gain * p.tau_sat + 1e-12
+    # derating: hotter fluid, less torque (0.2 %/K)
+    assert D.field_torque(1.0, p.theta_ref + 50, 50.0, p) == pytest.approx(t1 * 0.9, rel=1e-9)
+
+
+def test_first_order_coil_lag_and_dead_time():
+    p = presets.get_params("paper").replace(dead_time=0.05, tau_coil=0.15, tau_mag=0.05)
+    s = D.initial_state(p, 100.0, dt=DT)
+    u, cur = 4.0, []
+    for _ in range(60):
+        s = D.step(s, p, u, DT)
+        cur.append(s.i_coil)
+    cur = np.array(cur)
+    t = DT * np.arange(1, 61)
+    assert np.all(cur[t <= 0.05 + 1e-9] == 0.0)  # nothing before the dead time
+    after = t > 0.05 + 1e-9
+    expect = u * (1 - np.exp(-(t[after] - 0.05) / 0.15))
+    np.testing.assert_allclose(cur[after], expect, rtol=1e-9, atol=1e-12)
+
+
+def test_fractional_dead_time_is_smooth():
+    p = presets.get_params("paper").replace(tau_coil=0.15, tau_mag=0.05)
+    finals = []
+    for td in (0.040, 0.043, 0.046, 0.049):
+        s = D.initial_state(p.replace(dead_time=td), 100.0, dt=DT)
+        for _ in range(15):
+            s = D.step(s, p.replace(dead_time=td), 4.0, DT)
+        finals.append(s.i_coil)
+    d = np.diff(finals)
+    assert np.all(d < 0) and np.ptp(d) < 0.2 * abs(d.mean())  # monotone, near-linear in τ_d
+
+
+def test_integrator_converges_halving_the_step():
+    """Halving the internal step changes a sudden-braking trajectory by < 0.5 %."""
+    p = presets.for_scenario(presets.get_params("rig"), __import__("mrb_gym.scenarios").scenarios.PAPER_TESTS[
+        "paper-15kg-300rpm"])
+
+    def traj(sub):
+        s = D.initial_state(p, 127.5, dt=DT)
+        out = []
+        for k in range(1500):
+            u = 8.0 if s.omega > 31.42 else 0.0
+            s = D.step(s, p, u, DT, substeps=sub)
+            out.append((s.omega, s.torque))
+        return np.array(out)
+
+    a, b, c = traj(1), traj(2), traj(8)
+    assert np.max(np.abs(a[:, 0] - b[:, 0]) / b[:, 0]) < 0.005
+    assert np.max(np.abs(a[:, 1] - b[:, 1])) / np.max(np.abs(b[:, 1])) < 0.005
+    assert np.max(np.abs(b[:, 0] - c[:, 0]) / c[:, 0]) < np.max(np.abs(a[:, 0] - c[:, 0]) / c[:, 0]) + 1e-12
+
+
+def test_scalar_and_batched_steps_agree():
+    p = presets.get_params("rig")
+    ps = [p.replace(dead_time=0.03 + 0.01 * k, viscosity=0.1 * (k + 1)) for k in range(3)]
+    pb = stack_params(ps)
+    sb = D.initial_state(pb, np.array([120.0, 100.0, 80.0]), 3, dt=DT, max_dead_time=0.06)
+    ss = [D.initial_state(q, w, dt=DT, max_dead_time=0.06) for q, w in zip(ps, (120.0, 100.0, 80.0))]
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        u = rng.uniform(-1, 9, 3)
+        sb = D.step(sb, pb, u, DT)
+        ss = [D.step(s, q, float(x), DT) for s, q, x in zip(ss, ps, u)]
+    np.testing.assert_allclose(sb.omega, [s.omega for s in ss], rtol=1e-12)
+    np.testing.assert_allclose(sb.torque, [s.torque for s in ss], rtol=1e-12)
+
+
+def test_brake_cannot_reverse_the_wheel():
+    p = presets.get_params("paper").replace(drive_torque=0.0, drive_torque_per_kg=0.0, drive_slip_slope=0.0,
+                                            drive_speed=0.0)
+    s = hold(p, 5.0, 8.0, 300)
+    assert s.omega == 0.0
+
+
+def test_table_field_model_picks_band_by_speed():
+    cur = (0.0, 4.0, 8.0)
+    rows = tuple((0.0, 4.0 + 0.1 * j, 7.0 + 0.1 * j) for j in range(6))
+    p = presets.get_params("paper").replace(field_model="table", table_current=cur, table_torque=rows)
+    lo = D.field_torque(4.0, p.theta_ref, 200 * 2 * math.pi / 60, p)  # 200 rpm band
+    hi = D.field_torque(4.0, p.theta_ref, 1200 * 2 * math.pi / 60, p)  # 1200 rpm band
+    assert lo == pytest.approx(4.0) and hi == pytest.approx(4.5)
+    arr = D.field_torque(np.array([2.0, 4.0]), np.array([p.theta_ref] * 2), np.array([21.0, 125.0]), p)
+    np.testing.assert_allclose(arr, [2.0, 4.5])
+
+
+@pytest.mark.parametrize("field,value", [("inertia", -0.1), ("i_max", 0.0), ("gap", 0.0), ("tau_coil", -1.0),
+                                         ("viscosity", float("nan")), ("dead_time", -0.01)])
+def test_bad_parameters_name_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        PlantParams(**{field: value})
+
+
+def test_bad_sensor_and_geometry():
+    with pytest.raises(ValueError, match="torque_arm"):
+        SensorParams(torque_arm=0.0)
+    with pytest.raises(ValueError, match="r_inner"):
+        PlantParams(r_inner=0.05, r_outer=0.04)
+    with pytest.raises(ValueError, match="field_model"):
+        PlantParams(field_model="magic")
+
+
+def test_parameter_file_round_trip_and_errors(tmp_path):
+    p = presets.get_params("rig")
+    f = tmp_path / "p.json"
+    p.save(f)
+    assert PlantParams.load(f) == p
+    assert presets.get_params(str(f)) == p
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"inertia": 0.3,\n "nonsense": 1}')
+    with pytest.raises(ValueError, match="nonsense"):
+        PlantParams.load(bad)
+    bad.write_text('{"inertia": ')
+    with pytest.raises(ValueError, match="not valid JSON"):
+        PlantParams.load(bad)
+    bad.write_text(json.dumps({"inertia": "heavy"}))
+    with pytest.raises(ValueError, match="inertia"):
+        PlantParams.load(bad)
+    with pytest.raises(ValueError, match="unknown preset"):
+        presets.get_params("nope")
+
+
+def test_sensors_quantize_clear_and_noise():
+    p = presets.get_params("rig")
+    s = hold(p, 100.0, 0.0, 10)
+    m = measure(s, p.sensors)
+    q = p.sensors.speed_quant
+    assert m.speed == pytest.approx(round(s.omega / q) * q)
+    assert m.torque == 0.0  # viscous torque alone is inside the load-cell clearance
+    assert m.force == pytest.approx(m.torque / 0.238)
+    m2 = measure(s, p.sensors, (1.0, 1.0, 1.0))
+    assert m2.current == pytest.approx(s.i_coil + p.sensors.current_noise)
