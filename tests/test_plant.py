@@ -86,7 +86,9 @@ def test_integrator_converges_halving_the_step():
         s = D.initial_state(p, 127.5, dt=DT)
         out = []
         for k in range(1500):
-            u = 8.0 if s.omega > 31.42 else 0.0
+            # open-loop sudden braking (full current, then a holding current): a feedback
+            # switch would move by a whole period and measure the controller, not the integrator
+            u = 8.0 if k < 900 else 3.6
             s = D.step(s, p, u, DT, substeps=sub)
             out.append((s.omega, s.torque))
         return np.array(out)
