@@ -1,0 +1,209 @@
+"""Torch-free policy file: export an SB3 PPO actor to ``.npz`` and run it with numpy.
+
+File format (numpy ``.npz``, no pickles; ``FORMAT_VERSION`` = 1):
+
+=====================  =========================================================
+``format_version``     int, 1
+``activation``         str, ``tanh`` or ``relu`` (hidden layers; the output is linear)
+``n_layers``           int L, number of Linear layers including the output layer
+``W{k}``, ``b{k}``     float32 (out, in) and (out,), k = 0 … L−1, y = W x + b
+``obs_mean``           float64 (7,), VecNormalize running mean of the raw observation
+``obs_var``            float64 (7,), running variance
+``obs_clip``           float, normalized observations are clipped to ±obs_clip
+``obs_epsilon``        float, x_n = clip((x − mean) / sqrt(var + epsilon), ±clip)
+``action_low_A``       float, A at network output −1 (``agents.scaling.ActionScaling``)
+``action_high_A``      float, A at network output +1; the output is clipped to [−1, 1] first
+``metadata``           str, JSON: training config, package versions, run name
+=====================  =========================================================
+"""
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mrb_gym.envs import observation as ob
+
+from .scaling import ActionScaling
+
+FORMAT_VERSION = 1
+_ACTIVATIONS = {"tanh": np.tanh, "relu": lambda x: np.maximum(x, 0.0)}
+
+
+class ExportedPolicy:
+    """Numpy inference of an exported MLP actor; implements ``mrb_gym.policy.Policy`` (A out).
+
+    Parameters
+    ----------
+    weights : list of (W, b)
+        Linear layers, W of shape (out, in).
+    activation : str
+        Hidden activation, ``tanh`` or ``relu``.
+    obs_mean, obs_var : ndarray (7,)
+        Observation normalization statistics.
+    obs_clip, obs_epsilon : float
+        Normalization clip and epsilon (VecNormalize's ``clip_obs`` and ``epsilon``).
+    scaling : ActionScaling
+        Network action [-1, 1] to A.
+    metadata : dict
+        Free-form (config, versions).
+    """
+
+    def __init__(self, weights: list[tuple[NDArray, NDArray]], activation: str, obs_mean: NDArray,
+                 obs_var: NDArray, obs_clip: float, obs_epsilon: float, scaling: ActionScaling,
+                 metadata: dict | None = None, name: str = "ppo") -> None:
+        if activation not in _ACTIVATIONS:
+            raise ValueError(f"unknown activation {activation!r}; expected one of {sorted(_ACTIVATIONS)}")
+        self.weights = [(np.asarray(W, np.float32), np.asarray(b, np.float32)) for W, b in weights]
+        # torch computes the actor in float32; so do we, which keeps parity with SB3 ~1e-7
+        self._layers = [(np.ascontiguousarray(W.T), b) for W, b in self.weights]
+        self.activation = activation
+        self._act = _ACTIVATIONS[activation]
+        self.obs_mean = np.asarray(obs_mean, np.float64)
+        self.obs_var = np.asarray(obs_var, np.float64)
+        self.obs_clip, self.obs_epsilon = float(obs_clip), float(obs_epsilon)
+        self._inv_std = 1.0 / np.sqrt(self.obs_var + self.obs_epsilon)
+        self.scaling, self.metadata, self.name = scaling, metadata or {}, name
+
+    def reset(self) -> None:
+        """Stateless: nothing to clear."""
+
+    def net_action(self, obs: NDArray) -> NDArray[np.float32]:
+        """The network's deterministic output (before clip and scaling), shape (n, 1)."""
+        x = np.clip((np.asarray(obs, np.float64) - self.obs_mean) * self._inv_std, -self.obs_clip, self.obs_clip)
+        x = x.astype(np.float32)
+        last = len(self._layers) - 1
+        for k, (Wt, b) in enumerate(self._layers):
+            x = x @ Wt + b
+            if k < last:
+                x = self._act(x)
+        return x
+
+    def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
+                deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
+        """Coil current in A, shape (1,) for obs (7,), (n, 1) for obs (n, 7).  Always deterministic."""
+        o = np.asarray(obs)
+        single = o.ndim == 1
+        o2 = o.reshape(1, -1) if single else o
+        if o2.ndim != 2 or o2.shape[1] != ob.OBS_DIM:
+            raise ValueError(f"{self.name}: observation must have shape (7,) or (n, 7), got {o.shape}")
+        a = self.scaling.to_amps(self.net_action(o2))
+        return (a.reshape(1) if single else a), state
+
+    def save(self, path: str | Path) -> Path:
+        """Write the policy file (see module docstring); returns the path."""
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        arrays: dict[str, Any] = {f"W{k}": W for k, (W, _) in enumerate(self.weights)}
+        arrays.update({f"b{k}": b for k, (_, b) in enumerate(self.weights)})
+        with open(p, "wb") as f:  # a file object: np.savez would otherwise append ".npz"
+            np.savez_compressed(
+                f, format_version=np.int64(FORMAT_VERSION), activation=np.str_(self.activation),
+                n_layers=np.int64(len(self.weights)), obs_mean=self.obs_mean, obs_var=self.obs_var,
+                obs_clip=np.float64(self.obs_clip), obs_epsilon=np.float64(self.obs_epsilon),
+                action_low_A=np.float64(self.scaling.low), action_high_A=np.float64(self.scaling.high),
+                metadata=np.str_(json.dumps(self.metadata, sort_keys=True, default=str)), **arrays)
+        return p
+
+
+def from_sb3(model: Any, obs_norm: Any = None, scaling: ActionScaling | None = None,
+             metadata: dict | None = None) -> ExportedPolicy:
+    """Extract the deterministic actor of an SB3 PPO ``MlpPolicy`` (separate pi network).
+
+    Parameters
+    ----------
+    model : stable_baselines3.PPO
+        Acting in Box(-1, 1, (1,)) on (normalized) 7-entry observations.
+    obs_norm : VecNormalize, optional
+        Source of the observation statistics; None exports an identity normalization.
+    scaling : ActionScaling, optional
+        Defaults to [0, 8] A.
+    """
+    import torch.nn as nn
+
+    pol = model.policy
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    if not isinstance(pol.pi_features_extractor, FlattenExtractor):
+        raise ValueError("from_sb3: only the default flatten features extractor is supported")
+    if getattr(pol, "squash_output", False):
+        raise ValueError("from_sb3: squashed (gSDE) outputs are not supported")
+    layers: list[tuple[NDArray, NDArray]] = []
+    act_name = None
+    for m in pol.mlp_extractor.policy_net:
+        if isinstance(m, nn.Linear):
+            layers.append((m.weight.detach().cpu().numpy().copy(), m.bias.detach().cpu().numpy().copy()))
+        elif isinstance(m, (nn.Tanh, nn.ReLU)):
+            name = "tanh" if isinstance(m, nn.Tanh) else "relu"
+            if act_name not in (None, name):
+                raise ValueError("from_sb3: mixed activations are not supported")
+            act_name = name
+        else:
+            raise ValueError(f"from_sb3: unsupported layer {type(m).__name__} in the policy network")
+    an = pol.action_net
+    layers.append((an.weight.detach().cpu().numpy().copy(), an.bias.detach().cpu().numpy().copy()))
+    if obs_norm is not None and getattr(obs_norm, "norm_obs", True):
+        rms = obs_norm.obs_rms
+        mean, var, clip, eps = rms.mean, rms.var, obs_norm.clip_obs, obs_norm.epsilon
+    else:  # identity normalization: (x − 0)/sqrt(1 − 0) and a clip that never binds
+        mean, var, clip, eps = np.zeros(ob.OBS_DIM), np.ones(ob.OBS_DIM), np.inf, 0.0
+    return ExportedPolicy(layers, act_name or "tanh", mean, var, clip, eps, scaling or ActionScaling(),
+                          metadata)
+
+
+def load_policy(path: str | Path) -> ExportedPolicy:
+    """Load an exported policy file; a missing, truncated or malformed file raises ValueError naming it."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"policy file not found: {p}")
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError, KeyError, zipfile.LargeZipFile) as e:
+        raise ValueError(f"{p}: not a readable policy file (truncated or not an .npz export): {e}") from None
+    need = ("format_version", "activation", "n_layers", "obs_mean", "obs_var", "obs_clip", "obs_epsilon",
+            "action_low_A", "action_high_A")
+    missing = [k for k in need if k not in d]
+    if missing:
+        raise ValueError(f"{p}: not a policy export, missing {missing}")
+    if int(d["format_version"]) != FORMAT_VERSION:
+        raise ValueError(f"{p}: format_version {int(d['format_version'])}, this loader reads {FORMAT_VERSION}")
+    n = int(d["n_layers"])
+    try:
+        weights = [(d[f"W{k}"], d[f"b{k}"]) for k in range(n)]
+    except KeyError as e:
+        raise ValueError(f"{p}: missing layer array {e}") from None
+    width = ob.OBS_DIM
+    for k, (W, b) in enumerate(weights):
+        if W.ndim != 2 or W.shape[1] != width or b.shape != (W.shape[0],):
+            raise ValueError(f"{p}: layer {k} has shapes W{W.shape}, b{b.shape}; expected W(out, {width}), b(out,)")
+        if not (np.all(np.isfinite(W)) and np.all(np.isfinite(b))):
+            raise ValueError(f"{p}: layer {k} holds NaN or inf weights")
+        width = W.shape[0]
+    if width != 1:
+        raise ValueError(f"{p}: the output layer has {width} outputs; expected 1 (coil current)")
+    for k in ("obs_mean", "obs_var"):
+        if d[k].shape != (ob.OBS_DIM,) or not np.all(np.isfinite(d[k])):
+            raise ValueError(f"{p}: {k} must be 7 finite numbers, got shape {d[k].shape}")
+    if np.any(d["obs_var"] < 0):
+        raise ValueError(f"{p}: obs_var has negative entries")
+    meta = json.loads(str(d["metadata"])) if "metadata" in d else {}
+    try:
+        scaling = ActionScaling(float(d["action_low_A"]), float(d["action_high_A"]))
+    except ValueError as e:
+        raise ValueError(f"{p}: {e}") from None
+    return ExportedPolicy(weights, str(d["activation"]), d["obs_mean"], d["obs_var"], float(d["obs_clip"]),
+                          float(d["obs_epsilon"]), scaling, meta, name=meta.get("name", "ppo"))
+
+
+#: The pretrained policy shipped in the repo (trained by ``python train.py``).
+PRETRAINED = Path(__file__).resolve().parent / "pretrained" / "ppo_mrbrake.npz"
+
+
+def load_pretrained() -> ExportedPolicy:
+    """The committed pretrained policy (``agents/pretrained/ppo_mrbrake.npz``)."""
+    return load_policy(PRETRAINED)

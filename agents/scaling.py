@@ -1,0 +1,87 @@
+"""The one place where the network's normalized action meets amperes.
+
+The PPO actor acts in [-1, 1] (a symmetric box keeps SB3's Gaussian well conditioned: its
+initial mean 0 sits mid-range, its unit std spans the whole box).  ``ActionScaling`` maps
+that to the coil current; training wraps the env with ``NormalizedActionVecEnv`` (which
+uses it), and the SB3 adapter and the exported policy use the very same object, stored in
+the exported file, so the mapping cannot drift between training, simulation and the rig.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+
+@dataclass(frozen=True)
+class ActionScaling:
+    """Affine map from the network's action y ∈ [-1, 1] to a coil current in A.
+
+    ``current = low + (clip(y, -1, 1) + 1) / 2 · (high − low)``.
+    """
+
+    low: float = 0.0  # A, current at y = -1
+    high: float = 8.0  # A, current at y = +1 (the driver's i_max)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.low) and np.isfinite(self.high) and self.high > self.low):
+            raise ValueError(f"ActionScaling needs finite low < high (A), got low={self.low!r}, high={self.high!r}")
+
+    @classmethod
+    def from_box(cls, box: spaces.Box) -> "ActionScaling":
+        """The scaling onto an env's ampere action space Box(low, high, (1,))."""
+        if box.shape != (1,):
+            raise ValueError(f"expected a (1,) coil-current action space, got shape {box.shape}")
+        return cls(float(box.low[0]), float(box.high[0]))
+
+    def to_amps(self, y: NDArray) -> NDArray[np.float32]:
+        """A, same shape as ``y``; ``y`` is clipped to [-1, 1] first (SB3's deterministic clip)."""
+        yc = np.clip(np.asarray(y, dtype=np.float64), -1.0, 1.0)
+        return (self.low + (yc + 1.0) * (0.5 * (self.high - self.low))).astype(np.float32)
+
+    def from_amps(self, amps: NDArray) -> NDArray[np.float32]:
+        """The inverse map (for tests and for warm starts), clipped to [-1, 1]."""
+        y = 2.0 * (np.asarray(amps, dtype=np.float64) - self.low) / (self.high - self.low) - 1.0
+        return np.clip(y, -1.0, 1.0).astype(np.float32)
+
+
+def normalized_action_space() -> spaces.Box:
+    """The network's action space, Box(-1, 1, (1,))."""
+    return spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+
+def NormalizedActionVecEnv(venv: Any, scaling: ActionScaling | None = None):
+    """Wrap an SB3 ``VecEnv`` with an ampere action space so it takes actions in [-1, 1].
+
+    Parameters
+    ----------
+    venv : stable_baselines3 VecEnv
+        With ``action_space`` Box(0, i_max, (1,)) in A.
+    scaling : ActionScaling, optional
+        Defaults to the map onto ``venv.action_space``.
+
+    Returns
+    -------
+    VecEnvWrapper
+        Its ``scaling`` attribute is the map used (export it with the policy).
+    """
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class _Wrapper(VecEnvWrapper):
+        def __init__(self) -> None:
+            super().__init__(venv, action_space=normalized_action_space())
+            self.scaling = scaling or ActionScaling.from_box(venv.action_space)
+
+        def reset(self):
+            return self.venv.reset()
+
+        def step_async(self, actions) -> None:
+            self.venv.step_async(self.scaling.to_amps(actions))
+
+        def step_wait(self):
+            return self.venv.step_wait()
+
+    return _Wrapper()

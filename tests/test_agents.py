@@ -1,0 +1,144 @@
+"""agents/: action scaling, SB3 adapter, numpy export parity, loader errors, the pretrained file."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents.exported import PRETRAINED, ExportedPolicy, from_sb3, load_policy
+from agents.scaling import ActionScaling, NormalizedActionVecEnv
+from agents.sb3_policy import SB3Policy
+from mrb_gym.envs import observation as ob
+from mrb_gym.policy import Policy
+
+
+def test_scaling_maps_ends_and_clips():
+    s = ActionScaling(0.0, 8.0)
+    np.testing.assert_allclose(s.to_amps(np.array([-1.0, 0.0, 1.0, 3.0, -7.0])), [0, 4, 8, 8, 0])
+    np.testing.assert_allclose(s.to_amps(s.from_amps(np.array([0.5, 7.25]))), [0.5, 7.25], atol=1e-6)
+    with pytest.raises(ValueError, match="low < high"):
+        ActionScaling(8.0, 8.0)
+
+
+@pytest.fixture(scope="module")
+def trained():
+    """A briefly trained PPO with VecNormalize statistics that are far from identity."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from mrb_gym.envs.vector import make_sb3_vec_env
+
+    torch.set_num_threads(1)
+    env = VecNormalize(NormalizedActionVecEnv(make_sb3_vec_env(4, seed=1, preset="rig", scenario="random",
+                                                               randomize=True)), clip_obs=5.0)
+    model = PPO("MlpPolicy", env, n_steps=64, batch_size=128, n_epochs=2, seed=1, device="cpu")
+    model.learn(512)
+    env.training = False
+    return model, env
+
+
+def _random_obs(n, seed=0):
+    rng = np.random.default_rng(seed)
+    # wider than the Box: also exercises the normalization clip
+    return rng.uniform(ob.LOW - 1.0, ob.HIGH + 1.0, (n, ob.OBS_DIM)).astype(np.float32)
+
+
+def test_export_parity_with_sb3(trained, tmp_path):
+    model, env = trained
+    sb3 = SB3Policy(model, env)
+    exp = load_policy(from_sb3(model, env, sb3.scaling, {"name": "t"}).save(tmp_path / "p.npz"))
+    obs = _random_obs(10_000)
+    a_sb3, _ = sb3.predict(obs)
+    a_np, _ = exp.predict(obs)
+    assert a_np.shape == (10_000, 1) and a_np.dtype == np.float32
+    assert np.max(np.abs(a_np - a_sb3)) < 1e-5
+    # not a degenerate comparison: actions vary, and both clip ends are exercised or near
+    assert np.ptp(a_sb3) > 0.1
+    y = exp.net_action(obs)
+    assert np.all((a_np >= 0) & (a_np <= 8))
+    np.testing.assert_allclose(exp.scaling.to_amps(y), a_np)
+
+
+def test_parity_single_observation_shapes(trained):
+    model, env = trained
+    sb3, exp = SB3Policy(model, env), from_sb3(model, env)
+    o = _random_obs(1, seed=3)[0]
+    a1, _ = exp.predict(o)
+    a2, _ = sb3.predict(o)
+    assert a1.shape == (1,) and a2.shape == (1,)
+    assert abs(float(a1[0]) - float(a2[0])) < 1e-5
+    with pytest.raises(ValueError, match="shape"):
+        exp.predict(np.zeros(6))
+
+
+def test_policies_satisfy_protocol(trained):
+    model, env = trained
+    assert isinstance(SB3Policy(model, env), Policy)
+    assert isinstance(from_sb3(model, env), Policy)
+
+
+def test_sb3_adapter_rejects_ampere_action_model():
+    from stable_baselines3 import PPO
+
+    from mrb_gym.envs.vector import make_sb3_vec_env
+
+    model = PPO("MlpPolicy", make_sb3_vec_env(2, seed=0), n_steps=8, batch_size=8, device="cpu")
+    with pytest.raises(ValueError, match="Box\\(-1, 1"):
+        SB3Policy(model)
+
+
+def test_metadata_and_scaling_travel_with_file(trained, tmp_path):
+    model, env = trained
+    p = from_sb3(model, env, ActionScaling(0.0, 6.0), {"name": "ppo-x", "config": {"a": 1}}).save(tmp_path / "q.npz")
+    q = load_policy(p)
+    assert q.scaling == ActionScaling(0.0, 6.0) and q.name == "ppo-x" and q.metadata["config"] == {"a": 1}
+    np.testing.assert_allclose(q.obs_mean, env.obs_rms.mean)
+    assert q.obs_clip == 5.0
+
+
+def test_bad_files_raise_clear_errors(trained, tmp_path):
+    model, env = trained
+    good = from_sb3(model, env).save(tmp_path / "good.npz")
+    data = good.read_bytes()
+    trunc = tmp_path / "truncated.npz"
+    trunc.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="truncated.npz"):
+        load_policy(trunc)
+    junk = tmp_path / "junk.npz"
+    junk.write_text("not a policy")
+    with pytest.raises(ValueError, match="junk.npz"):
+        load_policy(junk)
+    with pytest.raises(ValueError, match="not found"):
+        load_policy(tmp_path / "missing.npz")
+    other = tmp_path / "other.npz"
+    np.savez(other, x=np.zeros(3))
+    with pytest.raises(ValueError, match="missing"):
+        load_policy(other)
+    with pytest.raises(ValueError, match="not a readable stable-baselines3"):
+        SB3Policy.load(junk)
+
+
+def test_wrong_layer_shapes_rejected(tmp_path):
+    pol = ExportedPolicy([(np.zeros((4, 7)), np.zeros(4)), (np.zeros((1, 5)), np.zeros(1))], "tanh",
+                         np.zeros(7), np.ones(7), 10.0, 1e-8, ActionScaling())
+    p = pol.save(tmp_path / "bad.npz")
+    with pytest.raises(ValueError, match="layer 1"):
+        load_policy(p)
+
+
+def test_pretrained_loads_and_acts():
+    from baselines.pid import PaperPID
+    from mrb_gym.rollout import run
+    from mrb_gym.scenarios import PAPER_TESTS
+
+    pol = load_policy(PRETRAINED)
+    assert isinstance(pol, Policy)
+    assert PRETRAINED.stat().st_size < 100_000  # small enough to live in git
+    sc = PAPER_TESTS["paper-10kg-500rpm"]
+    tr = run(pol, sc, preset="rig", seed=0)
+    assert not tr.terminated
+    # it brakes the wheel to the target band and holds it there
+    assert abs(tr.speed[-200:].mean() - sc.targets[0]) < 0.02 * sc.targets[0]
+    pid = run(PaperPID(), sc, preset="rig", seed=0)
+    # and is in the same league as the paper's PID (targets are checked by benchmarks/learned_targets.py)
+    assert np.abs(tr.speed - tr.target).sum() < 1.5 * np.abs(pid.speed - pid.target).sum()

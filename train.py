@@ -1,0 +1,247 @@
+"""Train PPO on the batched MR-brake sim and export a torch-free policy.
+
+    python train.py                                   # default config, ~10 min on 2 CPU cores
+    python train.py --total-timesteps 200000 --seed 3 --out runs
+    python train.py --config configs/ppo.toml --n-envs 32
+
+Writes ``OUT/<run_name>/``: ``model.zip`` + ``vecnormalize.pkl`` (final), ``best_model.zip`` +
+``best_vecnormalize.pkl`` (lowest IAE on the paper's six tests), ``ppo_mrbrake.npz`` (the best model,
+exported: ``agents.exported.load_policy``), ``checkpoints/``, ``tb/`` (TensorBoard), ``config.json``,
+``versions.json`` and ``evaluations.json``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "ppo.toml"
+
+
+@dataclass
+class Args:
+    """Command-line arguments (everything else lives in the config file)."""
+
+    config: str = field(default=str(DEFAULT_CONFIG), metadata={"help": "TOML file of hyperparameters"})
+    total_timesteps: int | None = field(default=None, metadata={"help": "env steps to train (config: train.total_timesteps)"})
+    seed: int = field(default=0, metadata={"help": "seed of the envs, the network init and PPO's sampling"})
+    n_envs: int | None = field(default=None, metadata={"help": "parallel sims (config: env.n_envs)"})
+    out: str = field(default="runs", metadata={"help": "output directory; the run goes to OUT/<run_name>"})
+    run_name: str | None = field(default=None, metadata={"help": "default: ppo_<env>_s<seed>"})
+    progress_bar: bool = field(default=True, metadata={"help": "show a progress bar (tqdm/rich)"})
+    tensorboard: bool = field(default=True, metadata={"help": "write TensorBoard logs to RUN/tb"})
+    eval_freq: int | None = field(default=None, metadata={"help": "env steps between evaluations (config: train.eval_freq; 0: off)"})
+    checkpoint_freq: int | None = field(default=None, metadata={"help": "env steps between checkpoints (config: train.checkpoint_freq; 0: off)"})
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """Parse ``argv`` into ``Args`` (one flag per field, ``--no-<flag>`` for booleans)."""
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    for f in dataclasses.fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in (bool, "bool"):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default, help=f.metadata["help"])
+        else:
+            typ = int if "int" in str(f.type) else str
+            p.add_argument(flag, type=typ, default=f.default, help=f.metadata["help"])
+    return Args(**vars(p.parse_args(argv)))
+
+
+_SECTIONS = {"env", "reward", "ppo", "policy", "normalize", "train"}
+
+
+def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
+    """The TOML config as nested dicts; unknown or missing sections are an error naming the file."""
+    p = Path(path)
+    try:
+        cfg = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"config file not found: {p}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{p}: not valid TOML ({e})") from None
+    if set(cfg) != _SECTIONS:
+        raise ValueError(f"{p}: sections must be {sorted(_SECTIONS)}, got {sorted(cfg)}")
+    return cfg
+
+
+def resolve_config(args: Args) -> dict[str, dict[str, Any]]:
+    """Config file with the CLI overrides applied (this is what gets written beside the model)."""
+    cfg = load_config(args.config)
+    for sec, key, val in (("train", "total_timesteps", args.total_timesteps), ("env", "n_envs", args.n_envs),
+                          ("train", "eval_freq", args.eval_freq), ("train", "checkpoint_freq", args.checkpoint_freq)):
+        if val is not None:
+            cfg[sec][key] = val
+    cfg["train"]["seed"] = args.seed
+    return cfg
+
+
+def versions() -> dict[str, str]:
+    """Versions of everything that shapes the result (written to versions.json)."""
+    import gymnasium
+    import stable_baselines3
+    import torch
+
+    import mrb_gym
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                cwd=Path(__file__).resolve().parent, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    return {"python": sys.version.split()[0], "numpy": np.__version__, "torch": torch.__version__,
+            "stable_baselines3": stable_baselines3.__version__, "gymnasium": gymnasium.__version__,
+            "mrb_gym": mrb_gym.__version__, "git_commit": commit or "unknown",
+            "platform": platform.platform(), "processor": platform.processor() or platform.machine()}
+
+
+def make_env(cfg: dict, seed: int):
+    """The training VecEnv: batched sim → [-1, 1] action rescale → VecNormalize."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from agents.scaling import NormalizedActionVecEnv
+    from mrb_gym.envs.core import RewardConfig
+    from mrb_gym.envs.vector import make_sb3_vec_env
+
+    e = cfg["env"]
+    venv = make_sb3_vec_env(int(e["n_envs"]), seed=seed, max_episode_steps=int(e["max_episode_steps"]),
+                            preset=e["preset"], scenario=e["scenario"], randomize=bool(e["randomize"]),
+                            noise=bool(e["noise"]), reward=RewardConfig(**cfg["reward"]))
+    venv = NormalizedActionVecEnv(venv)
+    n = cfg["normalize"]
+    return VecNormalize(venv, norm_obs=n["norm_obs"], norm_reward=n["norm_reward"], clip_obs=n["clip_obs"],
+                        clip_reward=n["clip_reward"], gamma=cfg["ppo"]["gamma"])
+
+
+def evaluate_paper_tests(policy, presets: tuple[str, ...] = ("paper", "rig"), seed: int = 0) -> dict[str, float]:
+    """IAE (rad, = ∫|ω − ω_d| dt) of ``policy`` on the paper's six tests under each preset, plus stalls."""
+    from mrb_gym.rollout import run
+    from mrb_gym.scenarios import PAPER_TESTS
+
+    out: dict[str, float] = {}
+    stalls = 0
+    for preset in presets:
+        for k, (name, sc) in enumerate(PAPER_TESTS.items()):
+            tr = run(policy, sc, preset=preset, seed=seed + k)
+            dt = float(tr.t[1] - tr.t[0]) if len(tr.t) > 1 else 0.01
+            # a stalled episode ends early: charge the rest of it at the final error (no free lunch)
+            rest = int(round(sc.duration / dt)) - len(tr.t)
+            out[f"{preset}/{name}"] = float(np.abs(tr.speed - tr.target).sum() * dt
+                                            + rest * abs(tr.speed[-1] - tr.target[-1]) * dt)
+            stalls += int(tr.terminated)
+    out["mean_iae"] = float(np.mean([v for k, v in out.items() if "/" in k]))
+    out["stalls"] = float(stalls)
+    return out
+
+
+def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict):
+    """Every ``eval_freq`` env steps: export the actor, run the paper tests, keep the best (lowest mean IAE)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from agents.exported import from_sb3
+
+    class PaperTestEval(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.best = np.inf
+            self.history: list[dict] = []
+            self._next = eval_freq
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self._next:
+                self._next += eval_freq
+                self.evaluate()
+            return True
+
+        def evaluate(self) -> None:
+            # the exported numpy policy is what ships, so it is what gets judged (and it is faster)
+            pol = from_sb3(self.model, train_env, train_env.venv.scaling, metadata)
+            res = evaluate_paper_tests(pol)
+            score = res["mean_iae"] + 1e4 * res["stalls"]
+            res["timesteps"] = self.num_timesteps
+            self.history.append(res)
+            self.logger.record("eval/mean_iae", res["mean_iae"])
+            self.logger.record("eval/stalls", res["stalls"])
+            if score < self.best:
+                self.best = score
+                self.model.save(run_dir / "best_model.zip")
+                train_env.save(str(run_dir / "best_vecnormalize.pkl"))
+                pol.save(run_dir / "ppo_mrbrake.npz")
+            (run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
+
+    return PaperTestEval()
+
+
+def train(args: Args) -> Path:
+    """Run one training; returns the run directory."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.utils import set_random_seed
+
+    from agents.exported import from_sb3
+
+    torch.set_num_threads(1)  # 2 shared cores; also part of run-to-run reproducibility
+    set_random_seed(args.seed)
+    cfg = resolve_config(args)
+    env_id = f"{cfg['env']['preset']}-{cfg['env']['scenario']}" + ("-dr" if cfg["env"]["randomize"] else "")
+    run_name = args.run_name or f"ppo_{env_id}_s{args.seed}"
+    run_dir = Path(args.out) / run_name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    vers = versions()
+    (run_dir / "config.json").write_text(json.dumps({"args": dataclasses.asdict(args), "config": cfg}, indent=1))
+    (run_dir / "versions.json").write_text(json.dumps(vers, indent=1))
+    metadata = {"name": "ppo", "run_name": run_name, "config": cfg, "versions": vers}
+
+    env = make_env(cfg, args.seed)
+    pc, pol = cfg["ppo"], cfg["policy"]
+    act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[pol["activation"]]
+    model = PPO("MlpPolicy", env, seed=args.seed, device="cpu", verbose=0,
+                tensorboard_log=str(run_dir / "tb") if args.tensorboard else None,
+                policy_kwargs=dict(net_arch=dict(pi=list(pol["net_arch"]), vf=list(pol["net_arch"])),
+                                   activation_fn=act, log_std_init=float(pol["log_std_init"])),
+                **pc)
+    n_envs = int(cfg["env"]["n_envs"])
+    callbacks = []
+    evalcb = None
+    if int(cfg["train"]["eval_freq"]) > 0:
+        evalcb = make_eval_callback(run_dir, env, int(cfg["train"]["eval_freq"]), metadata)
+        callbacks.append(evalcb)
+    if int(cfg["train"]["checkpoint_freq"]) > 0:
+        callbacks.append(CheckpointCallback(max(int(cfg["train"]["checkpoint_freq"]) // n_envs, 1),
+                                            str(run_dir / "checkpoints"), name_prefix="ppo",
+                                            save_vecnormalize=True))
+    t0 = time.perf_counter()
+    model.learn(int(cfg["train"]["total_timesteps"]), callback=CallbackList(callbacks),
+                progress_bar=args.progress_bar, tb_log_name="ppo")
+    wall = time.perf_counter() - t0
+    model.save(run_dir / "model.zip")
+    env.save(str(run_dir / "vecnormalize.pkl"))
+    if evalcb is not None:
+        evalcb.evaluate()  # the final model competes for "best" too
+    else:
+        from_sb3(model, env, env.venv.scaling, metadata).save(run_dir / "ppo_mrbrake.npz")
+    summary = {"wall_time_s": wall, "total_timesteps": int(model.num_timesteps),
+               "steps_per_s": model.num_timesteps / wall,
+               "best_mean_iae": None if evalcb is None else float(evalcb.best)}
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(f"trained {model.num_timesteps} steps in {wall:.1f} s ({summary['steps_per_s']:.0f} steps/s); "
+          f"run dir {run_dir}; best paper-test mean IAE {summary['best_mean_iae']}")
+    return run_dir
+
+
+def main(argv: list[str] | None = None) -> None:
+    train(parse_args(argv))
+
+
+if __name__ == "__main__":
+    main()
