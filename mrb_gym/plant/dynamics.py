@@ -151,6 +151,36 @@ def bearing_torque(omega: Scalar, p: PlantParams) -> Scalar:
     return (p.n_bearings * p.bearing_viscous) * omega + p.bearing_coulomb
 
 
+def _period_constants(p: PlantParams, dt: float, substeps: int, xp) -> tuple:
+    """Discretization and torque constants of one period; cached on parameters whose fields
+    are all Python floats (immutable), recomputed for array parameters (which a vector env
+    may rewrite in place at resets)."""
+    cache = p._cache if p._scalar else None
+    key = (dt, substeps)
+    if cache is not None and key in cache:
+        return cache[key]
+    ops = _ScalarOps if p._scalar else _ArrayOps
+    d = p.dead_time / dt
+    h = dt / substeps
+    e_i = ops.exp(-h / p.tau_coil)
+    e_m = ops.exp(-h / p.tau_mag)
+    dtau = p.tau_coil - p.tau_mag
+    # exact cascade gain τ_i (e_i − e_m)/(τ_i − τ_m); its limit h/τ e^(−h/τ) when the lags coincide
+    if p._scalar:
+        g = p.tau_coil * (e_i - e_m) / dtau if abs(dtau) > 1e-9 else (h / p.tau_mag) * e_m
+    else:
+        safe = np.where(np.abs(dtau) > 1e-9, dtau, 1.0)
+        g = np.where(np.abs(dtau) > 1e-9, p.tau_coil * (e_i - e_m) / safe, (h / p.tau_mag) * e_m)
+    vg = p.viscous_gain
+    out = (d, ops.floor_min(d), ops.ceil_max(d), e_i, e_m, g, vg,
+           vg + p.n_bearings * p.bearing_viscous,  # N·m·s/rad, all torque linear in ω
+           1.0 / p.inertia, p.drive_torque + p.drive_torque_per_kg * p.load_mass,
+           p.field_gain * p.tau_sat, p.k_field * p.alpha_i, p.bearing_coulomb)
+    if cache is not None:
+        cache[key] = out
+    return out
+
+
 def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, substeps: int = 1) -> PlantState:
     """Advance the plant by one control period.
 
@@ -179,11 +209,12 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
     hist = (u,) + state.u_hist[:-1]
     # Dead time τ_d = (D + f) dt: over this period the delayed ZOH command is u[k−D] for a
     # fraction (1 − f) and u[k−D−1] for f; its period-average drives the coil lag.
-    d = p.dead_time / dt
-    j0, j1 = xp.floor_min(d), xp.ceil_max(d)
+    d, j0, j1, e_i, e_m, g, vg, lin, inv_j, t_lim0, fgain, fk, coul = _period_constants(p, dt, substeps, xp)
     if j1 >= len(hist):
         raise ValueError(f"dead_time {float(np.max(p.dead_time))} s exceeds the state's delay line "
                          f"({len(hist) - 2} periods of {dt} s); rebuild the state with initial_state")
+    # Dead time τ_d = (D + f) dt: over this period the delayed ZOH command is u[k−D] for a
+    # fraction (1 − f) and u[k−D−1] for f; its period-average drives the coil lag.
     if j1 - j0 == 1:
         f = d - j0
         u_d = (1.0 - f) * hist[j0] + f * hist[j1]
@@ -193,24 +224,7 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
             u_d = u_d + xp.maximum(1.0 - xp.abs(d - j), 0.0) * hist[j]
 
     h = dt / substeps
-    e_i = xp.exp(-h / p.tau_coil)
-    e_m = xp.exp(-h / p.tau_mag)
-    dtau = p.tau_coil - p.tau_mag
-    # exact cascade gain τ_i (e_i − e_m)/(τ_i − τ_m); its limit h/τ e^(−h/τ) when the lags coincide
-    if xp is _ScalarOps:
-        g = p.tau_coil * (e_i - e_m) / dtau if abs(dtau) > 1e-9 else (h / p.tau_mag) * e_m
-    else:
-        safe = np.where(np.abs(dtau) > 1e-9, dtau, 1.0)
-        g = np.where(np.abs(dtau) > 1e-9, p.tau_coil * (e_i - e_m) / safe, (h / p.tau_mag) * e_m)
-
     w, i, m, th = state.omega, state.i_coil, state.m_mag, state.theta
-    # constants of this period, computed once
-    vg = p.viscous_gain
-    lin = vg + p.n_bearings * p.bearing_viscous  # N·m·s/rad, all torque linear in ω
-    inv_j = 1.0 / p.inertia
-    t_lim0 = p.drive_torque + p.drive_torque_per_kg * p.load_mass
-    fgain, fk = p.field_gain * p.tau_sat, p.k_field * p.alpha_i
-    coul = p.bearing_coulomb
     t_f0 = state.torque - vg * w  # field torque at the start of the period
     for _ in range(substeps):
         m1 = u_d + (i - u_d) * g + (m - u_d) * e_m

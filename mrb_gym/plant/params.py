@@ -139,6 +139,10 @@ class PlantParams:
                 raise ValueError(f"PlantParams.table_torque must have shape ({len(TABLE_BANDS_RPM)}, {cur.size})")
         if not isinstance(self.sensors, SensorParams):
             raise ValueError("PlantParams.sensors must be a SensorParams")
+        # all-float parameters are immutable, so the step function may cache derived constants
+        scalar = not any(isinstance(getattr(self, f.name), np.ndarray) for f in fields(self))
+        object.__setattr__(self, "_scalar", scalar)
+        object.__setattr__(self, "_cache", {})
 
     # -- derived geometry (pure functions of the fields) -------------------
     @property
