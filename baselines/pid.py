@@ -9,6 +9,25 @@ from numpy.typing import NDArray
 from mrb_gym.envs.observation import speeds_from_observation
 
 
+def batch_observation(obs: NDArray, who: str) -> tuple[NDArray, bool]:
+    """(observations of shape (n, 7) as float64, whether the input was a single (7,) row).
+
+    Raises ValueError naming ``who`` on NaN or inf (a controller must not act on them).
+    """
+    o = np.asarray(obs, dtype=np.float64)
+    single = o.ndim == 1
+    o2 = o.reshape(1, -1) if single else o
+    if not np.all(np.isfinite(o2)):
+        raise ValueError(f"{who}: observation contains NaN or inf")
+    return o2, single
+
+
+def shape_action(u: NDArray, single: bool) -> NDArray[np.float32]:
+    """Action of shape (1,) for a single observation, else (n, 1), float32 amperes."""
+    u = np.asarray(u, dtype=np.float32)
+    return u.reshape(1) if single else u.reshape(-1, 1)
+
+
 class PaperPID:
     """PID + shifting rule, on the observation alone (as it would run on the rig).
 
@@ -46,11 +65,7 @@ class PaperPID:
 
     def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
                 deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
-        o = np.asarray(obs, dtype=np.float64)
-        single = o.ndim == 1
-        o2 = o.reshape(1, -1) if single else o
-        if not np.all(np.isfinite(o2)):
-            raise ValueError("PaperPID: observation contains NaN or inf")
+        o2, single = batch_observation(obs, "PaperPID")
         n = len(o2)
         self._ensure(n)
         if episode_start is not None:
@@ -68,5 +83,4 @@ class PaperPID:
         self._integ = np.where(on & unsat, self._integ + e * self.dt, self._integ)
         if self.ki > 0:
             np.clip(self._integ, 0.0, self.i_max / self.ki, out=self._integ)
-        u = np.where(on, u, 0.0).astype(np.float32)
-        return (u.reshape(1) if single else u.reshape(n, 1)), state
+        return shape_action(np.where(on, u, 0.0), single), state

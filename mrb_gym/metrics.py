@@ -41,8 +41,8 @@ METRICS: dict[str, tuple[str, str, str]] = {
     "itae": ("rad·s", "max", "∫ t |ω − ω_d| dt over the episode"),
     "t_reach": ("s", "max", "time to first come within 1 % of the final target (or below it)"),
     "t_settle": ("s", "max", "time after which |ω − ω_d| stays within the 2 % band"),
-    "excursion_below": ("rad/s", "max", "largest ω_d − ω after first reaching (undershoot)"),
-    "excursion_above": ("rad/s", "max", "largest ω − ω_d after first reaching"),
+    "excursion_below": ("rad/s", "max", "largest ω_d − ω after first reaching the target (undershoot)"),
+    "excursion_above": ("rad/s", "max", "largest ω − ω_d after first reaching the target"),
     "ss_error": ("rad/s", "absmax", "mean ω − ω_d over the last 1 s"),
     "rms_current": ("A", "max", "RMS coil current over the episode"),
     "peak_current": ("A", "max", "largest coil current"),
@@ -72,6 +72,14 @@ def last_segment_start(target: NDArray) -> int:
     """Index of the first sample of the final target segment (0 for a single step)."""
     ch = np.flatnonzero(np.diff(np.asarray(target, dtype=float)) != 0.0)
     return int(ch[-1] + 1) if ch.size else 0
+
+
+def crossing_index(error: NDArray) -> int | None:
+    """First sample at which the error ω − ω_d (rad/s) reaches 0 or changes sign; None if never."""
+    e = np.asarray(error, dtype=float)
+    s0 = np.sign(e[0]) if e.size else 0.0
+    k = np.flatnonzero(e * s0 <= 0.0)
+    return int(k[0]) if k.size else None
 
 
 def settling_index(speed: NDArray, target: NDArray, band: float = SETTLE_BAND,
@@ -147,7 +155,10 @@ def episode_metrics(t: NDArray, speed: NDArray, target: NDArray, current: NDArra
     kr = reach_index(w[k0:], wd[k0:])
     if kr is not None:
         out["t_reach"] = float(t[k0 + kr] - t0)
-        after = e[k0 + kr:]
+        # excursions count from the first crossing of the target, not from the 1 % band edge
+        # (which would report the approach itself as an excursion above)
+        kc = crossing_index(e[k0:])
+        after = e[k0 + (kr if kc is None else kc):]
         out["excursion_below"] = float(max(0.0, -np.min(after)))
         out["excursion_above"] = float(max(0.0, np.max(after)))
     ks = settling_index(w[k0:], wd[k0:])
