@@ -1,0 +1,305 @@
+"""Evaluate policies on a scenario suite: the paper's Tables 2/3, response metrics, Figures 5/6-style plots.
+
+    python evaluate.py                                  # pid, pid-tuned (+ agents/pretrained/*.npz) on the six paper tests
+    python evaluate.py --policy pid --policy agents/pretrained/ppo_mrbrake.npz
+    python evaluate.py --suite random --seed 3 --episodes 20 --preset rig --json out.json --plots plots/
+    python evaluate.py --suite my_tests.json            # scenarios from a JSON file (see README)
+    python evaluate.py --analysis                       # the tuned PI's crossover, phase and gain margins
+
+Every policy is driven through ``mrb_gym.rollout.run`` (the same env core the training
+uses) and sees only the observation.  The time-optimal reference (``baselines.time_optimal``)
+is reported beside the policies as a bound, not run as a policy.  Errors (unknown policy,
+unreadable model file, malformed scenario or parameter file) print one line and exit with 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+from baselines import PaperPID, TunedPI, time_optimal
+from baselines.tuned import analysis_rows, format_analysis
+from mrb_gym import metrics, presets, rollout
+from mrb_gym.plant.params import PlantParams
+from mrb_gym.scenarios import PAPER_TABLES, PAPER_TESTS, Scenario, load_scenarios, suite
+
+ROOT = Path(__file__).resolve().parent
+PRETRAINED_GLOB = "agents/pretrained/*.npz"
+BUILTIN = ("pid", "pid-tuned")
+DT = 0.01  # s, control period of every roll-out (the env's default)
+
+
+class EvalError(Exception):
+    """A user error: reported as one line on stderr, exit status 2."""
+
+
+@dataclass
+class Evaluation:
+    """Everything one run produces (what the tables, plots and JSON are made from)."""
+
+    preset: str
+    suite: str
+    column: str  # "sim" or "exp": the paper column the tables are compared with
+    scenarios: list[Scenario]
+    policies: list[str]
+    results: list[dict] = field(default_factory=list)  # {"policy", "scenario", "metrics"}
+    traces: dict[tuple[str, str], rollout.Trace] = field(default_factory=dict)
+    bounds: dict[str, Any] = field(default_factory=dict)  # scenario -> TimeOptimal or an error string
+
+    def summary(self) -> list[dict]:
+        """Per policy: mean and worst case of each metric over the suite."""
+        out = []
+        for pol in self.policies:
+            rows = [r["metrics"] for r in self.results if r["policy"] == pol]
+            out.append({"policy": pol, **metrics.suite_summary(rows)})
+        return out
+
+    def to_json(self) -> dict:
+        """``{"preset", "suite", "results": [{"policy", "scenario", "metrics"}], ...}`` (schema in README)."""
+        return {"preset": self.preset, "suite": self.suite, "paper_column": self.column,
+                "units": {k: u for k, (u, _, _) in metrics.METRICS.items()},
+                "results": self.results, "summary": self.summary(),
+                "bounds": [b.as_dict() for b in self.bounds.values() if not isinstance(b, str)]}
+
+
+# -- inputs ------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="evaluate.py", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--policy", action="append", metavar="NAME|PATH",
+                    help="pid, pid-tuned, or an exported policy .npz (repeatable); default: pid, pid-tuned and "
+                         f"every {PRETRAINED_GLOB}")
+    ap.add_argument("--suite", default="paper", help="paper (the six tests), random, or a scenario JSON file")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random suite and of the sensor noise")
+    ap.add_argument("--episodes", type=int, default=10, help="scenarios in the random suite")
+    ap.add_argument("--preset", default="paper", help="paper, rig, or a plant parameter .json file")
+    ap.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    ap.add_argument("--plots", metavar="DIR", default="plots", help="directory for the PNG plots (default plots/)")
+    ap.add_argument("--no-plots", action="store_true", help="write no plots")
+    ap.add_argument("--no-bound", action="store_true", help="skip the time-optimal bound")
+    ap.add_argument("--analysis", action="store_true",
+                    help="print the tuned PI's design figures (crossover, phase and gain margins) and exit")
+    return ap
+
+
+def resolve_suite(spec: str, seed: int, episodes: int) -> list[Scenario]:
+    """The scenarios of ``--suite``."""
+    if spec == "paper":
+        return list(PAPER_TESTS.values())
+    if spec == "random":
+        if episodes < 1:
+            raise EvalError(f"--episodes must be >= 1, got {episodes}")
+        return suite(seed, episodes)
+    if spec in PAPER_TESTS:
+        return [PAPER_TESTS[spec]]
+    if not spec.endswith(".json") and not Path(spec).exists():
+        raise EvalError(f"unknown suite {spec!r}; expected paper, random, a paper test name or a .json file")
+    try:
+        return load_scenarios(spec)
+    except (ValueError, OSError) as e:
+        raise EvalError(f"malformed scenario file: {e}") from None
+
+
+def resolve_preset(spec: str) -> PlantParams:
+    try:
+        return presets.get_params(spec)
+    except (ValueError, OSError, TypeError) as e:
+        raise EvalError(f"bad --preset: {e}") from None
+
+
+def make_policy(spec: str, params: PlantParams, preset: "str | PlantParams") -> tuple[str, Any]:
+    """(label, Policy) for a built-in name or a policy file path."""
+    if spec == "pid":
+        return "pid", PaperPID(dt=DT, i_max=float(params.i_max))
+    if spec == "pid-tuned":
+        return "pid-tuned", TunedPI(preset, dt=DT)
+    if spec == "time-optimal":
+        raise EvalError("time-optimal is a bound, not a policy: it is reported for every single-step "
+                        "scenario (omit --no-bound)")
+    path = Path(spec)
+    if not path.suffix and not path.exists():
+        raise EvalError(f"unknown policy {spec!r}; expected one of {', '.join(BUILTIN)} or a policy file path")
+    try:
+        from agents.exported import load_policy
+    except ImportError:
+        raise EvalError(f"cannot load policy file {spec}: agents.exported.load_policy is not available") from None
+    try:
+        pol = load_policy(path)
+    except (ValueError, OSError) as e:
+        raise EvalError(f"unreadable policy file: {e}") from None
+    return path.stem, pol
+
+
+def default_policies() -> list[str]:
+    """pid, pid-tuned, and each pretrained export if the exported-policy loader exists."""
+    specs = list(BUILTIN)
+    try:
+        import agents.exported  # noqa: F401
+    except ImportError:
+        return specs
+    return specs + [str(p) for p in sorted(ROOT.glob(PRETRAINED_GLOB))]
+
+
+# -- the run -----------------------------------------------------------------
+def evaluate(policy_specs: Sequence[str] | None, scenarios: list[Scenario], preset: str, suite_label: str,
+             seed: int = 0, bound: bool = True, progress: bool = True) -> Evaluation:
+    """Roll out every policy on every scenario and compute the metrics (and the bounds)."""
+    params = resolve_preset(preset)
+    explicit = policy_specs is not None
+    pols: dict[str, Any] = {}
+    for spec in (policy_specs if explicit else default_policies()):
+        try:
+            label, pol = make_policy(spec, params, params)
+        except EvalError as e:
+            if explicit:
+                raise
+            print(f"evaluate.py: skipping {spec}: {e}", file=sys.stderr)  # a found file, not one asked for
+            continue
+        pols.setdefault(label, pol)
+    column = "exp" if preset == "rig" else "sim"
+    ev = Evaluation(preset, suite_label, column, scenarios, list(pols))
+    jobs = [(lbl, sc) for lbl in pols for sc in scenarios]
+    from tqdm import tqdm
+    for lbl, sc in tqdm(jobs, desc="roll-outs", unit="ep", disable=not progress, file=sys.stderr):
+        tr = rollout.run(pols[lbl], sc, params, seed=seed, dt=DT)
+        ref = PAPER_TABLES[sc.name][column] if sc.name in PAPER_TABLES else None
+        ev.traces[(lbl, sc.name)] = tr
+        ev.results.append({"policy": lbl, "scenario": sc.name, "metrics": metrics.trace_metrics(tr, ref)})
+    if bound:
+        for sc in tqdm(scenarios, desc="bounds", unit="sc", disable=not progress, file=sys.stderr):
+            try:
+                ev.bounds[sc.name] = time_optimal(sc, params)
+            except ValueError as e:
+                ev.bounds[sc.name] = str(e)
+    return ev
+
+
+# -- outputs -----------------------------------------------------------------
+def _f(v: float | None, fmt: str = "8.3f") -> str:
+    width = int(fmt.split(".")[0])
+    return f"{'—':>{width}s}" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
+
+
+def format_tables(ev: Evaluation) -> str:
+    """Plain-text Table 2/3 comparison, per-scenario metrics, suite mean/worst, bounds."""
+    col = {"sim": "simulation", "exp": "experiment"}[ev.column]
+    out = []
+    paper = [r for r in ev.results if r["metrics"]["paper_rms_speed"] is not None]
+    if paper:
+        out += [f"Tables 2 and 3: preset {ev.preset!r} vs the paper's {col} column "
+                f"(RMS over {metrics.RMS_WINDOW:g} s from first reaching within {metrics.REACH_BAND:.0%}; measured signals)",
+                f"{'scenario':18s} {'policy':14s} | {'T2 paper':>8s} {'ours':>8s} {'dev %':>7s} | "
+                f"{'T3 paper':>8s} {'ours':>8s} {'dev %':>7s}",
+                f"{'':18s} {'':14s} | {'rad/s':>8s} {'rad/s':>8s} {'':>7s} | {'N·m':>8s} {'N·m':>8s} {'':>7s}"]
+        for r in sorted(paper, key=lambda r: (r["scenario"], ev.policies.index(r["policy"]))):
+            m = r["metrics"]
+            out.append(f"{r['scenario']:18s} {r['policy']:14s} | {_f(m['paper_rms_speed'])} {_f(m['rms_speed'])} "
+                       f"{_f(m['dev_rms_speed'], '+7.2f')} | {_f(m['paper_rms_torque'])} {_f(m['rms_torque'])} "
+                       f"{_f(m['dev_rms_torque'], '+7.2f')}")
+        out.append("")
+    cols = ("iae", "itae", "t_reach", "t_settle", "excursion_below", "excursion_above", "ss_error",
+            "rms_current", "peak_current", "energy", "current_tv")
+    short = ("IAE", "ITAE", "t_reach", "t_settle", "exc_below", "exc_above", "ss_err", "i_rms", "i_peak",
+             "energy", "TV(i)")
+    head = f"{'scenario':18s} {'policy':14s} " + " ".join(f"{s:>9s}" for s in short)
+    units = f"{'':18s} {'':14s} " + " ".join(f"{metrics.METRICS[c][0]:>9s}" for c in cols)
+    out += ["Response metrics (true signals; settling band 2 %, energy with R = "
+            f"{metrics.COIL_RESISTANCE:g} Ω)", head, units]
+    for r in ev.results:
+        out.append(f"{r['scenario'][:18]:18s} {r['policy'][:14]:14s} "
+                   + " ".join(_f(r["metrics"][c], "9.3f") for c in cols))
+    out += ["", "Suite mean and worst case", head, units]
+    for s in ev.summary():
+        for kind in ("mean", "worst"):
+            out.append(f"{kind:18s} {s['policy'][:14]:14s} " + " ".join(_f(s[kind][c], "9.3f") for c in cols))
+    if ev.bounds:
+        out += ["", "Time-optimal reference (a bound, not a policy): full current, then the holding current",
+                f"{'scenario':18s} {'t_reach >=':>10s} {'t_settle >=':>11s} {'bang-hold':>10s} {'t_switch':>9s}",
+                f"{'':18s} {'s':>10s} {'s':>11s} {'s':>10s} {'s':>9s}"]
+        for name, b in ev.bounds.items():
+            if isinstance(b, str):
+                out.append(f"{name[:18]:18s} (no bound: {b})")
+            else:
+                out.append(f"{name[:18]:18s} {_f(b.t_reach, '10.3f')} {_f(b.t_settle, '11.3f')} "
+                           f"{_f(b.t_settle_bang_hold, '10.3f')} {_f(b.t_switch, '9.3f')}")
+    return "\n".join(out)
+
+
+def write_plots(ev: Evaluation, directory: Path) -> list[Path]:
+    """One PNG per scenario: speed and brake torque against time, policies overlaid, target dashed."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    directory.mkdir(parents=True, exist_ok=True)
+    files = []
+    for sc in ev.scenarios:
+        fig, (a0, a1) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True, dpi=100)
+        for pol in ev.policies:
+            tr = ev.traces[(pol, sc.name)]
+            a0.plot(tr.t, tr.speed_measured, lw=1.2, label=pol)
+            a1.plot(tr.t, tr.torque_measured, lw=1.0, label=pol)
+        b = ev.bounds.get(sc.name)
+        if b is not None and not isinstance(b, str):
+            a0.plot(b.t, b.speed, ":", color="0.4", lw=1.2, label="time-optimal bound")
+            a1.plot(b.t, b.torque, ":", color="0.4", lw=1.0)
+        tr = ev.traces[(ev.policies[0], sc.name)] if ev.policies else None
+        if tr is not None:
+            a0.plot(tr.t, tr.target, "k--", lw=1.0, label="target")
+        a0.set_ylabel("shaft speed ω [rad/s]")
+        a0.set_title(f"{sc.name} (preset {ev.preset})")
+        a0.legend(loc="upper right", fontsize=8)
+        a1.set_ylabel("brake torque [N·m]")
+        a1.set_xlabel("time [s]")
+        fig.tight_layout()
+        f = directory / f"{sc.name}.png"
+        fig.savefig(f)
+        plt.close(fig)
+        files.append(f)
+    return files
+
+
+# -- entry point ---------------------------------------------------------------
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    try:
+        if a.analysis:
+            resolve_preset(a.preset)
+            try:
+                print(format_analysis(analysis_rows(a.preset, dt=DT), a.preset))
+            except ValueError as e:
+                raise EvalError(str(e)) from None
+            return 0
+        scenarios = resolve_suite(a.suite, a.seed, a.episodes)
+        label = a.suite if a.suite in ("paper", "random") else str(a.suite)
+        if a.suite == "random":
+            label = f"random(seed={a.seed}, episodes={a.episodes})"
+        ev = evaluate(a.policy, scenarios, a.preset, label, seed=a.seed, bound=not a.no_bound)
+        if not ev.policies:
+            raise EvalError("no policy to evaluate")
+        print(format_tables(ev))
+        if a.json:
+            try:
+                Path(a.json).write_text(json.dumps(ev.to_json(), indent=2, allow_nan=False) + "\n")
+            except OSError as e:
+                raise EvalError(f"cannot write --json {a.json}: {e}") from None
+            print(f"wrote {a.json}")
+        if not a.no_plots:
+            try:
+                files = write_plots(ev, Path(a.plots))
+            except OSError as e:
+                raise EvalError(f"cannot write plots to {a.plots}: {e}") from None
+            print(f"wrote {len(files)} plot(s) to {a.plots}/")
+    except EvalError as e:
+        print(f"evaluate.py: error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
