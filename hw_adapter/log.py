@@ -1,0 +1,151 @@
+"""Per-tick CSV log (flushed every tick) and the end-of-run report: metrics, sim-vs-rig, overlay plot."""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+#: CSV columns and their units.
+COLUMNS = (
+    ("tick", "-"), ("t", "s"), ("wake_late_ms", "ms"), ("read_ms", "ms"), ("latency_ms", "ms"),
+    ("missed", "-"), ("sent", "-"), ("seq", "-"), ("rig_time_us", "µs"), ("speed", "rad/s"),
+    ("force", "N"), ("torque", "N·m"), ("current", "A"), ("temperature", "°C"), ("applied", "A"),
+    ("status", "-"), ("target", "rad/s"), ("action", "A"), ("command", "A"), ("event", "-"),
+)
+NAMES = tuple(c for c, _ in COLUMNS)
+
+
+class TickLog:
+    """CSV writer flushed after every row, so a crash loses at most the tick in progress.
+
+    Parameters
+    ----------
+    path : str or Path
+        CSV file; its parent directory is created.
+    """
+
+    def __init__(self, path: "str | Path") -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(self.path, "w", newline="", buffering=1 << 16)
+        self._f.write(",".join(NAMES) + "\n")
+        self._f.flush()
+
+    def row(self, tick, t, wake_late, read, latency, missed, sent, r, target, action, command, event="") -> None:
+        """One tick; times in s (written in ms), ``r`` a Reading or None."""
+        if r is None:
+            meas = ","  * 8  # the nine Reading columns, empty
+        else:
+            meas = (f"{r.seq},{r.time_us},{r.speed:.6g},{r.force:.6g},{r.torque:.6g},{r.current:.6g},"
+                    f"{r.temperature:.6g},{r.applied:.6g},{r.status}")
+        self._f.write(f"{tick},{t:.6f},{wake_late * 1e3:.4f},{read * 1e3:.4f},{latency * 1e3:.4f},"
+                      f"{int(missed)},{int(sent)},{meas},{target:.6g},{action:.6g},{command:.6g},{event}\n")
+        self._f.flush()
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.close()
+
+
+def read_log(path: "str | Path") -> dict[str, np.ndarray]:
+    """Columns of a tick log as float arrays (``event`` as str); empty cells are NaN."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    out: dict[str, np.ndarray] = {}
+    for name in NAMES:
+        vals = [r.get(name, "") or "" for r in rows]
+        out[name] = np.array(vals, dtype=object) if name == "event" else np.array(
+            [float(v) if v not in ("",) else math.nan for v in vals])
+    return out
+
+
+def control_rows(cols: dict[str, np.ndarray]) -> np.ndarray:
+    """Mask of the control ticks (every row but the final ``safe-stop`` row)."""
+    return np.array([e != "safe-stop" for e in cols["event"]], dtype=bool)
+
+
+def timing_stats(cols: dict[str, np.ndarray], rate: float) -> dict[str, float]:
+    """Deadline misses and latency percentiles of the control ticks (not the shutdown row)."""
+    ctl = control_rows(cols)
+    lat = cols["latency_ms"][ctl & (cols["sent"] == 1)]
+    lat = lat[np.isfinite(lat)]
+    n = int(np.sum(ctl))
+    miss = int(np.nansum(cols["missed"][ctl]))
+    pct = (lambda q: float(np.percentile(lat, q)) if lat.size else math.nan)
+    return {"rate_hz": rate, "ticks": n, "missed": miss, "missed_pct": 100.0 * miss / max(n, 1),
+            "latency_p50_ms": pct(50), "latency_p99_ms": pct(99), "latency_max_ms": float(np.max(lat)) if lat.size else math.nan,
+            "withheld": int(np.sum(ctl & (cols["sent"] == 0)))}
+
+
+def rig_metrics(cols: dict[str, np.ndarray], period: float, paper=None) -> dict:
+    """``mrb_gym.metrics.episode_metrics`` of the measured rig signals (the rig has no true ones)."""
+    from mrb_gym.metrics import episode_metrics
+
+    ok = control_rows(cols) & np.isfinite(cols["speed"])
+    if np.sum(ok) < 2:
+        return {}
+    c = {k: v[ok] for k, v in cols.items()}
+    return episode_metrics(c["t"], c["speed"], c["target"], c["current"], c["command"],
+                           c["speed"], c["torque"], paper=paper, dt=period)
+
+
+def compare(rig: tuple[float, float], sim: tuple[float, float]) -> dict:
+    """Paper Tables 2/3 style: RMS speed and torque, simulation, experiment (rig), deviation %."""
+    def dev(e, s):
+        return 100.0 * (e - s) / s if (math.isfinite(e) and math.isfinite(s) and s) else math.nan
+    return {"rms_speed_sim": sim[0], "rms_speed_rig": rig[0], "dev_speed_pct": dev(rig[0], sim[0]),
+            "rms_torque_sim": sim[1], "rms_torque_rig": rig[1], "dev_torque_pct": dev(rig[1], sim[1])}
+
+
+def format_table(name: str, c: dict) -> str:
+    """The comparison as a small text table."""
+    return (f"{'test':22s} {'quantity':16s} {'simulation':>10s} {'rig':>10s} {'dev %':>7s}\n"
+            f"{name:22s} {'RMS speed rad/s':16s} {c['rms_speed_sim']:10.3f} {c['rms_speed_rig']:10.3f} "
+            f"{c['dev_speed_pct']:7.2f}\n"
+            f"{'':22s} {'RMS torque N·m':16s} {c['rms_torque_sim']:10.3f} {c['rms_torque_rig']:10.3f} "
+            f"{c['dev_torque_pct']:7.2f}")
+
+
+def overlay_plot(path: "str | Path", cols: dict, trace, title: str) -> None:
+    """Speed, torque and current of the rig run over the simulated run (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = control_rows(cols) & np.isfinite(cols["speed"])
+    t = cols["t"][ok]
+    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    ax[0].plot(trace.t, trace.speed_measured, label="simulation (env)")
+    ax[0].plot(t, cols["speed"][ok], label="rig (adapter)", alpha=0.8)
+    ax[0].plot(t, cols["target"][ok], "k--", lw=0.8, label="target")
+    ax[0].set_ylabel("speed [rad/s]")
+    ax[0].legend(loc="upper right")
+    ax[1].plot(trace.t, trace.torque_measured)
+    ax[1].plot(t, cols["torque"][ok], alpha=0.8)
+    ax[1].set_ylabel("torque [N·m]")
+    ax[2].plot(trace.t, trace.current)
+    ax[2].plot(t, cols["current"][ok], alpha=0.8)
+    ax[2].set_ylabel("coil current [A]")
+    ax[2].set_xlabel("time [s]")
+    ax[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def write_summary(path: "str | Path", summary: dict) -> None:
+    """JSON summary beside the log (NaN written as null)."""
+    def clean(x):
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if dataclasses.is_dataclass(x):
+            return clean(dataclasses.asdict(x))
+        return x
+    Path(path).write_text(json.dumps(clean(summary), indent=2) + "\n")

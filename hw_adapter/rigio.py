@@ -1,0 +1,79 @@
+"""The rig I/O protocol the control loop talks to, independent of the field bus.
+
+A backend (``hw_adapter.modbus``) implements :class:`RigIO`; :func:`open_rig` picks one from a
+URL.  Errors a user can act on are :class:`RigError` with a one-line message.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Protocol
+
+
+class RigError(Exception):
+    """A rig problem to report to the user as one line (bad URL, unreachable, malformed frame)."""
+
+
+class RigConnectionError(RigError):
+    """The rig stopped answering or the link was lost."""
+
+
+class Reading(NamedTuple):
+    """One measurement from the rig, in SI units.
+
+    ``torque`` is computed from ``force`` through the load-cell arm
+    (``mrb_gym.plant.sensors.force_to_torque``), as in the simulation.
+    """
+
+    seq: int  # -, rig sample sequence counter (uint16, wraps)
+    time_us: int  # µs, rig clock at sampling (uint32, wraps)
+    speed: float  # rad/s, wheel speed
+    force: float  # N, load-cell force
+    torque: float  # N·m, brake torque implied by the force
+    current: float  # A, measured coil current
+    temperature: float  # °C, coil temperature
+    applied: float  # A, current set-point the rig applies now
+    status: int  # status bits (hw_adapter.regmap.ST_*)
+    watchdog_ms: int  # ms, watchdog timeout in force on the rig
+
+
+class RigIO(Protocol):
+    """What the control loop needs from a rig."""
+
+    url: str
+
+    def connect(self) -> None:
+        """Open the link; :class:`RigError` if the rig cannot be reached."""
+
+    def read(self) -> Reading:
+        """The latest measurement."""
+
+    def write(self, command: float, enable: bool) -> None:
+        """Command ``command`` A with the driver enabled or not; also feeds the rig's watchdog."""
+
+    def heartbeat(self) -> None:
+        """Feed the rig's watchdog without changing the command."""
+
+    def set_watchdog(self, timeout: float) -> None:
+        """Rig watchdog timeout, s."""
+
+    def safe_stop(self) -> bool:
+        """Command 0 A and disable; True if the rig acknowledged.  Never raises."""
+
+    def close(self) -> None:
+        """Close the link.  Never raises."""
+
+
+def open_rig(url: str, torque_arm: float = 0.238, timeout: float = 0.05) -> RigIO:
+    """A :class:`RigIO` for ``url`` (``modbus-tcp://HOST:PORT``, ``modbus-rtu:///dev/X?baud=&unit=``).
+
+    Parameters
+    ----------
+    url : str
+        Rig address.
+    torque_arm : float
+        Load-cell lever arm, m.
+    timeout : float
+        Per-request answer timeout, s.
+    """
+    from .modbus import ModbusRig, parse_url
+
+    return ModbusRig(parse_url(url), torque_arm=torque_arm, timeout=timeout)
