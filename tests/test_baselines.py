@@ -1,0 +1,151 @@
+"""Baselines: the paper PID against the fitted Tables 2/3, the shifting gate, anti-windup,
+the tuned PI's margins against python-control, and the time-optimal bound."""
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+
+from baselines import PaperPID, TunedPI, time_optimal
+from baselines.tuned import design_pi, nominal_params, operating_point, pi_controller
+from mrb_gym import metrics, presets, rollout
+from mrb_gym.envs import observation as ob
+from mrb_gym.scenarios import PAPER_TABLES, PAPER_TESTS, Scenario
+
+
+def _obs(speed, target, n=None):
+    """Observations (n, 7) for speeds/targets in rad/s (other entries zero)."""
+    w, wd = np.atleast_1d(speed).astype(float), np.atleast_1d(target).astype(float)
+    return ob.build_observation(w, w, wd, np.zeros_like(w), np.zeros_like(w), np.zeros_like(w), 0.01, 8.0)
+
+
+@pytest.mark.parametrize("name", sorted(PAPER_TESTS))
+def test_pid_reproduces_paper_tables_within_5_percent(name):
+    p = presets.get_params("paper")
+    tr = rollout.run(PaperPID(i_max=float(p.i_max)), PAPER_TESTS[name], p, seed=0)
+    rs, rt = metrics.paper_rms(tr.t, tr.speed_measured, tr.torque_measured, tr.target)
+    ref_s, ref_t = PAPER_TABLES[name]["sim"]
+    assert abs(rs - ref_s) / ref_s < 0.05
+    assert abs(rt - ref_t) / ref_t < 0.05
+
+
+def test_paper_shifting_gate_never_brakes_at_or_below_target():
+    pid = PaperPID()
+    rng = np.random.default_rng(1)
+    wd = rng.uniform(10.0, 120.0, 500)
+    w = wd - rng.uniform(0.0, 30.0, 500)
+    w[:50] = wd[:50]  # ω_a = ω_d exactly
+    o = _obs(w, wd)
+    for _ in range(20):  # also after the integrator and derivative filter have run
+        u, _ = pid.predict(o)
+        assert np.all(u == 0.0)
+    # the gate opens when the wheel is faster than desired
+    u, _ = pid.predict(_obs(wd + 0.5, wd))
+    assert np.all(u > 0)
+
+
+def test_tuned_gate_brakes_off_below_band():
+    pol = TunedPI("paper", targets=[20.0, 60.0, 100.0])
+    rng = np.random.default_rng(2)
+    wd = rng.uniform(10.0, 120.0, 500)
+    w = wd * (1.0 - pol.gate - rng.uniform(0.0, 0.5, 500))
+    for _ in range(20):
+        u, _ = pol.predict(_obs(w, wd))
+        assert np.all(u == 0.0)
+    # at the target it brakes with about the holding current (the PI, not the gate, regulates there)
+    pol.reset()
+    u, _ = pol.predict(_obs([52.37], [52.37]))
+    assert u.item() == pytest.approx(pol.schedule(np.array([52.37]))[2][0], rel=1e-3)
+
+
+def test_paper_pid_anti_windup_bounds_integrator():
+    pid = PaperPID(ki=0.5)
+    o = _obs([100.0], [30.0])  # e = 70 rad/s: saturated for a long time
+    for _ in range(5000):
+        u, _ = pid.predict(o)
+    assert u.item() == pytest.approx(8.0)
+    assert 0.0 <= pid._integ[0] <= pid.i_max / pid.ki
+    # conditional integration: saturated all along, so nothing accumulated
+    assert pid._integ[0] == 0.0
+
+
+def test_tuned_anti_windup_bounds_integrator():
+    pol = TunedPI("paper", targets=[20.0, 60.0, 100.0])
+    for w in (100.0, 31.0):  # long saturation high, then long small positive error
+        o = _obs([w], [30.0])
+        for _ in range(20000):
+            pol.predict(o)
+        assert abs(pol._integ[0]) <= pol.i_max
+    # saturated at i_max with e > 0 must not integrate
+    pol.reset()
+    for _ in range(100):
+        pol.predict(_obs([100.0], [30.0]))
+    assert pol._integ[0] == 0.0
+
+
+@pytest.mark.parametrize("preset", ["paper", "rig"])
+def test_tuned_margins_match_python_control(preset):
+    pol = TunedPI(preset, targets=[31.42, 73.31])
+    for d in pol.designs:
+        # rebuild the loop independently from the reported gains and operating point
+        op = d.op
+        num, den = control.pade(op.delay, 3)
+        plant = (control.tf([op.k_field], [op.inertia, op.b_eff]) * control.tf([1], [op.tau_coil, 1])
+                 * control.tf([1], [op.tau_mag, 1]) * control.tf(num, den))
+        gm, pm, wpc, wgc = control.margin(pi_controller(d.kp, d.ki) * plant)
+        assert d.phase_margin == pytest.approx(pm, rel=1e-6)
+        assert d.gain_margin == pytest.approx(gm, rel=1e-6)
+        assert d.w_gain_cross == pytest.approx(wgc, rel=1e-6)
+        assert d.w_phase_cross == pytest.approx(wpc, rel=1e-6)
+        # the tuning rule's targets: 60 deg at the chosen crossover, |L| = 1 there
+        assert pm == pytest.approx(60.0, abs=0.5)
+        assert wgc == pytest.approx(d.wc_design, rel=0.02)
+        assert abs(control.evalfr(pi_controller(d.kp, d.ki) * plant, 1j * wgc)) == pytest.approx(1.0, rel=1e-3)
+        assert gm > 2.0  # > 6 dB
+
+
+def test_operating_point_balances_torques():
+    p = nominal_params("paper")
+    from mrb_gym.plant import dynamics
+    op = operating_point(p, 52.37, 0.01)
+    net = (dynamics.drive_torque(52.37, p) - dynamics.brake_torque(52.37, op.i_hold, p.theta_ambient, p)
+           - dynamics.bearing_torque(52.37, p))
+    assert abs(net) < 1e-6 and 0 < op.i_hold < p.i_max and op.k_field > 0 and op.b_eff > 0
+
+
+def test_design_rejects_bad_phase_margin():
+    op = operating_point(nominal_params("paper"), 50.0, 0.01)
+    with pytest.raises(ValueError, match="phase_margin"):
+        design_pi(op, phase_margin=95.0)
+    with pytest.raises(ValueError, match="target"):
+        operating_point(nominal_params("paper"), -1.0, 0.01)
+
+
+def test_tuned_holds_target_without_steady_error():
+    sc = PAPER_TESTS["paper-10kg-500rpm"]
+    tr = rollout.run(TunedPI("paper"), sc, "paper", seed=0)
+    m = metrics.trace_metrics(tr)
+    assert abs(m["ss_error"]) < 0.05 and m["t_settle"] is not None
+    pid = metrics.trace_metrics(rollout.run(PaperPID(), sc, "paper", seed=0))
+    assert m["current_tv"] < pid["current_tv"]  # less chattering than the near on/off paper PID
+
+
+def test_time_optimal_is_a_lower_bound():
+    sc = PAPER_TESTS["paper-10kg-700rpm"]
+    b = time_optimal(sc, "rig")
+    assert b.t_switch < b.t_reach  # slow actuator: switch before the target
+    assert b.t_settle <= b.t_settle_bang_hold
+    assert b.speed.min() >= sc.final_target - 1e-6  # lands without undershoot
+    for pol in (PaperPID(), TunedPI("rig")):
+        m = metrics.trace_metrics(rollout.run(pol, sc, "rig", seed=0, noise=False))
+        assert m["t_reach"] >= b.t_reach - 0.01  # 0.01 s: the policies' sampling period
+        if m["t_settle"] is not None:
+            assert m["t_settle"] >= b.t_settle - 0.01
+
+
+def test_time_optimal_rejects_multistep():
+    sc = Scenario("two", 120.0, (0.0, 5.0), (80.0, 40.0))
+    with pytest.raises(ValueError, match="multi-step"):
+        time_optimal(sc)
