@@ -25,8 +25,8 @@ RIG_BASE = PlantParams(
                          torque_noise=0.08, torque_offset=0.0, current_noise=0.01))
 
 # What scripts/fit_presets.py fits per preset (the rest is set above, with its reason).
-FITTED = {"paper": ("drive_torque", "drive_torque_per_kg", "drive_slip_slope"),
-          "rig": ("drive_torque", "drive_torque_per_kg", "drive_slip_slope", "sensors.torque_clearance")}
+_DRIVE = ("drive_torque", "drive_torque_per_kg", "drive_slip_slope", "drive_slip_slope_per_kg")
+FITTED = {"paper": _DRIVE, "rig": _DRIVE + ("sensors.torque_clearance",)}
 BASES = {"paper": PAPER_BASE, "rig": RIG_BASE}
 
 

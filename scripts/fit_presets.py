@@ -26,9 +26,10 @@ from mrb_gym.scenarios import PAPER_TABLES, PAPER_TESTS
 
 ROOT = Path(__file__).resolve().parents[1]
 COL = {"paper": "sim", "rig": "exp"}
-X0 = {"drive_torque": 1.5, "drive_torque_per_kg": 0.02, "drive_slip_slope": 0.017, "sensors.torque_clearance": 0.15}
+X0 = {"drive_torque": 1.5, "drive_torque_per_kg": 0.02, "drive_slip_slope": 0.017,
+      "drive_slip_slope_per_kg": 0.0005, "sensors.torque_clearance": 0.15}
 BOUNDS = {"drive_torque": (0.0, 5.0), "drive_torque_per_kg": (0.0, 0.2), "drive_slip_slope": (0.0, 0.1),
-          "sensors.torque_clearance": (0.0, 0.6)}
+          "drive_slip_slope_per_kg": (0.0, 0.005), "sensors.torque_clearance": (0.0, 0.6)}
 
 
 def apply(base: PlantParams, names, x) -> PlantParams:

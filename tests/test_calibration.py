@@ -25,12 +25,12 @@ def test_paper_preset_matches_simulation_columns_within_5_percent():
     assert not bad, f"cells beyond 5 %: {bad}"
 
 
-def test_rig_preset_matches_experiment_columns_within_documented_10_percent():
-    # README "Calibration": four rig torque cells and one speed cell miss 5 %; 10 % is what we claim.
+def test_rig_preset_matches_experiment_columns_within_documented_tolerance():
+    # README "Calibration": three rig cells miss 5 % (worst 6.5 %); we claim 9 of 12 within 5 %, all within 7.5 %.
     dev = _cells("rig", "exp")
-    bad = {k: round(v, 2) for k, v in dev.items() if abs(v) > 10.0}
-    assert not bad, f"cells beyond 10 %: {bad}"
-    assert sum(abs(v) <= 5.0 for v in dev.values()) >= 6
+    bad = {k: round(v, 2) for k, v in dev.items() if abs(v) > 7.5}
+    assert not bad, f"cells beyond 7.5 %: {bad}"
+    assert sum(abs(v) <= 5.0 for v in dev.values()) >= 9
 
 
 def test_rms_window_opens_at_reach():

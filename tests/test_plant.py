@@ -178,3 +178,11 @@ def test_sensors_quantize_clear_and_noise():
     assert m.force == pytest.approx(m.torque / 0.238)
     m2 = measure(s, p.sensors, (1.0, 1.0, 1.0))
     assert m2.current == pytest.approx(s.i_coil + p.sensors.current_noise)
+
+
+def test_table_model_from_yield_curve_reproduces_yield_model():
+    p = presets.get_params("paper")
+    pt = D.table_from_yield(p, currents=[x * 0.25 for x in range(33)])
+    for i in (0.5, 3.3, 7.9):
+        assert D.field_torque(i, p.theta_ref, 60.0, pt) == pytest.approx(D.field_torque(i, p.theta_ref, 60.0, p),
+                                                                          rel=2e-3)

@@ -53,20 +53,22 @@ def build_observation(speed, prev_speed, target, last_cmd, current, torque, dt: 
         return np.maximum(o, LOW, out=o)
     n = len(speed)
     o = np.empty((n, OBS_DIM), dtype=np.float32) if out is None else out
+    # column writes into the float32 block, scaling in place (cheaper than stacking copies)
     o[:, SPEED] = speed
-    o[:, SPEED] *= 1.0 / SPEED_SCALE
     o[:, TARGET] = target
-    o[:, TARGET] *= 1.0 / SPEED_SCALE
-    o[:, ERROR] = (speed - target) * (1.0 / ERROR_SCALE)
-    o[:, ACCEL] = (speed - prev_speed) * (1.0 / (dt * ACCEL_SCALE))
+    o[:, ERROR] = speed - target
+    o[:, ACCEL] = speed - prev_speed
     o[:, LAST_CMD] = last_cmd
-    o[:, LAST_CMD] *= 1.0 / i_scale
     o[:, CURRENT] = current
-    o[:, CURRENT] *= 1.0 / i_scale
     o[:, TORQUE] = torque
-    o[:, TORQUE] *= 1.0 / TORQUE_SCALE
-    np.clip(o, LOW, HIGH, out=o)
-    return o
+    o *= _inv_scale(dt, i_scale)
+    np.minimum(o, HIGH, out=o)
+    return np.maximum(o, LOW, out=o)
+
+
+def _inv_scale(dt: float, i_scale: float) -> NDArray[np.float32]:
+    return np.array([1.0 / SPEED_SCALE, 1.0 / SPEED_SCALE, 1.0 / ERROR_SCALE, 1.0 / (dt * ACCEL_SCALE),
+                     1.0 / i_scale, 1.0 / i_scale, 1.0 / TORQUE_SCALE], dtype=np.float32)
 
 
 def speeds_from_observation(obs: NDArray) -> tuple[NDArray, NDArray, NDArray]:

@@ -71,6 +71,7 @@ def make_sb3_vec_env(num_envs: int = 8, seed: int | None = None, max_episode_ste
         def __init__(self) -> None:
             self.sim = BatchSim(num_envs, **kwargs)
             self.max_episode_steps = max_episode_steps
+            self.render_mode = None  # SB3 asks every VecEnv for it
             super().__init__(num_envs, spaces.Box(ob.LOW, ob.HIGH, dtype=np.float32),
                              spaces.Box(0.0, self.sim.i_max, (1,), np.float32))
             self._rng, _ = seeding.np_random(seed)

@@ -12,7 +12,7 @@ Model (see README "The model" for the derivation and departures from the paper):
     τ_y(m)  = τ_sat tanh(k_H α_i m)                    (Carlson's MRF-132 fit, H = α_i m)
     T_μ     = (π / 2h) N μ_p (r_o⁴ − r_i⁴) ω          (Eq. 7)
     T_bearing = n_b c ω + T_coulomb
-    T_drive = sign(x) min(k_s |x|, T_c + c_m m_load + b_c |x|),  x = ω_nl − ω
+    T_drive = sign(x) min(k_s |x|, T_c + c_m m_load + (b_c + b_m m_load) |x|),  x = ω_nl − ω
     u = clip(i_cmd, 0, i_max) → dead time τ_d → di/dt = (u_d − i)/τ_i → dm/dt = (i − m)/τ_m
     C dθ/dt = T_brake ω − (θ − θ_amb)/R
 """
@@ -137,12 +137,13 @@ def brake_torque(omega: Scalar, m: Scalar, theta: Scalar, p: PlantParams) -> Sca
 
 def drive_torque(omega: Scalar, p: PlantParams) -> Scalar:
     """N·m, motor torque at the shaft through the belt, for shaft speed ``omega`` rad/s."""
-    return _drive(omega, p, _ops(omega), p.drive_torque + p.drive_torque_per_kg * p.load_mass)
+    return _drive(omega, p, _ops(omega), p.drive_torque + p.drive_torque_per_kg * p.load_mass,
+                  p.drive_slip_slope + p.drive_slip_slope_per_kg * p.load_mass)
 
 
-def _drive(omega, p: PlantParams, xp, t_lim0):
+def _drive(omega, p: PlantParams, xp, t_lim0, slope):
     x = p.drive_speed - omega
-    lim = t_lim0 + p.drive_slip_slope * xp.abs(x)
+    lim = t_lim0 + slope * xp.abs(x)
     return xp.minimum(xp.maximum(p.drive_stiffness * x, -lim), lim)
 
 
@@ -175,6 +176,7 @@ def _period_constants(p: PlantParams, dt: float, substeps: int, xp) -> tuple:
     out = (d, ops.floor_min(d), ops.ceil_max(d), e_i, e_m, g, vg,
            vg + p.n_bearings * p.bearing_viscous,  # N·m·s/rad, all torque linear in ω
            1.0 / p.inertia, p.drive_torque + p.drive_torque_per_kg * p.load_mass,
+           p.drive_slip_slope + p.drive_slip_slope_per_kg * p.load_mass,
            p.field_gain * p.tau_sat, p.k_field * p.alpha_i, p.bearing_coulomb)
     if cache is not None:
         cache[key] = out
@@ -209,7 +211,7 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
     hist = (u,) + state.u_hist[:-1]
     # Dead time τ_d = (D + f) dt: over this period the delayed ZOH command is u[k−D] for a
     # fraction (1 − f) and u[k−D−1] for f; its period-average drives the coil lag.
-    d, j0, j1, e_i, e_m, g, vg, lin, inv_j, t_lim0, fgain, fk, coul = _period_constants(p, dt, substeps, xp)
+    d, j0, j1, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul = _period_constants(p, dt, substeps, xp)
     if j1 >= len(hist):
         raise ValueError(f"dead_time {float(np.max(p.dead_time))} s exceeds the state's delay line "
                          f"({len(hist) - 2} periods of {dt} s); rebuild the state with initial_state")
@@ -230,9 +232,9 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
         m1 = u_d + (i - u_d) * g + (m - u_d) * e_m
         i = u_d + (i - u_d) * e_i
         t_f1 = _field(m1, th, w, p, xp, fgain, fk)
-        k1 = (_drive(w, p, xp, t_lim0) - t_f0 - lin * w - coul) * inv_j
+        k1 = (_drive(w, p, xp, t_lim0, slope) - t_f0 - lin * w - coul) * inv_j
         wp = xp.maximum(w + h * k1, 0.0)
-        k2 = (_drive(wp, p, xp, t_lim0) - t_f1 - lin * wp - coul) * inv_j
+        k2 = (_drive(wp, p, xp, t_lim0, slope) - t_f1 - lin * wp - coul) * inv_j
         w = xp.maximum(w + 0.5 * h * (k1 + k2), 0.0)
         m, t_f0 = m1, t_f1
     torque = t_f0 + vg * w
@@ -249,3 +251,12 @@ def simulate(state: PlantState, params: PlantParams, commands: Sequence, dt: flo
         state = step(state, params, u, dt, substeps)
         out.append(state)
     return out
+
+
+def table_from_yield(p: PlantParams, currents: Sequence[float] = tuple(range(9))) -> PlantParams:
+    """``p`` switched to the Fig. 4 table model, its six speed-band tables filled from the
+    yield-stress curve (torque independent of speed, as the paper assumes).  A starting point
+    for replacing the rows with a rig's measured torque-current characteristics."""
+    cur = tuple(float(c) for c in currents)
+    row = tuple(float(field_torque(c, p.theta_ref, 0.0, p)) for c in cur)
+    return p.replace(field_model="table", table_current=cur, table_torque=(row,) * len(TABLE_BANDS_RPM))

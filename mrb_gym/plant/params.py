@@ -78,12 +78,14 @@ class PlantParams:
     n_bearings: int = 4  # -, pillow bearings (T_c = 4 c ω)
     bearing_coulomb: Scalar = 0.02  # N·m, total bearing Coulomb friction
     # --- drive: motor through the V-belt ----------------------------------
-    # T_drive = sign(x) min(k_s |x|, T_c + c_m m + b_c |x|),  x = ω_nl − ω
+    # T_drive = sign(x) min(k_s |x|, T_c + c_m m + (b_c + b_m m) |x|),  x = ω_nl − ω
+    # (belt traction: friction grows with slip and with the normal force the load's weight adds)
     drive_speed: Scalar = 127.5  # rad/s, ω_nl, no-load shaft speed set on the motor drive (1200 rpm)
     drive_stiffness: Scalar = 2.0  # N·m/(rad/s), k_s, motor slope near no-load speed
     drive_torque: Scalar = 1.5  # N·m, T_c, traction limit at zero slip (no load mass)
     drive_torque_per_kg: Scalar = 0.02  # N·m/kg, c_m, traction added by the load's weight
     drive_slip_slope: Scalar = 0.017  # N·m/(rad/s), b_c, traction rise with belt slip
+    drive_slip_slope_per_kg: Scalar = 0.0  # N·m/(rad/s)/kg, b_m, slip slope added per kg of load
     # --- MR brake: Table 1 geometry ----------------------------------------
     n_surfaces: int = 2  # -, N
     gap: Scalar = 0.0025  # m, h
@@ -119,7 +121,7 @@ class PlantParams:
                      "drive_stiffness"):
             _positive(name, getattr(self, name))
         for name in ("load_mass", "bearing_viscous", "bearing_coulomb", "drive_torque",
-                     "drive_torque_per_kg", "drive_slip_slope", "viscosity", "dead_time",
+                     "drive_torque_per_kg", "drive_slip_slope", "drive_slip_slope_per_kg", "viscosity", "dead_time",
                      "derate_per_k", "r_load", "drive_speed"):
             _positive(name, getattr(self, name), allow_zero=True)
         for name in ("theta_ambient", "theta_ref"):
