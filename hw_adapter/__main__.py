@@ -166,9 +166,9 @@ def cmd_run(a) -> int:
     elif a.emulator_fault:
         raise UsageError("--emulator-fault applies only to the spawned emulator (omit --rig)")
     try:
-        rig = open_rig(url, torque_arm=float(params.sensors.torque_arm),
-                       timeout=a.timeout if a.timeout is not None else max(3 * T, 0.01))
         try:
+            rig = open_rig(url, torque_arm=float(params.sensors.torque_arm),
+                           timeout=a.timeout if a.timeout is not None else max(3 * T, 0.01))
             rig.connect()
         except RigError as e:
             raise UsageError(str(e)) from None
@@ -230,6 +230,9 @@ def main(argv=None) -> int:
     try:
         return cmd_run(a)
     except UsageError as e:
+        print(f"hw_adapter: {e}", file=sys.stderr)
+        return 1
+    except OSError as e:  # e.g. the log directory cannot be created
         print(f"hw_adapter: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
