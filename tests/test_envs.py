@@ -171,3 +171,17 @@ def test_render_rgb_array():
         env.step(np.array([3.0], np.float32))
     img = env.render()
     assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8 and img.std() > 0
+
+
+def test_parameter_file_loads_like_a_preset(tmp_path):
+    from mrb_gym import presets
+
+    p = presets.get_params("rig").replace(inertia=0.4, tau_coil=0.2)
+    f = tmp_path / "my_rig.json"
+    p.save(f)
+    env = gym.make("MRBrake-v0", params=str(f))
+    env.reset(seed=0)
+    assert env.unwrapped.sim.nominal == p
+    venv = gym.make_vec("MRBrake-v0", num_envs=2, vectorization_mode="vector_entry_point", preset=str(f))
+    venv.reset(seed=0)
+    assert venv.unwrapped.sim.nominal == p

@@ -98,7 +98,7 @@ class BatchSim:
     def __init__(self, n: int = 1, *, preset: "str | PlantParams" = "paper", scenario: "str | Scenario" = "paper",
                  randomize: "bool | Randomization" = False, noise: bool | None = None, dt: float = 0.01,
                  reward: RewardConfig | None = None, substeps: int = 1, scalar: bool = False,
-                 sampler: RandomScenarioSampler | None = None) -> None:
+                 sampler: RandomScenarioSampler | None = None, params: "str | PlantParams | None" = None) -> None:
         if not (isinstance(dt, (int, float)) and 0 < dt <= 0.1):
             raise ValueError(f"dt must be a control period in (0, 0.1] s, got {dt!r}")
         if not (isinstance(n, int) and n >= 1) or (scalar and n != 1):
@@ -106,7 +106,8 @@ class BatchSim:
         if not (isinstance(substeps, int) and substeps >= 1):
             raise ValueError(f"substeps must be an int >= 1, got {substeps!r}")
         self.n, self.dt, self.substeps, self.scalar = n, float(dt), substeps, scalar
-        self.nominal = presets.get_params(preset)
+        # ``params`` (a parameter file or PlantParams, e.g. an identified rig) overrides ``preset``
+        self.nominal = presets.get_params(preset if params is None else params)
         self.i_max = float(np.max(self.nominal.i_max))
         self.fixed_scenario = resolve(scenario)
         self.scenario_mode = scenario if self.fixed_scenario is None else "fixed"

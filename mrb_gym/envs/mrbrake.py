@@ -52,6 +52,7 @@ class MRBrakeEnv(gym.Env):
     Arguments
     ---------
     preset : "paper" | "rig" | path to a parameter JSON | PlantParams
+    params : a parameter JSON path or PlantParams (e.g. from ``mrb_gym.identify``); overrides preset
     scenario : a paper test name (e.g. "paper-10kg-300rpm"), "paper" (one of the six at
         random), "random" (seeded sampler), "multistep", a Scenario or a scenario .json
     randomize : bool or Randomization, domain randomization drawn from the env's RNG
@@ -67,11 +68,11 @@ class MRBrakeEnv(gym.Env):
 
     def __init__(self, preset: Any = "paper", scenario: Any = "paper", randomize: bool | Randomization = False,
                  noise: bool | None = None, dt: float = 0.01, reward: RewardConfig | None = None,
-                 substeps: int = 1, render_mode: str | None = None) -> None:
+                 substeps: int = 1, render_mode: str | None = None, params: Any = None) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.sim = BatchSim(1, preset=preset, scenario=scenario, randomize=randomize, noise=noise, dt=dt,
-                            reward=reward, substeps=substeps, scalar=True)
+                            reward=reward, substeps=substeps, scalar=True, params=params)
         self.render_mode = render_mode
         self.i_max = self.sim.i_max
         self.action_space = spaces.Box(0.0, self.i_max, (1,), np.float32)
