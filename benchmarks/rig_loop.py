@@ -1,0 +1,79 @@
+"""Benchmark of the rig loop over Modbus TCP on loopback against the emulator.
+
+1. ``--rate`` Hz (100) for ``--duration`` s (60): missed deadlines (target ≤ 0.5 %) and p99 tick
+   latency (target ≤ 2 ms), latency measured from the tick's deadline to the acknowledged write.
+2. A sweep of higher rates (``--sweep-duration`` s each): the highest that still meets 0.5 %.
+3. The PID through the adapter vs the env with the ``rig`` preset on ``--scenario`` (target ≤ 5 %).
+
+Every run is the real CLI (``python -m hw_adapter run``) with its own spawned emulator process.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+
+def cli(log: Path, *args: str) -> dict:
+    p = subprocess.run([sys.executable, "-m", "hw_adapter", "run", "--quiet", "--log", str(log), *args],
+                       capture_output=True, text=True)
+    s = json.loads(log.with_suffix(".json").read_text()) if log.with_suffix(".json").exists() else {}
+    s["returncode"], s["stderr"] = p.returncode, p.stderr.strip()
+    return s
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rate", type=float, default=100.0, help="Hz")
+    ap.add_argument("--duration", type=float, default=60.0, help="s, main run")
+    ap.add_argument("--sweep", default="200,400,700,1000,1500", help="rates to try, Hz")
+    ap.add_argument("--sweep-duration", type=float, default=10.0, help="s per sweep rate")
+    ap.add_argument("--scenario", default="paper-10kg-300rpm", help="tracking scenario")
+    ap.add_argument("--out", default=None, help="write the figures as JSON here")
+    a = ap.parse_args(argv)
+    tmp = Path(tempfile.mkdtemp(prefix="rig_loop_"))
+    res: dict = {}
+    s = cli(tmp / "main.csv", "--rate", str(a.rate), "--duration", str(a.duration), "--no-compare")
+    tm = s.get("timing", {})
+    res["main"] = tm
+    print(f"{a.rate:g} Hz for {a.duration:g} s: ticks {tm.get('ticks')}  missed {tm.get('missed')} "
+          f"({tm.get('missed_pct', math.nan):.3f} %)  p50 {tm.get('latency_p50_ms', math.nan):.3f} ms  "
+          f"p99 {tm.get('latency_p99_ms', math.nan):.3f} ms  max {tm.get('latency_max_ms', math.nan):.3f} ms  "
+          f"[{s.get('outcome')}]", flush=True)
+    best = a.rate if tm.get("missed_pct", 100) <= 0.5 and s.get("outcome") == "ok" else None
+    res["sweep"] = []
+    for r in (float(x) for x in a.sweep.split(",")):
+        # the emulator publishes a new sample every 2 ms: allow that many repeated sequence numbers
+        stale = max(2, math.ceil(r * 0.002) + 2)
+        s = cli(tmp / f"r{r:g}.csv", "--rate", str(r), "--duration", str(a.sweep_duration), "--no-compare",
+                "--stale-ticks", str(stale))
+        tm = s.get("timing", {})
+        ok = s.get("outcome") == "ok" and tm.get("missed_pct", 100) <= 0.5
+        res["sweep"].append({"rate": r, "ok": ok, **tm, "outcome": s.get("outcome"), "reason": s.get("reason")})
+        print(f"  {r:6g} Hz: missed {tm.get('missed_pct', math.nan):.3f} %  p99 "
+              f"{tm.get('latency_p99_ms', math.nan):.3f} ms  [{s.get('outcome')}]"
+              f"{'' if ok else '  ' + str(s.get('reason'))}", flush=True)
+        if ok:
+            best = max(best or 0.0, r)
+    res["max_rate_hz"] = best
+    print(f"highest rate meeting 0.5 % missed deadlines: {best} Hz")
+    s = cli(tmp / "track.csv", "--policy", "pid", "--scenario", a.scenario, "--rate", "100")
+    c = s.get("sim_vs_rig", {})
+    res["tracking"] = c
+    print(f"PID on {a.scenario}: RMS speed sim {c.get('rms_speed_sim', math.nan):.3f} rig "
+          f"{c.get('rms_speed_rig', math.nan):.3f} rad/s ({c.get('dev_speed_pct', math.nan):+.2f} %), RMS torque "
+          f"sim {c.get('rms_torque_sim', math.nan):.3f} rig {c.get('rms_torque_rig', math.nan):.3f} N·m "
+          f"({c.get('dev_torque_pct', math.nan):+.2f} %)  [{s.get('outcome')}]  plot {tmp / 'track.png'}")
+    if a.out:
+        Path(a.out).write_text(json.dumps(res, indent=2) + "\n")
+    ok = (res["main"].get("missed_pct", 100) <= 0.5 and res["main"].get("latency_p99_ms", 99) <= 2.0
+          and all(abs(c.get(k, 99)) <= 5.0 for k in ("dev_speed_pct", "dev_torque_pct")))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
