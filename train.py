@@ -57,7 +57,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
     return Args(**vars(p.parse_args(argv)))
 
 
-_SECTIONS = {"env", "reward", "ppo", "policy", "normalize", "train"}
+_SECTIONS = {"env", "reward", "ppo", "policy", "normalize", "bc", "train"}
 
 
 def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
@@ -143,6 +143,61 @@ def evaluate_paper_tests(policy, presets: tuple[str, ...] = ("paper", "rig"), se
     return out
 
 
+def warm_start(model, env, cfg: dict, seed: int) -> dict[str, float]:
+    """Behaviour-clone the paper PID into the actor before PPO (the ``[bc]`` config section).
+
+    PPO from scratch spends minutes discovering "brake hard while too fast, let go at the
+    target"; on 2 cores and 10 minutes that is most of the budget (an unwarmed 600k-step run
+    still stalled 8 of 12 paper tests).  Cloning the PID gives a start that already brakes
+    and holds; PPO then improves on it.  Rolling the PID through ``env`` (a VecNormalize)
+    also fills in the observation statistics the clone is trained on.
+    """
+    import torch
+
+    from baselines.pid import PaperPID
+
+    bc = cfg["bc"]
+    venv = env.venv  # the [-1, 1] action wrapper; its scaling is the one exported
+    scaling = venv.scaling
+    pid = PaperPID(i_max=scaling.high)
+    raw = venv.reset()
+    env.obs_rms.update(raw)
+    start = np.ones(venv.num_envs, dtype=bool)
+    obs_raw, targets = [], []
+    for _ in range(int(bc["steps_per_env"])):
+        u, _ = pid.predict(raw, episode_start=start)
+        y = scaling.from_amps(u)
+        # saturated commands are pushed past ±1 so the clipped clone saturates exactly there too
+        y = np.where(u >= scaling.high - 1e-6, 1.0 + bc["saturation_margin"], y)
+        y = np.where(u <= scaling.low + 1e-6, -1.0 - bc["saturation_margin"], y)
+        obs_raw.append(raw.copy())
+        targets.append(y)
+        raw, _, start, _ = venv.step(scaling.from_amps(u))
+        env.obs_rms.update(raw)
+    X = env.normalize_obs(np.concatenate(obs_raw)).astype(np.float32)
+    Y = np.concatenate(targets).astype(np.float32)
+    pol = model.policy
+    params = list(pol.mlp_extractor.policy_net.parameters()) + list(pol.action_net.parameters())
+    opt = torch.optim.Adam(params, lr=float(bc["learning_rate"]))
+    gen = torch.Generator().manual_seed(seed)
+    Xt, Yt = torch.as_tensor(X), torch.as_tensor(Y)
+    bs = int(bc["batch_size"])
+    loss = torch.tensor(0.0)
+    for _ in range(int(bc["epochs"])):
+        perm = torch.randperm(len(Xt), generator=gen)
+        for k in range(0, len(Xt), bs):
+            idx = perm[k:k + bs]
+            feat = pol.extract_features(Xt[idx], pol.pi_features_extractor)
+            mean = pol.action_net(pol.mlp_extractor.forward_actor(feat))
+            loss = torch.mean((mean - Yt[idx]) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    # PPO continues from fresh episodes; the VecNormalize reset also clears its return tracker
+    env.reset()
+    return {"bc_samples": float(len(X)), "bc_final_mse": float(loss.detach())}
+
+
 def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict):
     """Every ``eval_freq`` env steps: export the actor, run the paper tests, keep the best (lowest mean IAE)."""
     from stable_baselines3.common.callbacks import BaseCallback
@@ -211,6 +266,8 @@ def train(args: Args) -> Path:
                                    activation_fn=act, log_std_init=float(pol["log_std_init"])),
                 **pc)
     n_envs = int(cfg["env"]["n_envs"])
+    t0 = time.perf_counter()
+    bc_info = warm_start(model, env, cfg, args.seed) if cfg["bc"]["enabled"] else {}
     callbacks = []
     evalcb = None
     if int(cfg["train"]["eval_freq"]) > 0:
@@ -220,9 +277,20 @@ def train(args: Args) -> Path:
         callbacks.append(CheckpointCallback(max(int(cfg["train"]["checkpoint_freq"]) // n_envs, 1),
                                             str(run_dir / "checkpoints"), name_prefix="ppo",
                                             save_vecnormalize=True))
-    t0 = time.perf_counter()
-    model.learn(int(cfg["train"]["total_timesteps"]), callback=CallbackList(callbacks),
-                progress_bar=args.progress_bar, tb_log_name="ppo")
+    total = int(cfg["train"]["total_timesteps"])
+    warm = min(int(cfg["bc"]["critic_warmup_steps"]), total) if cfg["bc"]["enabled"] else 0
+    if warm:
+        # a random critic's advantages would drag the cloned actor off; let the critic learn the
+        # clone's values first (frozen actor tensors get no gradient, so Adam leaves them alone)
+        actor = [*model.policy.mlp_extractor.policy_net.parameters(), *model.policy.action_net.parameters(),
+                 model.policy.log_std]
+        for prm in actor:
+            prm.requires_grad_(False)
+        model.learn(warm, callback=CallbackList(callbacks), progress_bar=args.progress_bar, tb_log_name="ppo")
+        for prm in actor:
+            prm.requires_grad_(True)
+    model.learn(total - warm, callback=CallbackList(callbacks), progress_bar=args.progress_bar,
+                tb_log_name="ppo", reset_num_timesteps=not warm)
     wall = time.perf_counter() - t0
     model.save(run_dir / "model.zip")
     env.save(str(run_dir / "vecnormalize.pkl"))
@@ -232,7 +300,7 @@ def train(args: Args) -> Path:
         from_sb3(model, env, env.venv.scaling, metadata).save(run_dir / "ppo_mrbrake.npz")
     summary = {"wall_time_s": wall, "total_timesteps": int(model.num_timesteps),
                "steps_per_s": model.num_timesteps / wall,
-               "best_mean_iae": None if evalcb is None else float(evalcb.best)}
+               "best_mean_iae": None if evalcb is None else float(evalcb.best), **bc_info}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     print(f"trained {model.num_timesteps} steps in {wall:.1f} s ({summary['steps_per_s']:.0f} steps/s); "
           f"run dir {run_dir}; best paper-test mean IAE {summary['best_mean_iae']}")
