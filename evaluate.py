@@ -21,9 +21,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from baselines import PaperPID, TunedPI, time_optimal
+from baselines import time_optimal
 from baselines.tuned import analysis_rows, format_analysis
 from mrb_gym import metrics, presets, rollout
+from mrb_gym import policy as policy_mod
 from mrb_gym.plant.params import PlantParams
 from mrb_gym.scenarios import PAPER_TABLES, PAPER_TESTS, Scenario, load_scenarios, suite
 
@@ -111,27 +112,12 @@ def resolve_preset(spec: str) -> PlantParams:
         raise EvalError(f"bad --preset: {e}") from None
 
 
-def make_policy(spec: str, params: PlantParams, preset: "str | PlantParams") -> tuple[str, Any]:
-    """(label, Policy) for a built-in name or a policy file path."""
-    if spec == "pid":
-        return "pid", PaperPID(dt=DT, i_max=float(params.i_max))
-    if spec == "pid-tuned":
-        return "pid-tuned", TunedPI(preset, dt=DT)
-    if spec == "time-optimal":
-        raise EvalError("time-optimal is a bound, not a policy: it is reported for every single-step "
-                        "scenario (omit --no-bound)")
-    path = Path(spec)
-    if not path.suffix and not path.exists():
-        raise EvalError(f"unknown policy {spec!r}; expected one of {', '.join(BUILTIN)} or a policy file path")
+def make_policy(spec: str, params: PlantParams) -> tuple[str, Any]:
+    """(label, Policy) for a built-in name or a policy file path (``mrb_gym.policy.make_policy``)."""
     try:
-        from agents.exported import load_policy
-    except ImportError:
-        raise EvalError(f"cannot load policy file {spec}: agents.exported.load_policy is not available") from None
-    try:
-        pol = load_policy(path)
-    except (ValueError, OSError) as e:
-        raise EvalError(f"unreadable policy file: {e}") from None
-    return path.stem, pol
+        return policy_mod.make_policy(spec, params, dt=DT)
+    except ValueError as e:
+        raise EvalError(str(e).splitlines()[0]) from None
 
 
 def default_policies() -> list[str]:
@@ -153,7 +139,7 @@ def evaluate(policy_specs: Sequence[str] | None, scenarios: list[Scenario], pres
     pols: dict[str, Any] = {}
     for spec in (policy_specs if explicit else default_policies()):
         try:
-            label, pol = make_policy(spec, params, params)
+            label, pol = make_policy(spec, params)
         except EvalError as e:
             if explicit:
                 raise

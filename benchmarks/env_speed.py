@@ -3,7 +3,8 @@
     python benchmarks/env_speed.py [--seconds 2]
 
 Prints steps/s of gym.make("MRBrake-v0") and gym.make("Pendulum-v1") (both with their
-registered wrappers, both stepping with action_space.sample()), their ratio, and
+registered wrappers, both stepping through the same kind of pre-drawn random actions, so
+the sampler's cost, about 18 µs a call, does not blur the env cost; resets included), their ratio, and
 env-steps/s of the numpy vector env at n = 1, 64, 1024, 4096.
 Targets (2-core machine): ratio >= 1; >= 10 M env-steps/s at n = 4096.
 """
@@ -23,12 +24,13 @@ def single_rate(env_id: str, seconds: float) -> float:
     env = gym.make(env_id)
     env.reset(seed=0)
     env.action_space.seed(0)
-    for _ in range(200):  # warm-up
-        env.step(env.action_space.sample())
+    actions = [env.action_space.sample() for _ in range(1000)]
+    for a in actions[:200]:  # warm-up
+        env.step(a)
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
-        for _ in range(1000):
-            _, _, term, trunc, _ = env.step(env.action_space.sample())
+        for a in actions:
+            _, _, term, trunc, _ = env.step(a)
             if term or trunc:
                 env.reset()
         n += 1000

@@ -23,39 +23,14 @@ class UsageError(Exception):
     """A configuration problem reported as one line, exit status 1."""
 
 
-def make_policy(spec: str, dt: float, i_max: float):
+def make_policy(spec: str, dt: float, preset="rig"):
     """A Policy from a name (``pid``, ``pid-tuned``, ``pretrained``) or an exported-policy path."""
-    if spec == "pid":
-        from baselines.pid import PaperPID
+    from mrb_gym.policy import make_policy as resolve
 
-        return PaperPID(dt=dt, i_max=i_max)
-    if spec == "pid-tuned":
-        try:
-            from baselines import tuned
-        except ImportError:
-            raise UsageError("policy 'pid-tuned' is not available (baselines/tuned.py is missing)") from None
-        for name in ("make_policy", "TunedPID", "load", "tuned_pid"):
-            f = getattr(tuned, name, None)
-            if callable(f):
-                try:
-                    return f(dt=dt, i_max=i_max)
-                except TypeError:
-                    return f()
-        raise UsageError("baselines.tuned has no TunedPID/make_policy to build 'pid-tuned' from")
     try:
-        from agents import exported
-    except ImportError:
-        raise UsageError(f"policy {spec!r} needs agents.exported, which is not available") from None
-    try:
-        if spec == "pretrained":
-            return exported.load_pretrained()
-        if not Path(spec).exists():
-            raise UsageError(f"unknown policy {spec!r}: expected pid, pid-tuned, pretrained or a policy file")
-        return exported.load_policy(spec)
-    except UsageError:
-        raise
-    except (OSError, ValueError, KeyError) as e:
-        raise UsageError(f"cannot load policy {spec!r}: {str(e).splitlines()[0] if str(e) else e!r}") from None
+        return resolve(spec, preset, dt=dt)[1]
+    except ValueError as e:
+        raise UsageError(str(e).splitlines()[0]) from None
 
 
 def resolve_scenario(spec: str):
@@ -152,7 +127,7 @@ def cmd_run(a) -> int:
         limits = Limits(**lim_kw)
     except ValueError as e:
         raise UsageError(str(e)) from None
-    policy = make_policy(a.policy, T, i_scale)
+    policy = make_policy(a.policy, T, params)
     log_path = Path(a.log or f"runs/hw/{sc.name}-{Path(a.policy).stem}.csv")
     emu = None
     url = a.rig
@@ -208,7 +183,7 @@ def cmd_run(a) -> int:
         if not a.no_compare:
             from mrb_gym.rollout import run as sim_run
 
-            ref = make_policy(a.policy, T, i_scale)
+            ref = make_policy(a.policy, T, params)
             tr = sim_run(ref, dataclasses.replace(sc, duration=duration), preset=a.preset, seed=a.seed, dt=T)
             ok = lg.control_rows(cols) & np.isfinite(cols["speed"])
             rig_rms = paper_rms(cols["t"][ok], cols["speed"][ok], cols["torque"][ok], cols["target"][ok])

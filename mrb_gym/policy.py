@@ -22,3 +22,57 @@ class Policy(Protocol):
 
     def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
                 deterministic: bool = True) -> tuple[NDArray[np.float32], Any]: ...
+
+
+#: Controller names every front end (evaluate.py, the rig loop) understands.
+POLICY_NAMES = ("pid", "pid-tuned", "pretrained")
+
+
+def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str, Policy]:
+    """(label, Policy) for a controller name or an exported-policy file.
+
+    Parameters
+    ----------
+    spec : str
+        ``pid`` (the paper's PID + shifting rule), ``pid-tuned`` (the python-control design,
+        made for ``preset``), ``pretrained`` (the committed PPO export) or a path to an
+        exported policy ``.npz``.
+    preset : str or PlantParams
+        The plant the model-based designs are made for (a preset name or parameter file).
+    dt : float
+        Control period, s.
+
+    Raises
+    ------
+    ValueError
+        One line naming the problem: an unknown name, a missing or unreadable file.
+    """
+    from pathlib import Path
+
+    from . import presets
+
+    params = presets.get_params(preset)
+    if spec == "pid":
+        from baselines.pid import PaperPID
+
+        return "pid", PaperPID(dt=dt, i_max=float(np.max(params.i_max)))
+    if spec == "pid-tuned":
+        from baselines.tuned import TunedPI
+
+        return "pid-tuned", TunedPI(params, dt=dt)
+    if spec == "time-optimal":
+        raise ValueError("time-optimal is a bound, not a policy: evaluate.py reports it for every "
+                         "single-step scenario")
+    path = Path(spec)
+    if spec != "pretrained" and not path.exists():
+        if not path.suffix:
+            raise ValueError(f"unknown policy {spec!r}; expected one of {', '.join(POLICY_NAMES)} "
+                             "or a policy file path")
+        raise ValueError(f"unreadable policy file {spec}: no such file")
+    from agents import exported
+
+    try:
+        pol = exported.load_pretrained() if spec == "pretrained" else exported.load_policy(path)
+    except (OSError, KeyError, ValueError) as e:
+        raise ValueError(f"unreadable policy file: {str(e).splitlines()[0]}") from None
+    return ("pretrained" if spec == "pretrained" else path.stem), pol
