@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from .plant.params import PlantParams, SensorParams, inertia_for_load
 from .plant.dynamics import bearing_torque
 from .scenarios import Scenario
@@ -52,10 +54,11 @@ def with_load(p: PlantParams, mass: float) -> PlantParams:
     return p.replace(load_mass=mass, inertia=p.inertia + (inertia_for_load(mass) - inertia_for_load(p.load_mass)))
 
 
-def drive_speed_for(omega0: float, p: PlantParams) -> float:
-    """rad/s, motor set speed whose free-running equilibrium (brake off) is ``omega0``."""
+def drive_speed_for(omega0, p: PlantParams):
+    """rad/s, motor set speed whose free-running equilibrium (brake off) is ``omega0`` (float or (n,))."""
     resist = bearing_torque(omega0, p) + p.viscous_gain * omega0
-    return float(omega0 + resist / p.drive_stiffness)
+    out = omega0 + resist / p.drive_stiffness
+    return out if isinstance(out, np.ndarray) else float(out)
 
 
 def for_scenario(p: PlantParams, sc: Scenario) -> PlantParams:

@@ -15,7 +15,7 @@ import numpy as np
 
 from .. import presets
 from ..plant import dynamics
-from ..plant.params import PlantParams, SensorParams
+from ..plant.params import PlantParams, SensorParams, inertia_for_load
 from ..plant.sensors import measure
 from ..scenarios import PAPER_TESTS, RandomScenarioSampler, Scenario, resolve
 from . import observation as ob
@@ -141,25 +141,54 @@ class BatchSim:
         self.state: dynamics.PlantState | None = None
 
     # -- episode start ------------------------------------------------------
-    def _draw(self, rng: np.random.Generator) -> tuple[Scenario, PlantParams]:
+    def _scenario(self, rng: np.random.Generator) -> Scenario:
         if self.fixed_scenario is not None:
-            sc = self.fixed_scenario
-        elif self.scenario_mode == "paper":
-            sc = list(PAPER_TESTS.values())[int(rng.integers(len(PAPER_TESTS)))]
-        else:
-            sc = self.sampler.sample(rng)
+            return self.fixed_scenario
+        if self.scenario_mode == "paper":
+            return list(PAPER_TESTS.values())[int(rng.integers(len(PAPER_TESTS)))]
+        return self.sampler.sample(rng)
+
+    def _draw(self, rng: np.random.Generator) -> tuple[Scenario, PlantParams]:
+        sc = self._scenario(rng)
         p = self.nominal
         if self.randomization is not None:
             p = p.replace(**{k: getattr(p, k) * float(rng.uniform(1 - r, 1 + r))
                              for k, r in self.randomization.items()})
         return sc, presets.for_scenario(p, sc)
 
+    def _draw_batch(self, rng: np.random.Generator, ii: np.ndarray) -> None:
+        """Episode draws for envs ``ii`` written into the per-env arrays, vectorized: the same
+        numbers as ``_draw`` for one env (same RNG order), without a PlantParams per env."""
+        scs = [self._scenario(rng) for _ in ii]
+        for k, sc in zip(ii, scs):
+            self.scenarios[k] = sc
+        if any(sc.overrides for sc in scs):  # rare: overrides may touch any field
+            for k, sc in zip(ii, scs):
+                p = self.nominal
+                if self.randomization is not None:
+                    p = p.replace(**{f: getattr(p, f) * float(rng.uniform(1 - r, 1 + r))
+                                     for f, r in self.randomization.items()})
+                q = presets.for_scenario(p, sc)
+                for name in self._per_env:
+                    self._arrays[name][k] = getattr(q, name)
+            return
+        m = len(ii)
+        vals = {name: np.full(m, float(getattr(self.nominal, name))) for name in self._per_env}
+        if self.randomization is not None:
+            for f, r in self.randomization.items():
+                vals[f] = vals[f] * rng.uniform(1 - r, 1 + r, m)
+        mass = np.array([sc.load_mass for sc in scs])
+        vals["inertia"] = vals["inertia"] + (inertia_for_load(mass) - inertia_for_load(float(self.nominal.load_mass)))
+        vals["load_mass"] = mass
+        sub = self.nominal._replace_unchecked(**vals)
+        vals["drive_speed"] = presets.drive_speed_for(np.array([sc.omega0 for sc in scs]), sub)
+        for name in self._per_env:
+            self._arrays[name][ii] = vals[name]
+
     def reset(self, rng: np.random.Generator, mask: np.ndarray | None = None) -> None:
         """Start new episodes (all, or where ``mask`` is True), drawing from ``rng``."""
-        idx = range(self.n) if mask is None else np.flatnonzero(mask)
-        draws = [(k, *self._draw(rng)) for k in idx]
         if self.scalar:
-            _, sc, p = draws[0]
+            sc, p = self._draw(rng)
             self.scenarios[0], self.params = sc, p
             self.state = dynamics.initial_state(p, sc.omega0, None, dt=self.dt,
                                                 max_dead_time=(self.hist_len - 2) * self.dt)
@@ -168,10 +197,7 @@ class BatchSim:
             m = measure(self.state, self.sensors, self._noise(rng))
             self.prev_speed, self.meas = m.speed, m
             return
-        for k, sc, p in draws:
-            self.scenarios[k] = sc
-            for name in self._per_env:
-                self._arrays[name][k] = getattr(p, name)
+        self._draw_batch(rng, np.arange(self.n) if mask is None else np.flatnonzero(mask))
         if mask is None:
             self.t = np.zeros(self.n)
             self.target = np.array([s.targets[0] for s in self.scenarios])
@@ -184,7 +210,7 @@ class BatchSim:
             self.prev_speed, self.meas = m.speed, m
             return
         ii = np.flatnonzero(mask)
-        sub = self.params.replace(**{k: self._arrays[k][ii] for k in self._per_env})
+        sub = self.params._replace_unchecked(**{k: self._arrays[k][ii] for k in self._per_env})
         fresh = dynamics.initial_state(sub, np.array([self.scenarios[k].omega0 for k in ii]), len(ii),
                                        dt=self.dt, max_dead_time=(self.hist_len - 2) * self.dt)
         st = self.state
@@ -197,7 +223,8 @@ class BatchSim:
         self.next_switch[ii] = [self._switch_after(self.scenarios[k], 0.0) for k in ii]
         self.last_cmd[ii] = 0.0
         self.steps[ii] = 0
-        m = measure(fresh, self.sensors, None)
+        z = rng.standard_normal((3, len(ii))) if self.has_noise else None
+        m = measure(fresh, self.sensors, None if z is None else (z[0], z[1], z[2]))
         self.prev_speed[ii] = m.speed
         for arr, new in zip(self.meas, m):
             arr[ii] = new

@@ -51,19 +51,23 @@ def build_observation(speed, prev_speed, target, last_cmd, current, torque, dt: 
         o = np.array(vals, dtype=np.float32)
         np.minimum(o, HIGH, out=o)
         return np.maximum(o, LOW, out=o)
-    n = len(speed)
-    o = np.empty((n, OBS_DIM), dtype=np.float32) if out is None else out
-    # column writes into the float32 block, scaling in place (cheaper than stacking copies)
-    o[:, SPEED] = speed
-    o[:, TARGET] = target
-    o[:, ERROR] = speed - target
-    o[:, ACCEL] = speed - prev_speed
-    o[:, LAST_CMD] = last_cmd
-    o[:, CURRENT] = current
-    o[:, TORQUE] = torque
-    o *= _inv_scale(dt, i_scale)
-    np.minimum(o, HIGH, out=o)
-    return np.maximum(o, LOW, out=o)
+    # rows of a (7, n) float32 block are contiguous: fill, scale and clip there, then one
+    # transposing copy to (n, 7) (about half the cost of strided column writes)
+    rows = np.empty((OBS_DIM, len(speed)), dtype=np.float32)
+    rows[SPEED] = speed
+    rows[TARGET] = target
+    np.subtract(speed, target, out=rows[ERROR], casting="same_kind")
+    np.subtract(speed, prev_speed, out=rows[ACCEL], casting="same_kind")
+    rows[LAST_CMD] = last_cmd
+    rows[CURRENT] = current
+    rows[TORQUE] = torque
+    rows *= _inv_scale(dt, i_scale)[:, None]
+    np.minimum(rows, HIGH[:, None], out=rows)
+    np.maximum(rows, LOW[:, None], out=rows)
+    if out is None:
+        return rows.T.copy()
+    out[...] = rows.T
+    return out
 
 
 def _inv_scale(dt: float, i_scale: float) -> NDArray[np.float32]:

@@ -160,6 +160,16 @@ class PlantParams:
     def replace(self, **changes: Any) -> "PlantParams":
         return dataclasses.replace(self, **changes)
 
+    def _replace_unchecked(self, **changes: Any) -> "PlantParams":
+        """``replace`` without validation, for batches built inside the envs from values that
+        are validated already (nominal parameters times randomization factors in (0, 2))."""
+        q = object.__new__(PlantParams)
+        q.__dict__.update(self.__dict__)
+        q.__dict__.update(changes)
+        q.__dict__["_scalar"] = not any(isinstance(v, np.ndarray) for v in q.__dict__.values())
+        q.__dict__["_cache"] = {}
+        return q
+
     # -- (de)serialisation: a parameter file loads wherever a preset does ---
     def to_dict(self) -> dict:
         out = {}
