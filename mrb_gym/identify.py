@@ -78,7 +78,8 @@ class RigLog:
 
     @property
     def duration(self) -> float:
-        return float(self.t[-1] - self.t[0]) if self.t.size else 0.0
+        # s covered by the ticks: first to last plus one period
+        return float(self.t[-1] - self.t[0] + np.median(np.diff(self.t))) if self.t.size > 1 else 0.0
 
 
 def read_log(path: "str | Path") -> RigLog:
@@ -523,18 +524,28 @@ def fit(log: RigLog, base: PlantParams, *, dt: float = PLANT_DT, hold: Sequence[
     rms = {o: float(np.sqrt(np.mean((sim[o][0] - rep.meas[o]) ** 2))) for o in OUTPUTS}
     result = FitResult(with_values(base, vals), est, rms, sig, rep, {o: sim[o][0] for o in OUTPUTS},
                        nfev, log)
-    if math.isfinite(max_rel_ci):
-        bad = []
-        for k, e in est.items():
-            p = BY_NAME[k]
-            if p.log and e.rel_halfwidth > max_rel_ci:
-                bad.append(f"{k} (95 % CI ±{100 * e.rel_halfwidth:.0f} % > ±{100 * max_rel_ci:.0f} %)")
-            elif not p.log and 0.5 * (e.ci_high - e.ci_low) > p.ci_abs:
-                bad.append(f"{k} (95 % CI ±{0.5 * (e.ci_high - e.ci_low):.3g} {p.unit} > ±{p.ci_abs:g})")
-        if bad:
-            raise ValueError(f"{log.path}: too poorly excited to identify {', '.join(bad)}; record a longer or "
-                             f"richer excitation (python -m hw_adapter run --policy excite) or --hold them")
+    check_identified(result, max_rel_ci)
     return result
+
+
+def check_identified(res: FitResult, max_rel_ci: float = 0.25) -> None:
+    """Refuse (ValueError naming the parameters) estimates whose 95 % CI is too wide.
+
+    A positive parameter fails when its CI half-width exceeds ``max_rel_ci`` of its value; a
+    linear one (offset, clearance) when the half-width exceeds its ``Param.ci_abs``.
+    """
+    if not math.isfinite(max_rel_ci):
+        return
+    bad = []
+    for k, e in res.estimates.items():
+        p = BY_NAME[k]
+        if p.log and e.rel_halfwidth > max_rel_ci:
+            bad.append(f"{k} (95 % CI ±{100 * e.rel_halfwidth:.0f} % > ±{100 * max_rel_ci:.0f} %)")
+        elif not p.log and not 0.5 * (e.ci_high - e.ci_low) <= p.ci_abs:
+            bad.append(f"{k} (95 % CI ±{0.5 * (e.ci_high - e.ci_low):.3g} {p.unit} > ±{p.ci_abs:g})")
+    if bad:
+        raise ValueError(f"{res.log.path}: too poorly excited to identify {', '.join(bad)}; record a longer or "
+                         f"richer excitation (python -m hw_adapter run --policy excite) or --hold them")
 
 
 def _covariance(J: NDArray) -> NDArray:

@@ -1,0 +1,178 @@
+"""Identification from rig logs: recovery of known parameters, refusals, the parameter file, the
+excitation policy's bounds.  Logs come from the in-process emulator (``identify.synthesize_log``)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from mrb_gym import identify as idf
+from mrb_gym import presets
+from mrb_gym.envs.core import BatchSim
+from mrb_gym.envs.observation import build_observation
+from mrb_gym.excitation import ExcitationConfig, ExcitationPolicy
+from mrb_gym.plant.params import PlantParams
+
+BASE = presets.get_params("rig")
+
+
+def truth_params() -> PlantParams:
+    """A rig 5-30 % off the rig preset in every identified quantity."""
+    b = BASE
+    sens = dataclasses.replace(b.sensors, torque_offset=0.05, torque_clearance=0.28)
+    return b.replace(inertia=b.inertia * 1.2, drive_torque=b.drive_torque * 0.85,
+                     drive_slip_slope=b.drive_slip_slope * 1.15, drive_stiffness=2.4, tau_sat=b.tau_sat * 0.88,
+                     k_field=b.k_field * 1.12, viscosity=0.13, dead_time=0.05, tau_coil=0.12, tau_mag=0.06,
+                     sensors=sens)
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ident")
+    truth = truth_params()
+    path = idf.synthesize_log(d / "excite.csv", truth, ExcitationPolicy(dt=0.01, seed=1, duration=20.0),
+                              duration=20.0, seed=3)
+    res = idf.fit(idf.read_log(path), BASE, max_rel_ci=math.inf)
+    return truth, res, d
+
+
+def test_recovery_of_known_parameters(fitted):
+    """20 s of excitation: the well-excited parameters within the issue's targets (5 %, dead time
+    10 %); viscosity, load-cell offset and clearance (tiny effects under 0.08 N·m noise) only
+    inside their 95 % CI; residuals at the sensors' noise levels."""
+    truth, res, _ = fitted
+    tv = idf.values_of(truth)
+    tv["drive_speed"] = presets.drive_speed_for(127.5, truth)  # what the scenario sets
+    for k in ("inertia", "drive_torque_total", "drive_slip_slope_total", "drive_stiffness", "tau_sat", "k_field",
+              "tau_coil", "tau_mag"):
+        assert res.estimates[k].value == pytest.approx(tv[k], rel=0.05), k
+    assert res.estimates["dead_time"].value == pytest.approx(tv["dead_time"], rel=0.10)
+    for k, e in res.estimates.items():
+        assert e.ci_low <= tv[k] <= e.ci_high or abs(e.value / tv[k] - 1) < 0.02, (k, e, tv[k])
+    for o in idf.OUTPUTS:
+        assert res.rms[o] == pytest.approx(res.noise[o], rel=0.1), o
+    # the start (rig preset) was clearly off: the fit moved
+    assert abs(idf.values_of(BASE)["inertia"] / tv["inertia"] - 1) > 0.15
+
+
+def test_poor_ci_is_refused_naming_the_parameter(fitted):
+    _, res, _ = fitted
+    idf.check_identified(res, max_rel_ci=1e3)  # loose enough: passes
+    with pytest.raises(ValueError, match=r"too poorly excited to identify .*viscosity"):
+        idf.check_identified(res, max_rel_ci=0.01)
+
+
+def test_parameter_file_round_trip(fitted):
+    _, res, d = fitted
+    out = d / "identified.json"
+    res.params.save(out, meta=res.meta("rig"))
+    loaded = presets.get_params(str(out))
+    assert loaded == res.params
+    assert set(loaded.to_dict()) == set(res.params.to_dict())
+    import json
+    meta = json.loads(out.read_text())["_meta"]
+    assert set(meta["ci95"]) == set(res.estimates) and "speed [rad/s]" in meta["residual_rms"]
+    # the drive totals survive the per-kg split; the file runs in the env like a preset does
+    v = idf.values_of(loaded)
+    assert v["drive_torque_total"] == pytest.approx(res.estimates["drive_torque_total"].value, rel=1e-12)
+    sim = BatchSim(1, preset=str(out), scenario="paper-10kg-300rpm", scalar=True)
+    sim.reset(np.random.default_rng(0))
+    assert sim.params.inertia == pytest.approx(res.estimates["inertia"].value)
+
+
+def test_unexcited_log_is_refused(tmp_path):
+    class Constant:
+        name = "constant"
+
+        def reset(self):
+            pass
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.array([2.0], np.float32), None
+
+    path = idf.synthesize_log(tmp_path / "flat.csv", "rig", Constant(), duration=12.0, seed=0)
+    with pytest.raises(ValueError, match="not excited: the coil-current command spans"):
+        idf.fit(idf.read_log(path), BASE)
+    assert idf.main([str(path), "--out", str(tmp_path / "p.json")]) == 2
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_short_log_is_refused(tmp_path):
+    path = idf.synthesize_log(tmp_path / "short.csv", "rig", ExcitationPolicy(seed=0, duration=5.0), duration=5.0)
+    with pytest.raises(ValueError, match="log too short: 5.00 s"):
+        idf.fit(idf.read_log(path), BASE)
+
+
+def test_malformed_log_names_the_line(tmp_path, capsys):
+    good = idf.synthesize_log(tmp_path / "ok.csv", "rig", ExcitationPolicy(seed=0, duration=1.0), duration=1.0)
+    lines = good.read_text().splitlines()
+    header = lines[0].split(",")
+    ci = header.index("torque")
+
+    def broken(name, row_index, col, value):
+        rows = [ln.split(",") for ln in lines]
+        rows[row_index][col] = value
+        p = tmp_path / name
+        p.write_text("\n".join(",".join(r) for r in rows) + "\n")
+        return p
+
+    with pytest.raises(ValueError, match=r"line 6: column 'torque': not a number: 'abc'"):
+        idf.read_log(broken("text.csv", 5, ci, "abc"))
+    with pytest.raises(ValueError, match=r"line 8: time t = 0\.01 s does not increase"):
+        idf.read_log(broken("time.csv", 7, header.index("t"), "0.01"))
+    p = tmp_path / "cols.csv"
+    p.write_text("tick,t,speed\n0,0.0,127.5\n")
+    with pytest.raises(ValueError, match=r"line 1: missing column\(s\) \['torque', 'current', 'command'\]"):
+        idf.read_log(p)
+    assert idf.main([str(broken("text2.csv", 5, ci, "abc")), "--out", str(tmp_path / "x.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "line 6" in err[0]
+
+
+def test_excitation_bounds_and_determinism():
+    cfg = ExcitationConfig()
+    a = ExcitationPolicy(dt=0.01, i_max=6.0, seed=7, duration=60.0)
+    b = ExcitationPolicy(dt=0.01, i_max=6.0, seed=7, duration=60.0)
+    c = ExcitationPolicy(dt=0.01, i_max=6.0, seed=8, duration=60.0)
+    assert np.array_equal(a.plan, b.plan) and not np.array_equal(a.plan, c.plan)
+    assert a.plan.min() == 0.0 and a.plan.max() <= 6.0 and np.ptp(a.plan) > 5.0
+    # both fast switching (holds of a few ticks) and long holds are present
+    edges = np.flatnonzero(np.diff(a.plan) != 0)
+    holds = np.diff(edges) * 0.01
+    assert holds.min() <= 0.03 and holds.max() >= cfg.hold_min
+    # speed guard with hysteresis: cut below omega_min, stays cut until above omega_resume
+    rng = np.random.default_rng(0)
+    a.reset()
+    speeds = np.concatenate([np.full(150, 100.0), np.linspace(100, 5, 400), np.linspace(5, 120, 600),
+                             rng.uniform(0, 160, 3000)])
+    guard = False
+    for w in speeds:
+        obs = build_observation(w, w, 30.0, 0.0, 0.0, 0.0, 0.01, 6.0)
+        u = float(a.predict(obs)[0][0])
+        guard = True if w < cfg.omega_min else (False if w > cfg.omega_resume else guard)
+        assert 0.0 <= u <= 6.0
+        if guard:
+            assert u == 0.0, w
+    # batched observations: one action per row, each with its own guard
+    obs = np.stack([build_observation(w, w, 30.0, 0.0, 0.0, 0.0, 0.01, 6.0) for w in (10.0, 100.0)])
+    c.reset()
+    for _ in range(200):
+        act = c.predict(obs)[0]
+    assert act.shape == (2, 1) and act[0, 0] == 0.0
+
+
+def test_excitation_keeps_the_wheel_turning_on_the_plant():
+    """Closed loop on the rig preset: the guard keeps the wheel above ~omega_min for a full 60 s run."""
+    sim = BatchSim(1, preset="rig", scenario="paper-10kg-300rpm", scalar=True, dt=0.01)
+    rng = np.random.default_rng(0)
+    sim.reset(rng)
+    pol = ExcitationPolicy(dt=0.01, i_max=sim.i_max, seed=2, duration=60.0)
+    w = []
+    for _ in range(6000):
+        u = float(pol.predict(sim.observe())[0][0])
+        sim.step(u, rng)
+        w.append(sim.state.omega)
+    w = np.array(w)
+    assert w.min() > 0.5 * pol.config.omega_min and np.ptp(w) > 60.0
