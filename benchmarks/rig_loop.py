@@ -4,6 +4,9 @@
    latency (target ≤ 2 ms), latency measured from the tick's deadline to the acknowledged write.
 2. A sweep of higher rates (``--sweep-duration`` s each): the highest that still meets 0.5 %.
 3. The PID through the adapter vs the env with the ``rig`` preset on ``--scenario`` (target ≤ 5 %).
+4. The peer, measured in the same run: a bare pymodbus client doing the same per-tick exchange
+   (read the input block, write the command block) against the same kind of emulator, on the same
+   schedule, with no policy, supervisor or log; the loop's latency is printed as a ratio to it.
 
 Every run is the real CLI (``python -m hw_adapter run``) with its own spawned emulator process.
 """
@@ -26,6 +29,42 @@ def cli(log: Path, *args: str) -> dict:
     return s
 
 
+def peer_pymodbus(rate: float, duration: float) -> dict:
+    """Latency of the bare protocol exchange (the floor any Modbus rig loop pays), in ms."""
+    import time
+
+    import numpy as np
+    from pymodbus.client import ModbusTcpClient
+
+    from hw_adapter import regmap as rm
+    from hw_adapter.__main__ import spawn_emulator
+
+    emu, url = spawn_emulator("rig", "paper-10kg-300rpm")
+    try:
+        host, port = url.split("//", 1)[1].rsplit(":", 1)
+        c = ModbusTcpClient(host, port=int(port), timeout=1.0, retries=0)
+        c.connect()
+        T = 1.0 / rate
+        n = int(round(duration * rate))
+        lat = np.empty(n)
+        t0 = time.perf_counter() + 0.05
+        for k in range(n):
+            due = t0 + k * T
+            while (rest := due - time.perf_counter()) > 3e-4:  # sleep to just before, then spin
+                time.sleep(rest - 3e-4)
+            while time.perf_counter() < due:
+                pass
+            c.read_input_registers(rm.IR_SEQ, count=rm.IR_COUNT, device_id=1)
+            c.write_registers(rm.HR_COMMAND, rm.encode_command(0.0, False, k & 0xFFFF), device_id=1)
+            lat[k] = (time.perf_counter() - due) * 1e3
+        c.close()
+    finally:
+        emu.terminate()
+        emu.wait(5)
+    return {"latency_p50_ms": float(np.percentile(lat, 50)), "latency_p99_ms": float(np.percentile(lat, 99)),
+            "missed_pct": float(100.0 * np.mean(lat > 1e3 * T))}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rate", type=float, default=100.0, help="Hz")
@@ -44,6 +83,12 @@ def main(argv=None) -> int:
           f"({tm.get('missed_pct', math.nan):.3f} %)  p50 {tm.get('latency_p50_ms', math.nan):.3f} ms  "
           f"p99 {tm.get('latency_p99_ms', math.nan):.3f} ms  max {tm.get('latency_max_ms', math.nan):.3f} ms  "
           f"[{s.get('outcome')}]", flush=True)
+    peer = peer_pymodbus(a.rate, min(a.duration, 20.0))
+    res["peer_pymodbus"] = peer
+    print(f"peer (bare pymodbus exchange, same schedule): p50 {peer['latency_p50_ms']:.3f} ms  p99 "
+          f"{peer['latency_p99_ms']:.3f} ms;  loop/peer ratio p50 "
+          f"{tm.get('latency_p50_ms', math.nan) / peer['latency_p50_ms']:.2f}  p99 "
+          f"{tm.get('latency_p99_ms', math.nan) / peer['latency_p99_ms']:.2f}", flush=True)
     best = a.rate if tm.get("missed_pct", 100) <= 0.5 and s.get("outcome") == "ok" else None
     res["sweep"] = []
     for r in (float(x) for x in a.sweep.split(",")):

@@ -7,6 +7,7 @@ otherwise the tick is a missed deadline.  A command computed too late is withhel
 """
 from __future__ import annotations
 
+import gc
 import math
 import signal
 import sys
@@ -98,6 +99,10 @@ def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log
         old_term = signal.signal(signal.SIGTERM, _raise_terminated)
     k = 0
     last_t = 0.0
+    # a cyclic-GC pass can stall a tick by milliseconds: freeze what exists and collect only after
+    gc_was = gc.isenabled()
+    gc.freeze()
+    gc.disable()
     try:
         _enable(rig, sup, cfg.enable_timeout)
         policy.reset()
@@ -183,6 +188,9 @@ def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log
                 signal.signal(signal.SIGINT, old_int)
             if old_term is not None:
                 signal.signal(signal.SIGTERM, old_term)
+            gc.unfreeze()
+            if gc_was:
+                gc.enable()
         if cfg.status:
             sys.stderr.write("\n")
     res.ticks = k
