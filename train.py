@@ -105,21 +105,34 @@ def versions() -> dict[str, str]:
 
 
 def make_env(cfg: dict, seed: int):
-    """The training VecEnv: batched sim → [-1, 1] action rescale → VecNormalize."""
+    """The training VecEnv: batched sim(s) → [-1, 1] action rescale → VecNormalize.
+
+    ``env.preset`` may be a list of presets: the ``n_envs`` sims are then split evenly among
+    them (one ``BatchSim`` per preset, side by side in ``agents.mixed.ConcatVecEnv``).
+    """
     from stable_baselines3.common.vec_env import VecNormalize
 
+    from agents.mixed import ConcatVecEnv
     from agents.scaling import NormalizedActionVecEnv
-    from mrb_gym.envs.core import RewardConfig
+    from mrb_gym.envs.core import Randomization, RewardConfig
     from mrb_gym.envs.vector import make_sb3_vec_env
 
     e = cfg["env"]
-    venv = make_sb3_vec_env(int(e["n_envs"]), seed=seed, max_episode_steps=int(e["max_episode_steps"]),
-                            preset=e["preset"], scenario=e["scenario"], randomize=bool(e["randomize"]),
-                            noise=bool(e["noise"]), reward=RewardConfig(**cfg["reward"]))
+    presets = [e["preset"]] if isinstance(e["preset"], str) else list(e["preset"])
+    n = int(e["n_envs"])
+    if n < len(presets) or n % len(presets):
+        raise ValueError(f"env.n_envs = {n} must be a positive multiple of the {len(presets)} presets {presets}")
+    rnd = e["randomize"]
+    rnd = Randomization(**rnd) if isinstance(rnd, dict) else bool(rnd)
+    subs = [make_sb3_vec_env(n // len(presets), seed=seed + 1000 * k, max_episode_steps=int(e["max_episode_steps"]),
+                             preset=pr, scenario=e["scenario"], randomize=rnd,
+                             noise=bool(e["noise"]), reward=RewardConfig(**cfg["reward"]))
+            for k, pr in enumerate(presets)]
+    venv = subs[0] if len(subs) == 1 else ConcatVecEnv(subs)
     venv = NormalizedActionVecEnv(venv)
-    n = cfg["normalize"]
-    return VecNormalize(venv, norm_obs=n["norm_obs"], norm_reward=n["norm_reward"], clip_obs=n["clip_obs"],
-                        clip_reward=n["clip_reward"], gamma=cfg["ppo"]["gamma"])
+    nz = cfg["normalize"]
+    return VecNormalize(venv, norm_obs=nz["norm_obs"], norm_reward=nz["norm_reward"], clip_obs=nz["clip_obs"],
+                        clip_reward=nz["clip_reward"], gamma=cfg["ppo"]["gamma"])
 
 
 def evaluate_paper_tests(policy, presets: tuple[str, ...] = ("paper", "rig"), seed: int = 0) -> dict[str, float]:
@@ -143,59 +156,107 @@ def evaluate_paper_tests(policy, presets: tuple[str, ...] = ("paper", "rig"), se
     return out
 
 
+def make_teacher(bc: dict, i_max: float):
+    """The behaviour-cloning teacher of the ``[bc]`` section: ``pid`` (the paper PID, stateful)
+    or ``lead-pi`` (``agents.teacher.LeadPI``, stateless, with ``[bc.teacher_params]``)."""
+    name = bc.get("teacher", "pid")
+    if name == "pid":
+        from baselines.pid import PaperPID
+
+        return PaperPID(i_max=i_max)
+    if name == "lead-pi":
+        from agents.teacher import LeadPI
+
+        return LeadPI(i_max=i_max, **bc.get("teacher_params", {}))
+    raise ValueError(f"bc.teacher must be 'pid' or 'lead-pi', got {name!r}")
+
+
+def _actor_mean(pol, x):
+    feat = pol.extract_features(x, pol.pi_features_extractor)
+    return pol.action_net(pol.mlp_extractor.forward_actor(feat))
+
+
 def warm_start(model, env, cfg: dict, seed: int) -> dict[str, float]:
-    """Behaviour-clone the paper PID into the actor before PPO (the ``[bc]`` config section).
+    """Behaviour-clone a teacher controller into the actor before PPO (the ``[bc]`` config section).
 
     PPO from scratch spends minutes discovering "brake hard while too fast, let go at the
     target"; on 2 cores and 10 minutes that is most of the budget (an unwarmed 600k-step run
-    still stalled 8 of 12 paper tests).  Cloning the PID gives a start that already brakes
-    and holds; PPO then improves on it.  Rolling the PID through ``env`` (a VecNormalize)
-    also fills in the observation statistics the clone is trained on.
+    still stalled 8 of 12 paper tests).  Cloning a controller gives a start that already brakes
+    and holds; PPO then improves on it.  Rolling through ``env`` (a VecNormalize) also fills in
+    the observation statistics the clone is trained on.
+
+    Round 0 rolls the teacher out (with Gaussian exploration noise of ``explore_std`` A on the
+    executed command, so the data also holds states just off its trajectory).  A stateless
+    teacher (``lead-pi``) labels any state, so ``dagger_rounds`` further rounds roll out the
+    *clone* (plus noise), label what it visits with the teacher and refit on everything (DAgger):
+    the clone learns to recover from its own mistakes.  ``hold_weight`` up-weights samples near
+    the target (|e| < 5 % of it), where a small fit error is a steady-state error.
     """
     import torch
-
-    from baselines.pid import PaperPID
 
     bc = cfg["bc"]
     venv = env.venv  # the [-1, 1] action wrapper; its scaling is the one exported
     scaling = venv.scaling
-    pid = PaperPID(i_max=scaling.high)
-    raw = venv.reset()
-    env.obs_rms.update(raw)
-    start = np.ones(venv.num_envs, dtype=bool)
-    obs_raw, targets = [], []
-    for _ in range(int(bc["steps_per_env"])):
-        u, _ = pid.predict(raw, episode_start=start)
-        y = scaling.from_amps(u)
-        # saturated commands are pushed past ±1 so the clipped clone saturates exactly there too
-        y = np.where(u >= scaling.high - 1e-6, 1.0 + bc["saturation_margin"], y)
-        y = np.where(u <= scaling.low + 1e-6, -1.0 - bc["saturation_margin"], y)
-        obs_raw.append(raw.copy())
-        targets.append(y)
-        raw, _, start, _ = venv.step(scaling.from_amps(u))
-        env.obs_rms.update(raw)
-    X = env.normalize_obs(np.concatenate(obs_raw)).astype(np.float32)
-    Y = np.concatenate(targets).astype(np.float32)
+    teacher = make_teacher(bc, scaling.high)
+    stateless = not hasattr(teacher, "_integ")
+    rounds = 1 + (int(bc.get("dagger_rounds", 0)) if stateless else 0)
+    rng = np.random.default_rng(seed)
+    explore = float(bc.get("explore_std", 0.0))
     pol = model.policy
     params = list(pol.mlp_extractor.policy_net.parameters()) + list(pol.action_net.parameters())
     opt = torch.optim.Adam(params, lr=float(bc["learning_rate"]))
     gen = torch.Generator().manual_seed(seed)
-    Xt, Yt = torch.as_tensor(X), torch.as_tensor(Y)
     bs = int(bc["batch_size"])
+    obs_raw: list[np.ndarray] = []
+    targets: list[np.ndarray] = []
     loss = torch.tensor(0.0)
-    for _ in range(int(bc["epochs"])):
-        perm = torch.randperm(len(Xt), generator=gen)
-        for k in range(0, len(Xt), bs):
-            idx = perm[k:k + bs]
-            feat = pol.extract_features(Xt[idx], pol.pi_features_extractor)
-            mean = pol.action_net(pol.mlp_extractor.forward_actor(feat))
-            loss = torch.mean((mean - Yt[idx]) ** 2)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+    for rnd in range(rounds):
+        raw = venv.reset()
+        env.obs_rms.update(raw)
+        teacher.reset()
+        start = np.ones(venv.num_envs, dtype=bool)
+        for _ in range(int(bc["steps_per_env"])):
+            u, _ = teacher.predict(raw, episode_start=start)
+            u = np.asarray(u, dtype=np.float64).reshape(-1, 1)
+            y = scaling.from_amps(u)
+            # saturated commands are pushed past ±1 so the clipped clone saturates exactly there too
+            y = np.where(u >= scaling.high - 1e-6, 1.0 + bc["saturation_margin"], y)
+            y = np.where(u <= scaling.low + 1e-6, -1.0 - bc["saturation_margin"], y)
+            obs_raw.append(raw.copy())
+            targets.append(y)
+            if rnd == 0:
+                act = u
+            else:
+                with torch.no_grad():
+                    x = torch.as_tensor(env.normalize_obs(raw).astype(np.float32))
+                    act = scaling.to_amps(np.clip(_actor_mean(pol, x).numpy(), -1.0, 1.0)).astype(np.float64)
+            if explore > 0:
+                # noise on a random half of the steps only, so clean trajectories stay in the data too
+                act = act + explore * rng.standard_normal(act.shape) * (rng.random(act.shape) < 0.5)
+            act = np.clip(act, scaling.low, scaling.high)
+            raw, _, start, _ = venv.step(scaling.from_amps(act))
+            env.obs_rms.update(raw)
+        X = env.normalize_obs(np.concatenate(obs_raw)).astype(np.float32)
+        Y = np.concatenate(targets).astype(np.float32)
+        e_rel = np.abs(np.concatenate(obs_raw)[:, 2] * 10.0) / np.maximum(np.concatenate(obs_raw)[:, 1] * 150.0, 1.0)
+        W = np.where(e_rel < 0.05, float(bc.get("hold_weight", 1.0)), 1.0).astype(np.float32)
+        Xt, Yt, Wt = torch.as_tensor(X), torch.as_tensor(Y), torch.as_tensor(W)
+        epochs = int(bc["epochs"]) if rnd == rounds - 1 else int(bc.get("round_epochs", bc["epochs"]))
+        for g in opt.param_groups:
+            g["lr"] = float(bc["learning_rate"])
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, epochs * ((len(Xt) + bs - 1) // bs)))
+        for _ in range(epochs):
+            perm = torch.randperm(len(Xt), generator=gen)
+            for k in range(0, len(Xt), bs):
+                idx = perm[k:k + bs]
+                loss = torch.mean(Wt[idx, None] * (_actor_mean(pol, Xt[idx]) - Yt[idx]) ** 2)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                sched.step()
     # PPO continues from fresh episodes; the VecNormalize reset also clears its return tracker
     env.reset()
-    return {"bc_samples": float(len(X)), "bc_final_mse": float(loss.detach())}
+    return {"bc_samples": float(len(X)), "bc_final_mse": float(loss.detach()), "bc_rounds": float(rounds)}
 
 
 def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict):
@@ -248,7 +309,9 @@ def train(args: Args) -> Path:
     torch.set_num_threads(1)  # 2 shared cores; also part of run-to-run reproducibility
     set_random_seed(args.seed)
     cfg = resolve_config(args)
-    env_id = f"{cfg['env']['preset']}-{cfg['env']['scenario']}" + ("-dr" if cfg["env"]["randomize"] else "")
+    pr = cfg["env"]["preset"]
+    env_id = (pr if isinstance(pr, str) else "+".join(pr)) + f"-{cfg['env']['scenario']}" + (
+        "-dr" if cfg["env"]["randomize"] else "")
     run_name = args.run_name or f"ppo_{env_id}_s{args.seed}"
     run_dir = Path(args.out) / run_name
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -268,6 +331,10 @@ def train(args: Args) -> Path:
     n_envs = int(cfg["env"]["n_envs"])
     t0 = time.perf_counter()
     bc_info = warm_start(model, env, cfg, args.seed) if cfg["bc"]["enabled"] else {}
+    if cfg["bc"]["enabled"] and cfg["normalize"].get("freeze_obs_after_bc", False):
+        from agents.mixed import frozen_running_mean_std
+
+        env.obs_rms = frozen_running_mean_std(env.obs_rms)
     callbacks = []
     evalcb = None
     if int(cfg["train"]["eval_freq"]) > 0:

@@ -143,3 +143,39 @@ def test_pretrained_loads_and_acts():
     pid = run(PaperPID(), sc, preset="rig", seed=0)
     # and is in the same league as the paper's PID (targets are checked by benchmarks/learned_targets.py)
     assert np.abs(tr.speed - tr.target).sum() < 1.5 * np.abs(pid.speed - pid.target).sum()
+
+
+def _default_teacher():
+    import tomllib
+
+    import train
+    from agents.teacher import LeadPI
+
+    cfg = tomllib.loads(train.DEFAULT_CONFIG.read_text())
+    return LeadPI(**cfg["bc"]["teacher_params"])
+
+
+def test_teacher_is_a_function_of_the_observation():
+    # what makes it cloneable by an MLP: batch rows are independent and reset() changes nothing
+    t = _default_teacher()
+    obs = np.random.default_rng(1).uniform(ob.LOW, ob.HIGH, (64, 7)).astype(np.float32)
+    u = t.predict(obs)[0]
+    assert u.shape == (64, 1) and np.all((u >= 0) & (u <= 8.0))
+    t.reset()
+    rows = np.array([t.predict(o)[0] for o in obs])
+    np.testing.assert_array_equal(rows.reshape(-1), u.reshape(-1))
+
+
+def test_teacher_beats_paper_pid_on_the_rig():
+    from baselines.pid import PaperPID
+    from mrb_gym.metrics import trace_metrics
+    from mrb_gym.rollout import run
+    from mrb_gym.scenarios import PAPER_TESTS
+
+    sc = PAPER_TESTS["paper-10kg-500rpm"]
+    m = trace_metrics(run(_default_teacher(), sc, preset="rig", seed=0))
+    pid = trace_metrics(run(PaperPID(), sc, preset="rig", seed=0))
+    # the paper PID limit-cycles on the rig's 0.25 s actuator lag; the lead switch does not
+    assert m["iae"] < pid["iae"] - 5.0
+    assert m["excursion_below"] < 0.5 * pid["excursion_below"]  # undershoot (1.4 % here, PID 3.9 %)
+    assert m["t_settle"] is not None and m["t_settle"] < 0.5 * pid["t_settle"]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -14,10 +15,27 @@ SMOKE = ["--total-timesteps", "4096", "--n-envs", "8", "--eval-freq", "2048", "-
          "--no-progress-bar"]
 
 
+
+
+def small_bc_config(path):
+    """The default config with a small warm start (one DAgger round, short roll-outs), for smoke runs."""
+    text = train.DEFAULT_CONFIG.read_text()
+    for key, val in (("steps_per_env", "300"), ("dagger_rounds", "1"), ("epochs", "3"), ("round_epochs", "2")):
+        text, n = re.subn(rf"^{key} = [^#\n]*", f"{key} = {val} ", text, count=1, flags=re.M)
+        assert n == 1, key
+    path.write_text(text)
+    return str(path)
+
+
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
+def smoke(tmp_path_factory):
+    return SMOKE + ["--config", small_bc_config(tmp_path_factory.mktemp("cfg") / "small.toml")]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory, smoke):
     out = tmp_path_factory.mktemp("runs")
-    return train.train(train.parse_args(SMOKE + ["--out", str(out), "--seed", "5"]))
+    return train.train(train.parse_args(smoke + ["--out", str(out), "--seed", "5"]))
 
 
 def test_smoke_run_writes_everything(run_dir):
@@ -44,13 +62,13 @@ def test_reload_and_evaluate(run_dir):
     assert np.isfinite(res["mean_iae"]) and res["mean_iae"] > 0
 
 
-def test_same_seed_same_result(run_dir, tmp_path):
-    again = train.train(train.parse_args(SMOKE + ["--out", str(tmp_path), "--seed", "5", "--no-tensorboard"]))
+def test_same_seed_same_result(run_dir, tmp_path, smoke):
+    again = train.train(train.parse_args(smoke + ["--out", str(tmp_path), "--seed", "5", "--no-tensorboard"]))
     a, b = load_policy(run_dir / "ppo_mrbrake.npz"), load_policy(again / "ppo_mrbrake.npz")
     for (Wa, ba), (Wb, bb) in zip(a.weights, b.weights):
         np.testing.assert_array_equal(Wa, Wb)
         np.testing.assert_array_equal(ba, bb)
-    other = train.train(train.parse_args(SMOKE + ["--out", str(tmp_path), "--seed", "6", "--no-tensorboard"]))
+    other = train.train(train.parse_args(smoke + ["--out", str(tmp_path), "--seed", "6", "--no-tensorboard"]))
     c = load_policy(other / "ppo_mrbrake.npz")
     assert not np.array_equal(a.weights[0][0], c.weights[0][0])
 
@@ -62,3 +80,36 @@ def test_bad_config_is_a_clear_error(tmp_path):
         train.load_config(bad)
     with pytest.raises(ValueError, match="not found"):
         train.load_config(tmp_path / "nope.toml")
+
+
+def test_default_config_trains_on_both_presets():
+    cfg = train.load_config(train.DEFAULT_CONFIG)
+    assert cfg["env"]["preset"] == ["paper", "rig"] and cfg["bc"]["teacher"] == "lead-pi"
+    env = train.make_env(cfg | {"env": cfg["env"] | {"n_envs": 4}}, seed=0)
+    assert env.num_envs == 4
+    sims = [e.sim for e in env.venv.venv.envs]
+    assert [s.n for s in sims] == [2, 2]
+    assert sims[0].sensors.speed_quant == 0.0 and sims[1].sensors.speed_quant > 0  # paper vs rig sensors
+    obs = env.reset()
+    assert obs.shape == (4, 7) and np.all(np.isfinite(obs))
+    obs, rew, done, infos = env.step(np.zeros((4, 1), np.float32))
+    assert obs.shape == (4, 7) and rew.shape == (4,) and len(infos) == 4
+    with pytest.raises(ValueError, match="multiple"):
+        train.make_env(cfg | {"env": cfg["env"] | {"n_envs": 3}}, seed=0)
+
+
+def test_mixed_env_is_seeded():
+    cfg = train.load_config(train.DEFAULT_CONFIG)
+    cfg = cfg | {"env": cfg["env"] | {"n_envs": 4}}
+    runs = []
+    for _ in range(2):
+        env = train.make_env(cfg, seed=3)
+        env.seed(3)
+        env.reset()
+        runs.append(np.concatenate([env.step(np.full((4, 1), 0.5, np.float32))[0] for _ in range(20)]))
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_teacher_choice_is_checked():
+    with pytest.raises(ValueError, match="bc.teacher"):
+        train.make_teacher({"teacher": "nope"}, 8.0)
