@@ -25,7 +25,7 @@ class Policy(Protocol):
 
 
 #: Controller names every front end (evaluate.py, the rig loop) understands.
-POLICY_NAMES = ("pid", "pid-tuned", "pretrained")
+POLICY_NAMES = ("pid", "pid-tuned", "pretrained", "excite")
 
 
 def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str, Policy]:
@@ -35,7 +35,8 @@ def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str
     ----------
     spec : str
         ``pid`` (the paper's PID + shifting rule), ``pid-tuned`` (the python-control design,
-        made for ``preset``), ``pretrained`` (the committed PPO export) or a path to an
+        made for ``preset``), ``pretrained`` (the committed PPO export), ``excite`` (the
+        open-loop identification excitation of ``mrb_gym.excitation``, 60 s) or a path to an
         exported policy ``.npz``.
     preset : str or PlantParams
         The plant the model-based designs are made for (a preset name or parameter file).
@@ -60,6 +61,10 @@ def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str
         from baselines.tuned import TunedPI
 
         return "pid-tuned", TunedPI(params, dt=dt)
+    if spec == "excite":
+        from .excitation import make_policy as excitation
+
+        return "excite", excitation(dt=dt, i_max=float(np.max(params.i_max)))
     if spec == "time-optimal":
         raise ValueError("time-optimal is a bound, not a policy: evaluate.py reports it for every "
                          "single-step scenario")

@@ -1,0 +1,37 @@
+"""The shared policy resolver used by evaluate.py, the rig loop and the benchmarks."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mrb_gym.envs import MRBrakeEnv
+from mrb_gym.policy import POLICY_NAMES, Policy, make_policy
+
+
+@pytest.mark.parametrize("name", POLICY_NAMES)
+def test_every_name_resolves_to_a_policy_that_acts_in_amperes(name):
+    label, pol = make_policy(name, "rig", dt=0.01)
+    assert label == name and isinstance(pol, Policy)
+    env = MRBrakeEnv(preset="rig", scenario="paper-10kg-500rpm")
+    obs, _ = env.reset(seed=0)
+    pol.reset()
+    for _ in range(50):
+        a, _ = pol.predict(obs, episode_start=np.array([False]))
+        a = np.asarray(a, dtype=float).reshape(-1)
+        assert a.shape == (1,) and 0.0 <= a[0] <= 8.0
+        obs, *_ = env.step(a.astype(np.float32))
+
+
+@pytest.mark.parametrize("spec,msg", [("bogus", "unknown policy"), ("missing.npz", "no such file"),
+                                      ("time-optimal", "a bound, not a policy")])
+def test_bad_names_and_files_are_one_line_errors(spec, msg):
+    with pytest.raises(ValueError, match=msg) as e:
+        make_policy(spec)
+    assert "\n" not in str(e.value)
+
+
+def test_truncated_policy_file_is_an_error(tmp_path):
+    f = tmp_path / "cut.npz"
+    f.write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(ValueError, match="unreadable policy file"):
+        make_policy(str(f))
