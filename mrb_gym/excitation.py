@@ -37,6 +37,9 @@ class ExcitationConfig:
     i_high: float = 8.0  # A, highest level (clipped to the driver's i_max)
     idle: float = 1.0  # s, 0 A at the start (free-running baseline: load-cell offset, speed)
     low: float = 2.0  # s, low-level PRBS per cycle (the drive's stiff region near no-load speed)
+    # s, low-level PRBS of the first cycle: the only one that starts at the free-running speed,
+    # since a coast-up recovers with J / slip slope ≈ 25 s and never gets back within 10 s
+    low_first: float = 6.0
     low_level: float = 0.15  # -, its highest level as a fraction of i_high (brake torque below the drive's knee)
     fast: float = 4.0  # s, PRBS segment per cycle
     fast_hold_min: float = 0.02  # s, shortest PRBS hold
@@ -52,7 +55,7 @@ class ExcitationConfig:
     omega_resume: float = 35.0  # rad/s, the guard releases once the speed is back above this
 
     def __post_init__(self) -> None:
-        for name in ("i_high", "low", "low_level", "fast", "fast_hold_min", "fast_hold_max", "hold_min", "hold_max",
+        for name in ("i_high", "low", "low_first", "low_level", "fast", "fast_hold_min", "fast_hold_max", "hold_min", "hold_max",
                      "coast_min", "coast_max", "omega_min", "omega_resume"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -101,8 +104,10 @@ def schedule(cfg: ExcitationConfig, dt: float, duration: float, seed: int, i_max
     hold(0.0, cfg.idle)
     levels = hi * np.array([0.0, 0.25, 0.5, 0.75, 1.0])
     lo_h, hi_h = math.log(cfg.fast_hold_min), math.log(cfg.fast_hold_max)
+    first = True
     while len(out) < n:
-        t_end = len(out) + cfg.low / dt
+        t_end = len(out) + (cfg.low_first if first else cfg.low) / dt
+        first = False
         while len(out) < t_end:
             hold(float(hi * cfg.low_level * rng.integers(0, 4) / 3.0), rng.uniform(0.1, 0.5))
         t_end = len(out) + cfg.fast / dt
