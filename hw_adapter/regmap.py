@@ -3,7 +3,7 @@
 All addresses are 0-based protocol (wire) addresses.  32-bit values are IEEE-754 float32 or
 uint32, high word first (big-endian word order, "ABCD").  The loop reads the whole input block
 (``IR_COUNT`` registers, function code 04) and writes the whole command block (``HR_COUNT``
-registers, function code 16) once per tick; see docs/hw_adapter.md for the table.
+registers, function code 16) once per tick; see README.md, "Register map", for the table.
 """
 from __future__ import annotations
 
