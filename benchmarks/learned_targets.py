@@ -10,6 +10,10 @@ both presets, and mean IAE not worse than the tuned PI's; (2) mean IAE on a seed
 suite (rig preset, randomized plant, noise) >= 20 % below the paper PID's, no stall, every
 episode reaching the target; (3) settling within 1.15x of the bound; (4) undershoot <= 1 %.
 Exit status 0 if every target is met, 1 otherwise.
+
+Also printed, as context for target (2): the IAE of the time-optimal bound (``bang-hold``, no
+undershoot allowed) per paper test, and on the suite's scenarios with the nominal rig plant,
+the largest IAE gain over the paper PID that any controller could reach there.
 """
 from __future__ import annotations
 
@@ -31,6 +35,12 @@ def _iae(m: dict, tr) -> float:
     return float(m["iae"] + rest * abs(tr.speed[-1] - tr.target[-1]) * dt)
 
 
+def _bound_iae(sc, preset) -> float:
+    """rad; IAE of the bang-hold time-optimal trajectory (sampled every ``BOUND_DT``)."""
+    to = time_optimal(sc, preset)
+    return float(np.abs(to.speed - sc.final_target).sum() * (to.t[1] - to.t[0]))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policy", default="pretrained", help="pretrained or an exported .npz policy")
@@ -41,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     ok = True
     print(f"policy: {a.policy}")
     print(f"{'preset/test':28s} {'IAE ppo':>9s} {'IAE pid':>9s} {'IAE tuned':>9s} {'settle':>7s} "
-          f"{'bound':>7s} {'ratio':>6s} {'under %':>8s}")
+          f"{'bound':>7s} {'ratio':>6s} {'under %':>8s} {'IAE bound':>9s}")
     for preset in ("paper", "rig"):
         # the tuned PI is designed for the preset it runs on
         others = {"pid": make_policy("pid", preset)[1], "pid-tuned": make_policy("pid-tuned", preset)[1]}
@@ -62,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
             ok &= good
             print(f"{preset + '/' + name:28s} {iae:9.2f} {base['pid']:9.2f} {base['pid-tuned']:9.2f} "
                   f"{ts if ts is not None else float('nan'):7.2f} {bound or float('nan'):7.2f} {ratio:6.3f} "
-                  f"{100 * under:8.2f} {'ok' if good else 'MISS'}")
+                  f"{100 * under:8.2f} {_bound_iae(sc, preset):9.2f} {'ok' if good else 'MISS'}")
         good = sums["ppo"] <= sums["pid-tuned"]
         ok &= good
         print(f"{preset}: mean IAE ppo {sums['ppo'] / 6:.2f} vs pid-tuned {sums['pid-tuned'] / 6:.2f} "
@@ -87,6 +97,18 @@ def main(argv: list[str] | None = None) -> int:
           + ", ".join(f"{n} {v:.2f}" for n, v in mean.items())
           + f"; ppo vs pid {100 * gain:+.1f} % (target >= +20 %); stalls {stalls}; never reached {unreached}"
           + f"  {'ok' if good else 'MISS'}")
+    # the physical limit of target (2): bound vs paper PID on the same scenarios, nominal rig, no noise
+    pid = make_policy("pid", "rig")[1]
+    b_iae, p_iae = [], []
+    for k, sc in enumerate(suite(a.suite_seed, a.episodes)):
+        try:
+            b_iae.append(_bound_iae(sc, "rig"))
+        except ValueError:  # a target full current cannot hold: no bound
+            continue
+        r = run(pid, sc, preset="rig", seed=k, noise=False)
+        p_iae.append(_iae(trace_metrics(r), r))
+    print(f"time-optimal bound on the same {len(b_iae)} scenarios (nominal rig, no noise): mean IAE {np.mean(b_iae):.2f} "
+          f"vs pid {np.mean(p_iae):.2f}: at most {100 * (1 - np.mean(b_iae) / np.mean(p_iae)):+.1f} % for any controller")
     print("all targets met" if ok else "targets NOT all met")
     return 0 if ok else 1
 
