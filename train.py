@@ -36,6 +36,9 @@ class Args:
     total_timesteps: int | None = field(default=None, metadata={"help": "env steps to train (config: train.total_timesteps)"})
     seed: int = field(default=0, metadata={"help": "seed of the envs, the network init and PPO's sampling"})
     n_envs: int | None = field(default=None, metadata={"help": "parallel sims (config: env.n_envs)"})
+    preset: str | None = field(default=None, metadata={
+        "help": "preset name or plant-parameter JSON (e.g. from mrb_gym.identify) for the sims and the "
+                "evaluations; comma-separated for several (config: env.preset)"})
     out: str = field(default="runs", metadata={"help": "output directory; the run goes to OUT/<run_name>"})
     run_name: str | None = field(default=None, metadata={"help": "default: ppo_<env>_s<seed>"})
     progress_bar: bool = field(default=True, metadata={"help": "show a progress bar (tqdm/rich)"})
@@ -81,8 +84,17 @@ def resolve_config(args: Args) -> dict[str, dict[str, Any]]:
                           ("train", "eval_freq", args.eval_freq), ("train", "checkpoint_freq", args.checkpoint_freq)):
         if val is not None:
             cfg[sec][key] = val
+    if args.preset:
+        parts = [x.strip() for x in args.preset.split(",") if x.strip()]
+        cfg["env"]["preset"] = parts[0] if len(parts) == 1 else parts
     cfg["train"]["seed"] = args.seed
     return cfg
+
+
+def train_presets(cfg: dict) -> tuple[str, ...]:
+    """The presets (names or parameter files) the sims run on, which are also the ones judged."""
+    pr = cfg["env"]["preset"]
+    return (pr,) if isinstance(pr, str) else tuple(pr)
 
 
 def versions() -> dict[str, str]:
@@ -281,7 +293,7 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict)
         def evaluate(self) -> None:
             # the exported numpy policy is what ships, so it is what gets judged (and it is faster)
             pol = from_sb3(self.model, train_env, train_env.venv.scaling, metadata)
-            res = evaluate_paper_tests(pol)
+            res = evaluate_paper_tests(pol, train_presets(metadata["config"]))
             score = res["mean_iae"] + 1e4 * res["stalls"]
             res["timesteps"] = self.num_timesteps
             self.history.append(res)
@@ -309,8 +321,7 @@ def train(args: Args) -> Path:
     torch.set_num_threads(1)  # 2 shared cores; also part of run-to-run reproducibility
     set_random_seed(args.seed)
     cfg = resolve_config(args)
-    pr = cfg["env"]["preset"]
-    env_id = (pr if isinstance(pr, str) else "+".join(pr)) + f"-{cfg['env']['scenario']}" + (
+    env_id = "+".join(Path(p).stem for p in train_presets(cfg)) + f"-{cfg['env']['scenario']}" + (
         "-dr" if cfg["env"]["randomize"] else "")
     run_name = args.run_name or f"ppo_{env_id}_s{args.seed}"
     run_dir = Path(args.out) / run_name
