@@ -5,13 +5,14 @@ piecewise-constant target-speed profile, the steel load and the duration.
 """
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .fileio import read_json
 
 RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
 
@@ -148,12 +149,7 @@ def suite(rng_seed: int, episodes: int, sampler: RandomScenarioSampler | None = 
 def load_scenarios(path: str | Path) -> list[Scenario]:
     """Scenarios from a JSON file: one object or a list of objects (see README)."""
     p = Path(path)
-    try:
-        data = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"scenario file not found: {p}") from None
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{p}: not valid JSON (line {e.lineno}: {e.msg})") from None
+    data = read_json(p, "scenario")
     items = data if isinstance(data, list) else [data]
     if not items:
         raise ValueError(f"{p}: no scenarios in file")

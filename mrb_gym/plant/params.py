@@ -219,14 +219,9 @@ class PlantParams:
 
     @classmethod
     def load(cls, path: str | Path) -> "PlantParams":
-        p = Path(path)
-        try:
-            data = json.loads(p.read_text())
-        except FileNotFoundError:
-            raise ValueError(f"parameter file not found: {p}") from None
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{p}: not valid JSON (line {e.lineno}: {e.msg})") from None
-        return cls.from_dict(data, source=str(p))
+        from ..fileio import read_json
+
+        return cls.from_dict(read_json(path, "parameter"), source=str(path))
 
 
 def inertia_for_load(mass: Scalar) -> Scalar:
