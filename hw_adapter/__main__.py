@@ -86,7 +86,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--log", default=None, help="tick log CSV (default runs/hw/<scenario>-<policy>.csv)")
     r.add_argument("--preset", default="rig", help="preset for i_max, the load-cell arm and the sim comparison")
     r.add_argument("--seed", type=int, default=0, help="seed of the simulated reference run")
-    r.add_argument("--timeout", type=float, default=None, help="per-request answer timeout, s (default 3 periods)")
+    r.add_argument("--timeout", type=float, default=None,
+                   help="per-request answer timeout, s (default max(3 periods, 50 ms): the supervisor's max_late)")
     r.add_argument("--watchdog", type=float, default=None, help="rig watchdog timeout, s (default max(0.1, 3 periods))")
     r.add_argument("--slew", type=float, default=None, help="command slew limit, A/s (default 400)")
     r.add_argument("--stale-ticks", type=int, default=None, help="ticks without a new sample before a trip (2)")
@@ -143,7 +144,9 @@ def cmd_run(a) -> int:
     try:
         try:
             rig = open_rig(url, torque_arm=float(params.sensors.torque_arm),
-                           timeout=a.timeout if a.timeout is not None else max(3 * T, 0.01))
+                           # as long as the supervisor tolerates missed deadlines (a 20-35 ms OS stall
+                           # is no lost rig), and shorter than the rig's 100 ms watchdog
+                           timeout=a.timeout if a.timeout is not None else max(3 * T, limits.max_late))
             rig.connect()
         except RigError as e:
             raise UsageError(str(e)) from None

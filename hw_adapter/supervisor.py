@@ -24,7 +24,11 @@ class Limits:
     i_max: float = 8.0  # A, command clamp (upper); the lower clamp is 0 A
     slew_rate: float = 400.0  # A/s, largest command change per second (8 A in 20 ms)
     stale_ticks: int = 2  # ticks without a new sequence number before a trip
-    late_ticks: int = 2  # consecutive missed deadlines before a trip
+    # s, longest run of consecutive missed deadlines tolerated (the rig holds the previous command
+    # meanwhile): half the rig's 100 ms watchdog, so the loop trips before the firmware must.  A
+    # time, not a tick count: on a shared machine the loop is sometimes descheduled for 20-35 ms,
+    # which at 100 Hz is 2-4 ticks and far inside the brake's 0.25 s torque lag.
+    max_late: float = 0.05
     max_speed: float = 160.0  # rad/s, over-speed trip (drive set speed 127.5 rad/s)
     min_speed: float = -1.0  # rad/s, lower plausibility bound (noise may dip slightly below 0)
     max_accel: float = 600.0  # rad/s², fastest speed change the inertia allows (with margin)
@@ -40,8 +44,8 @@ class Limits:
                 raise ValueError(f"Limits.{f.name} must be a finite number, got {v!r}")
             if f.name != "min_speed" and v <= 0:
                 raise ValueError(f"Limits.{f.name} must be > 0, got {v!r}")
-        if self.stale_ticks < 1 or self.late_ticks < 1:
-            raise ValueError("Limits.stale_ticks and Limits.late_ticks must be >= 1")
+        if self.stale_ticks < 1:
+            raise ValueError("Limits.stale_ticks must be >= 1")
 
 
 class Supervisor:
@@ -58,6 +62,8 @@ class Supervisor:
     def __init__(self, limits: Limits, period: float) -> None:
         self.lim, self.period = limits, float(period)
         self.du_max = limits.slew_rate * self.period  # A per tick
+        # ticks of consecutive misses that trip; never fewer than 2 (one late tick is no fault)
+        self.late_ticks = max(2, math.ceil(limits.max_late / self.period - 1e-9))
         self.last_cmd = 0.0
         self._seq: int | None = None
         self._time_us: int | None = None
@@ -116,7 +122,8 @@ class Supervisor:
         return u
 
     def missed(self, miss: bool) -> None:
-        """Count consecutive missed deadlines; trip at ``late_ticks``."""
+        """Count consecutive missed deadlines; trip once they span ``Limits.max_late``."""
         self.late = self.late + 1 if miss else 0
-        if self.late >= self.lim.late_ticks:
-            raise Trip(f"rig answers late: {self.late} consecutive missed deadlines")
+        if self.late >= self.late_ticks:
+            raise Trip(f"rig answers late: {self.late} consecutive missed deadlines "
+                       f"({self.late * self.period * 1e3:.0f} ms without a fresh command)")

@@ -58,11 +58,23 @@ def test_speed_jump_the_inertia_cannot_make():
 
 
 def test_missed_deadlines_trip_when_consecutive():
-    s = Supervisor(Limits(late_ticks=2), T)
+    s = Supervisor(Limits(max_late=2 * T), T)
     s.missed(True)
     s.missed(False)
     s.missed(True)
     with pytest.raises(Trip, match="late"):
+        s.missed(True)
+
+
+def test_missed_deadline_tolerance_is_a_time():
+    # 50 ms: 5 ticks at 100 Hz, 20 at 400 Hz, never fewer than 2
+    assert Supervisor(Limits(), 0.01).late_ticks == 5
+    assert Supervisor(Limits(), 0.0025).late_ticks == 20
+    assert Supervisor(Limits(), 0.1).late_ticks == 2
+    s = Supervisor(Limits(), 0.01)
+    for _ in range(4):
+        s.missed(True)  # 40 ms: tolerated
+    with pytest.raises(Trip, match="50 ms without a fresh command"):
         s.missed(True)
 
 
