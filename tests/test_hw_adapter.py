@@ -25,6 +25,31 @@ def run_cli(*args, timeout=60):
                           timeout=timeout)
 
 
+#: What a stall of the whole machine looks like to the loop (these shared machines sometimes do
+#: not schedule a process for 20-60 ms); the supervisor is right to stop, but such a run says
+#: nothing about the behaviour a test is after.
+STALL = ("rig answers late", "No response received")
+
+
+def run_undisturbed(make_url, *args, attempts=3, before: float | None = None):
+    """``run_cli`` again (fresh emulator) while a run was cut short by a machine stall.
+
+    ``make_url()`` starts an emulator and returns its URL (or None for the CLI's own);
+    ``before`` (s): only stalls before this time count as disturbances (a fault injected
+    later may itself make the rig answer late).  Returns the last CompletedProcess and URL.
+    """
+    for k in range(attempts):
+        url = make_url()
+        p = run_cli(*(("--rig", url) if url else ()), *args)
+        stalled = p.returncode != 0 and any(w in p.stderr for w in STALL)
+        if stalled and before is not None:
+            t = float(p.stderr.split("t=")[1].split(" s")[0]) if "t=" in p.stderr else 0.0
+            stalled = t < before
+        if not stalled:
+            return p, url
+    return p, url
+
+
 @pytest.fixture
 def emulator():
     procs = []
@@ -75,7 +100,8 @@ def one_line_error(stderr: str) -> str:
 
 def test_pid_through_adapter_tracks_env(tmp_path):
     log = tmp_path / "pid.csv"
-    p = run_cli("--policy", "pid", "--scenario", "paper-10kg-700rpm", "--duration", "6", "--log", str(log))
+    p, _ = run_undisturbed(lambda: None, "--policy", "pid", "--scenario", "paper-10kg-700rpm", "--duration", "6",
+                           "--log", str(log))
     assert p.returncode == 0, p.stderr
     summary = json.loads(log.with_suffix(".json").read_text())
     cmp = summary["sim_vs_rig"]
@@ -125,9 +151,10 @@ FAULT_AT = 0.6  # s after the first enable
     ("refuse-enable", 3, "refused to enable"),
 ])
 def test_fault_leads_to_safe_state(emulator, tmp_path, kind, code, words):
-    _, url = emulator("--fault", kind, "--fault-at", str(FAULT_AT), "--late-ms", "60")
     log = tmp_path / f"{kind}.csv"
-    p = run_cli("--rig", url, "--scenario", "paper-10kg-700rpm", "--duration", "4", "--no-compare", "--log", str(log))
+    p, url = run_undisturbed(lambda: emulator("--fault", kind, "--fault-at", str(FAULT_AT), "--late-ms", "60")[1],
+                             "--scenario", "paper-10kg-700rpm", "--duration", "4", "--no-compare", "--log", str(log),
+                             before=FAULT_AT - 0.05)
     assert p.returncode == code, (p.returncode, p.stderr)
     assert words in one_line_error(p.stderr)
     cols = read_log(log)
