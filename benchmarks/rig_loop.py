@@ -21,8 +21,11 @@ import tempfile
 from pathlib import Path
 
 
+RT: list[str] = []  # ["--realtime"] when the benchmark runs under SCHED_FIFO
+
+
 def cli(log: Path, *args: str) -> dict:
-    p = subprocess.run([sys.executable, "-m", "hw_adapter", "run", "--quiet", "--log", str(log), *args],
+    p = subprocess.run([sys.executable, "-m", "hw_adapter", "run", "--quiet", "--log", str(log), *RT, *args],
                        capture_output=True, text=True)
     s = json.loads(log.with_suffix(".json").read_text()) if log.with_suffix(".json").exists() else {}
     s["returncode"], s["stderr"] = p.returncode, p.stderr.strip()
@@ -39,7 +42,7 @@ def peer_pymodbus(rate: float, duration: float) -> dict:
     from hw_adapter import regmap as rm
     from hw_adapter.__main__ import spawn_emulator
 
-    emu, url = spawn_emulator("rig", "paper-10kg-300rpm")
+    emu, url = spawn_emulator("rig", "paper-10kg-300rpm", RT)
     try:
         host, port = url.split("//", 1)[1].rsplit(":", 1)
         c = ModbusTcpClient(host, port=int(port), timeout=1.0, retries=0)
@@ -73,7 +76,15 @@ def main(argv=None) -> int:
     ap.add_argument("--sweep-duration", type=float, default=10.0, help="s per sweep rate")
     ap.add_argument("--scenario", default="paper-10kg-300rpm", help="tracking scenario")
     ap.add_argument("--out", default=None, help="write the figures as JSON here")
+    ap.add_argument("--realtime", action="store_true",
+                    help="loop, emulators and the peer under SCHED_FIFO (hw_adapter run --realtime; needs root)")
     a = ap.parse_args(argv)
+    if a.realtime:
+        RT.append("--realtime")
+        from hw_adapter.realtime import set_realtime
+
+        set_realtime()  # the peer client runs in this process
+    print(f"scheduling: {'SCHED_FIFO (--realtime)' if a.realtime else 'normal (SCHED_OTHER)'}", flush=True)
     tmp = Path(tempfile.mkdtemp(prefix="rig_loop_"))
     res: dict = {}
     s = cli(tmp / "main.csv", "--rate", str(a.rate), "--duration", str(a.duration), "--no-compare")

@@ -96,6 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--emulator-fault", action="append", default=[], metavar="KIND",
                    help="spawned emulator only: inject a fault (drop, freeze, nan, range, late, refuse-enable)")
     r.add_argument("--emulator-fault-at", type=float, default=1.0, help="spawned emulator: fault onset, s")
+    r.add_argument("--realtime", type=int, nargs="?", const=50, default=None, metavar="PRIO",
+                   help="run the loop (and a spawned emulator) under SCHED_FIFO, default priority 50; "
+                        "needs root or CAP_SYS_NICE")
     r.add_argument("--no-compare", action="store_true", help="skip the simulated reference run and plot")
     r.add_argument("--quiet", action="store_true", help="no live status line")
     return ap
@@ -129,6 +132,13 @@ def cmd_run(a) -> int:
     except ValueError as e:
         raise UsageError(str(e)) from None
     policy = make_policy(a.policy, T, params)
+    if a.realtime is not None:
+        from .realtime import set_realtime
+
+        try:
+            set_realtime(a.realtime)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
     log_path = Path(a.log or f"runs/hw/{sc.name}-{Path(a.policy).stem}.csv")
     emu = None
     url = a.rig
@@ -138,6 +148,8 @@ def cmd_run(a) -> int:
             fault += ["--fault", f]
         if fault:
             fault += ["--fault-at", str(a.emulator_fault_at)]
+        if a.realtime is not None:
+            fault += ["--realtime", str(a.realtime)]
         emu, url = spawn_emulator(a.preset, a.scenario, fault)
     elif a.emulator_fault:
         raise UsageError("--emulator-fault applies only to the spawned emulator (omit --rig)")

@@ -210,7 +210,17 @@ def main(argv=None) -> int:
     ap.add_argument("--fault", action="append", default=[], choices=FAULTS, help="inject a fault (repeatable)")
     ap.add_argument("--fault-at", type=float, default=1.0, help="faults start this long after the first enable, s")
     ap.add_argument("--late-ms", type=float, default=50.0, help="answer delay of the 'late' fault, ms")
+    ap.add_argument("--realtime", type=int, nargs="?", const=50, default=None, metavar="PRIO",
+                    help="run under SCHED_FIFO (default priority 50; needs root or CAP_SYS_NICE)")
     a = ap.parse_args(argv)
+    if a.realtime is not None:
+        from .realtime import set_realtime
+
+        try:
+            set_realtime(a.realtime)  # before the plant thread starts, so it inherits the policy
+        except ValueError as e:
+            print(f"emulator: {e}", file=sys.stderr)
+            return 1
     # the plant thread and the server share the GIL: switch often so a request never waits 5 ms
     sys.setswitchinterval(0.0002)
     try:

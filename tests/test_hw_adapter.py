@@ -231,3 +231,16 @@ def test_unreachable_rig_one_line(tmp_path):
     p = run_cli("--rig", f"modbus-tcp://127.0.0.1:{port}", "--duration", "1", "--log", str(tmp_path / "x.csv"),
                 timeout=20)
     assert p.returncode == 1 and f"rig unreachable at 127.0.0.1:{port}" in one_line_error(p.stderr)
+
+
+def test_realtime_flag_runs_or_says_why(tmp_path):
+    """--realtime: SCHED_FIFO for the loop and the spawned emulator, or one line naming why not."""
+    log = tmp_path / "rt.csv"
+    p = run_cli("--realtime", "--scenario", "paper-10kg-700rpm", "--duration", "1", "--no-compare", "--log", str(log))
+    if os.geteuid() == 0:
+        assert p.returncode == 0, p.stderr
+        assert read_log(log)["event"][-1] == "safe-stop"
+    else:
+        assert p.returncode == 1 and "SCHED_FIFO" in one_line_error(p.stderr)
+    p = run_cli("--realtime", "200", "--duration", "1", "--no-compare", "--log", str(log))
+    assert p.returncode == 1 and "priority must be in" in one_line_error(p.stderr)
