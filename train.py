@@ -385,8 +385,23 @@ def train(args: Args) -> Path:
     return run_dir
 
 
+def check(args: Args) -> None:
+    """Reject a bad config file or preset before anything is built (ValueError, one line)."""
+    from mrb_gym import presets
+
+    cfg = resolve_config(args)
+    for pr in train_presets(cfg):
+        presets.get_params(pr)
+
+
 def main(argv: list[str] | None = None) -> None:
-    train(parse_args(argv))
+    args = parse_args(argv)
+    try:
+        check(args)
+    except ValueError as e:
+        print(f"train.py: error: {str(e).splitlines()[0]}", file=sys.stderr)
+        raise SystemExit(2) from None
+    train(args)
 
 
 if __name__ == "__main__":

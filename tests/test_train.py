@@ -113,3 +113,14 @@ def test_mixed_env_is_seeded():
 def test_teacher_choice_is_checked():
     with pytest.raises(ValueError, match="bc.teacher"):
         train.make_teacher({"teacher": "nope"}, 8.0)
+
+
+@pytest.mark.parametrize("argv,msg", [(["--config", "no-such.toml"], "config file not found"),
+                                      (["--preset", "no-such-rig.json"], "parameter file not found")])
+def test_bad_config_or_preset_is_one_line_exit_2(argv, msg, capsys):
+    import train
+
+    with pytest.raises(SystemExit) as e:
+        train.main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and msg in err and err.count("\n") == 1 and "Traceback" not in err
