@@ -148,8 +148,9 @@ class BatchSim:
             return list(PAPER_TESTS.values())[int(rng.integers(len(PAPER_TESTS)))]
         return self.sampler.sample(rng)
 
-    def _draw(self, rng: np.random.Generator) -> tuple[Scenario, PlantParams]:
-        sc = self._scenario(rng)
+    def _draw(self, rng: np.random.Generator, sc: Scenario | None = None) -> tuple[Scenario, PlantParams]:
+        """One episode's scenario (drawn unless given) and its randomized parameters."""
+        sc = self._scenario(rng) if sc is None else sc
         p = self.nominal
         if self.randomization is not None:
             p = p.replace(**{k: getattr(p, k) * float(rng.uniform(1 - r, 1 + r))
@@ -164,11 +165,7 @@ class BatchSim:
             self.scenarios[k] = sc
         if any(sc.overrides for sc in scs):  # rare: overrides may touch any field
             for k, sc in zip(ii, scs):
-                p = self.nominal
-                if self.randomization is not None:
-                    p = p.replace(**{f: getattr(p, f) * float(rng.uniform(1 - r, 1 + r))
-                                     for f, r in self.randomization.items()})
-                q = presets.for_scenario(p, sc)
+                _, q = self._draw(rng, sc)
                 for name in self._per_env:
                     self._arrays[name][k] = getattr(q, name)
             return

@@ -226,8 +226,8 @@ class PlantParams:
 
 def inertia_for_load(mass: Scalar) -> Scalar:
     """kg·m²: J_all as a line through the paper's (10 kg, 0.35) and (15 kg, 0.454)."""
-    return 0.35 + (0.454 - 0.35) / 5.0 * (np.asarray(mass, dtype=float) - 10.0) if isinstance(
-        mass, np.ndarray) else 0.35 + (0.454 - 0.35) / 5.0 * (float(mass) - 10.0)
+    m = mass if isinstance(mass, np.ndarray) else float(mass)
+    return 0.35 + (0.454 - 0.35) / 5.0 * (m - 10.0)
 
 
 def stack_params(plist: list[PlantParams]) -> PlantParams:
