@@ -149,6 +149,7 @@ def make_env(cfg: dict, seed: int):
 
 def evaluate_paper_tests(policy, presets: tuple[str, ...] = ("paper", "rig"), seed: int = 0) -> dict[str, float]:
     """IAE (rad, = ∫|ω − ω_d| dt) of ``policy`` on the paper's six tests under each preset, plus stalls."""
+    from mrb_gym.metrics import charged_iae
     from mrb_gym.rollout import run
     from mrb_gym.scenarios import PAPER_TESTS
 
@@ -157,11 +158,7 @@ def evaluate_paper_tests(policy, presets: tuple[str, ...] = ("paper", "rig"), se
     for preset in presets:
         for k, (name, sc) in enumerate(PAPER_TESTS.items()):
             tr = run(policy, sc, preset=preset, seed=seed + k)
-            dt = float(tr.t[1] - tr.t[0]) if len(tr.t) > 1 else 0.01
-            # a stalled episode ends early: charge the rest of it at the final error (no free lunch)
-            rest = int(round(sc.duration / dt)) - len(tr.t)
-            out[f"{preset}/{name}"] = float(np.abs(tr.speed - tr.target).sum() * dt
-                                            + rest * abs(tr.speed[-1] - tr.target[-1]) * dt)
+            out[f"{preset}/{name}"] = charged_iae(tr, sc.duration)
             stalls += int(tr.terminated)
     out["mean_iae"] = float(np.mean([v for k, v in out.items() if "/" in k]))
     out["stalls"] = float(stalls)

@@ -62,7 +62,7 @@ def record_cli(truth: Path, log: Path, duration: float, seed: int) -> bool:
 
 def record_adapter(truth: Path, log_path: Path, duration: float, seed: int) -> None:
     """The adapter's spawned emulator, loop, supervisor and log, with the excitation policy."""
-    from hw_adapter.__main__ import spawn_emulator
+    from hw_adapter.__main__ import spawn_emulator, stop_emulator
     from hw_adapter.log import TickLog
     from hw_adapter.loop import LoopConfig, run_loop
     from hw_adapter.rigio import open_rig
@@ -87,11 +87,7 @@ def record_adapter(truth: Path, log_path: Path, duration: float, seed: int) -> N
             log.close()
             rig.close()
     finally:
-        emu.terminate()
-        try:
-            emu.wait(2.0)
-        except subprocess.TimeoutExpired:
-            emu.kill()
+        stop_emulator(emu)
     print(f"adapter: {res.reason} (outcome {res.outcome})")
     if res.outcome != "ok":
         raise SystemExit(f"the excitation run did not complete: {res.reason}")

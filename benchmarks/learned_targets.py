@@ -22,17 +22,10 @@ import argparse
 import numpy as np
 
 from baselines.time_optimal import time_optimal
-from mrb_gym.metrics import trace_metrics
+from mrb_gym.metrics import charged_iae, trace_metrics
 from mrb_gym.policy import make_policy
 from mrb_gym.rollout import run
 from mrb_gym.scenarios import PAPER_TESTS, suite
-
-
-def _iae(m: dict, tr) -> float:
-    """rad; a stalled (shortened) episode is charged its final error for the rest of its duration."""
-    dt = float(tr.t[1] - tr.t[0])
-    rest = max(0, int(round(20.0 / dt)) - len(tr.t))
-    return float(m["iae"] + rest * abs(tr.speed[-1] - tr.target[-1]) * dt)
 
 
 def _bound_iae(sc, preset) -> float:
@@ -59,13 +52,13 @@ def main(argv: list[str] | None = None) -> int:
         for k, (name, sc) in enumerate(PAPER_TESTS.items()):
             tr = run(pol, sc, preset=preset, seed=k)
             m = trace_metrics(tr)
-            base = {n: _iae(trace_metrics(r), r) for n, r in ((n, run(p, sc, preset=preset, seed=k))
+            base = {n: charged_iae(r, sc.duration) for n, r in ((n, run(p, sc, preset=preset, seed=k))
                                                                  for n, p in others.items())}
             bound = time_optimal(sc, preset).t_settle
             ts = m["t_settle"]
             ratio = (ts / bound) if (ts is not None and bound) else float("inf")
             under = (m["excursion_below"] or 0.0) / sc.final_target if m["t_reach"] is not None else float("inf")
-            iae = _iae(m, tr)
+            iae = charged_iae(tr, sc.duration)
             sums["ppo"] += iae
             sums["pid-tuned"] += base["pid-tuned"]
             good = iae < base["pid"] and ratio <= 1.15 and under <= 0.01 and not tr.terminated
@@ -83,12 +76,12 @@ def main(argv: list[str] | None = None) -> int:
     for k, sc in enumerate(suite(a.suite_seed, a.episodes)):
         tr = run(pol, sc, preset="rig", seed=k, randomize=True)
         m = trace_metrics(tr)
-        res["ppo"].append(_iae(m, tr))
+        res["ppo"].append(charged_iae(tr, sc.duration))
         stalls += int(tr.terminated)
         unreached += int(m["t_reach"] is None)
         for n, p in others.items():
             r = run(p, sc, preset="rig", seed=k, randomize=True)
-            res[n].append(_iae(trace_metrics(r), r))
+            res[n].append(charged_iae(r, sc.duration))
     mean = {n: float(np.mean(v)) for n, v in res.items()}
     gain = 1.0 - mean["ppo"] / mean["pid"]
     good = gain >= 0.20 and stalls == 0 and unreached == 0
@@ -106,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError:  # a target full current cannot hold: no bound
             continue
         r = run(pid, sc, preset="rig", seed=k, noise=False)
-        p_iae.append(_iae(trace_metrics(r), r))
+        p_iae.append(charged_iae(r, sc.duration))
     print(f"time-optimal bound on the same {len(b_iae)} scenarios (nominal rig, no noise): mean IAE {np.mean(b_iae):.2f} "
           f"vs pid {np.mean(p_iae):.2f}: at most {100 * (1 - np.mean(b_iae) / np.mean(p_iae)):+.1f} % for any controller")
     print("all targets met" if ok else "targets NOT all met")

@@ -40,7 +40,7 @@ def peer_pymodbus(rate: float, duration: float) -> dict:
     from pymodbus.client import ModbusTcpClient
 
     from hw_adapter import regmap as rm
-    from hw_adapter.__main__ import spawn_emulator
+    from hw_adapter.__main__ import spawn_emulator, stop_emulator
 
     emu, url = spawn_emulator("rig", "paper-10kg-300rpm", RT)
     try:
@@ -62,8 +62,7 @@ def peer_pymodbus(rate: float, duration: float) -> dict:
             lat[k] = (time.perf_counter() - due) * 1e3
         c.close()
     finally:
-        emu.terminate()
-        emu.wait(5)
+        stop_emulator(emu, 5.0)
     return {"latency_p50_ms": float(np.percentile(lat, 50)), "latency_p99_ms": float(np.percentile(lat, 99)),
             "missed_pct": float(100.0 * np.mean(lat > 1e3 * T))}
 

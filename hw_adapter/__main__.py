@@ -73,6 +73,16 @@ def spawn_emulator(preset: str, scenario: str, extra=(), port: int | None = None
     return p, line.split()[1]
 
 
+def stop_emulator(p: subprocess.Popen, grace: float = 2.0) -> None:
+    """End a spawned emulator: SIGTERM, then SIGKILL if it has not exited within ``grace`` s."""
+    p.terminate()
+    try:
+        p.wait(grace)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m hw_adapter", description="Run a policy on the MR-brake rig.")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -176,11 +186,7 @@ def cmd_run(a) -> int:
             rig.close()
     finally:
         if emu is not None:
-            emu.terminate()
-            try:
-                emu.wait(2.0)
-            except subprocess.TimeoutExpired:
-                emu.kill()
+            stop_emulator(emu)
     cols = lg.read_log(log_path)
     timing = lg.timing_stats(cols, a.rate)
     summary = {"policy": a.policy, "scenario": sc.name, "rig": url, "outcome": res.outcome, "reason": res.reason,

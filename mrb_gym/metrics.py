@@ -171,6 +171,14 @@ def episode_metrics(t: NDArray, speed: NDArray, target: NDArray, current: NDArra
     return out
 
 
+def charged_iae(trace, duration: float) -> float:
+    """rad, IAE of a ``Trace`` over ``duration`` s; an episode that stalled (ended early) is
+    charged its final error for the rest of the duration, so stalling never pays."""
+    dt = float(trace.t[1] - trace.t[0]) if len(trace.t) > 1 else 0.01
+    rest = max(0, int(round(duration / dt)) - len(trace.t))
+    return float((np.sum(np.abs(trace.speed - trace.target)) + rest * abs(trace.speed[-1] - trace.target[-1])) * dt)
+
+
 def trace_metrics(trace, paper: tuple[float, float] | None = None) -> dict[str, float | None]:
     """:func:`episode_metrics` of a ``mrb_gym.rollout.Trace``."""
     return episode_metrics(trace.t, trace.speed, trace.target, trace.current, trace.command,
