@@ -236,7 +236,8 @@ def test_unreachable_rig_one_line(tmp_path):
 def test_realtime_flag_runs_or_says_why(tmp_path):
     """--realtime: SCHED_FIFO for the loop and the spawned emulator, or one line naming why not."""
     log = tmp_path / "rt.csv"
-    p = run_cli("--realtime", "--scenario", "paper-10kg-700rpm", "--duration", "1", "--no-compare", "--log", str(log))
+    p, _ = run_undisturbed(lambda: None, "--realtime", "--scenario", "paper-10kg-700rpm", "--duration", "1",
+                           "--no-compare", "--log", str(log))
     if os.geteuid() == 0:
         assert p.returncode == 0, p.stderr
         assert read_log(log)["event"][-1] == "safe-stop"
