@@ -165,9 +165,10 @@ def evaluate_paper_tests(policy, presets: tuple[str, ...] = ("paper", "rig"), se
     return out
 
 
-def make_teacher(bc: dict, i_max: float):
+def make_teacher(bc: dict, i_max: float, presets: tuple[str, ...] = ("rig",)):
     """The behaviour-cloning teacher of the ``[bc]`` section: ``pid`` (the paper PID, stateful)
-    or ``lead-pi`` (``agents.teacher.LeadPI``, stateless, with ``[bc.teacher_params]``)."""
+    or ``lead-pi`` (``agents.teacher.LeadPI``, stateless, with the gains for the training
+    presets' actuator and ``[bc.teacher_params]`` on top)."""
     name = bc.get("teacher", "pid")
     if name == "pid":
         from baselines.pid import PaperPID
@@ -175,8 +176,13 @@ def make_teacher(bc: dict, i_max: float):
         return PaperPID(i_max=i_max)
     if name == "lead-pi":
         from agents.teacher import LeadPI
+        from mrb_gym.presets import nearest_builtin
 
-        return LeadPI(i_max=i_max, **bc.get("teacher_params", {}))
+        kinds = sorted({nearest_builtin(p) for p in presets})
+        if len(kinds) > 1:
+            raise ValueError(f"bc.teacher lead-pi: presets {list(presets)} have different actuators ({kinds}); "
+                             "its switch-off lead fits one, so train one policy per preset")
+        return LeadPI.for_preset(kinds[0], i_max=i_max, **bc.get("teacher_params", {}))
     raise ValueError(f"bc.teacher must be 'pid' or 'lead-pi', got {name!r}")
 
 
@@ -206,7 +212,7 @@ def warm_start(model, env, cfg: dict, seed: int) -> dict[str, float]:
     bc = cfg["bc"]
     venv = env.venv  # the [-1, 1] action wrapper; its scaling is the one exported
     scaling = venv.scaling
-    teacher = make_teacher(bc, scaling.high)
+    teacher = make_teacher(bc, scaling.high, train_presets(cfg))
     stateless = not hasattr(teacher, "_integ")
     rounds = 1 + (int(bc.get("dagger_rounds", 0)) if stateless else 0)
     rng = np.random.default_rng(seed)
@@ -389,6 +395,8 @@ def check(args: Args) -> None:
     cfg = resolve_config(args)
     for pr in train_presets(cfg):
         presets.get_params(pr)
+    if cfg["bc"].get("enabled"):
+        make_teacher(cfg["bc"], 8.0, train_presets(cfg))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -7,8 +7,8 @@ File format (numpy ``.npz``, no pickles; ``FORMAT_VERSION`` = 1):
 ``activation``         str, ``tanh`` or ``relu`` (hidden layers; the output is linear)
 ``n_layers``           int L, number of Linear layers including the output layer
 ``W{k}``, ``b{k}``     float32 (out, in) and (out,), k = 0 … L−1, y = W x + b
-``obs_mean``           float64 (7,), VecNormalize running mean of the raw observation
-``obs_var``            float64 (7,), running variance
+``obs_mean``           float64 (8,), VecNormalize running mean of the raw observation
+``obs_var``            float64 (8,), running variance
 ``obs_clip``           float, normalized observations are clipped to ±obs_clip
 ``obs_epsilon``        float, x_n = clip((x − mean) / sqrt(var + epsilon), ±clip)
 ``action_low_A``       float, A at network output −1 (``agents.scaling.ActionScaling``)
@@ -43,7 +43,7 @@ class ExportedPolicy:
         Linear layers, W of shape (out, in).
     activation : str
         Hidden activation, ``tanh`` or ``relu``.
-    obs_mean, obs_var : ndarray (7,)
+    obs_mean, obs_var : ndarray (8,)
         Observation normalization statistics.
     obs_clip, obs_epsilon : float
         Normalization clip and epsilon (VecNormalize's ``clip_obs`` and ``epsilon``).
@@ -85,12 +85,12 @@ class ExportedPolicy:
 
     def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
                 deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
-        """Coil current in A, shape (1,) for obs (7,), (n, 1) for obs (n, 7).  Always deterministic."""
+        """Coil current in A, shape (1,) for obs (8,), (n, 1) for obs (n, 8).  Always deterministic."""
         o = np.asarray(obs)
         single = o.ndim == 1
         o2 = o.reshape(1, -1) if single else o
         if o2.ndim != 2 or o2.shape[1] != ob.OBS_DIM:
-            raise ValueError(f"{self.name}: observation must have shape (7,) or (n, 7), got {o.shape}")
+            raise ValueError(f"{self.name}: observation must have shape (8,) or (n, 8), got {o.shape}")
         a = self.scaling.to_amps(self.net_action(o2))
         return (a.reshape(1) if single else a), state
 
@@ -200,10 +200,16 @@ def load_policy(path: str | Path) -> ExportedPolicy:
                           float(d["obs_epsilon"]), scaling, meta, name=meta.get("name", "ppo"))
 
 
-#: The pretrained policy shipped in the repo (trained by ``python train.py``).
-PRETRAINED = Path(__file__).resolve().parent / "pretrained" / "ppo_mrbrake.npz"
+#: The pretrained policies shipped in the repo, one per built-in preset (``python train.py
+#: --preset NAME``): a stateless policy cannot serve both actuators (see ``agents.teacher``).
+PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
+PRETRAINED = {name: PRETRAINED_DIR / f"ppo_mrbrake_{name}.npz" for name in ("paper", "rig")}
 
 
-def load_pretrained() -> ExportedPolicy:
-    """The committed pretrained policy (``agents/pretrained/ppo_mrbrake.npz``)."""
-    return load_policy(PRETRAINED)
+def load_pretrained(preset: Any = "rig") -> ExportedPolicy:
+    """The committed pretrained policy for ``preset`` (a name, parameter file or PlantParams):
+    the one trained on the built-in preset whose actuator lag is nearest (``presets.nearest_builtin``)."""
+    from mrb_gym.presets import nearest_builtin
+
+    pol = load_policy(PRETRAINED[nearest_builtin(preset)])
+    return pol

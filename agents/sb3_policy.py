@@ -38,18 +38,18 @@ class SB3Policy:
         """Stateless (an MLP): nothing to clear."""
 
     def normalize(self, obs: NDArray) -> NDArray[np.float32]:
-        """Observation (n, 7) as the network sees it."""
+        """Observation (n, 8) as the network sees it."""
         o = np.asarray(obs, dtype=np.float32)
         return self.obs_norm.normalize_obs(o) if self.obs_norm is not None else o
 
     def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
                 deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
-        """Coil current in A, shape (1,) for obs (7,), (n, 1) for obs (n, 7)."""
+        """Coil current in A, shape (1,) for obs (8,), (n, 1) for obs (n, 8)."""
         o = np.asarray(obs, dtype=np.float32)
         single = o.ndim == 1
         o2 = o.reshape(1, -1) if single else o
         if o2.shape[1:] != (ob.OBS_DIM,):
-            raise ValueError(f"{self.name}: observation must have shape (7,) or (n, 7), got {o.shape}")
+            raise ValueError(f"{self.name}: observation must have shape (8,) or (n, 8), got {o.shape}")
         y, _ = self.model.predict(self.normalize(o2), deterministic=deterministic)
         a = self.scaling.to_amps(np.asarray(y).reshape(-1, 1))
         return (a.reshape(1) if single else a), state

@@ -10,7 +10,7 @@ from mrb_gym.envs.observation import speeds_from_observation
 
 
 def batch_observation(obs: NDArray, who: str) -> tuple[NDArray, bool]:
-    """(observations of shape (n, 7) as float64, whether the input was a single (7,) row).
+    """(observations of shape (n, 8) as float64, whether the input was a single (8,) row).
 
     Raises ValueError naming ``who`` on NaN or inf (a controller must not act on them).
     """

@@ -36,19 +36,21 @@ def _bound_iae(sc, preset) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policy", default="pretrained", help="pretrained or an exported .npz policy")
+    ap.add_argument("--policy", default="pretrained",
+                    help="pretrained (the one for each preset), lead-pi (the teacher), or an exported .npz policy")
     ap.add_argument("--suite-seed", type=int, default=2024)
     ap.add_argument("--episodes", type=int, default=50)
     a = ap.parse_args(argv)
-    _, pol = make_policy(a.policy)
     ok = True
     print(f"policy: {a.policy}")
-    print(f"{'preset/test':28s} {'IAE ppo':>9s} {'IAE pid':>9s} {'IAE tuned':>9s} {'settle':>7s} "
+    print(f"{'preset/test':28s} {'IAE pol':>9s} {'IAE pid':>9s} {'IAE tuned':>9s} {'settle':>7s} "
           f"{'bound':>7s} {'ratio':>6s} {'under %':>8s} {'IAE bound':>9s}")
     for preset in ("paper", "rig"):
         # the tuned PI is designed for the preset it runs on
         others = {"pid": make_policy("pid", preset)[1], "pid-tuned": make_policy("pid-tuned", preset)[1]}
-        sums = {"ppo": 0.0, "pid-tuned": 0.0}
+        # ``pretrained`` and ``lead-pi`` resolve to the policy/gains for this preset's actuator
+        _, pol = make_policy(a.policy, preset)
+        sums = {"policy": 0.0, "pid-tuned": 0.0}
         for k, (name, sc) in enumerate(PAPER_TESTS.items()):
             tr = run(pol, sc, preset=preset, seed=k)
             m = trace_metrics(tr)
@@ -59,36 +61,37 @@ def main(argv: list[str] | None = None) -> int:
             ratio = (ts / bound) if (ts is not None and bound) else float("inf")
             under = (m["excursion_below"] or 0.0) / sc.final_target if m["t_reach"] is not None else float("inf")
             iae = charged_iae(tr, sc.duration)
-            sums["ppo"] += iae
+            sums["policy"] += iae
             sums["pid-tuned"] += base["pid-tuned"]
             good = iae < base["pid"] and ratio <= 1.15 and under <= 0.01 and not tr.terminated
             ok &= good
             print(f"{preset + '/' + name:28s} {iae:9.2f} {base['pid']:9.2f} {base['pid-tuned']:9.2f} "
                   f"{ts if ts is not None else float('nan'):7.2f} {bound or float('nan'):7.2f} {ratio:6.3f} "
                   f"{100 * under:8.2f} {_bound_iae(sc, preset):9.2f} {'ok' if good else 'MISS'}")
-        good = sums["ppo"] <= sums["pid-tuned"]
+        good = sums["policy"] <= sums["pid-tuned"]
         ok &= good
-        print(f"{preset}: mean IAE ppo {sums['ppo'] / 6:.2f} vs pid-tuned {sums['pid-tuned'] / 6:.2f} "
+        print(f"{preset}: mean IAE policy {sums['policy'] / 6:.2f} vs pid-tuned {sums['pid-tuned'] / 6:.2f} "
               f"{'ok' if good else 'MISS'}")
     others = {"pid": make_policy("pid", "rig")[1], "pid-tuned": make_policy("pid-tuned", "rig")[1]}
-    res = {n: [] for n in ("ppo", *others)}
+    _, pol = make_policy(a.policy, "rig")
+    res = {n: [] for n in ("policy", *others)}
     stalls = unreached = 0
     for k, sc in enumerate(suite(a.suite_seed, a.episodes)):
         tr = run(pol, sc, preset="rig", seed=k, randomize=True)
         m = trace_metrics(tr)
-        res["ppo"].append(charged_iae(tr, sc.duration))
+        res["policy"].append(charged_iae(tr, sc.duration))
         stalls += int(tr.terminated)
         unreached += int(m["t_reach"] is None)
         for n, p in others.items():
             r = run(p, sc, preset="rig", seed=k, randomize=True)
             res[n].append(charged_iae(r, sc.duration))
     mean = {n: float(np.mean(v)) for n, v in res.items()}
-    gain = 1.0 - mean["ppo"] / mean["pid"]
+    gain = 1.0 - mean["policy"] / mean["pid"]
     good = gain >= 0.20 and stalls == 0 and unreached == 0
     ok &= good
     print(f"random suite seed {a.suite_seed}, {a.episodes} scenarios (rig preset, randomized, noise): mean IAE "
           + ", ".join(f"{n} {v:.2f}" for n, v in mean.items())
-          + f"; ppo vs pid {100 * gain:+.1f} % (target >= +20 %); stalls {stalls}; never reached {unreached}"
+          + f"; policy vs pid {100 * gain:+.1f} % (target >= +20 %); stalls {stalls}; never reached {unreached}"
           + f"  {'ok' if good else 'MISS'}")
     # the physical limit of target (2): bound vs paper PID on the same scenarios, nominal rig, no noise
     pid = make_policy("pid", "rig")[1]

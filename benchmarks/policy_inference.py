@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> None:
         from agents.scaling import NormalizedActionVecEnv
         from mrb_gym.envs.vector import make_sb3_vec_env
 
-        exp = load_policy(PRETRAINED)
+        exp = load_policy(PRETRAINED["rig"])
         width = [W.shape[0] for W, _ in exp.weights[:-1]]
         act = torch.nn.Tanh if exp.activation == "tanh" else torch.nn.ReLU
         model = PPO("MlpPolicy", NormalizedActionVecEnv(make_sb3_vec_env(1, seed=0)), device="cpu",

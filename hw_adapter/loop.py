@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mrb_gym.envs.observation import build_observation
+from mrb_gym.envs.observation import ObservationTracker
 
 from .log import TickLog
 from .regmap import ST_ENABLE_REFUSED, ST_ENABLED
@@ -106,7 +106,7 @@ def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log
     try:
         _enable(rig, sup, cfg.enable_timeout)
         policy.reset()
-        prev_speed = None
+        observe = ObservationTracker(T, i_scale)
         last_cmd = 0.0
         start = np.array([True])
         next_status = 0.0
@@ -134,8 +134,7 @@ def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log
             except Trip:
                 log.row(k, t, wake, t_r1 - t_r0, math.nan, False, False, r, target, math.nan, last_cmd, "trip")
                 raise
-            ps = r.speed if prev_speed is None else prev_speed
-            obs = build_observation(r.speed, ps, target, last_cmd, r.current, r.torque, T, i_scale)
+            obs = observe(r.speed, target, last_cmd, r.current, r.torque)
             a, _ = policy.predict(obs, episode_start=start, deterministic=True)
             start = np.array([False])
             try:
@@ -156,7 +155,6 @@ def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log
                 log.row(k, t, wake, t_r1 - t_r0, t_w - d, miss, True, r, target, action, u, "late" if miss else "")
                 last_cmd = u
                 sup.missed(miss)
-            prev_speed = r.speed
             k += 1
             if cfg.status and t >= next_status:
                 next_status = t + cfg.status_every

@@ -168,7 +168,7 @@ class ExcitationPolicy:
 
         Parameters
         ----------
-        obs : ndarray, shape (7,) or (n, 7)
+        obs : ndarray, shape (8,) or (n, 8)
             Observation (``mrb_gym.envs.observation``); only the measured speed is used.
         episode_start : ndarray of bool, shape (n,), optional
             Any True restarts the schedule (all rows share one clock).

@@ -643,7 +643,7 @@ def synthesize_log(path: "str | Path", params: "str | PlantParams", policy, *, s
     from hw_adapter.supervisor import Limits, Supervisor
 
     from .envs.core import BatchSim
-    from .envs.observation import build_observation
+    from .envs.observation import ObservationTracker
     from .scenarios import PAPER_TESTS
 
     sc = PAPER_TESTS[scenario]
@@ -658,7 +658,7 @@ def synthesize_log(path: "str | Path", params: "str | PlantParams", policy, *, s
     t_loop0 = idle + phase
     pending: list[tuple[float, float]] = []
     policy.reset()
-    prev_speed, last_cmd = None, 0.0
+    observe, last_cmd = ObservationTracker(T, sim.i_max), 0.0
     start = np.array([True])
     n_ticks = int(round(duration * rate))
     wake, read = 5e-5, 2e-4
@@ -680,14 +680,13 @@ def synthesize_log(path: "str | Path", params: "str | PlantParams", policy, *, s
                         float(m.torque), float(m.current), float(st.theta), applied, ST_ENABLED, 100)
             t = k * T
             target = sc.target_at(t)
-            ps = r.speed if prev_speed is None else prev_speed
-            obs = build_observation(r.speed, ps, target, last_cmd, r.current, r.torque, T, sim.i_max)
+            obs = observe(r.speed, target, last_cmd, r.current, r.torque)
             a, _ = policy.predict(obs, episode_start=start, deterministic=True)
             start = np.array([False])
             u = sup.command(a)
             pending.append((t_loop0 + k * T + latency, u))
             log.row(k, t, wake, read, latency, False, True, r, target, float(np.asarray(a).reshape(-1)[0]), u, "")
-            last_cmd, prev_speed = u, r.speed
+            last_cmd = u
         log.row(n_ticks, (n_ticks - 1) * T, 0.0, 0.0, math.nan, False, True, None, math.nan, math.nan, 0.0,
                 "safe-stop")
     finally:

@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 class Policy(Protocol):
     """stable-baselines3's ``predict`` signature, with the action in amperes.
 
-    ``obs`` has shape (7,) or (n, 7) (see ``mrb_gym.envs.observation``); the action has
+    ``obs`` has shape (8,) or (n, 8) (see ``mrb_gym.envs.observation``); the action has
     shape (1,) or (n, 1), coil current in A.  ``episode_start`` (n,) bool marks rows whose
     episode just began, so a stateful controller clears their memory.
     """
@@ -25,7 +25,7 @@ class Policy(Protocol):
 
 
 #: Controller names every front end (evaluate.py, the rig loop) understands.
-POLICY_NAMES = ("pid", "pid-tuned", "pretrained", "excite")
+POLICY_NAMES = ("pid", "pid-tuned", "lead-pi", "pretrained", "excite")
 
 
 def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str, Policy]:
@@ -35,7 +35,9 @@ def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str
     ----------
     spec : str
         ``pid`` (the paper's PID + shifting rule), ``pid-tuned`` (the python-control design,
-        made for ``preset``), ``pretrained`` (the committed PPO export), ``excite`` (the
+        made for ``preset``), ``lead-pi`` (train.py's behaviour-cloning teacher, with the gains for
+        ``preset``'s actuator), ``pretrained`` (the committed PPO export for ``preset``'s actuator,
+        ``agents.exported.load_pretrained``), ``excite`` (the
         open-loop identification excitation of ``mrb_gym.excitation``, 60 s) or a path to an
         exported policy ``.npz``.
     preset : str or PlantParams
@@ -61,6 +63,10 @@ def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str
         from baselines.tuned import TunedPI
 
         return "pid-tuned", TunedPI(params, dt=dt)
+    if spec == "lead-pi":
+        from agents.teacher import LeadPI
+
+        return "lead-pi", LeadPI.for_preset(params, i_max=float(np.max(params.i_max)))
     if spec == "excite":
         from .excitation import make_policy as excitation
 
@@ -77,7 +83,7 @@ def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str
     from agents import exported
 
     try:
-        pol = exported.load_pretrained() if spec == "pretrained" else exported.load_policy(path)
+        pol = exported.load_pretrained(params) if spec == "pretrained" else exported.load_policy(path)
     except (OSError, KeyError, ValueError) as e:
         raise ValueError(f"unreadable policy file: {str(e).splitlines()[0]}") from None
     return ("pretrained" if spec == "pretrained" else path.stem), pol

@@ -49,6 +49,23 @@ def get_params(spec: "str | Path | PlantParams" = "paper") -> PlantParams:
     raise ValueError(f"unknown preset {s!r}; expected one of {PRESET_NAMES} or a parameter .json file")
 
 
+def actuator_lag(p: PlantParams) -> float:
+    """s; dead time plus coil and magnetic lags: how long a command takes to become torque."""
+    return float(np.max(p.dead_time) + np.max(p.tau_coil) + np.max(p.tau_mag))
+
+
+def nearest_builtin(spec: "str | Path | PlantParams") -> str:
+    """The built-in preset (``paper`` or ``rig``) whose actuator lag is nearest to ``spec``'s.
+
+    What a policy or a teacher tuned for one preset needs to match most is the actuator: the
+    switch-off lead of a bang-hold brake is about the lag (0.015 s vs 0.24 s here).
+    """
+    if isinstance(spec, str) and spec in BASES:
+        return spec
+    lag = actuator_lag(get_params(spec))
+    return min(PRESET_NAMES, key=lambda n: abs(actuator_lag(get_params(n)) - lag))
+
+
 def with_load(p: PlantParams, mass: float) -> PlantParams:
     """Same rig carrying ``mass`` kg: inertia moves along the paper's 0.104 kg·m² per 5 kg."""
     return p.replace(load_mass=mass, inertia=p.inertia + (inertia_for_load(mass) - inertia_for_load(p.load_mass)))

@@ -119,46 +119,57 @@ def test_bad_files_raise_clear_errors(trained, tmp_path):
 
 
 def test_wrong_layer_shapes_rejected(tmp_path):
-    pol = ExportedPolicy([(np.zeros((4, 7)), np.zeros(4)), (np.zeros((1, 5)), np.zeros(1))], "tanh",
-                         np.zeros(7), np.ones(7), 10.0, 1e-8, ActionScaling())
+    d = ob.OBS_DIM
+    pol = ExportedPolicy([(np.zeros((4, d)), np.zeros(4)), (np.zeros((1, 5)), np.zeros(1))], "tanh",
+                         np.zeros(d), np.ones(d), 10.0, 1e-8, ActionScaling())
     p = pol.save(tmp_path / "bad.npz")
     with pytest.raises(ValueError, match="layer 1"):
         load_policy(p)
 
 
-def test_pretrained_loads_and_acts():
+@pytest.mark.parametrize("preset", ["paper", "rig"])
+def test_pretrained_loads_and_acts(preset):
+    from agents.exported import load_pretrained
     from baselines.pid import PaperPID
     from mrb_gym.rollout import run
     from mrb_gym.scenarios import PAPER_TESTS
 
-    pol = load_policy(PRETRAINED)
+    pol = load_pretrained(preset)
     assert isinstance(pol, Policy)
-    assert PRETRAINED.stat().st_size < 100_000  # small enough to live in git
+    assert pol.metadata["config"]["env"]["preset"] == preset  # trained for the actuator it is given
+    assert PRETRAINED[preset].stat().st_size < 100_000  # small enough to live in git
     sc = PAPER_TESTS["paper-10kg-500rpm"]
-    tr = run(pol, sc, preset="rig", seed=0)
+    tr = run(pol, sc, preset=preset, seed=0)
     assert not tr.terminated
     # it brakes the wheel from 127.5 rad/s down to the target and stays near it (the tighter
     # issue-4 targets are measured, not asserted, by benchmarks/learned_targets.py)
     assert abs(tr.speed[-200:].mean() - sc.targets[0]) < 0.05 * sc.targets[0]
-    pid = run(PaperPID(), sc, preset="rig", seed=0)
+    pid = run(PaperPID(), sc, preset=preset, seed=0)
     # and is in the same league as the paper's PID (targets are checked by benchmarks/learned_targets.py)
     assert np.abs(tr.speed - tr.target).sum() < 1.5 * np.abs(pid.speed - pid.target).sum()
 
 
-def _default_teacher():
-    import tomllib
+def test_pretrained_is_chosen_by_actuator(tmp_path):
+    from agents.exported import load_pretrained
+    from mrb_gym import presets
 
-    import train
+    # an identified rig (a parameter file) with the rig's lags gets the rig policy
+    f = tmp_path / "my_rig.json"
+    presets.get_params("rig").replace(inertia=0.9).save(f)
+    assert load_pretrained(f).metadata["config"]["env"]["preset"] == "rig"
+    assert load_pretrained(presets.get_params("paper")).metadata["config"]["env"]["preset"] == "paper"
+
+
+def _default_teacher(preset="rig"):
     from agents.teacher import LeadPI
 
-    cfg = tomllib.loads(train.DEFAULT_CONFIG.read_text())
-    return LeadPI(**cfg["bc"]["teacher_params"])
+    return LeadPI.for_preset(preset)
 
 
 def test_teacher_is_a_function_of_the_observation():
     # what makes it cloneable by an MLP: batch rows are independent and reset() changes nothing
     t = _default_teacher()
-    obs = np.random.default_rng(1).uniform(ob.LOW, ob.HIGH, (64, 7)).astype(np.float32)
+    obs = np.random.default_rng(1).uniform(ob.LOW, ob.HIGH, (64, ob.OBS_DIM)).astype(np.float32)
     u = t.predict(obs)[0]
     assert u.shape == (64, 1) and np.all((u >= 0) & (u <= 8.0))
     t.reset()
@@ -166,16 +177,18 @@ def test_teacher_is_a_function_of_the_observation():
     np.testing.assert_array_equal(rows.reshape(-1), u.reshape(-1))
 
 
-def test_teacher_beats_paper_pid_on_the_rig():
+@pytest.mark.parametrize("preset", ["paper", "rig"])
+def test_teacher_beats_paper_pid_on_every_paper_test(preset):
+    # what the clone is taught must itself meet the issue-4 per-test targets on its preset
     from baselines.pid import PaperPID
-    from mrb_gym.metrics import trace_metrics
+    from baselines.time_optimal import time_optimal
+    from mrb_gym.metrics import charged_iae, trace_metrics
     from mrb_gym.rollout import run
     from mrb_gym.scenarios import PAPER_TESTS
 
-    sc = PAPER_TESTS["paper-10kg-500rpm"]
-    m = trace_metrics(run(_default_teacher(), sc, preset="rig", seed=0))
-    pid = trace_metrics(run(PaperPID(), sc, preset="rig", seed=0))
-    # the paper PID limit-cycles on the rig's 0.25 s actuator lag; the lead switch does not
-    assert m["iae"] < pid["iae"] - 5.0
-    assert m["excursion_below"] < 0.5 * pid["excursion_below"]  # undershoot (1.4 % here, PID 3.9 %)
-    assert m["t_settle"] is not None and m["t_settle"] < 0.5 * pid["t_settle"]
+    for k, sc in enumerate(PAPER_TESTS.values()):
+        tr = run(_default_teacher(preset), sc, preset=preset, seed=k)
+        m = trace_metrics(tr)
+        assert charged_iae(tr, sc.duration) < charged_iae(run(PaperPID(), sc, preset=preset, seed=k), sc.duration), sc.name
+        assert m["excursion_below"] <= 0.01 * sc.final_target, sc.name
+        assert m["t_settle"] is not None and m["t_settle"] <= 1.15 * time_optimal(sc, preset).t_settle, sc.name

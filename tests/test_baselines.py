@@ -16,9 +16,10 @@ from mrb_gym.scenarios import PAPER_TABLES, PAPER_TESTS, Scenario
 
 
 def _obs(speed, target, n=None):
-    """Observations (n, 7) for speeds/targets in rad/s (other entries zero)."""
+    """Observations (n, 8) for speeds/targets in rad/s (other entries zero)."""
     w, wd = np.atleast_1d(speed).astype(float), np.atleast_1d(target).astype(float)
-    return ob.build_observation(w, w, wd, np.zeros_like(w), np.zeros_like(w), np.zeros_like(w), 0.01, 8.0)
+    z = np.zeros_like(w)
+    return ob.build_observation(w, w, wd, z, z, z, z, 0.01, 8.0)
 
 
 @pytest.mark.parametrize("name", sorted(PAPER_TESTS))

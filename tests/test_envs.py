@@ -185,3 +185,46 @@ def test_parameter_file_loads_like_a_preset(tmp_path):
     venv = gym.make_vec("MRBrake-v0", num_envs=2, vectorization_mode="vector_entry_point", preset=str(f))
     venv.reset(seed=0)
     assert venv.unwrapped.sim.nominal == p
+
+
+def test_error_integral_integrates_only_near_the_target_and_unsaturated():
+    dt, i_max, wd = 0.01, 8.0, 50.0  # band: max(10 % of 50, 2) = 5 rad/s
+    z = 0.0
+    for _ in range(100):  # 1 s at +1 rad/s, 4 A: integrates
+        z = ob.integrate_error(z, wd + 1.0, wd, 4.0, i_max, dt)
+    assert z == pytest.approx(1.0)
+    assert ob.integrate_error(z, wd + 6.0, wd, 4.0, i_max, dt) == 0.0  # outside the band: reset
+    assert ob.integrate_error(z, wd + 1.0, wd, 8.0, i_max, dt) == 0.0  # full current: anti-windup reset
+    assert ob.integrate_error(z, wd - 1.0, wd, 0.0, i_max, dt) == 0.0  # brake off: reset
+    z = 0.0
+    for _ in range(10_000):
+        z = ob.integrate_error(z, wd + 4.0, wd, 4.0, i_max, dt)
+    assert z == ob.INTEGRAL_MAX  # clamped
+    # the vector form is the same rule, element by element
+    w = np.array([wd + 1.0, wd + 6.0, wd + 1.0, wd - 1.0])
+    u = np.array([4.0, 4.0, 8.0, 0.0])
+    got = ob.integrate_error(np.full(4, 0.5), w, np.full(4, wd), u, i_max, dt)
+    want = [ob.integrate_error(0.5, float(a), wd, float(b), i_max, dt) for a, b in zip(w, u)]
+    np.testing.assert_allclose(got, want)
+
+
+def test_observation_tracker_matches_the_env():
+    # the rig loop and the identification replay build observations with ObservationTracker; a
+    # policy must see there exactly what it saw in training
+    from mrb_gym.envs.core import BatchSim
+
+    sim = BatchSim(1, preset="rig", scenario="paper-10kg-500rpm", scalar=True)
+    rng = np.random.default_rng(3)
+    sim.reset(rng)
+    track = ob.ObservationTracker(sim.dt, sim.i_max)
+    u, nonzero = 0.0, 0
+    for k in range(1500):
+        m = sim.meas
+        o_track = track(m.speed, sim.target, u, m.current, m.torque)
+        np.testing.assert_array_equal(sim.observe(), o_track)
+        nonzero += o_track[ob.INTEGRAL] != 0
+        # brake hard, then a P law around the target (unsaturated: the integral runs)
+        e = m.speed - sim.target
+        u = 8.0 if e > 5.0 else float(np.clip(2.7 + 0.8 * e, 0.5, 7.5))
+        sim.step(u, rng)
+    assert nonzero > 500

@@ -149,14 +149,14 @@ def test_excitation_bounds_and_determinism():
                              rng.uniform(0, 160, 3000)])
     guard = False
     for w in speeds:
-        obs = build_observation(w, w, 30.0, 0.0, 0.0, 0.0, 0.01, 6.0)
+        obs = build_observation(w, w, 30.0, 0.0, 0.0, 0.0, 0.0, 0.01, 6.0)
         u = float(a.predict(obs)[0][0])
         guard = True if w < cfg.omega_min else (False if w > cfg.omega_resume else guard)
         assert 0.0 <= u <= 6.0
         if guard:
             assert u == 0.0, w
     # batched observations: one action per row, each with its own guard
-    obs = np.stack([build_observation(w, w, 30.0, 0.0, 0.0, 0.0, 0.01, 6.0) for w in (10.0, 100.0)])
+    obs = np.stack([build_observation(w, w, 30.0, 0.0, 0.0, 0.0, 0.0, 0.01, 6.0) for w in (10.0, 100.0)])
     c.reset()
     for _ in range(200):
         act = c.predict(obs)[0]

@@ -10,6 +10,7 @@ import pytest
 import train
 from agents.exported import load_policy
 from agents.sb3_policy import SB3Policy
+from mrb_gym.envs import observation as ob
 
 SMOKE = ["--total-timesteps", "4096", "--n-envs", "8", "--eval-freq", "2048", "--checkpoint-freq", "2048",
          "--no-progress-bar"]
@@ -56,7 +57,7 @@ def test_smoke_run_writes_everything(run_dir):
 def test_reload_and_evaluate(run_dir):
     sb3 = SB3Policy.load(run_dir / "best_model.zip", run_dir / "best_vecnormalize.pkl")
     exp = load_policy(run_dir / "ppo_mrbrake.npz")
-    obs = np.random.default_rng(0).uniform(0, 1, (256, 7)).astype(np.float32)
+    obs = np.random.default_rng(0).uniform(0, 1, (256, ob.OBS_DIM)).astype(np.float32)
     assert np.max(np.abs(sb3.predict(obs)[0] - exp.predict(obs)[0])) < 1e-5
     res = train.evaluate_paper_tests(exp, presets=("rig",))
     assert np.isfinite(res["mean_iae"]) and res["mean_iae"] > 0
@@ -82,25 +83,36 @@ def test_bad_config_is_a_clear_error(tmp_path):
         train.load_config(tmp_path / "nope.toml")
 
 
-def test_default_config_trains_on_both_presets():
+def test_default_config_trains_on_the_rig_and_mixed_presets_split_the_sims():
     cfg = train.load_config(train.DEFAULT_CONFIG)
-    assert cfg["env"]["preset"] == ["paper", "rig"] and cfg["bc"]["teacher"] == "lead-pi"
-    env = train.make_env(cfg | {"env": cfg["env"] | {"n_envs": 4}}, seed=0)
+    assert cfg["env"]["preset"] == "rig" and cfg["bc"]["teacher"] == "lead-pi"
+    mixed = cfg | {"env": cfg["env"] | {"n_envs": 4, "preset": ["paper", "rig"]}}
+    env = train.make_env(mixed, seed=0)
     assert env.num_envs == 4
     sims = [e.sim for e in env.venv.venv.envs]
     assert [s.n for s in sims] == [2, 2]
     assert sims[0].sensors.speed_quant == 0.0 and sims[1].sensors.speed_quant > 0  # paper vs rig sensors
     obs = env.reset()
-    assert obs.shape == (4, 7) and np.all(np.isfinite(obs))
+    assert obs.shape == (4, ob.OBS_DIM) and np.all(np.isfinite(obs))
     obs, rew, done, infos = env.step(np.zeros((4, 1), np.float32))
-    assert obs.shape == (4, 7) and rew.shape == (4,) and len(infos) == 4
+    assert obs.shape == (4, ob.OBS_DIM) and rew.shape == (4,) and len(infos) == 4
     with pytest.raises(ValueError, match="multiple"):
-        train.make_env(cfg | {"env": cfg["env"] | {"n_envs": 3}}, seed=0)
+        train.make_env(mixed | {"env": mixed["env"] | {"n_envs": 3}}, seed=0)
+
+
+def test_teacher_gains_follow_the_actuator():
+    from agents.teacher import GAINS
+
+    assert train.make_teacher({"teacher": "lead-pi"}, 8.0, ("paper",)).tau_lead == GAINS["paper"]["tau_lead"]
+    t = train.make_teacher({"teacher": "lead-pi", "teacher_params": {"kp": 1.0}}, 8.0, ("rig",))
+    assert t.tau_lead == GAINS["rig"]["tau_lead"] and t.kp == 1.0
+    with pytest.raises(ValueError, match="different actuators"):
+        train.make_teacher({"teacher": "lead-pi"}, 8.0, ("paper", "rig"))
 
 
 def test_mixed_env_is_seeded():
     cfg = train.load_config(train.DEFAULT_CONFIG)
-    cfg = cfg | {"env": cfg["env"] | {"n_envs": 4}}
+    cfg = cfg | {"env": cfg["env"] | {"n_envs": 4, "preset": ["paper", "rig"]}}
     runs = []
     for _ in range(2):
         env = train.make_env(cfg, seed=3)

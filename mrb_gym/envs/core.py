@@ -192,7 +192,7 @@ class BatchSim:
             self.t, self.target, self.next_switch = 0.0, sc.targets[0], self._switch_after(sc, 0.0)
             self.last_cmd, self.steps = 0.0, 0
             m = measure(self.state, self.sensors, self._noise(rng))
-            self.prev_speed, self.meas = m.speed, m
+            self.prev_speed, self.meas, self.integral = m.speed, m, 0.0
             return
         self._draw_batch(rng, np.arange(self.n) if mask is None else np.flatnonzero(mask))
         if mask is None:
@@ -204,7 +204,7 @@ class BatchSim:
             self.state = dynamics.initial_state(self.params, np.array([s.omega0 for s in self.scenarios]),
                                                 self.n, dt=self.dt, max_dead_time=(self.hist_len - 2) * self.dt)
             m = measure(self.state, self.sensors, self._noise(rng))
-            self.prev_speed, self.meas = m.speed, m
+            self.prev_speed, self.meas, self.integral = m.speed, m, np.zeros(self.n)
             return
         ii = np.flatnonzero(mask)
         sub = self.params._replace_unchecked(**{k: self._arrays[k][ii] for k in self._per_env})
@@ -223,6 +223,7 @@ class BatchSim:
         z = rng.standard_normal((3, len(ii))) if self.has_noise else None
         m = measure(fresh, self.sensors, None if z is None else (z[0], z[1], z[2]))
         self.prev_speed[ii] = m.speed
+        self.integral[ii] = 0.0
         for arr, new in zip(self.meas, m):
             arr[ii] = new
 
@@ -241,7 +242,7 @@ class BatchSim:
     def observe(self) -> np.ndarray:
         m = self.meas
         return ob.build_observation(m.speed, self.prev_speed, self.target, self.last_cmd, m.current,
-                                    m.torque, self.dt, self.i_max)
+                                    m.torque, self.integral, self.dt, self.i_max)
 
     def step(self, action, rng: np.random.Generator):
         """Apply coil-current commands (A, already checked finite); returns (reward, terminated)."""
@@ -281,6 +282,7 @@ class BatchSim:
         self.last_cmd = u
         self.prev_speed = self.meas.speed
         self.meas = measure(self.state, self.sensors, self._noise(rng))
+        self.integral = ob.integrate_error(self.integral, self.meas.speed, self.target, u, self.i_max, self.dt)
         return r, stalled
 
     def info(self) -> dict:

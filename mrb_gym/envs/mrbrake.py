@@ -30,9 +30,11 @@ class MRBrakeEnv(gym.Env):
 
     Observation Space
     -----------------
-    ``Box(LOW, HIGH, (7,), float32)``, measured signals only (see ``observation.py``):
-    ``[ω/150, ω_d/150, (ω − ω_d)/10, (Δω/dt)/50, u_prev/i_max, i_meas/i_max, T_meas/10]``
-    with speeds in rad/s, torque in N·m (load cell × 238 mm arm), currents in A.
+    ``Box(LOW, HIGH, (8,), float32)``, measured signals only (see ``observation.py``):
+    ``[ω/150, ω_d/150, (ω − ω_d)/10, (Δω/dt)/50, u_prev/i_max, i_meas/i_max, T_meas/10, z/2]``
+    with speeds in rad/s, torque in N·m (load cell × 238 mm arm), currents in A, and z (rad) the
+    integral of ω − ω_d while within max(10 % of ω_d, 2 rad/s) of the target with an
+    unsaturated last command (0 otherwise: anti-windup).
 
     Rewards
     -------

@@ -5,19 +5,47 @@ import numpy as np
 from numpy.typing import NDArray
 
 # Index of each entry of the observation vector, and the scale it is divided by.
-SPEED, TARGET, ERROR, ACCEL, LAST_CMD, CURRENT, TORQUE = range(7)
-NAMES = ("speed", "target", "error", "accel", "last_cmd", "current", "torque")
+SPEED, TARGET, ERROR, ACCEL, LAST_CMD, CURRENT, TORQUE, INTEGRAL = range(8)
+NAMES = ("speed", "target", "error", "accel", "last_cmd", "current", "torque", "error_integral")
 SPEED_SCALE = 150.0  # rad/s
 ERROR_SCALE = 10.0  # rad/s
 ACCEL_SCALE = 50.0  # rad/s²
 TORQUE_SCALE = 10.0  # N·m
-OBS_DIM = 7
+INTEGRAL_SCALE = 2.0  # rad
+OBS_DIM = 8
+# The error integral z integrates ω − ω_d only while the error is inside the band
+# |ω − ω_d| <= max(BAND_REL·ω_d, BAND_MIN) and the last command was not saturated (0 or i_max),
+# and is 0 otherwise: no wind-up while the brake is at full current far above the target (the
+# classic conditional-integration anti-windup); clamped to ±INTEGRAL_MAX.  With z in the
+# observation a policy has integral action of its own: at rest z stops changing only where
+# ω = ω_d, whatever the bias of the function it computes (with the last command as its
+# integrator instead, a bias of b A is a steady error of b/(k_i dt): 1 mA gives 0.1 rad/s).
+BAND_REL = 0.1  # -, of the target
+BAND_MIN = 2.0  # rad/s
+SATURATED = 0.01  # -, of i_max: a last command this close to 0 or i_max counts as saturated
+INTEGRAL_MAX = 10.0  # rad
 # Bounds of the Box; entries are clipped to them (a bounded Box keeps SB3's checks quiet).
-LOW = np.array([0.0, 0.0, -20.0, -20.0, 0.0, -1.0, -2.0], dtype=np.float32)
-HIGH = np.array([2.0, 2.0, 20.0, 20.0, 1.0, 2.0, 5.0], dtype=np.float32)
+LOW = np.array([0.0, 0.0, -20.0, -20.0, 0.0, -1.0, -2.0, -5.0], dtype=np.float32)
+HIGH = np.array([2.0, 2.0, 20.0, 20.0, 1.0, 2.0, 5.0, 5.0], dtype=np.float32)
 
 
-def build_observation(speed, prev_speed, target, last_cmd, current, torque, dt: float,
+def integrate_error(z, speed, target, last_cmd, i_scale: float, dt: float):
+    """rad; the error integral after one more period with measured ``speed``, ``target`` (rad/s)
+    and the command ``last_cmd`` (A) of the period that led to it (see the rule above).
+
+    Floats (one rig) or arrays of shape (n,) alike.
+    """
+    e = speed - target
+    lo, hi = SATURATED * i_scale, (1.0 - SATURATED) * i_scale
+    if not isinstance(e, np.ndarray):
+        if abs(e) > max(BAND_REL * target, BAND_MIN) or not lo < last_cmd < hi:
+            return 0.0
+        return min(max(z + e * dt, -INTEGRAL_MAX), INTEGRAL_MAX)
+    live = (np.abs(e) <= np.maximum(BAND_REL * target, BAND_MIN)) & (last_cmd > lo) & (last_cmd < hi)
+    return np.where(live, np.clip(z + e * dt, -INTEGRAL_MAX, INTEGRAL_MAX), 0.0)
+
+
+def build_observation(speed, prev_speed, target, last_cmd, current, torque, integral, dt: float,
                       i_scale: float, out: NDArray | None = None) -> NDArray[np.float32]:
     """Observation from measured quantities.
 
@@ -33,6 +61,8 @@ def build_observation(speed, prev_speed, target, last_cmd, current, torque, dt: 
         Measured coil current, A.
     torque : float or ndarray (n,)
         Measured brake torque (load cell × arm), N·m.
+    integral : float or ndarray (n,)
+        Error integral z, rad (:func:`integrate_error`).
     dt : float
         Control period, s.
     i_scale : float
@@ -40,19 +70,19 @@ def build_observation(speed, prev_speed, target, last_cmd, current, torque, dt: 
 
     Returns
     -------
-    ndarray, float32, shape (7,) or (n, 7)
-        ``[ω/150, ω_d/150, (ω − ω_d)/10, (Δω/dt)/50, u/i_max, i/i_max, T/10]``, clipped to [LOW, HIGH].
+    ndarray, float32, shape (8,) or (n, 8)
+        ``[ω/150, ω_d/150, (ω − ω_d)/10, (Δω/dt)/50, u/i_max, i/i_max, T/10, z/2]``, clipped to [LOW, HIGH].
     """
     if not isinstance(speed, np.ndarray):
         # n = 1: clamp in Python, one small array (this path sets the single env's speed)
         vals = (speed / SPEED_SCALE, target / SPEED_SCALE, (speed - target) / ERROR_SCALE,
                 (speed - prev_speed) / (dt * ACCEL_SCALE), last_cmd / i_scale, current / i_scale,
-                torque / TORQUE_SCALE)
+                torque / TORQUE_SCALE, integral / INTEGRAL_SCALE)
         o = np.array(vals, dtype=np.float32)
         np.minimum(o, HIGH, out=o)
         return np.maximum(o, LOW, out=o)
-    # rows of a (7, n) float32 block are contiguous: fill, scale and clip there, then one
-    # transposing copy to (n, 7) (about half the cost of strided column writes)
+    # rows of an (8, n) float32 block are contiguous: fill, scale and clip there, then one
+    # transposing copy to (n, 8) (about half the cost of strided column writes)
     rows = np.empty((OBS_DIM, len(speed)), dtype=np.float32)
     rows[SPEED] = speed
     rows[TARGET] = target
@@ -61,6 +91,7 @@ def build_observation(speed, prev_speed, target, last_cmd, current, torque, dt: 
     rows[LAST_CMD] = last_cmd
     rows[CURRENT] = current
     rows[TORQUE] = torque
+    rows[INTEGRAL] = integral
     rows *= _inv_scale(dt, i_scale)[:, None]
     np.minimum(rows, HIGH[:, None], out=rows)
     np.maximum(rows, LOW[:, None], out=rows)
@@ -72,10 +103,36 @@ def build_observation(speed, prev_speed, target, last_cmd, current, torque, dt: 
 
 def _inv_scale(dt: float, i_scale: float) -> NDArray[np.float32]:
     return np.array([1.0 / SPEED_SCALE, 1.0 / SPEED_SCALE, 1.0 / ERROR_SCALE, 1.0 / (dt * ACCEL_SCALE),
-                     1.0 / i_scale, 1.0 / i_scale, 1.0 / TORQUE_SCALE], dtype=np.float32)
+                     1.0 / i_scale, 1.0 / i_scale, 1.0 / TORQUE_SCALE, 1.0 / INTEGRAL_SCALE], dtype=np.float32)
 
 
 def speeds_from_observation(obs: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-    """(measured speed, target, error) in rad/s from observations of shape (7,) or (n, 7)."""
+    """(measured speed, target, error) in rad/s from observations of shape (8,) or (n, 8)."""
     o = np.asarray(obs, dtype=np.float64)
     return o[..., SPEED] * SPEED_SCALE, o[..., TARGET] * SPEED_SCALE, o[..., ERROR] * ERROR_SCALE
+
+
+class ObservationTracker:
+    """The observation's memory (previous speed, error integral) for a loop that reads one sample
+    at a time (the rig loop, the identification's closed-loop replay): the same observation as
+    ``BatchSim`` gives for the same readings."""
+
+    def __init__(self, dt: float, i_scale: float) -> None:
+        self.dt, self.i_scale = float(dt), float(i_scale)
+        self.reset()
+
+    def reset(self) -> None:
+        self.prev_speed: float | None = None
+        self.integral = 0.0
+
+    def __call__(self, speed: float, target: float, last_cmd: float, current: float,
+                 torque: float) -> NDArray[np.float32]:
+        """Observation from this period's readings (rad/s, A, N·m); call once per period."""
+        if self.prev_speed is None:  # first sample: no difference, no integral yet (as at an env reset)
+            prev = speed
+        else:
+            prev = self.prev_speed
+            self.integral = integrate_error(self.integral, speed, target, last_cmd, self.i_scale, self.dt)
+        self.prev_speed = speed
+        return build_observation(speed, prev, target, last_cmd, current, torque, self.integral,
+                                 self.dt, self.i_scale)
