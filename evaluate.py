@@ -1,7 +1,7 @@
 """Evaluate policies on a scenario suite: the paper's Tables 2/3, response metrics, Figures 5/6-style plots.
 
-    python evaluate.py                                  # pid, pid-tuned (+ agents/pretrained/*.npz) on the six paper tests
-    python evaluate.py --policy pid --policy agents/pretrained/ppo_mrbrake.npz
+    python evaluate.py                                  # pid, pid-tuned, pretrained on the six paper tests
+    python evaluate.py --policy pid --policy lead-pi --policy agents/pretrained/ppo_mrbrake_rig.npz --preset rig
     python evaluate.py --suite random --seed 3 --episodes 20 --preset rig --json out.json --plots plots/
     python evaluate.py --suite my_tests.json            # scenarios from a JSON file (see README)
     python evaluate.py --analysis                       # the tuned PI's crossover, phase and gain margins
@@ -72,8 +72,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="evaluate.py", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policy", action="append", metavar="NAME|PATH",
-                    help="pid, pid-tuned, or an exported policy .npz (repeatable); default: pid, pid-tuned and "
-                         f"every {PRETRAINED_GLOB}")
+                    help="pid, pid-tuned, lead-pi, pretrained (the shipped policy for the preset's actuator), or "
+                         "an exported policy .npz (repeatable); default: pid, pid-tuned and pretrained")
     ap.add_argument("--suite", default="paper", help="paper (the six tests), random, or a scenario JSON file")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random suite and of the sensor noise")
     ap.add_argument("--episodes", type=int, default=10, help="scenarios in the random suite")
@@ -121,13 +121,13 @@ def make_policy(spec: str, params: PlantParams) -> tuple[str, Any]:
 
 
 def default_policies() -> list[str]:
-    """pid, pid-tuned, and each pretrained export if the exported-policy loader exists."""
+    """pid, pid-tuned, and ``pretrained`` if the exported-policy loader and policy files exist."""
     specs = list(BUILTIN)
     try:
         import agents.exported  # noqa: F401
     except ImportError:
         return specs
-    return specs + [str(p) for p in sorted(ROOT.glob(PRETRAINED_GLOB))]
+    return specs + (["pretrained"] if any(ROOT.glob(PRETRAINED_GLOB)) else [])
 
 
 # -- the run -----------------------------------------------------------------

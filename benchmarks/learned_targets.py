@@ -34,44 +34,9 @@ def _bound_iae(sc, preset) -> float:
     return float(np.abs(to.speed - sc.final_target).sum() * (to.t[1] - to.t[0]))
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policy", default="pretrained",
-                    help="pretrained (the one for each preset), lead-pi (the teacher), or an exported .npz policy")
-    ap.add_argument("--suite-seed", type=int, default=2024)
-    ap.add_argument("--episodes", type=int, default=50)
-    a = ap.parse_args(argv)
+def _random_suite(a) -> bool:
+    """Target (2) on the seeded random suite (rig preset, randomized plant, noise), and its physical limit."""
     ok = True
-    print(f"policy: {a.policy}")
-    print(f"{'preset/test':28s} {'IAE pol':>9s} {'IAE pid':>9s} {'IAE tuned':>9s} {'settle':>7s} "
-          f"{'bound':>7s} {'ratio':>6s} {'under %':>8s} {'IAE bound':>9s}")
-    for preset in ("paper", "rig"):
-        # the tuned PI is designed for the preset it runs on
-        others = {"pid": make_policy("pid", preset)[1], "pid-tuned": make_policy("pid-tuned", preset)[1]}
-        # ``pretrained`` and ``lead-pi`` resolve to the policy/gains for this preset's actuator
-        _, pol = make_policy(a.policy, preset)
-        sums = {"policy": 0.0, "pid-tuned": 0.0}
-        for k, (name, sc) in enumerate(PAPER_TESTS.items()):
-            tr = run(pol, sc, preset=preset, seed=k)
-            m = trace_metrics(tr)
-            base = {n: charged_iae(r, sc.duration) for n, r in ((n, run(p, sc, preset=preset, seed=k))
-                                                                 for n, p in others.items())}
-            bound = time_optimal(sc, preset).t_settle
-            ts = m["t_settle"]
-            ratio = (ts / bound) if (ts is not None and bound) else float("inf")
-            under = (m["excursion_below"] or 0.0) / sc.final_target if m["t_reach"] is not None else float("inf")
-            iae = charged_iae(tr, sc.duration)
-            sums["policy"] += iae
-            sums["pid-tuned"] += base["pid-tuned"]
-            good = iae < base["pid"] and ratio <= 1.15 and under <= 0.01 and not tr.terminated
-            ok &= good
-            print(f"{preset + '/' + name:28s} {iae:9.2f} {base['pid']:9.2f} {base['pid-tuned']:9.2f} "
-                  f"{ts if ts is not None else float('nan'):7.2f} {bound or float('nan'):7.2f} {ratio:6.3f} "
-                  f"{100 * under:8.2f} {_bound_iae(sc, preset):9.2f} {'ok' if good else 'MISS'}")
-        good = sums["policy"] <= sums["pid-tuned"]
-        ok &= good
-        print(f"{preset}: mean IAE policy {sums['policy'] / 6:.2f} vs pid-tuned {sums['pid-tuned'] / 6:.2f} "
-              f"{'ok' if good else 'MISS'}")
     others = {"pid": make_policy("pid", "rig")[1], "pid-tuned": make_policy("pid-tuned", "rig")[1]}
     _, pol = make_policy(a.policy, "rig")
     res = {n: [] for n in ("policy", *others)}
@@ -105,6 +70,52 @@ def main(argv: list[str] | None = None) -> int:
         p_iae.append(charged_iae(r, sc.duration))
     print(f"time-optimal bound on the same {len(b_iae)} scenarios (nominal rig, no noise): mean IAE {np.mean(b_iae):.2f} "
           f"vs pid {np.mean(p_iae):.2f}: at most {100 * (1 - np.mean(b_iae) / np.mean(p_iae)):+.1f} % for any controller")
+    return ok
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--policy", default="pretrained",
+                    help="pretrained (the one for each preset), lead-pi (the teacher), or an exported .npz policy")
+    ap.add_argument("--suite-seed", type=int, default=2024)
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--presets", default="paper,rig",
+                    help="presets of the paper-test targets (the random suite runs when rig is one)")
+    a = ap.parse_args(argv)
+    ok = True
+    print(f"policy: {a.policy}")
+    print(f"{'preset/test':28s} {'IAE pol':>9s} {'IAE pid':>9s} {'IAE tuned':>9s} {'settle':>7s} "
+          f"{'bound':>7s} {'ratio':>6s} {'under %':>8s} {'IAE bound':>9s}")
+    chosen = [p.strip() for p in a.presets.split(",") if p.strip()]
+    for preset in chosen:
+        # the tuned PI is designed for the preset it runs on
+        others = {"pid": make_policy("pid", preset)[1], "pid-tuned": make_policy("pid-tuned", preset)[1]}
+        # ``pretrained`` and ``lead-pi`` resolve to the policy/gains for this preset's actuator
+        _, pol = make_policy(a.policy, preset)
+        sums = {"policy": 0.0, "pid-tuned": 0.0}
+        for k, (name, sc) in enumerate(PAPER_TESTS.items()):
+            tr = run(pol, sc, preset=preset, seed=k)
+            m = trace_metrics(tr)
+            base = {n: charged_iae(r, sc.duration) for n, r in ((n, run(p, sc, preset=preset, seed=k))
+                                                                 for n, p in others.items())}
+            bound = time_optimal(sc, preset).t_settle
+            ts = m["t_settle"]
+            ratio = (ts / bound) if (ts is not None and bound) else float("inf")
+            under = (m["excursion_below"] or 0.0) / sc.final_target if m["t_reach"] is not None else float("inf")
+            iae = charged_iae(tr, sc.duration)
+            sums["policy"] += iae
+            sums["pid-tuned"] += base["pid-tuned"]
+            good = iae < base["pid"] and ratio <= 1.15 and under <= 0.01 and not tr.terminated
+            ok &= good
+            print(f"{preset + '/' + name:28s} {iae:9.2f} {base['pid']:9.2f} {base['pid-tuned']:9.2f} "
+                  f"{ts if ts is not None else float('nan'):7.2f} {bound or float('nan'):7.2f} {ratio:6.3f} "
+                  f"{100 * under:8.2f} {_bound_iae(sc, preset):9.2f} {'ok' if good else 'MISS'}")
+        good = sums["policy"] <= sums["pid-tuned"]
+        ok &= good
+        print(f"{preset}: mean IAE policy {sums['policy'] / 6:.2f} vs pid-tuned {sums['pid-tuned'] / 6:.2f} "
+              f"{'ok' if good else 'MISS'}")
+    if "rig" in chosen:
+        ok &= _random_suite(a)
     print("all targets met" if ok else "targets NOT all met")
     return 0 if ok else 1
 
