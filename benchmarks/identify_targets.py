@@ -1,6 +1,6 @@
 """Identification targets of issue 6 on the real-time emulator.
 
-``python benchmarks/identify_targets.py [--duration 60] [--mode auto|cli|adapter|inprocess] [--out runs/identify]``
+``python benchmarks/identify_targets.py [--duration 60] [--mode auto|cli|adapter|inprocess] [--realtime] [--out runs/identify]``
 
 1. Writes a rig with known, non-default parameters (10-30 % off the ``rig`` preset, bearings too).
 2. Records an excitation log of at most 60 s on the emulator running that rig:
@@ -10,6 +10,8 @@
    CLI may not know ``excite`` yet; ``inprocess`` uses ``mrb_gym.identify.synthesize_log`` (no wall
    clock).  ``auto`` tries ``cli`` and falls back to ``adapter``.
 3. Identifies the parameters from the log and prints each against the truth with its % error and 95 % CI.
+   As ``python -m mrb_gym.identify`` does, a parameter whose 95 % CI is wider than ±10 % is refused;
+   the refit holds it at the base's value (what the refusal tells the user to do).
    Targets: every identified parameter within 5 % (dead time 10 %).
 4. Closing the loop, stand-in: the tuned classical PI (``baselines/tuned.py``) designed on the identified
    parameters and on the true ones, each run on the true plant through the paper's six tests; IAE
@@ -49,9 +51,11 @@ def truth_params():
                      sensors=sens)
 
 
-def record_cli(truth: Path, log: Path, duration: float, seed: int) -> bool:
+def record_cli(truth: Path, log: Path, duration: float, seed: int, realtime: bool = False) -> bool:
     cmd = [sys.executable, "-m", "hw_adapter", "run", "--policy", "excite", "--preset", str(truth),
            "--scenario", SCENARIO, "--duration", str(duration), "--log", str(log), "--no-compare", "--quiet"]
+    if realtime:  # SCHED_FIFO for loop and emulator: this shared machine pauses ordinary processes 10-60 ms
+        cmd.append("--realtime")
     p = subprocess.run(cmd, capture_output=True, text=True)
     if p.returncode != 0:
         print(f"cli: `{' '.join(cmd[1:])}` failed ({p.returncode}): {p.stderr.strip().splitlines()[-1:]}")
@@ -119,6 +123,7 @@ def main(argv=None) -> int:
     ap.add_argument("--mode", default="auto", choices=("auto", "cli", "adapter", "inprocess"))
     ap.add_argument("--seed", type=int, default=1, help="excitation seed")
     ap.add_argument("--out", default="runs/identify", help="output folder")
+    ap.add_argument("--realtime", action="store_true", help="run the CLI recording with --realtime (SCHED_FIFO)")
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -129,7 +134,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     mode = a.mode
     if mode in ("auto", "cli"):
-        if record_cli(truth_file, log, a.duration, a.seed):
+        if record_cli(truth_file, log, a.duration, a.seed, a.realtime):
             mode = "cli"
         elif mode == "cli":
             return 1
@@ -144,9 +149,19 @@ def main(argv=None) -> int:
 
     t1 = time.perf_counter()
     rl = idf.read_log(log)
-    res = idf.fit(rl, presets.get_params("rig"), max_rel_ci=math.inf,
-                  progress=lambda s: print("  " + s, flush=True))
+    base = presets.get_params("rig")
+    res = idf.fit(rl, base, max_rel_ci=math.inf, progress=lambda s: print("  " + s, flush=True))
     print(f"fit {time.perf_counter() - t1:.1f} s, {res.nfev} evaluations, replay timed: {res.replay.timed}")
+    # what `python -m mrb_gym.identify` does with the default threshold: refuse what the log leaves
+    # open (CI wider than ±10 %); its message says to --hold those, which is what a user does next
+    held = idf.unidentified(res)
+    if held:
+        print("identify refuses: " + "; ".join(held.values()) + f" -> refit with --hold {','.join(held)}")
+        for k in held:
+            print(f"  (first fit: {k} {res.estimates[k].value:.5g}, CI ±{100 * res.estimates[k].rel_halfwidth:.1f} %)")
+        t1 = time.perf_counter()
+        res = idf.fit(rl, base, hold=list(held), progress=lambda s: print("  " + s, flush=True))
+        print(f"refit {time.perf_counter() - t1:.1f} s, {res.nfev} evaluations")
     ident_file = out / "identified.json"
     res.params.save(ident_file, meta=res.meta("rig"))
     idf.plot_fit(res, out / "fit.png")
@@ -165,12 +180,15 @@ def main(argv=None) -> int:
         rows[k] = {"identified": e.value, "truth": tv[k], "error_pct": err, "ci95": [e.ci_low, e.ci_high]}
         print(f"{k:24s} {e.value:12.5g} {tv[k]:12.5g} {err:8.2f} {100 * e.rel_halfwidth:10.2f} "
               f"{'ok' if ok else 'MISS'}{' (operating point)' if k in idf.NUISANCE else ''}")
+    for k in held:
+        print(f"held from the base (refused by the CI check): {k} {getattr(res.params, k):.5g} "
+              f"(truth {tv[k]:.5g}, {100 * (getattr(res.params, k) / tv[k] - 1):+.1f} %)")
     print("held from the base (not identifiable with the drive engaged): bearing_viscous "
           f"{res.params.bearing_viscous:.3g} (truth {truth.bearing_viscous:.3g}), bearing_coulomb "
           f"{res.params.bearing_coulomb:.3g} (truth {truth.bearing_coulomb:.3g}) N·m")
     print("residual RMS: " + ", ".join(f"{o} {res.rms[o]:.4g} {idf.UNITS[o]} (noise {res.noise[o]:.3g})"
                                        for o in idf.OUTPUTS))
-    print(f"targets (every parameter within 5 %, dead time 10 %, log {rl.duration:.1f} s <= 60 s): "
+    print(f"targets (every identified parameter within 5 %, dead time 10 %, log {rl.duration:.1f} s <= 60 s): "
           f"{'MET' if ok_all and rl.duration <= 60.0 + 1e-6 else 'NOT MET'}")
 
     print("\nclosing the loop (stand-in): tuned PI designed on identified vs true parameters, run on the true plant")
@@ -184,6 +202,7 @@ def main(argv=None) -> int:
     print(f"worst IAE deviation {100 * worst:.2f} % (target 10 %): {'MET' if worst <= 0.10 else 'NOT MET'}; "
           f"the unidentified rig preset's: {100 * worst_rig:.2f} % (how much this stand-in can discriminate)")
     (out / "report.json").write_text(json.dumps({"mode": mode, "log_s": rl.duration, "parameters": rows,
+                                                 "held": {k: getattr(res.params, k) for k in held},
                                                  "residual_rms": res.rms, "iae": loop}, indent=2) + "\n")
     return 0
 

@@ -58,6 +58,10 @@ MAX_DEAD_TIME = 0.4  # s, longest dead time the replay's delay line holds
 OUTPUTS = ("speed", "torque", "current")
 UNITS = {"speed": "rad/s", "torque": "N·m", "current": "A"}
 Z95 = 1.959964  # two-sided 95 % normal quantile
+#: Default refusal threshold on a positive parameter's 95 % CI half-width, relative: a log that
+#: leaves a parameter ±10 % open does not identify it to the few per cent a twin needs (every
+#: identifiable parameter of a 60 s excitation log comes out within ±3 %; README "Results").
+MAX_REL_CI = 0.10
 
 
 # --------------------------------------------------------------------------------------------
@@ -413,7 +417,7 @@ def check_excitation(log: RigLog, min_duration: float = 10.0, min_current_range:
 
 
 def fit(log: RigLog, base: PlantParams, *, dt: float = PLANT_DT, hold: Sequence[str] = (),
-        staged: bool = True, max_rel_ci: float = 0.25, max_nfev: int = 40,
+        staged: bool = True, max_rel_ci: float = MAX_REL_CI, max_nfev: int = 40,
         progress: Callable[[str], None] | None = None) -> FitResult:
     """Least-squares identification of ``log`` starting from ``base``.
 
@@ -528,24 +532,31 @@ def fit(log: RigLog, base: PlantParams, *, dt: float = PLANT_DT, hold: Sequence[
     return result
 
 
-def check_identified(res: FitResult, max_rel_ci: float = 0.25) -> None:
-    """Refuse (ValueError naming the parameters) estimates whose 95 % CI is too wide.
+def unidentified(res: FitResult, max_rel_ci: float = MAX_REL_CI) -> dict[str, str]:
+    """The estimates whose 95 % CI is too wide, each with why (empty if all are identified).
 
     A positive parameter fails when its CI half-width exceeds ``max_rel_ci`` of its value; a
     linear one (offset, clearance) when the half-width exceeds its ``Param.ci_abs``.
     """
+    bad: dict[str, str] = {}
     if not math.isfinite(max_rel_ci):
-        return
-    bad = []
+        return bad
     for k, e in res.estimates.items():
         p = BY_NAME[k]
         if p.log and e.rel_halfwidth > max_rel_ci:
-            bad.append(f"{k} (95 % CI ±{100 * e.rel_halfwidth:.0f} % > ±{100 * max_rel_ci:.0f} %)")
+            bad[k] = f"{k} (95 % CI ±{100 * e.rel_halfwidth:.0f} % > ±{100 * max_rel_ci:.0f} %)"
         elif not p.log and not 0.5 * (e.ci_high - e.ci_low) <= p.ci_abs:
-            bad.append(f"{k} (95 % CI ±{0.5 * (e.ci_high - e.ci_low):.3g} {p.unit} > ±{p.ci_abs:g})")
+            bad[k] = f"{k} (95 % CI ±{0.5 * (e.ci_high - e.ci_low):.3g} {p.unit} > ±{p.ci_abs:g})"
+    return bad
+
+
+def check_identified(res: FitResult, max_rel_ci: float = MAX_REL_CI) -> None:
+    """Refuse (ValueError naming the parameters) estimates whose 95 % CI is too wide (:func:`unidentified`)."""
+    bad = unidentified(res, max_rel_ci)
     if bad:
-        raise ValueError(f"{res.log.path}: too poorly excited to identify {', '.join(bad)}; record a longer or "
-                         f"richer excitation (python -m hw_adapter run --policy excite) or --hold them")
+        raise ValueError(f"{res.log.path}: too poorly excited to identify {', '.join(bad.values())}; record a "
+                         f"longer or richer excitation (python -m hw_adapter run --policy excite) or "
+                         f"--hold {','.join(bad)}")
 
 
 def _covariance(J: NDArray) -> NDArray:
@@ -706,8 +717,8 @@ def main(argv=None) -> int:
     ap.add_argument("--dt", type=float, default=PLANT_DT, help="plant step of the rig, s (emulator: 0.002)")
     ap.add_argument("--hold", default="", help="comma-separated parameters to keep from --base")
     ap.add_argument("--no-stages", action="store_true", help="joint fit only (skip the staged start)")
-    ap.add_argument("--max-rel-ci", type=float, default=0.25,
-                    help="refuse if a parameter's 95 %% CI half-width exceeds this fraction (default 0.25)")
+    ap.add_argument("--max-rel-ci", type=float, default=MAX_REL_CI,
+                    help=f"refuse if a parameter's 95 %% CI half-width exceeds this fraction (default {MAX_REL_CI:g})")
     ap.add_argument("--max-nfev", type=int, default=40, help="evaluations per least-squares call")
     a = ap.parse_args(argv)
     try:

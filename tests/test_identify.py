@@ -64,6 +64,15 @@ def test_poor_ci_is_refused_naming_the_parameter(fitted):
         idf.check_identified(res, max_rel_ci=0.01)
 
 
+def test_default_threshold_refuses_the_viscosity_and_says_to_hold_it(fitted):
+    # the viscous torque (<= 0.05 N·m) hides in the load cell's clearance and noise: the default
+    # refusal (95 % CI wider than ±10 %) names it, and only it, and tells the user what to do
+    _, res, _ = fitted
+    assert list(idf.unidentified(res)) == ["viscosity"]
+    with pytest.raises(ValueError, match=r"viscosity \(95 % CI ±\d+ % > ±10 %\).*--hold viscosity"):
+        idf.check_identified(res)
+
+
 def test_parameter_file_round_trip(fitted):
     _, res, d = fitted
     out = d / "identified.json"
