@@ -84,8 +84,9 @@ class LeadPI:
 
 
 #: Gains per built-in preset, from a random search on the paper's six tests under that preset
-#: (cost: IAE against the tuned PI, with penalties for losing to the paper PID on any test,
-#: undershoot above 0.7 % and settling beyond 1.1x the time-optimal bound; README "Learned control").
+#: (``python scripts/tune_teacher.py --preset NAME``; cost: IAE against the tuned PI, with
+#: penalties for losing to the paper PID on any test, undershoot above 0.7 % and settling beyond
+#: 1.1x the time-optimal bound; README "Learned control").
 GAINS: dict[str, dict[str, float]] = {
     "paper": dict(tau_lead=0.025, kp=11.85, ki=12.0, ff0=4.37, ff1=-0.0224, e_big=0.047, eps=0.82),
     "rig": dict(tau_lead=0.385, kp=0.79, ki=0.387, ff0=3.33, ff1=-0.0245, e_big=0.24, eps=0.66),

@@ -28,8 +28,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from mrb_gym import identify as idf
 from mrb_gym import presets
 from mrb_gym.excitation import ExcitationPolicy

@@ -21,17 +21,11 @@ import argparse
 
 import numpy as np
 
-from baselines.time_optimal import time_optimal
 from mrb_gym.metrics import charged_iae, trace_metrics
 from mrb_gym.policy import make_policy
 from mrb_gym.rollout import run
-from mrb_gym.scenarios import PAPER_TESTS, suite
-
-
-def _bound_iae(sc, preset) -> float:
-    """rad; IAE of the bang-hold time-optimal trajectory (sampled every ``BOUND_DT``)."""
-    to = time_optimal(sc, preset)
-    return float(np.abs(to.speed - sc.final_target).sum() * (to.t[1] - to.t[0]))
+from mrb_gym.scenarios import suite
+from mrb_gym.targets import bound_iae, paper_test_rows
 
 
 def _random_suite(a) -> bool:
@@ -63,7 +57,7 @@ def _random_suite(a) -> bool:
     b_iae, p_iae = [], []
     for k, sc in enumerate(suite(a.suite_seed, a.episodes)):
         try:
-            b_iae.append(_bound_iae(sc, "rig"))
+            b_iae.append(bound_iae(sc, "rig"))
         except ValueError:  # a target full current cannot hold: no bound
             continue
         r = run(pid, sc, preset="rig", seed=k, noise=False)
@@ -88,32 +82,20 @@ def main(argv: list[str] | None = None) -> int:
           f"{'bound':>7s} {'ratio':>6s} {'under %':>8s} {'IAE bound':>9s}")
     chosen = [p.strip() for p in a.presets.split(",") if p.strip()]
     for preset in chosen:
+        # ``pretrained`` and ``lead-pi`` resolve to the policy/gains for this preset's actuator;
         # the tuned PI is designed for the preset it runs on
-        others = {"pid": make_policy("pid", preset)[1], "pid-tuned": make_policy("pid-tuned", preset)[1]}
-        # ``pretrained`` and ``lead-pi`` resolve to the policy/gains for this preset's actuator
         _, pol = make_policy(a.policy, preset)
-        sums = {"policy": 0.0, "pid-tuned": 0.0}
-        for k, (name, sc) in enumerate(PAPER_TESTS.items()):
-            tr = run(pol, sc, preset=preset, seed=k)
-            m = trace_metrics(tr)
-            base = {n: charged_iae(r, sc.duration) for n, r in ((n, run(p, sc, preset=preset, seed=k))
-                                                                 for n, p in others.items())}
-            bound = time_optimal(sc, preset).t_settle
-            ts = m["t_settle"]
-            ratio = (ts / bound) if (ts is not None and bound) else float("inf")
-            under = (m["excursion_below"] or 0.0) / sc.final_target if m["t_reach"] is not None else float("inf")
-            iae = charged_iae(tr, sc.duration)
-            sums["policy"] += iae
-            sums["pid-tuned"] += base["pid-tuned"]
-            good = iae < base["pid"] and ratio <= 1.15 and under <= 0.01 and not tr.terminated
-            ok &= good
-            print(f"{preset + '/' + name:28s} {iae:9.2f} {base['pid']:9.2f} {base['pid-tuned']:9.2f} "
-                  f"{ts if ts is not None else float('nan'):7.2f} {bound or float('nan'):7.2f} {ratio:6.3f} "
-                  f"{100 * under:8.2f} {_bound_iae(sc, preset):9.2f} {'ok' if good else 'MISS'}")
-        good = sums["policy"] <= sums["pid-tuned"]
-        ok &= good
-        print(f"{preset}: mean IAE policy {sums['policy'] / 6:.2f} vs pid-tuned {sums['pid-tuned'] / 6:.2f} "
-              f"{'ok' if good else 'MISS'}")
+        rows = paper_test_rows(pol, preset)
+        for r in rows:
+            ok &= r.ok
+            print(f"{preset + '/' + r.test:28s} {r.iae:9.2f} {r.iae_pid:9.2f} {r.iae_tuned:9.2f} "
+                  f"{r.t_settle if r.t_settle is not None else float('nan'):7.2f} "
+                  f"{r.t_bound or float('nan'):7.2f} {r.ratio:6.3f} {100 * r.undershoot:8.2f} "
+                  f"{r.iae_bound:9.2f} {'ok' if r.ok else 'MISS'}")
+        mean, mean_tuned = np.mean([r.iae for r in rows]), np.mean([r.iae_tuned for r in rows])
+        ok &= bool(mean <= mean_tuned)
+        print(f"{preset}: mean IAE policy {mean:.2f} vs pid-tuned {mean_tuned:.2f} "
+              f"{'ok' if mean <= mean_tuned else 'MISS'}")
     if "rig" in chosen:
         ok &= _random_suite(a)
     print("all targets met" if ok else "targets NOT all met")

@@ -47,7 +47,7 @@ from scipy.optimize import least_squares
 
 from . import presets
 from .plant import dynamics
-from .plant.params import PlantParams, SensorParams, stack_params
+from .plant.params import PlantParams, stack_params
 
 #: Plant step of the rig emulator (``hw_adapter.emulator``), s.
 PLANT_DT = 0.002

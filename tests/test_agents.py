@@ -192,3 +192,25 @@ def test_teacher_beats_paper_pid_on_every_paper_test(preset):
         assert charged_iae(tr, sc.duration) < charged_iae(run(PaperPID(), sc, preset=preset, seed=k), sc.duration), sc.name
         assert m["excursion_below"] <= 0.01 * sc.final_target, sc.name
         assert m["t_settle"] is not None and m["t_settle"] <= 1.15 * time_optimal(sc, preset).t_settle, sc.name
+
+
+def test_teacher_search_ranks_the_shipped_gains_above_a_lead_free_teacher():
+    # scripts/tune_teacher.py is how GAINS were found: its objective must prefer them to a teacher
+    # without the switch-off lead (which undershoots on the rig's 0.24 s actuator), and a short
+    # search never returns something worse than its start
+    import importlib.util
+    from pathlib import Path
+
+    from agents.teacher import GAINS, LeadPI
+    from mrb_gym.targets import paper_test_rows
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "tune_teacher.py"
+    spec = importlib.util.spec_from_file_location("tune_teacher", path)
+    tt = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tt)
+    shipped = tt.cost(paper_test_rows(LeadPI.for_preset("rig"), "rig"))
+    no_lead = paper_test_rows(LeadPI(**{**GAINS["rig"], "tau_lead": 0.0}), "rig")
+    assert any(r.undershoot > 0.01 for r in no_lead)
+    assert tt.cost(no_lead) > shipped + 100
+    best, c = tt.tune("rig", 2, seed=0, log=lambda s: None)
+    assert c <= shipped and set(best) == set(tt.RANGES)

@@ -1,0 +1,85 @@
+"""The issue-4 per-test figures of a policy on the paper's six tests: IAE against the paper PID and
+the tuned PI, settling against the time-optimal bound, undershoot.
+
+One place for ``benchmarks/learned_targets.py`` and ``scripts/tune_teacher.py``.  Metrics are the
+shared ones (``mrb_gym.metrics``): IAE charged over the full 20 s (a stall pays its final error),
+settling in the 2 % band, excursion below the target after first reaching it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from .metrics import charged_iae, trace_metrics
+from .rollout import run
+from .scenarios import PAPER_TESTS
+
+SETTLE_RATIO = 1.15  # -, settling time over the time-optimal bound's
+UNDERSHOOT = 0.01  # -, of the target
+
+
+@dataclass(frozen=True)
+class TestRow:
+    """One paper test under one preset (SI: rad, s; ``undershoot`` a fraction of the target)."""
+
+    preset: str
+    test: str
+    iae: float
+    iae_pid: float
+    iae_tuned: float
+    t_settle: float | None
+    t_bound: float | None
+    ratio: float  # t_settle / t_bound (inf if it never settles)
+    undershoot: float  # inf if it never came within 1 % of the target
+    iae_bound: float
+    stalled: bool
+
+    @property
+    def ok(self) -> bool:
+        """IAE below the paper PID's, settling within 1.15x the bound, undershoot <= 1 %, no stall."""
+        return (self.iae < self.iae_pid and self.ratio <= SETTLE_RATIO and self.undershoot <= UNDERSHOOT
+                and not self.stalled)
+
+
+def bound_iae(sc, preset) -> float:
+    """rad; IAE of the time-optimal bang-hold trajectory (``baselines.time_optimal``, on its own grid).
+
+    Raises ValueError for a target full current cannot hold (no bound)."""
+    from baselines.time_optimal import time_optimal
+
+    to = time_optimal(sc, preset)
+    return float(np.abs(to.speed - sc.final_target).sum() * (to.t[1] - to.t[0]))
+
+
+@lru_cache(maxsize=None)
+def _references(preset: str) -> tuple[tuple[float, float, float | None, float], ...]:
+    """Per paper test: (IAE paper PID, IAE tuned PI, bound settling time, bound IAE) under ``preset``."""
+    from baselines.time_optimal import time_optimal
+
+    from .policy import make_policy
+
+    pid, tuned = make_policy("pid", preset)[1], make_policy("pid-tuned", preset)[1]
+    out = []
+    for k, sc in enumerate(PAPER_TESTS.values()):
+        out.append((charged_iae(run(pid, sc, preset=preset, seed=k), sc.duration),
+                    charged_iae(run(tuned, sc, preset=preset, seed=k), sc.duration),
+                    time_optimal(sc, preset).t_settle, bound_iae(sc, preset)))
+    return tuple(out)
+
+
+def paper_test_rows(policy, preset: str) -> list[TestRow]:
+    """The six paper tests of ``policy`` under ``preset`` (a built-in preset name), seeded per test
+    exactly as the baselines' roll-outs are."""
+    rows = []
+    for k, ((name, sc), (i_pid, i_tuned, t_bound, i_bound)) in enumerate(zip(PAPER_TESTS.items(),
+                                                                               _references(preset))):
+        tr = run(policy, sc, preset=preset, seed=k)
+        m = trace_metrics(tr)
+        ts = m["t_settle"]
+        ratio = ts / t_bound if (ts is not None and t_bound) else float("inf")
+        under = (m["excursion_below"] or 0.0) / sc.final_target if m["t_reach"] is not None else float("inf")
+        rows.append(TestRow(preset, name, charged_iae(tr, sc.duration), i_pid, i_tuned, ts, t_bound, ratio,
+                            under, i_bound, bool(tr.terminated)))
+    return rows
