@@ -1,6 +1,6 @@
 """Issue-4 targets for a learned policy against the paper PID and the tuned PI.
 
-    python benchmarks/learned_targets.py                        # the pretrained policy
+    python benchmarks/learned_targets.py                        # the pretrained policies, each on its preset
     python benchmarks/learned_targets.py --policy runs/X/ppo_mrbrake.npz --suite-seed 7 --episodes 50
 
 Uses the shared metrics (``mrb_gym.metrics.trace_metrics``: IAE over the 20 s, settling in the
@@ -12,8 +12,8 @@ episode reaching the target; (3) settling within 1.15x of the bound; (4) undersh
 Exit status 0 if every target is met, 1 otherwise.
 
 Also printed, as context for target (2): the IAE of the time-optimal bound (``bang-hold``, no
-undershoot allowed) per paper test, and on the suite's scenarios with the nominal rig plant,
-the largest IAE gain over the paper PID that any controller could reach there.
+undershoot allowed) per paper test, and on the suite's own randomized plants (the same draws), the
+largest IAE gain over the paper PID that any controller could reach there.
 """
 from __future__ import annotations
 
@@ -52,18 +52,23 @@ def _random_suite(a) -> bool:
           + ", ".join(f"{n} {v:.2f}" for n, v in mean.items())
           + f"; policy vs pid {100 * gain:+.1f} % (target >= +20 %); stalls {stalls}; never reached {unreached}"
           + f"  {'ok' if good else 'MISS'}")
-    # the physical limit of target (2): bound vs paper PID on the same scenarios, nominal rig, no noise
-    pid = make_policy("pid", "rig")[1]
+    # the physical limit of target (2): the time-optimal bound on the very plants the suite drew
+    # (BatchSim with the same seed draws the same randomized parameters), against the PID's IAE
+    # on the same episodes; a scenario full current cannot hold has no bound and is left out
+    from mrb_gym.envs.core import BatchSim
+
     b_iae, p_iae = [], []
     for k, sc in enumerate(suite(a.suite_seed, a.episodes)):
+        sim = BatchSim(1, preset="rig", scenario=sc, randomize=True, scalar=True)
+        sim.reset(np.random.default_rng(k))
         try:
-            b_iae.append(bound_iae(sc, "rig"))
-        except ValueError:  # a target full current cannot hold: no bound
+            b_iae.append(bound_iae(sc, sim.params))
+        except ValueError:
             continue
-        r = run(pid, sc, preset="rig", seed=k, noise=False)
-        p_iae.append(charged_iae(r, sc.duration))
-    print(f"time-optimal bound on the same {len(b_iae)} scenarios (nominal rig, no noise): mean IAE {np.mean(b_iae):.2f} "
-          f"vs pid {np.mean(p_iae):.2f}: at most {100 * (1 - np.mean(b_iae) / np.mean(p_iae)):+.1f} % for any controller")
+        p_iae.append(res["pid"][k])
+    print(f"time-optimal bound on the same {len(b_iae)} randomized plants: mean IAE {np.mean(b_iae):.2f} vs pid "
+          f"{np.mean(p_iae):.2f} on the same episodes: at most {100 * (1 - np.mean(b_iae) / np.mean(p_iae)):+.1f} % "
+          "for any controller")
     return ok
 
 
