@@ -98,9 +98,12 @@ def one_line_error(stderr: str) -> str:
     return lines[0]
 
 
-def test_pid_through_adapter_tracks_env(tmp_path):
-    log = tmp_path / "pid.csv"
-    p, _ = run_undisturbed(lambda: None, "--policy", "pid", "--scenario", "paper-10kg-700rpm", "--duration", "6",
+@pytest.mark.parametrize("policy", ["pid", "pretrained"])
+def test_policy_through_adapter_tracks_env(tmp_path, policy):
+    # "pretrained" resolves to the rig's PPO export; its observation carries state (the error
+    # integral), which the loop must build exactly as the env does
+    log = tmp_path / f"{policy}.csv"
+    p, _ = run_undisturbed(lambda: None, "--policy", policy, "--scenario", "paper-10kg-700rpm", "--duration", "6",
                            "--log", str(log))
     assert p.returncode == 0, p.stderr
     summary = json.loads(log.with_suffix(".json").read_text())
@@ -108,7 +111,7 @@ def test_pid_through_adapter_tracks_env(tmp_path):
     assert abs(cmp["dev_speed_pct"]) <= 5.0 and abs(cmp["dev_torque_pct"]) <= 5.0, cmp
     cols = read_log(log)
     assert len(cols["tick"]) == 601 and cols["event"][-1] == "safe-stop" and cols["command"][-1] == 0.0
-    assert cols["command"].max() == 8.0  # the PID really drove the brake
+    assert cols["command"].max() == 8.0  # the policy really drove the brake
     assert log.with_suffix(".png").stat().st_size > 10_000
     assert summary["timing"]["missed_pct"] <= 5.0  # loose here: the CI box is shared
 
