@@ -1,7 +1,8 @@
 """Train PPO on the batched MR-brake sim and export a torch-free policy.
 
-    python train.py                                   # default config, ~10 min on 2 CPU cores
+    python train.py                                   # default config (rig preset), ~1.5 min on 2 CPU cores
     python train.py --total-timesteps 200000 --seed 3 --out runs
+    python train.py --preset paper                    # the paper's near-ideal actuator (one policy per actuator)
     python train.py --config configs/ppo.toml --n-envs 32
 
 Writes ``OUT/<run_name>/``: ``model.zip`` + ``vecnormalize.pkl`` (final), ``best_model.zip`` +

@@ -1,7 +1,7 @@
 """Per-call inference time at batch 1: exported numpy policy vs the SB3 ``predict`` it came from.
 
     python benchmarks/policy_inference.py                       # pretrained file + an SB3 model of the same shape
-    python benchmarks/policy_inference.py --run runs/ppo_paper+rig-random-dr_s0   # the run's best model and its export
+    python benchmarks/policy_inference.py --run runs/ppo_rig-random-dr_s0   # the run's best model and its export
 """
 from __future__ import annotations
 
