@@ -206,10 +206,26 @@ PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 PRETRAINED = {name: PRETRAINED_DIR / f"ppo_mrbrake_{name}.npz" for name in ("paper", "rig")}
 
 
+#: Relative actuator-lag mismatch beyond which ``load_pretrained`` warns (the policies' switch-off
+#: lead is tuned to their preset's lag).
+LAG_MISMATCH = 0.3
+
+
 def load_pretrained(preset: Any = "rig") -> ExportedPolicy:
     """The committed pretrained policy for ``preset`` (a name, parameter file or PlantParams):
-    the one trained on the built-in preset whose actuator lag is nearest (``presets.nearest_builtin``)."""
-    from mrb_gym.presets import nearest_builtin
+    the one trained on the built-in preset whose actuator lag is nearest (``presets.nearest_builtin``).
 
-    pol = load_policy(PRETRAINED[nearest_builtin(preset)])
-    return pol
+    Warns (``UserWarning``) if the plant's lag is more than ``LAG_MISMATCH`` away from that
+    preset's: such a rig needs a policy trained on its own twin (``train.py --preset FILE``).
+    """
+    import warnings
+
+    from mrb_gym.presets import actuator_lag, get_params, nearest_builtin
+
+    name = nearest_builtin(preset)
+    lag, trained = actuator_lag(get_params(preset)), actuator_lag(get_params(name))
+    if abs(lag / trained - 1.0) > LAG_MISMATCH:
+        warnings.warn(f"the pretrained policies were trained for actuator lags of 0.015 s and 0.24 s; this "
+                      f"plant's is {lag:.3g} s (nearest: {name}, {trained:.3g} s). Train one on its twin: "
+                      f"python train.py --preset <its parameter file>", UserWarning, stacklevel=2)
+    return load_policy(PRETRAINED[name])

@@ -158,6 +158,10 @@ def test_pretrained_is_chosen_by_actuator(tmp_path):
     presets.get_params("rig").replace(inertia=0.9).save(f)
     assert load_pretrained(f).metadata["config"]["env"]["preset"] == "rig"
     assert load_pretrained(presets.get_params("paper")).metadata["config"]["env"]["preset"] == "paper"
+    # an actuator far from both (0.1 s) still gets the nearest, with a warning to train its own
+    slow = presets.get_params("rig").replace(dead_time=0.02, tau_coil=0.06, tau_mag=0.02)
+    with pytest.warns(UserWarning, match="Train one on its twin"):
+        assert load_pretrained(slow).metadata["config"]["env"]["preset"] == "paper"
 
 
 def _default_teacher(preset="rig"):
