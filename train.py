@@ -210,6 +210,8 @@ def warm_start(model, env, cfg: dict, seed: int) -> dict[str, float]:
     """
     import torch
 
+    from mrb_gym.envs.observation import speeds_from_observation
+
     bc = cfg["bc"]
     venv = env.venv  # the [-1, 1] action wrapper; its scaling is the one exported
     scaling = venv.scaling
@@ -252,9 +254,11 @@ def warm_start(model, env, cfg: dict, seed: int) -> dict[str, float]:
             act = np.clip(act, scaling.low, scaling.high)
             raw, _, start, _ = venv.step(scaling.from_amps(act))
             env.obs_rms.update(raw)
-        X = env.normalize_obs(np.concatenate(obs_raw)).astype(np.float32)
+        raw_all = np.concatenate(obs_raw)
+        X = env.normalize_obs(raw_all).astype(np.float32)
         Y = np.concatenate(targets).astype(np.float32)
-        e_rel = np.abs(np.concatenate(obs_raw)[:, 2] * 10.0) / np.maximum(np.concatenate(obs_raw)[:, 1] * 150.0, 1.0)
+        _, wd, e = speeds_from_observation(raw_all)
+        e_rel = np.abs(e) / np.maximum(wd, 1.0)
         W = np.where(e_rel < 0.05, float(bc.get("hold_weight", 1.0)), 1.0).astype(np.float32)
         Xt, Yt, Wt = torch.as_tensor(X), torch.as_tensor(Y), torch.as_tensor(W)
         epochs = int(bc["epochs"]) if rnd == rounds - 1 else int(bc.get("round_epochs", bc["epochs"]))

@@ -225,7 +225,8 @@ def load_pretrained(preset: Any = "rig") -> ExportedPolicy:
     name = nearest_builtin(preset)
     lag, trained = actuator_lag(get_params(preset)), actuator_lag(get_params(name))
     if abs(lag / trained - 1.0) > LAG_MISMATCH:
-        warnings.warn(f"the pretrained policies were trained for actuator lags of 0.015 s and 0.24 s; this "
-                      f"plant's is {lag:.3g} s (nearest: {name}, {trained:.3g} s). Train one on its twin: "
+        lags = ", ".join(f"{n} {actuator_lag(get_params(n)):.3g} s" for n in PRETRAINED)
+        warnings.warn(f"the pretrained policies were trained for actuator lags of {lags}; this plant's is "
+                      f"{lag:.3g} s (nearest: {name}). Train one on its twin: "
                       f"python train.py --preset <its parameter file>", UserWarning, stacklevel=2)
     return load_policy(PRETRAINED[name])

@@ -35,7 +35,8 @@ def _random_suite(a) -> bool:
     _, pol = make_policy(a.policy, "rig")
     res = {n: [] for n in ("policy", *others)}
     stalls = unreached = 0
-    for k, sc in enumerate(suite(a.suite_seed, a.episodes)):
+    scenarios = suite(a.suite_seed, a.episodes)
+    for k, sc in enumerate(scenarios):
         tr = run(pol, sc, preset="rig", seed=k, randomize=True)
         m = trace_metrics(tr)
         res["policy"].append(charged_iae(tr, sc.duration))
@@ -58,7 +59,7 @@ def _random_suite(a) -> bool:
     from mrb_gym.envs.core import BatchSim
 
     b_iae, p_iae = [], []
-    for k, sc in enumerate(suite(a.suite_seed, a.episodes)):
+    for k, sc in enumerate(scenarios):
         sim = BatchSim(1, preset="rig", scenario=sc, randomize=True, scalar=True)
         sim.reset(np.random.default_rng(k))
         try:

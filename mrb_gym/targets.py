@@ -49,8 +49,12 @@ def bound_iae(sc, preset) -> float:
     Raises ValueError for a target full current cannot hold (no bound)."""
     from baselines.time_optimal import time_optimal
 
-    to = time_optimal(sc, preset)
-    return float(np.abs(to.speed - sc.final_target).sum() * (to.t[1] - to.t[0]))
+    return _iae_of(time_optimal(sc, preset), sc.final_target)
+
+
+def _iae_of(to, target: float) -> float:
+    """rad; IAE of a ``TimeOptimal`` trajectory about ``target`` rad/s."""
+    return float(np.abs(to.speed - target).sum() * (to.t[1] - to.t[0]))
 
 
 @lru_cache(maxsize=None)
@@ -63,9 +67,10 @@ def _references(preset: str) -> tuple[tuple[float, float, float | None, float], 
     pid, tuned = make_policy("pid", preset)[1], make_policy("pid-tuned", preset)[1]
     out = []
     for k, sc in enumerate(PAPER_TESTS.values()):
+        to = time_optimal(sc, preset)
         out.append((charged_iae(run(pid, sc, preset=preset, seed=k), sc.duration),
                     charged_iae(run(tuned, sc, preset=preset, seed=k), sc.duration),
-                    time_optimal(sc, preset).t_settle, bound_iae(sc, preset)))
+                    to.t_settle, _iae_of(to, sc.final_target)))
     return tuple(out)
 
 

@@ -50,7 +50,8 @@ def tune(preset: str, iterations: int, seed: int = 0, start: dict | None = None,
          log=print) -> tuple[dict[str, float], float]:
     """(best gains, their cost) after ``iterations`` candidates, from ``start`` (default ``GAINS[preset]``)."""
     rng = np.random.default_rng(seed)
-    best = {k: float(v) for k, v in {**LeadPI().__dict__, **(start or GAINS[preset])}.items() if k in RANGES}
+    t0 = LeadPI(**(start or GAINS[preset]))
+    best = {k: float(getattr(t0, k)) for k in RANGES}
     best_cost = cost(paper_test_rows(LeadPI(**best), preset))
     log(f"start cost {best_cost:.3f}")
     for it in range(iterations):
