@@ -1,8 +1,9 @@
 """Train PPO on the batched MR-brake sim and export a torch-free policy.
 
-    python train.py                                   # default config (rig preset), ~1.5 min on 2 CPU cores
+    python train.py                                   # PPO from scratch (rig preset), no teacher
     python train.py --total-timesteps 200000 --seed 3 --out runs
     python train.py --preset paper                    # the paper's near-ideal actuator (one policy per actuator)
+    python train.py --warm-start lead-pi              # behaviour-clone the LeadPI teacher first (DAgger), then PPO
     python train.py --config configs/ppo.toml --n-envs 32
 
 Writes ``OUT/<run_name>/``: ``model.zip`` + ``vecnormalize.pkl`` (final), ``best_model.zip`` +
@@ -42,6 +43,9 @@ class Args:
                 "evaluations; comma-separated for several (config: env.preset)"})
     out: str = field(default="runs", metadata={"help": "output directory; the run goes to OUT/<run_name>"})
     run_name: str | None = field(default=None, metadata={"help": "default: ppo_<env>_s<seed>"})
+    warm_start: str | None = field(default=None, metadata={
+        "help": "none (PPO from a random initialisation) or a teacher to behaviour-clone first: lead-pi or pid "
+                "(config: train.warm_start, default none)"})
     progress_bar: bool = field(default=True, metadata={"help": "show a progress bar (tqdm/rich)"})
     tensorboard: bool = field(default=True, metadata={"help": "write TensorBoard logs to RUN/tb"})
     eval_freq: int | None = field(default=None, metadata={"help": "env steps between evaluations (config: train.eval_freq; 0: off)"})
@@ -82,6 +86,7 @@ def resolve_config(args: Args) -> dict[str, dict[str, Any]]:
     """Config file with the CLI overrides applied (this is what gets written beside the model)."""
     cfg = load_config(args.config)
     for sec, key, val in (("train", "total_timesteps", args.total_timesteps), ("env", "n_envs", args.n_envs),
+                          ("train", "warm_start", args.warm_start),
                           ("train", "eval_freq", args.eval_freq), ("train", "checkpoint_freq", args.checkpoint_freq)):
         if val is not None:
             cfg[sec][key] = val
@@ -89,7 +94,32 @@ def resolve_config(args: Args) -> dict[str, dict[str, Any]]:
         parts = [x.strip() for x in args.preset.split(",") if x.strip()]
         cfg["env"]["preset"] = parts[0] if len(parts) == 1 else parts
     cfg["train"]["seed"] = args.seed
+    ws = cfg["train"].get("warm_start", "none")
+    if ws not in WARM_STARTS:
+        raise ValueError(f"warm start must be one of {list(WARM_STARTS)}, got {ws!r}")
+    cfg["train"]["warm_start"] = ws
     return cfg
+
+
+#: ``--warm-start`` values: none (PPO from scratch, the default) or a teacher to clone first.
+WARM_STARTS = ("none", "lead-pi", "pid")
+
+
+def schedule(v: "float | str"):
+    """A constant, or rl-baselines3-zoo's ``"lin_<v>"``: linear from v to 0 over the run (SB3 calls
+    it with the remaining progress, 1 -> 0)."""
+    if isinstance(v, str):
+        if not v.startswith("lin_"):
+            raise ValueError(f"a schedule must be a number or 'lin_<number>', got {v!r}")
+        v0 = float(v[4:])
+        return lambda progress_remaining: progress_remaining * v0
+    return float(v)
+
+
+def warm_start_teacher(cfg: dict) -> str | None:
+    """The teacher the run clones before PPO (None: PPO from a random initialisation)."""
+    ws = cfg["train"]["warm_start"]
+    return None if ws == "none" else ws
 
 
 def train_presets(cfg: dict) -> tuple[str, ...]:
@@ -137,8 +167,7 @@ def make_env(cfg: dict, seed: int):
         raise ValueError(f"env.n_envs = {n} must be a positive multiple of the {len(presets)} presets {presets}")
     rnd = e["randomize"]
     rnd = Randomization(**rnd) if isinstance(rnd, dict) else bool(rnd)
-    subs = [make_sb3_vec_env(n // len(presets), seed=seed + 1000 * k, max_episode_steps=int(e["max_episode_steps"]),
-                             preset=pr, scenario=e["scenario"], randomize=rnd,
+    subs = [make_sb3_vec_env(n // len(presets), seed=seed + 1000 * k, preset=pr, scenario=e["scenario"], randomize=rnd,
                              noise=bool(e["noise"]), reward=RewardConfig(**cfg["reward"]))
             for k, pr in enumerate(presets)]
     venv = subs[0] if len(subs) == 1 else ConcatVecEnv(subs)
@@ -149,28 +178,26 @@ def make_env(cfg: dict, seed: int):
 
 
 def evaluate_paper_tests(policy, presets: tuple[str, ...] = ("paper", "rig"), seed: int = 0) -> dict[str, float]:
-    """IAE (rad, = ∫|ω − ω_d| dt) of ``policy`` on the paper's six tests under each preset, plus stalls."""
-    from mrb_gym.metrics import charged_iae
-    from mrb_gym.rollout import run
+    """Charged IAE (rad, ∫|ω − ω_d| dt, a stall charged to the end) of ``policy`` on the paper's six
+    tests under each preset (``mrb_gym.rollout.run_suite``'s seeding), plus the number of stalls."""
+    from mrb_gym.rollout import run_suite
     from mrb_gym.scenarios import PAPER_TESTS
 
     out: dict[str, float] = {}
     stalls = 0
     for preset in presets:
-        for k, (name, sc) in enumerate(PAPER_TESTS.items()):
-            tr = run(policy, sc, preset=preset, seed=seed + k)
-            out[f"{preset}/{name}"] = charged_iae(tr, sc.duration)
-            stalls += int(tr.terminated)
+        for tr in run_suite(policy, list(PAPER_TESTS.values()), preset=preset, seed=seed):
+            out[f"{preset}/{tr.scenario}"] = tr.charged_iae
+            stalls += int(tr.stalled)
     out["mean_iae"] = float(np.mean([v for k, v in out.items() if "/" in k]))
     out["stalls"] = float(stalls)
     return out
 
 
-def make_teacher(bc: dict, i_max: float, presets: tuple[str, ...] = ("rig",)):
-    """The behaviour-cloning teacher of the ``[bc]`` section: ``pid`` (the paper PID, stateful)
+def make_teacher(name: str, bc: dict, i_max: float, presets: tuple[str, ...] = ("rig",)):
+    """The behaviour-cloning teacher ``name`` (``--warm-start``): ``pid`` (the paper PID, stateful)
     or ``lead-pi`` (``agents.teacher.LeadPI``, stateless, with the gains for the training
     presets' actuator and ``[bc.teacher_params]`` on top)."""
-    name = bc.get("teacher", "pid")
     if name == "pid":
         from baselines.pid import PaperPID
 
@@ -181,10 +208,10 @@ def make_teacher(bc: dict, i_max: float, presets: tuple[str, ...] = ("rig",)):
 
         kinds = sorted({nearest_builtin(p) for p in presets})
         if len(kinds) > 1:
-            raise ValueError(f"bc.teacher lead-pi: presets {list(presets)} have different actuators ({kinds}); "
+            raise ValueError(f"warm start lead-pi: presets {list(presets)} have different actuators ({kinds}); "
                              "its switch-off lead fits one, so train one policy per preset")
         return LeadPI.for_preset(kinds[0], i_max=i_max, **bc.get("teacher_params", {}))
-    raise ValueError(f"bc.teacher must be 'pid' or 'lead-pi', got {name!r}")
+    raise ValueError(f"warm start teacher must be 'pid' or 'lead-pi', got {name!r}")
 
 
 def _actor_mean(pol, x):
@@ -215,7 +242,7 @@ def warm_start(model, env, cfg: dict, seed: int) -> dict[str, float]:
     bc = cfg["bc"]
     venv = env.venv  # the [-1, 1] action wrapper; its scaling is the one exported
     scaling = venv.scaling
-    teacher = make_teacher(bc, scaling.high, train_presets(cfg))
+    teacher = make_teacher(warm_start_teacher(cfg), bc, scaling.high, train_presets(cfg))
     stateless = not hasattr(teacher, "_integ")
     rounds = 1 + (int(bc.get("dagger_rounds", 0)) if stateless else 0)
     rng = np.random.default_rng(seed)
@@ -335,12 +362,20 @@ def train(args: Args) -> Path:
     run_dir = Path(args.out) / run_name
     run_dir.mkdir(parents=True, exist_ok=True)
     vers = versions()
-    (run_dir / "config.json").write_text(json.dumps({"args": dataclasses.asdict(args), "config": cfg}, indent=1))
+    (run_dir / "config.json").write_text(json.dumps({"args": dataclasses.asdict(args), "config": cfg,
+                                                     "warm_start": warm_start_teacher(cfg)}, indent=1))
     (run_dir / "versions.json").write_text(json.dumps(vers, indent=1))
     metadata = {"name": "ppo", "run_name": run_name, "config": cfg, "versions": vers}
 
     env = make_env(cfg, args.seed)
-    pc, pol = cfg["ppo"], cfg["policy"]
+    pc, pol = dict(cfg["ppo"]), dict(cfg["policy"])
+    if warm_start_teacher(cfg):
+        # PPO after a clone refines it: a small step and little exploration (larger ones erased it)
+        pc["learning_rate"] = cfg["bc"]["ppo_learning_rate"]
+        pc["target_kl"] = cfg["bc"]["ppo_target_kl"]
+        pol["log_std_init"] = cfg["bc"]["ppo_log_std_init"]
+    for key in ("learning_rate", "clip_range"):
+        pc[key] = schedule(pc[key])
     act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[pol["activation"]]
     model = PPO("MlpPolicy", env, seed=args.seed, device="cpu", verbose=0,
                 tensorboard_log=str(run_dir / "tb") if args.tensorboard else None,
@@ -349,8 +384,9 @@ def train(args: Args) -> Path:
                 **pc)
     n_envs = int(cfg["env"]["n_envs"])
     t0 = time.perf_counter()
-    bc_info = warm_start(model, env, cfg, args.seed) if cfg["bc"]["enabled"] else {}
-    if cfg["bc"]["enabled"] and cfg["normalize"].get("freeze_obs_after_bc", False):
+    teacher = warm_start_teacher(cfg)
+    bc_info = warm_start(model, env, cfg, args.seed) if teacher else {}
+    if teacher and cfg["normalize"].get("freeze_obs_after_bc", False):
         from agents.mixed import frozen_running_mean_std
 
         env.obs_rms = frozen_running_mean_std(env.obs_rms)
@@ -364,7 +400,7 @@ def train(args: Args) -> Path:
                                             str(run_dir / "checkpoints"), name_prefix="ppo",
                                             save_vecnormalize=True))
     total = int(cfg["train"]["total_timesteps"])
-    warm = min(int(cfg["bc"]["critic_warmup_steps"]), total) if cfg["bc"]["enabled"] else 0
+    warm = min(int(cfg["bc"]["critic_warmup_steps"]), total) if teacher else 0
     if warm:
         # a random critic's advantages would drag the cloned actor off; let the critic learn the
         # clone's values first (frozen actor tensors get no gradient, so Adam leaves them alone)
@@ -400,8 +436,8 @@ def check(args: Args) -> None:
     cfg = resolve_config(args)
     for pr in train_presets(cfg):
         presets.get_params(pr)
-    if cfg["bc"].get("enabled"):
-        make_teacher(cfg["bc"], 8.0, train_presets(cfg))
+    if warm_start_teacher(cfg):
+        make_teacher(warm_start_teacher(cfg), cfg["bc"], 8.0, train_presets(cfg))
 
 
 def main(argv: list[str] | None = None) -> None:

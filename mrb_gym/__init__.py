@@ -12,8 +12,6 @@ from gymnasium.envs.registration import register, registry
 
 __version__ = "0.1.0"
 
-MAX_EPISODE_STEPS = 2000  # 20 s at the default dt = 0.01 s
-
 _IDS = {
     "MRBrake-v0": dict(preset="paper", scenario="paper"),
     "MRBrakeRig-v0": dict(preset="rig", scenario="paper"),
@@ -23,6 +21,6 @@ for _id, _kw in _IDS.items():
     if _id not in registry:
         register(id=_id, entry_point="mrb_gym.envs.mrbrake:MRBrakeEnv",
                  vector_entry_point="mrb_gym.envs.vector:MRBrakeVectorEnv",
-                 max_episode_steps=MAX_EPISODE_STEPS, kwargs=_kw)
+                 kwargs=_kw)  # no step-count TimeLimit: episodes end at the scenario's duration in s
 
 ENV_IDS = tuple(_IDS)

@@ -34,3 +34,50 @@ def trace_figure_rgb(trace: np.ndarray, i_max: float) -> np.ndarray:
     img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     plt.close(fig)
     return img
+
+
+# -- the env's rgb_array frame: drawn in numpy (a matplotlib figure per frame costs 0.3-0.9 s) --
+_BG, _GRID, _AXIS = (255, 255, 255), (225, 225, 225), (90, 90, 90)
+_BLUE, _BLACK, _RED, _GREEN = (31, 119, 180), (0, 0, 0), (214, 39, 40), (44, 160, 44)
+
+
+def _polyline(img: np.ndarray, x: np.ndarray, y: np.ndarray, color: tuple) -> None:
+    """Draw the samples (x, y) in pixels (ints) as a connected line: at each sample's column a
+    vertical span from the previous sample's row to its own."""
+    if x.size == 0:
+        return
+    prev = np.concatenate(([y[0]], y[:-1]))
+    lo, hi = np.minimum(prev, y), np.maximum(prev, y)
+    rows = np.arange(img.shape[0])[:, None]
+    r, c = np.nonzero((rows >= lo) & (rows <= hi))
+    img[r, x[c]] = color
+
+
+def trace_frame_rgb(trace: np.ndarray, i_max: float, duration: float, speed_max: float,
+                    torque_max: float = 10.0, width: int = 480, height: int = 360) -> np.ndarray:
+    """RGB frame (height, width, 3) uint8 of the episode so far, for ``render()`` and video.
+
+    Three panels over the scenario's ``duration`` s (fixed axes, so a video's frames line up):
+    speed (blue) and target (black), 0..``speed_max`` rad/s; brake torque (red),
+    0..``torque_max`` N·m; coil current (green), 0..``i_max`` A.  Grid lines at quarters.
+    ``trace`` columns: time s, speed rad/s, target rad/s, torque N·m, current A.
+    """
+    img = np.empty((height, width, 3), dtype=np.uint8)
+    img[...] = _BG
+    m, ph = 8, (height - 4 * 8) // 3  # margin and panel height, px
+    x0, x1 = m, width - m
+    t = trace[:, 0] if len(trace) else np.zeros(0)
+    xs = np.clip(np.rint(x0 + (x1 - x0) * t / max(duration, 1e-9)).astype(int), x0, x1)
+    panels = ((speed_max, ((1, _BLUE), (2, _BLACK))), (torque_max, ((3, _RED),)), (i_max, ((4, _GREEN),)))
+    for j, (top, series) in enumerate(panels):
+        y0 = m + j * (ph + m)
+        for q in (0.25, 0.5, 0.75):
+            img[y0 + int(round((1 - q) * ph)), x0:x1 + 1] = _GRID
+            img[y0:y0 + ph + 1, x0 + int(round(q * (x1 - x0)))] = _GRID
+        img[y0, x0:x1 + 1] = img[y0 + ph, x0:x1 + 1] = _AXIS
+        img[y0:y0 + ph + 1, x0] = img[y0:y0 + ph + 1, x1] = _AXIS
+        for col, color in series:
+            v = trace[:, col] if len(trace) else np.zeros(0)
+            ys = np.clip(np.rint(y0 + ph * (1 - v / max(top, 1e-9))).astype(int), y0, y0 + ph)
+            _polyline(img[:, :], xs, ys, color)
+    return img

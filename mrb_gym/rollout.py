@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,7 +27,20 @@ class Trace:
     command: NDArray  # A, command after the driver clip
     temperature: NDArray  # °C
     reward: NDArray  # -
-    terminated: bool
+    terminated: bool  # True if the episode ended early (the wheel stalled)
+    duration: float = 20.0  # s, the scenario's duration (a stalled trace is shorter)
+
+    @property
+    def stalled(self) -> bool:
+        return self.terminated
+
+    @property
+    def charged_iae(self) -> float:
+        """rad, IAE over the scenario's duration, a stall charged its final error for the rest
+        (``metrics.charged_iae``); equal to minus the env's default return less its slew term."""
+        from .metrics import charged_iae
+
+        return charged_iae(self, self.duration)
 
 
 def run(policy, scenario: Scenario, preset: "str | PlantParams" = "paper", seed: int = 0,
@@ -58,4 +72,16 @@ def run(policy, scenario: Scenario, preset: "str | PlantParams" = "paper", seed:
     n = k + 1
     return Trace(scenario.name, *(cols[c][:n] for c in ("t", "speed", "speed_measured", "target", "torque",
                                                         "torque_measured", "current", "command",
-                                                        "temperature", "reward")), bool(term))
+                                                        "temperature", "reward")), bool(term), scenario.duration)
+
+
+def run_suite(policy, scenarios: Sequence[Scenario], preset: "str | PlantParams" = "paper", seed: int = 0,
+              noise: bool | None = None, dt: float = 0.01, substeps: int = 1, randomize=False) -> list[Trace]:
+    """Roll ``policy`` over ``scenarios``: the one suite runner (evaluate.py, train.py's evaluation,
+    the acceptance figures and the teacher search all call it).
+
+    The seeding rule: scenario k (0-based) runs with ``seed + k``, so a suite's sensor noise and
+    randomization are fixed by ``seed`` and each episode differs from the next.
+    """
+    return [run(policy, sc, preset=preset, seed=seed + k, noise=noise, dt=dt, substeps=substeps,
+                randomize=randomize) for k, sc in enumerate(scenarios)]

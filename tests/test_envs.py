@@ -23,7 +23,125 @@ def test_check_env_gymnasium_and_sb3(env_id):
         env = gym.make(env_id)
         check_env(env.unwrapped, skip_render_check=True)
         sb3_check(env.unwrapped, warn=False)
-    assert env.spec.max_episode_steps == mrb_gym.MAX_EPISODE_STEPS
+    # no step-count TimeLimit: the env ends the episode at the scenario's duration in seconds
+    assert env.spec.max_episode_steps is None
+
+
+@pytest.mark.parametrize("dt", [0.01, 0.005])
+def test_time_limit_is_the_scenario_duration_in_seconds(dt):
+    env = gym.make("MRBrake-v0", scenario="paper-10kg-700rpm", dt=dt)
+    env.reset(seed=0)
+    n, trunc = 0, False
+    while not trunc:
+        _, _, term, trunc, info = env.step(np.array([0.0], np.float32))
+        n += 1
+        assert not term
+    assert n == round(20.0 / dt) and info["time"] == pytest.approx(20.0)
+    venv = MRBrakeVectorEnv(num_envs=2, scenario="paper-10kg-700rpm", dt=dt)
+    venv.reset(seed=0)
+    for k in range(round(20.0 / dt)):
+        _, _, _, trunc, _ = venv.step(np.zeros((2, 1)))
+        assert trunc.all() == (k == round(20.0 / dt) - 1)
+
+
+def _bang(obs):
+    """Brake while above the target: a crude controller that ends episodes both ways on the randomized rig."""
+    return np.array([8.0 if obs[ob.ERROR] > 0.02 else 0.5], np.float32)
+
+
+@pytest.mark.parametrize("env_id", ["MRBrakeRig-v0", "MRBrakeRandomized-v0"])
+def test_n1_vector_equals_single_across_autoresets(env_id):
+    # noise and randomization on: the vector env must stay on the single env's random stream
+    # through its NEXT_STEP autoresets (the reset step draws no sensor noise for the discarded step)
+    single = gym.make(env_id, scenario="random", randomize=True)
+    vec = MRBrakeVectorEnv(num_envs=1, scenario="random", randomize=True, preset=single.unwrapped.sim.nominal)
+    o1, _ = single.reset(seed=11)
+    o2, _ = vec.reset(seed=11)
+    resets = 0
+    for k in range(5000):
+        a = _bang(o1)
+        o1, r1, t1, tr1, i1 = single.step(a)
+        o2, r2, t2, tr2, i2 = vec.step(a[None])
+        np.testing.assert_allclose(o1, o2[0], rtol=1e-5, atol=1e-6)
+        assert r1 == pytest.approx(r2[0], rel=1e-9, abs=1e-12) and (t1, tr1) == (bool(t2[0]), bool(tr2[0]))
+        if t1 or tr1:
+            resets += 1
+            o1, i1 = single.reset()
+            o2, r2, t2, tr2, i2 = vec.step(a[None])  # the autoreset step: first observation, reward 0
+            np.testing.assert_allclose(o1, o2[0], rtol=1e-5, atol=1e-6)
+            assert r2[0] == 0.0 and i1["scenario"] == i2["scenario"][0]
+    assert resets >= 2
+
+
+def test_seed_list_gives_each_sub_env_the_single_env_stream():
+    seeds = [1, 2, 3]
+    vec = MRBrakeVectorEnv(num_envs=3, preset="rig", scenario="random", randomize=True)
+    singles = [MRBrakeEnv(preset="rig", scenario="random", randomize=True) for _ in seeds]
+    o, _ = vec.reset(seed=seeds)
+    os_ = [e.reset(seed=s)[0] for e, s in zip(singles, seeds)]
+    ended = [False] * 3
+    resets = 0
+    for k in range(2500):  # across autoresets
+        acts = np.stack([_bang(x) for x in os_])
+        o, r, t, tr, _ = vec.step(acts)
+        for i, e in enumerate(singles):
+            if ended[i]:  # the vector env's autoreset step: the single env starts its next episode
+                os_[i], _ = e.reset()
+                ended[i] = False
+                resets += 1
+            else:
+                os_[i], ri, ti, tri, _ = e.step(acts[i])
+                assert ri == pytest.approx(r[i], rel=1e-9, abs=1e-12)
+                ended[i] = ti or tri
+            np.testing.assert_allclose(os_[i], o[i], rtol=1e-5, atol=1e-6)
+    assert resets >= 3
+    a, _ = MRBrakeVectorEnv(num_envs=3, scenario="random").reset(seed=[1, 2, 3])
+    b, _ = MRBrakeVectorEnv(num_envs=3, scenario="random").reset(seed=[1, 99, 1000])
+    np.testing.assert_array_equal(a[0], b[0])
+    assert not np.allclose(a[1], b[1]) and not np.allclose(a[2], b[2])
+    with pytest.raises(ValueError, match="one per sub-env"):
+        vec.reset(seed=[1, 2])
+
+
+def test_reset_options_scenario_or_a_clear_error():
+    env = MRBrakeEnv(scenario="random")
+    _, info = env.reset(seed=0, options={"scenario": "paper-15kg-500rpm"})
+    assert info["scenario"] == "paper-15kg-500rpm" and info["target"] == pytest.approx(52.37, abs=0.01)
+    _, info = env.reset()
+    assert info["scenario"] == "random"  # the option held for that episode only
+    with pytest.raises(ValueError, match="unknown reset option"):
+        env.reset(options={"scenaro": "paper-15kg-500rpm"})
+    vec = MRBrakeVectorEnv(num_envs=2, scenario="random")
+    _, info = vec.reset(seed=0, options={"scenario": "paper-10kg-300rpm"})
+    assert list(info["scenario"]) == ["paper-10kg-300rpm"] * 2
+    with pytest.raises(ValueError, match="unknown reset option"):
+        vec.reset(options={"preset": "rig"})
+
+
+def test_info_keys_are_the_same_in_single_vector_and_sb3_envs():
+    from mrb_gym.envs.core import INFO_KEYS
+
+    env = MRBrakeEnv()
+    _, i0 = env.reset(seed=0)
+    i1 = env.step(np.array([1.0], np.float32))[4]
+    vec = MRBrakeVectorEnv(num_envs=2)
+    _, v0 = vec.reset(seed=0)
+    v1 = vec.step(np.ones((2, 1)))[4]
+    sb3 = make_sb3_vec_env(2, seed=0)
+    sb3.reset()
+    sb3.step_async(np.ones((2, 1)))
+    s1 = sb3.step_wait()[3]
+    for info in (i0, i1, v0, v1, s1[0], s1[1]):
+        assert set(info) == set(INFO_KEYS)
+
+
+def test_string_action_is_refused():
+    env = MRBrakeEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="numeric"):
+        env.step("3")
+    with pytest.raises(ValueError, match="numeric"):
+        env.step(np.array(["3"]))
 
 
 @pytest.mark.parametrize("env_id", mrb_gym.ENV_IDS)
@@ -164,13 +282,27 @@ def test_sb3_vec_env_adapter_trains():
     model.learn(256)
 
 
-def test_render_rgb_array():
-    env = MRBrakeEnv(render_mode="rgb_array")
+def test_render_rgb_array_fast_and_only_after_reset():
+    import time
+
+    from gymnasium.error import ResetNeeded
+
+    env = MRBrakeEnv(render_mode="rgb_array", dt=0.005)
+    assert env.metadata["render_fps"] == 200  # one frame per control period
+    with pytest.raises(ResetNeeded):
+        env.render()
+    with pytest.raises(ResetNeeded):
+        env.step(np.array([1.0], np.float32))
     env.reset(seed=0)
-    for _ in range(20):
+    blank = env.render()
+    for _ in range(2000):
         env.step(np.array([3.0], np.float32))
+    t0 = time.perf_counter()
     img = env.render()
-    assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8 and img.std() > 0
+    took = time.perf_counter() - t0
+    assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
+    assert (img != blank).any(axis=2).sum() > 500  # the traces were drawn
+    assert took < 0.2  # loose (a frame takes ~2 ms; the matplotlib version took 0.3-0.9 s)
 
 
 def test_parameter_file_loads_like_a_preset(tmp_path):

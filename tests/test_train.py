@@ -18,7 +18,7 @@ SMOKE = ["--total-timesteps", "4096", "--n-envs", "8", "--eval-freq", "2048", "-
 
 
 
-def small_bc_config(path):
+def small_bc_config(path):  # noqa: E302
     """The default config with a small warm start (one DAgger round, short roll-outs), for smoke runs."""
     text = train.DEFAULT_CONFIG.read_text()
     for key, val in (("steps_per_env", "300"), ("dagger_rounds", "1"), ("epochs", "3"), ("round_epochs", "2")):
@@ -46,6 +46,7 @@ def test_smoke_run_writes_everything(run_dir):
     assert list((run_dir / "checkpoints").glob("ppo_*_steps.zip"))
     assert list((run_dir / "tb").rglob("events.out.tfevents.*"))
     cfg = json.loads((run_dir / "config.json").read_text())
+    assert cfg["warm_start"] is None and cfg["config"]["train"]["warm_start"] == "none"  # PPO from scratch
     assert cfg["config"]["train"]["total_timesteps"] == 4096 and cfg["config"]["env"]["n_envs"] == 8
     assert cfg["config"]["env"]["randomize"] is True and cfg["config"]["env"]["noise"] is True
     v = json.loads((run_dir / "versions.json").read_text())
@@ -83,9 +84,27 @@ def test_bad_config_is_a_clear_error(tmp_path):
         train.load_config(tmp_path / "nope.toml")
 
 
+def test_warm_start_clones_the_teacher_and_is_recorded(tmp_path, smoke):
+    run = train.train(train.parse_args(smoke + ["--out", str(tmp_path), "--warm-start", "lead-pi",
+                                                "--no-tensorboard", "--total-timesteps", "2048"]))
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["warm_start"] == "lead-pi"
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["bc_samples"] == 2 * 8 * 300 and summary["bc_rounds"] == 2  # teacher + one DAgger round
+
+
+def test_learning_rate_schedule():
+    f = train.schedule("lin_3e-4")
+    assert f(1.0) == pytest.approx(3e-4) and f(0.5) == pytest.approx(1.5e-4) and train.schedule(1e-3) == 1e-3
+    with pytest.raises(ValueError, match="lin_"):
+        train.schedule("cosine")
+    with pytest.raises(ValueError, match="warm start"):
+        train.resolve_config(train.parse_args(["--warm-start", "dagger"]))
+
+
 def test_default_config_trains_on_the_rig_and_mixed_presets_split_the_sims():
     cfg = train.load_config(train.DEFAULT_CONFIG)
-    assert cfg["env"]["preset"] == "rig" and cfg["bc"]["teacher"] == "lead-pi"
+    assert cfg["env"]["preset"] == "rig" and cfg["train"]["warm_start"] == "none"
     mixed = cfg | {"env": cfg["env"] | {"n_envs": 4, "preset": ["paper", "rig"]}}
     env = train.make_env(mixed, seed=0)
     assert env.num_envs == 4
@@ -103,11 +122,11 @@ def test_default_config_trains_on_the_rig_and_mixed_presets_split_the_sims():
 def test_teacher_gains_follow_the_actuator():
     from agents.teacher import GAINS
 
-    assert train.make_teacher({"teacher": "lead-pi"}, 8.0, ("paper",)).tau_lead == GAINS["paper"]["tau_lead"]
-    t = train.make_teacher({"teacher": "lead-pi", "teacher_params": {"kp": 1.0}}, 8.0, ("rig",))
+    assert train.make_teacher("lead-pi", {}, 8.0, ("paper",)).tau_lead == GAINS["paper"]["tau_lead"]
+    t = train.make_teacher("lead-pi", {"teacher_params": {"kp": 1.0}}, 8.0, ("rig",))
     assert t.tau_lead == GAINS["rig"]["tau_lead"] and t.kp == 1.0
     with pytest.raises(ValueError, match="different actuators"):
-        train.make_teacher({"teacher": "lead-pi"}, 8.0, ("paper", "rig"))
+        train.make_teacher("lead-pi", {}, 8.0, ("paper", "rig"))
 
 
 def test_mixed_env_is_seeded():
@@ -123,8 +142,8 @@ def test_mixed_env_is_seeded():
 
 
 def test_teacher_choice_is_checked():
-    with pytest.raises(ValueError, match="bc.teacher"):
-        train.make_teacher({"teacher": "nope"}, 8.0)
+    with pytest.raises(ValueError, match="teacher"):
+        train.make_teacher("nope", {}, 8.0)
 
 
 @pytest.mark.parametrize("argv,msg", [(["--config", "no-such.toml"], "config file not found"),

@@ -48,32 +48,86 @@ class Randomization:
         return [(f.name, getattr(self, f.name)) for f in fields(self) if getattr(self, f.name) > 0]
 
 
+REWARD_KINDS = ("iae", "saturated")
+
+
 @dataclass(frozen=True)
 class RewardConfig:
-    """r = −min(|ω − ω_d| / error_scale, 1) − current_weight (u/i_max)² − slew_weight |Δu|/i_max."""
+    """The per-step reward.  Default ``kind="iae"``: the episode return is minus the evaluation's
+    charged IAE (``mrb_gym.metrics.charged_iae``) in units of ``iae_scale``, less a chattering term::
 
-    error_scale: float = 10.0  # rad/s; error at which the tracking penalty saturates at 1
+        r_k = −|ω_k − ω_d,k| dt / iae_scale − slew_weight |u_k − u_(k−1)| / i_max − current_weight (u_k/i_max)²
+
+    on the true speed after each step, and on a stall (the episode ends) once more
+    ``−|ω − ω_d| (T − t) / iae_scale``: the final error for the rest of the test's duration T,
+    exactly as ``charged_iae`` charges it, so stalling never pays.  With the defaults the return
+    is −IAE in rad, minus at most ~0.1 of chattering cost over a 20 s test.
+
+    ``kind="saturated"`` is the earlier shape: ``−min(|ω − ω_d| / error_scale, 1)`` per step plus
+    the same slew and current terms, and ``−stall_penalty`` once on a stall.  Its return does not
+    rank policies like the evaluation (it is flat at −1 far from the target, and a stall escapes
+    the rest of the test's cost); kept for comparison.
+    """
+
+    kind: str = "iae"  # "iae" (default) or "saturated"
+    iae_scale: float = 1.0  # rad; IAE per unit of return (kind "iae")
+    error_scale: float = 10.0  # rad/s; error at which the penalty saturates at 1 (kind "saturated")
     current_weight: float = 0.0  # -, penalty on current (energy)
-    slew_weight: float = 0.002  # -, penalty on command changes (chattering)
+    slew_weight: float = 0.002  # -, penalty on command changes (chattering), per i_max of change
     stall_speed: float = 1.0  # rad/s; below it (with a target above 5 rad/s) the wheel is lost
-    stall_penalty: float = 100.0  # -, one-off penalty when the episode ends in a stall
+    stall_penalty: float = 100.0  # -, one-off penalty on a stall (kind "saturated" only)
 
     def __post_init__(self) -> None:
+        if self.kind not in REWARD_KINDS:
+            raise ValueError(f"RewardConfig.kind must be one of {REWARD_KINDS}, got {self.kind!r}")
         for f in fields(self):
+            if f.name == "kind":
+                continue
             v = getattr(self, f.name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"RewardConfig.{f.name} must be a finite number >= 0, got {v!r}")
-        if self.error_scale <= 0:
-            raise ValueError("RewardConfig.error_scale must be > 0")
+        if self.error_scale <= 0 or self.iae_scale <= 0:
+            raise ValueError("RewardConfig.error_scale and iae_scale must be > 0")
+
+
+#: Keys of every env's info (single, vector and SB3 alike): true signals in SI units, the
+#: target (rad/s), the command after the driver clip (A), time (s), measured speed (rad/s) and
+#: torque (N·m), and the scenario's name.
+INFO_KEYS = ("speed", "torque", "current", "temperature", "target", "command", "time", "speed_measured",
+             "torque_measured", "scenario")
+
+
+RESET_OPTIONS = ("scenario",)
+
+
+def reset_options(options: dict | None) -> dict:
+    """``reset(options=...)`` checked: a dict with keys from ``RESET_OPTIONS`` (unknown keys are an
+    error naming them, never silently ignored)."""
+    if options is None:
+        return {}
+    if not isinstance(options, dict):
+        raise ValueError(f"reset options must be a dict, got {type(options).__name__}")
+    bad = sorted(set(options) - set(RESET_OPTIONS))
+    if bad:
+        raise ValueError(f"unknown reset option(s) {bad}; valid: {list(RESET_OPTIONS)}")
+    return options
+
+
+def _numeric(a: Any) -> np.ndarray:
+    """``a`` as float64, refusing text and objects (numpy would turn the string "3" into 3 A)."""
+    arr = np.asarray(a)
+    if arr.dtype.kind not in "biuf":
+        raise ValueError(f"action must be numeric (coil current in A), got {type(a).__name__} of dtype {arr.dtype}")
+    return arr.astype(np.float64, copy=False)
 
 
 def check_scalar_action(a: Any) -> float:
     """One coil-current command in A from an action of shape (1,); NaN or inf is an error."""
-    if type(a) is np.ndarray and a.shape == (1,):
+    if type(a) is np.ndarray and a.shape == (1,) and a.dtype.kind == "f":
         v = float(a[0])
         if v - v == 0.0:  # finite (NaN and inf give NaN here)
             return v
-    arr = np.asarray(a, dtype=np.float64)
+    arr = _numeric(a)
     if arr.size != 1:
         raise ValueError(f"action must have shape (1,) (coil current in A), got shape {arr.shape}")
     v = float(arr.reshape(-1)[0])
@@ -84,7 +138,7 @@ def check_scalar_action(a: Any) -> float:
 
 def check_action(a: Any, shape: tuple) -> np.ndarray:
     """The action as a float64 array; a NaN or infinite command is an error, never a current."""
-    arr = np.asarray(a, dtype=np.float64)
+    arr = _numeric(a)
     if arr.size != int(np.prod(shape)):
         raise ValueError(f"action must have shape {shape} (coil current in A), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -141,6 +195,9 @@ class BatchSim:
         self.state: dynamics.PlantState | None = None
 
     # -- episode start ------------------------------------------------------
+    # ``rng`` is one numpy Generator for the whole batch (the fast path: one draw per step for
+    # all n), or a sequence of n Generators, one per sim: then sim k draws exactly what a single
+    # env (n = 1) seeded like rngs[k] draws, in the same order (``MRBrakeVectorEnv.reset(seed=[...])``).
     def _scenario(self, rng: np.random.Generator) -> Scenario:
         if self.fixed_scenario is not None:
             return self.fixed_scenario
@@ -157,18 +214,25 @@ class BatchSim:
                              for k, r in self.randomization.items()})
         return sc, presets.for_scenario(p, sc)
 
-    def _draw_batch(self, rng: np.random.Generator, ii: np.ndarray) -> None:
+    def _draw_batch(self, rng, ii: np.ndarray, scenario: Scenario | None = None) -> None:
         """Episode draws for envs ``ii`` written into the per-env arrays, vectorized: the same
         numbers as ``_draw`` for one env (same RNG order), without a PlantParams per env."""
-        scs = [self._scenario(rng) for _ in ii]
-        for k, sc in zip(ii, scs):
-            self.scenarios[k] = sc
-        if any(sc.overrides for sc in scs):  # rare: overrides may touch any field
-            for k, sc in zip(ii, scs):
-                _, q = self._draw(rng, sc)
+        per_env = not isinstance(rng, np.random.Generator)
+        if per_env or (scenario is not None and scenario.overrides) or (
+                scenario is None and self.fixed_scenario is not None and self.fixed_scenario.overrides):
+            scs = None
+        else:
+            scs = [scenario or self._scenario(rng) for _ in ii]
+        if scs is None or any(sc.overrides for sc in scs):  # per-env streams or overrides (any field)
+            for j, k in enumerate(ii):
+                g = rng[k] if per_env else rng
+                sc, q = self._draw(g, scenario if scs is None else scs[j])
+                self.scenarios[k] = sc
                 for name in self._per_env:
                     self._arrays[name][k] = getattr(q, name)
             return
+        for k, sc in zip(ii, scs):
+            self.scenarios[k] = sc
         m = len(ii)
         vals = {name: np.full(m, float(getattr(self.nominal, name))) for name in self._per_env}
         if self.randomization is not None:
@@ -182,25 +246,43 @@ class BatchSim:
         for name in self._per_env:
             self._arrays[name][ii] = vals[name]
 
-    def reset(self, rng: np.random.Generator, mask: np.ndarray | None = None) -> None:
-        """Start new episodes (all, or where ``mask`` is True), drawing from ``rng``."""
+    def horizon_of(self, sc: Scenario) -> int:
+        """Control periods in scenario ``sc``: its duration in s over dt (the time limit in seconds)."""
+        return max(1, int(round(sc.duration / self.dt)))
+
+    def reset(self, rng, mask: np.ndarray | None = None, scenario: "str | Scenario | None" = None) -> None:
+        """Start new episodes (all, or where ``mask`` is True), drawing from ``rng``.
+
+        ``scenario`` (a Scenario or a name ``scenarios.resolve`` knows) replaces the env's scenario
+        source for these episodes only.
+        """
+        if scenario is not None:
+            sc_opt = resolve(scenario)
+            if sc_opt is None:
+                raise ValueError(f"reset option scenario must name one test (a paper test, a Scenario or a "
+                                 f".json file), not the sampler {scenario!r}")
+        else:
+            sc_opt = None
         if self.scalar:
-            sc, p = self._draw(rng)
+            g = rng if isinstance(rng, np.random.Generator) else rng[0]
+            sc, p = self._draw(g, sc_opt)
             self.scenarios[0], self.params = sc, p
             self.state = dynamics.initial_state(p, sc.omega0, None, dt=self.dt,
                                                 max_dead_time=(self.hist_len - 2) * self.dt)
             self.t, self.target, self.next_switch = 0.0, sc.targets[0], self._switch_after(sc, 0.0)
-            self.last_cmd, self.steps = 0.0, 0
-            m = measure(self.state, self.sensors, self._noise(rng))
+            self.last_cmd, self.steps, self.horizon = 0.0, 0, self.horizon_of(sc)
+            m = measure(self.state, self.sensors, self._noise(g))
             self.prev_speed, self.meas, self.integral = m.speed, m, 0.0
             return
-        self._draw_batch(rng, np.arange(self.n) if mask is None else np.flatnonzero(mask))
+        self._draw_batch(rng, np.arange(self.n) if mask is None else np.flatnonzero(mask), sc_opt)
         if mask is None:
             self.t = np.zeros(self.n)
             self.target = np.array([s.targets[0] for s in self.scenarios])
             self.next_switch = np.array([self._switch_after(s, 0.0) for s in self.scenarios])
             self.last_cmd = np.zeros(self.n)
             self.steps = np.zeros(self.n, dtype=np.int64)
+            self.horizon = np.array([self.horizon_of(s) for s in self.scenarios], dtype=np.int64)
+            self.names = np.array([s.name for s in self.scenarios], dtype=object)
             self.state = dynamics.initial_state(self.params, np.array([s.omega0 for s in self.scenarios]),
                                                 self.n, dt=self.dt, max_dead_time=(self.hist_len - 2) * self.dt)
             m = measure(self.state, self.sensors, self._noise(rng))
@@ -220,8 +302,10 @@ class BatchSim:
         self.next_switch[ii] = [self._switch_after(self.scenarios[k], 0.0) for k in ii]
         self.last_cmd[ii] = 0.0
         self.steps[ii] = 0
-        z = rng.standard_normal((3, len(ii))) if self.has_noise else None
-        m = measure(fresh, self.sensors, None if z is None else (z[0], z[1], z[2]))
+        self.horizon[ii] = [self.horizon_of(self.scenarios[k]) for k in ii]
+        self.names[ii] = [self.scenarios[k].name for k in ii]
+        z = self._noise(rng, mask)
+        m = measure(fresh, self.sensors, None if z is None else (z[0][ii], z[1][ii], z[2][ii]))
         self.prev_speed[ii] = m.speed
         self.integral[ii] = 0.0
         for arr, new in zip(self.meas, m):
@@ -232,11 +316,28 @@ class BatchSim:
         later = [s for s in sc.times if s > t + 1e-12]
         return later[0] if later else math.inf
 
-    def _noise(self, rng: np.random.Generator):
+    def _noise(self, rng, active: np.ndarray | None = None):
+        """Standard-normal draws (speed, torque, current) for the sims, or None without noise.
+
+        ``active`` (n,) bool: only those sims draw (the others get 0); with per-sim generators
+        an inactive sim draws nothing, so a sim being reset keeps its stream.
+        """
         if not self.has_noise:
             return None
-        z = rng.standard_normal(3) if self.scalar else rng.standard_normal((3, self.n))
-        return (float(z[0]), float(z[1]), float(z[2])) if self.scalar else (z[0], z[1], z[2])
+        if self.scalar:
+            z = rng.standard_normal(3)
+            return (float(z[0]), float(z[1]), float(z[2]))
+        if isinstance(rng, np.random.Generator):
+            if active is None or active.all():
+                z = rng.standard_normal((3, self.n))
+            else:
+                z = np.zeros((3, self.n))
+                z[:, active] = rng.standard_normal((3, int(active.sum())))
+        else:
+            z = np.zeros((3, self.n))
+            for k in (range(self.n) if active is None else np.flatnonzero(active)):
+                z[:, k] = rng[k].standard_normal(3)
+        return (z[0], z[1], z[2])
 
     # -- one control period ---------------------------------------------------
     def observe(self) -> np.ndarray:
@@ -244,8 +345,16 @@ class BatchSim:
         return ob.build_observation(m.speed, self.prev_speed, self.target, self.last_cmd, m.current,
                                     m.torque, self.integral, self.dt, self.i_max)
 
-    def step(self, action, rng: np.random.Generator):
-        """Apply coil-current commands (A, already checked finite); returns (reward, terminated)."""
+    def truncated(self):
+        """True where the episode has run its scenario's duration (bool, or (n,) bool)."""
+        return self.steps >= self.horizon
+
+    def step(self, action, rng, active: np.ndarray | None = None):
+        """Apply coil-current commands (A, already checked finite); returns (reward, terminated).
+
+        ``active`` (n,) bool: the sims whose step counts (the others are about to be reset and
+        draw no sensor noise); default all.
+        """
         p, cfg = self.params, self.reward_cfg
         if self.scalar:
             u = min(max(float(action), 0.0), self.i_max)
@@ -266,28 +375,40 @@ class BatchSim:
                 self.next_switch[k] = self._switch_after(sc, self.t[k] + 1e-9)
         w = self.state.omega
         err = w - self.target
+        iae = cfg.kind == "iae"
         if self.scalar:
-            r = -min(abs(err) / cfg.error_scale, 1.0)
+            ae = abs(err)
+            r = -ae * (self.dt / cfg.iae_scale) if iae else -min(ae / cfg.error_scale, 1.0)
             du = abs(u - self.last_cmd)
             stalled = w < cfg.stall_speed and self.target > 5.0
         else:
-            r = -np.minimum(np.abs(err) * (1.0 / cfg.error_scale), 1.0)
+            ae = np.abs(err)
+            r = -ae * (self.dt / cfg.iae_scale) if iae else -np.minimum(ae * (1.0 / cfg.error_scale), 1.0)
             du = np.abs(u - self.last_cmd)
             stalled = (w < cfg.stall_speed) & (self.target > 5.0)
         if cfg.slew_weight:
             r = r - cfg.slew_weight / self.i_max * du
         if cfg.current_weight:
             r = r - cfg.current_weight * (u / self.i_max) ** 2
-        r = r - cfg.stall_penalty * stalled
+        if iae:
+            # a stall ends the episode: charge its final error for the rest of the test (charged_iae)
+            r = r - stalled * ae * (self.dt / cfg.iae_scale) * (self.horizon - self.steps)
+        else:
+            r = r - cfg.stall_penalty * stalled
         self.last_cmd = u
         self.prev_speed = self.meas.speed
-        self.meas = measure(self.state, self.sensors, self._noise(rng))
+        self.meas = measure(self.state, self.sensors, self._noise(rng, active))
         self.integral = ob.integrate_error(self.integral, self.meas.speed, self.target, u, self.i_max, self.dt)
         return r, stalled
 
     def info(self) -> dict:
-        """True physical signals (SI), for logging and metrics; the policy never sees these."""
+        """True physical signals (SI), for logging and metrics; the policy never sees these.
+
+        The same keys in the single env (floats), the vector env (arrays (n,)) and the SB3 VecEnv
+        (one dict per sim): ``INFO_KEYS``.
+        """
         s = self.state
         return {"speed": s.omega, "torque": s.torque, "current": s.i_coil, "temperature": s.theta,
                 "target": self.target, "command": self.last_cmd, "time": self.t,
-                "speed_measured": self.meas.speed, "torque_measured": self.meas.torque}
+                "speed_measured": self.meas.speed, "torque_measured": self.meas.torque,
+                "scenario": self.scenarios[0].name if self.scalar else self.names.copy()}

@@ -6,9 +6,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 
 from . import observation as ob
-from .core import BatchSim, RewardConfig, Randomization, check_scalar_action
+from .core import BatchSim, Randomization, RewardConfig, check_scalar_action, reset_options
 
 
 class MRBrakeEnv(gym.Env):
@@ -38,8 +39,15 @@ class MRBrakeEnv(gym.Env):
 
     Rewards
     -------
-    ``−min(|ω − ω_d| / 10 rad/s, 1) − slew_weight |Δu| / i_max − current_weight (u/i_max)²``
-    per step on the true speed; −stall_penalty once if the wheel stalls.  See ``RewardConfig``.
+    By default (``RewardConfig(kind="iae")``) the episode return is minus the evaluation's charged
+    IAE in rad (``mrb_gym.metrics.charged_iae``), less a small chattering term::
+
+        r = −|ω − ω_d| dt / 1 rad − 0.002 |Δu| / i_max           (true speed, after each step)
+
+    and on a stall, once, −|ω − ω_d| (T − t) / 1 rad: the final error charged for the rest of the
+    test's duration T, so stalling never pays.  Returns therefore rank policies exactly as the
+    evaluation's IAE does.  ``RewardConfig`` documents the options (energy weight, the earlier
+    saturated shape).
 
     Starting State
     --------------
@@ -49,7 +57,8 @@ class MRBrakeEnv(gym.Env):
     Episode End
     -----------
     Terminated when the wheel stalls (ω < 1 rad/s with a target above 5 rad/s).
-    Truncated by the registered TimeLimit (2000 steps = 20 s at dt = 0.01 s).
+    Truncated when the scenario's duration has run (20 s for the paper's tests, whatever ``dt``):
+    the time limit is in seconds and set by the env itself, not by a step-count TimeLimit.
 
     Arguments
     ---------
@@ -60,13 +69,24 @@ class MRBrakeEnv(gym.Env):
     randomize : bool or Randomization, domain randomization drawn from the env's RNG
     noise : bool or None, sensor noise of the preset (None: as the preset says)
     dt : control period, s; reward : RewardConfig; render_mode : None | "rgb_array"
+    ``reset(options={"scenario": S})`` runs scenario S (a name, Scenario or .json) for that
+    episode only; any other option key is a ValueError naming it.
+
+    Info
+    ----
+    ``core.INFO_KEYS``, the same in the single, vector and SB3 envs: true ``speed`` (rad/s),
+    ``torque`` (N·m), ``current`` (A), ``temperature`` (°C), ``target`` (rad/s), ``command`` (A,
+    after the driver clip), ``time`` (s), measured ``speed_measured`` and ``torque_measured``, and
+    the ``scenario`` name.
 
     Version History
     ---------------
-    v0: initial release.
+    v0: initial release.  Since 0.2: the return is minus the charged IAE (was a saturated
+    error penalty with a one-off stall penalty); the time limit is the scenario's duration in
+    seconds (was 2000 steps whatever dt); ``reset(options=...)`` takes a scenario.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}  # one frame per control period
 
     def __init__(self, preset: Any = "paper", scenario: Any = "paper", randomize: bool | Randomization = False,
                  noise: bool | None = None, dt: float = 0.01, reward: RewardConfig | None = None,
@@ -79,21 +99,25 @@ class MRBrakeEnv(gym.Env):
         self.i_max = self.sim.i_max
         self.action_space = spaces.Box(0.0, self.i_max, (1,), np.float32)
         self.observation_space = spaces.Box(ob.LOW, ob.HIGH, dtype=np.float32)
+        self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.sim.dt))}
         self._trace: list[tuple] = []
+        self._started = False
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        self.sim.reset(self.np_random)
+        self.sim.reset(self.np_random, scenario=reset_options(options).get("scenario"))
+        self._started = True
         self._trace = []
         self._record()
-        info = self.sim.info()
-        info["scenario"] = self.sim.scenarios[0].name
-        return self.sim.observe(), info
+        return self.sim.observe(), self.sim.info()
 
     def step(self, action):
+        if not self._started:
+            raise ResetNeeded("MRBrakeEnv: call reset() before step()")
         r, stalled = self.sim.step(check_scalar_action(action), self.np_random)
         self._record()
-        return self.sim.observe(), float(r), bool(stalled), False, self.sim.info()
+        trunc = not stalled and self.sim.truncated()
+        return self.sim.observe(), float(r), bool(stalled), bool(trunc), self.sim.info()
 
     def _record(self) -> None:
         if self.render_mode is not None:
@@ -103,5 +127,10 @@ class MRBrakeEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        from ..plotting import trace_figure_rgb
-        return trace_figure_rgb(np.array(self._trace, dtype=float), self.i_max)
+        if not self._started:
+            raise ResetNeeded("MRBrakeEnv: call reset() before render()")
+        from ..plotting import trace_frame_rgb
+
+        sc = self.sim.scenarios[0]
+        return trace_frame_rgb(np.array(self._trace, dtype=float), self.i_max, sc.duration,
+                               speed_max=max(150.0, 1.1 * sc.omega0))

@@ -5,82 +5,125 @@ from typing import Any, Sequence
 
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import observation as ob
-from .core import BatchSim, check_action
+from .core import BatchSim, check_action, reset_options
 
-DEFAULT_MAX_STEPS = 2000
+
+def seeded_rngs(seed: "int | Sequence[int] | None", n: int):
+    """The BatchSim RNG for a reset seed: None -> None (keep the current stream); an int -> one
+    Generator for the whole batch (fast); a sequence of n ints -> n Generators, sim k seeded
+    with seed[k], so sim k draws what a single env reset with seed[k] draws."""
+    if seed is None:
+        return None
+    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        return seeding.np_random(int(seed))[0]
+    seeds = list(seed)
+    if len(seeds) != n or not all(isinstance(x, (int, np.integer)) and not isinstance(x, bool) for x in seeds):
+        raise ValueError(f"seed must be an int, None or a sequence of {n} ints (one per sub-env), got {seed!r}")
+    return [seeding.np_random(int(x))[0] for x in seeds]
+
+
+def _check_cap(max_episode_steps):
+    if max_episode_steps is not None and not (isinstance(max_episode_steps, int) and max_episode_steps >= 1):
+        raise ValueError(f"max_episode_steps must be None (the scenario's duration) or an int >= 1, "
+                         f"got {max_episode_steps!r}")
+    return max_episode_steps or np.iinfo(np.int64).max
 
 
 class MRBrakeVectorEnv(VectorEnv):
     """``num_envs`` MR-brake rigs stepped together in numpy (the ``vector_entry_point``).
 
-    Same arguments as ``MRBrakeEnv`` plus ``num_envs`` and ``max_episode_steps``.
+    Same arguments as ``MRBrakeEnv`` plus ``num_envs`` and ``max_episode_steps`` (an optional
+    cap in steps on top of the scenario's duration, which ends every episode, as in the single env).
     Autoreset follows gymnasium's default NEXT_STEP mode: after a sub-env ends, the next
     ``step`` resets it, ignores its action and returns its first observation with reward 0.
-    ``infos`` holds the true signals as arrays of shape (num_envs,).
+    ``infos`` holds ``core.INFO_KEYS`` as arrays of shape (num_envs,).
+
+    Seeding: ``reset(seed=s)`` with an int gives one random stream for the batch (the fast path;
+    the sub-envs' draws interleave); ``reset(seed=[s_0, ..., s_(n-1)])`` gives sub-env i its own
+    stream, and it then behaves exactly as ``MRBrakeEnv`` reset with ``seed=s_i``, across
+    autoresets.  With ``num_envs=1`` an int seed is the single env's stream too.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
-    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = DEFAULT_MAX_STEPS, **kwargs: Any) -> None:
+    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None, **kwargs: Any) -> None:
         kwargs.pop("render_mode", None)
         self.sim = BatchSim(num_envs, **kwargs)
         self.num_envs = num_envs
-        self.max_episode_steps = max_episode_steps or np.iinfo(np.int64).max
+        self.max_episode_steps = _check_cap(max_episode_steps)
         self.single_action_space = spaces.Box(0.0, self.sim.i_max, (1,), np.float32)
         self.single_observation_space = spaces.Box(ob.LOW, ob.HIGH, dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self._rng, _ = seeding.np_random(None)
         self._autoreset = np.zeros(num_envs, dtype=bool)
+        self._started = False
 
     def reset(self, *, seed: int | Sequence[int] | None = None, options: dict | None = None):
-        if seed is not None:
-            s = seed if isinstance(seed, int) else int(seed[0])
-            self._rng, _ = seeding.np_random(s)
-        self.sim.reset(self._rng)
+        rng = seeded_rngs(seed, self.num_envs)
+        if rng is not None:
+            self._rng = rng
+        self.sim.reset(self._rng, scenario=reset_options(options).get("scenario"))
         self._autoreset[:] = False
+        self._started = True
         return self.sim.observe(), self.sim.info()
 
     def step(self, actions):
+        if not self._started:
+            raise ResetNeeded("MRBrakeVectorEnv: call reset() before step()")
         a = check_action(actions, (self.num_envs, 1))[:, 0]
         ar = self._autoreset
-        r, term = self.sim.step(a, self._rng)
         if ar.any():
-            # next-step autoreset: these envs start over; their action this step is ignored
+            # next-step autoreset: these envs start over; their action this step is ignored, and
+            # their discarded step draws no sensor noise (so each keeps the single env's stream)
+            r, term = self.sim.step(a, self._rng, active=~ar)
             self.sim.reset(self._rng, ar)
             r = np.where(ar, 0.0, r)
             term = term & ~ar
-        trunc = (self.sim.steps >= self.max_episode_steps) & ~term & ~ar
+        else:
+            r, term = self.sim.step(a, self._rng)
+        trunc = (self.sim.truncated() | (self.sim.steps >= self.max_episode_steps)) & ~term & ~ar
         self._autoreset = term | trunc
         return self.sim.observe(), r.astype(np.float64), term, trunc, self.sim.info()
 
 
-def make_sb3_vec_env(num_envs: int = 8, seed: int | None = None, max_episode_steps: int = DEFAULT_MAX_STEPS,
+def make_sb3_vec_env(num_envs: int = 8, seed: int | None = None, max_episode_steps: int | None = None,
                      **kwargs: Any):
-    """An SB3 ``VecEnv`` over one BatchSim, so stable-baselines3 trains on the batched env directly."""
+    """An SB3 ``VecEnv`` over one BatchSim, so stable-baselines3 trains on the batched env directly.
+
+    Seeded as SB3 seeds its VecEnvs: sub-env i gets ``seed + i`` (and then behaves as a single
+    ``MRBrakeEnv`` reset with that seed); ``seed=None`` draws one fresh stream for the batch.
+    Infos carry ``core.INFO_KEYS`` per sub-env, plus SB3's ``terminal_observation``,
+    ``TimeLimit.truncated`` and ``episode`` when a sub-env's episode ends.
+    """
     from stable_baselines3.common.vec_env import VecEnv
+
+    cap = _check_cap(max_episode_steps)
 
     class MRBrakeSB3VecEnv(VecEnv):
         """SB3 semantics: same-step autoreset, ``terminal_observation`` and ``TimeLimit.truncated`` in infos."""
 
         def __init__(self) -> None:
             self.sim = BatchSim(num_envs, **kwargs)
-            self.max_episode_steps = max_episode_steps
+            self.max_episode_steps = cap
             self.render_mode = None  # SB3 asks every VecEnv for it
             super().__init__(num_envs, spaces.Box(ob.LOW, ob.HIGH, dtype=np.float32),
                              spaces.Box(0.0, self.sim.i_max, (1,), np.float32))
-            self._rng, _ = seeding.np_random(seed)
+            self._rng = seeding.np_random(None)[0] if seed is None else seeded_rngs(
+                [seed + i for i in range(num_envs)], num_envs)
             self._actions = np.zeros(num_envs)
             self._ep_ret = np.zeros(num_envs)
 
         def reset(self):
-            if self._seeds[0] is not None if hasattr(self, "_seeds") and self._seeds else False:
-                self._rng, _ = seeding.np_random(int(self._seeds[0]))
+            seeds = getattr(self, "_seeds", None)
+            if seeds and seeds[0] is not None:  # VecEnv.seed(s) asked for s + i per sub-env
+                self._rng = seeded_rngs([int(x) for x in seeds], self.num_envs)
             self._reset_seeds()
             self.sim.reset(self._rng)
             self._ep_ret[:] = 0.0
@@ -91,16 +134,17 @@ def make_sb3_vec_env(num_envs: int = 8, seed: int | None = None, max_episode_ste
 
         def step_wait(self):
             r, term = self.sim.step(self._actions, self._rng)
-            trunc = (self.sim.steps >= self.max_episode_steps) & ~term
+            trunc = (self.sim.truncated() | (self.sim.steps >= self.max_episode_steps)) & ~term
             done = term | trunc
             obs = self.sim.observe()
             self._ep_ret += r
-            infos: list[dict] = [{} for _ in range(self.num_envs)]
+            info = self.sim.info()
+            infos: list[dict] = [{k: (v[i] if isinstance(v, np.ndarray) else v) for k, v in info.items()}
+                                 for i in range(self.num_envs)]
             if done.any():
                 for k in np.flatnonzero(done):
-                    infos[k] = {"terminal_observation": obs[k].copy(), "TimeLimit.truncated": bool(trunc[k]),
-                                "episode": {"r": float(self._ep_ret[k]), "l": int(self.sim.steps[k]), "t": 0.0},
-                                "scenario": self.sim.scenarios[k].name}
+                    infos[k].update({"terminal_observation": obs[k].copy(), "TimeLimit.truncated": bool(trunc[k]),
+                                     "episode": {"r": float(self._ep_ret[k]), "l": int(self.sim.steps[k]), "t": 0.0}})
                 self._ep_ret[done] = 0.0
                 self.sim.reset(self._rng, done)
                 obs = self.sim.observe()
