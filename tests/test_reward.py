@@ -1,0 +1,87 @@
+"""The default reward ranks policies as the evaluation does: the return is minus the charged IAE."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from baselines.pid import PaperPID
+from mrb_gym import rollout
+from mrb_gym.envs import MRBrakeEnv
+from mrb_gym.envs.core import RewardConfig
+from mrb_gym.scenarios import PAPER_TESTS
+
+
+class Constant:
+    """A constant coil current, A (0 A never brakes; 8 A stalls the wheel)."""
+
+    def __init__(self, amps: float) -> None:
+        self.amps, self.name = amps, f"{amps:g} A"
+
+    def reset(self) -> None:
+        pass
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        return np.full((1,), self.amps, np.float32), None
+
+
+def episode(env, policy, seed):
+    """(return, summed slew cost, terminated) of one episode of ``policy`` in ``env``."""
+    obs, _ = env.reset(seed=seed)
+    policy.reset()
+    ret, slew, last, start = 0.0, 0.0, 0.0, np.array([True])
+    while True:
+        a, _ = policy.predict(obs, episode_start=start)
+        start = np.array([False])
+        obs, r, term, trunc, info = env.step(a)
+        ret += r
+        slew += env.sim.reward_cfg.slew_weight / env.i_max * abs(info["command"] - last)
+        last = info["command"]
+        if term or trunc:
+            return ret, slew, term
+
+
+@pytest.mark.parametrize("preset", ["paper", "rig"])
+def test_return_is_minus_charged_iae_and_ranks_like_it(preset):
+    policies = [PaperPID(), Constant(0.0), Constant(2.5), Constant(3.5), Constant(8.0)]
+    stalls = 0
+    for name in ("paper-10kg-300rpm", "paper-15kg-700rpm"):
+        sc = PAPER_TESTS[name]
+        env = MRBrakeEnv(preset=preset, scenario=sc)
+        returns, iaes = [], []
+        for pol in policies:
+            ret, slew, term = episode(env, pol, seed=4)
+            tr = rollout.run(pol, sc, preset=preset, seed=4)
+            assert term == tr.stalled
+            stalls += term
+            # the same trajectory: the return is exactly -IAE (rad) less the chattering term
+            assert ret + slew == pytest.approx(-tr.charged_iae, rel=1e-9, abs=1e-6)
+            returns.append(ret)
+            iaes.append(tr.charged_iae)
+        assert len(set(np.round(iaes, 3))) == len(iaes)  # distinct, so the orders are meaningful
+        assert list(np.argsort(returns)[::-1]) == list(np.argsort(iaes))
+    assert stalls >= 2  # constant 8 A stalls on both tests: that case is in the ranking
+
+
+def test_a_stall_pays_for_the_rest_of_the_test():
+    sc = PAPER_TESTS["paper-10kg-300rpm"]
+    env = MRBrakeEnv(scenario=sc)
+    ret, slew, term = episode(env, Constant(8.0), seed=0)
+    assert term and env.sim.t < sc.duration - 1.0  # stalled well before the end
+    charged = -(ret + slew)
+    plain = float(np.sum(np.abs(rollout.run(Constant(8.0), sc, seed=0).speed - 31.42)) * 0.01)
+    rest = (sc.duration - env.sim.t) * abs(env.sim.state.omega - sc.final_target)
+    assert charged == pytest.approx(plain + rest, rel=1e-3)
+    # and stalling is worse than the paper PID by a wide margin (it was better under the old reward)
+    pid_ret, _, _ = episode(env, PaperPID(), seed=0)
+    assert pid_ret > ret + 100.0
+
+
+def test_saturated_shape_is_still_available_and_validated():
+    env = MRBrakeEnv(scenario="paper-10kg-300rpm", reward=RewardConfig(kind="saturated"))
+    env.reset(seed=0)
+    _, r, *_ = env.step(np.array([0.0], np.float32))
+    assert r == pytest.approx(-1.0, abs=1e-9)  # |e| = 96 rad/s > 10 rad/s: saturated
+    with pytest.raises(ValueError, match="kind"):
+        RewardConfig(kind="dense")
+    with pytest.raises(ValueError, match="iae_scale"):
+        RewardConfig(iae_scale=0.0)
