@@ -156,7 +156,7 @@ def make_env(cfg: dict, seed: int):
     from stable_baselines3.common.vec_env import VecNormalize
 
     from agents.mixed import ConcatVecEnv
-    from agents.scaling import NormalizedActionVecEnv
+    from agents.scaling import ActionScaling, NormalizedActionVecEnv
     from mrb_gym.envs.core import Randomization, RewardConfig
     from mrb_gym.envs.vector import make_sb3_vec_env
 
@@ -171,7 +171,12 @@ def make_env(cfg: dict, seed: int):
                              noise=bool(e["noise"]), reward=RewardConfig(**cfg["reward"]))
             for k, pr in enumerate(presets)]
     venv = subs[0] if len(subs) == 1 else ConcatVecEnv(subs)
-    venv = NormalizedActionVecEnv(venv)
+    # the network's [-1, 1] spans the driver's 0..i_max plus a margin at each end, which the
+    # driver clips: full braking (and off) are then whole regions of the action, not one edge
+    # that the Gaussian's deterministic mean must reach exactly (without it the mean braked at 6.5-7.8 A)
+    box = venv.action_space
+    m = float(e.get("action_margin", 0.0))
+    venv = NormalizedActionVecEnv(venv, ActionScaling(float(box.low[0]) - m, float(box.high[0]) + m))
     nz = cfg["normalize"]
     return VecNormalize(venv, norm_obs=nz["norm_obs"], norm_reward=nz["norm_reward"], clip_obs=nz["clip_obs"],
                         clip_reward=nz["clip_reward"], gamma=cfg["ppo"]["gamma"])

@@ -2,11 +2,13 @@
 
     python benchmarks/env_speed.py [--seconds 2]
 
-Prints steps/s of gym.make("MRBrake-v0") and gym.make("Pendulum-v1") (both with their
-registered wrappers, both stepping through the same kind of pre-drawn random actions, so
-the sampler's cost, about 18 µs a call, does not blur the env cost; resets included), their ratio, and
-env-steps/s of the numpy vector env at n = 1, 64, 1024, 4096.
-Targets (2-core machine): ratio >= 1; >= 10 M env-steps/s at n = 4096.
+Prints steps/s of every registered id through gym.make and of gym.make("Pendulum-v1") (all with
+their registered wrappers, all stepping through the same kind of pre-drawn random actions, so
+the sampler's cost, about 18 µs a call, does not blur the env cost; resets included), each id's
+ratio to Pendulum, and env-steps/s of the numpy vector env at n = 1, 64, 1024, 4096 for the
+cheapest id (MRBrake-v0) and for what training uses (MRBrakeRandomized-v0: noise and randomization on).
+Targets (2-core machine): every id's ratio >= 1; >= 12 M env-steps/s at n = 4096 with noise and
+randomization on.
 """
 from __future__ import annotations
 
@@ -37,8 +39,8 @@ def single_rate(env_id: str, seconds: float) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def vector_rate(n_envs: int, seconds: float) -> float:
-    venv = gym.make_vec("MRBrake-v0", num_envs=n_envs, vectorization_mode="vector_entry_point")
+def vector_rate(env_id: str, n_envs: int, seconds: float) -> float:
+    venv = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point")
     venv.reset(seed=0)
     rng = np.random.default_rng(0)
     a = rng.uniform(0, 8, (n_envs, 1)).astype(np.float32)
@@ -55,21 +57,26 @@ def vector_rate(n_envs: int, seconds: float) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=2.0, help="time per measurement, s")
+    ap.add_argument("--repeats", type=int, default=3, help="measurements per env (the median is printed)")
     a = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, "
           f"numpy {np.__version__}, gymnasium {gym.__version__}")
-    # interleave the two single-env measurements so machine load hits both alike
-    ours, pend = [], []
-    for _ in range(3):
-        ours.append(single_rate("MRBrake-v0", a.seconds))
-        pend.append(single_rate("Pendulum-v1", a.seconds))
-    o, p = float(np.median(ours)), float(np.median(pend))
-    print(f"single env  MRBrake-v0 {o:10.0f} steps/s   Pendulum-v1 {p:10.0f} steps/s   ratio {o / p:.2f} (target >= 1)")
-    for n in (1, 64, 1024, 4096):
-        r = vector_rate(n, a.seconds)
-        extra = f"   (target >= 10 M at n = 4096: {r / 1e7:.2f}x)" if n == 4096 else ""
-        print(f"vector env  n = {n:5d}  {r / 1e6:8.2f} M env-steps/s{extra}")
-
+    # interleave the measurements so machine load hits every env alike; the ratio of medians
+    ids = [i for i in mrb_gym.ENV_IDS]
+    rates: dict[str, list[float]] = {i: [] for i in ids + ["Pendulum-v1"]}
+    for _ in range(a.repeats):
+        for i in rates:
+            rates[i].append(single_rate(i, a.seconds))
+    p = float(np.median(rates["Pendulum-v1"]))
+    print(f"single env  Pendulum-v1            {p:10.0f} steps/s")
+    for i in ids:
+        o = float(np.median(rates[i]))
+        print(f"single env  {i:22s} {o:10.0f} steps/s   ratio {o / p:.2f} (target >= 1)")
+    for env_id in ("MRBrake-v0", "MRBrakeRandomized-v0"):
+        for n in (1, 64, 1024, 4096):
+            r = float(np.median([vector_rate(env_id, n, a.seconds) for _ in range(a.repeats if n == 4096 else 1)]))
+            extra = f"   (target >= 12 M at n = 4096: {r / 12e6:.2f}x)" if n == 4096 else ""
+            print(f"vector env  {env_id:22s} n = {n:5d}  {r / 1e6:8.2f} M env-steps/s{extra}")
 
 if __name__ == "__main__":
     main()

@@ -325,8 +325,7 @@ class BatchSim:
         if not self.has_noise:
             return None
         if self.scalar:
-            z = rng.standard_normal(3)
-            return (float(z[0]), float(z[1]), float(z[2]))
+            return tuple(rng.standard_normal(3).tolist())
         if isinstance(rng, np.random.Generator):
             if active is None or active.all():
                 z = rng.standard_normal((3, self.n))

@@ -27,6 +27,7 @@ INTEGRAL_MAX = 10.0  # rad
 # Bounds of the Box; entries are clipped to them (a bounded Box keeps SB3's checks quiet).
 LOW = np.array([0.0, 0.0, -20.0, -20.0, 0.0, -1.0, -2.0, -5.0], dtype=np.float32)
 HIGH = np.array([2.0, 2.0, 20.0, 20.0, 1.0, 2.0, 5.0, 5.0], dtype=np.float32)
+_LOW, _HIGH = LOW.tolist(), HIGH.tolist()  # as Python floats, for the n = 1 path
 
 
 def integrate_error(z, speed, target, last_cmd, i_scale: float, dt: float):
@@ -74,13 +75,14 @@ def build_observation(speed, prev_speed, target, last_cmd, current, torque, inte
         ``[ω/150, ω_d/150, (ω − ω_d)/10, (Δω/dt)/50, u/i_max, i/i_max, T/10, z/2]``, clipped to [LOW, HIGH].
     """
     if not isinstance(speed, np.ndarray):
-        # n = 1: clamp in Python, one small array (this path sets the single env's speed)
+        # n = 1: clamp in Python floats, then one small array (this path sets the single env's
+        # speed).  The bounds are float32 values, so clamping before the cast to float32 gives
+        # what clamping after it gives.
         vals = (speed / SPEED_SCALE, target / SPEED_SCALE, (speed - target) / ERROR_SCALE,
                 (speed - prev_speed) / (dt * ACCEL_SCALE), last_cmd / i_scale, current / i_scale,
                 torque / TORQUE_SCALE, integral / INTEGRAL_SCALE)
-        o = np.array(vals, dtype=np.float32)
-        np.minimum(o, HIGH, out=o)
-        return np.maximum(o, LOW, out=o)
+        return np.array([lo if v < lo else hi if v > hi else v for v, lo, hi in zip(vals, _LOW, _HIGH)],
+                        dtype=np.float32)
     # rows of an (8, n) float32 block are contiguous: fill, scale and clip there, then one
     # transposing copy to (n, 8) (about half the cost of strided column writes)
     rows = np.empty((OBS_DIM, len(speed)), dtype=np.float32)

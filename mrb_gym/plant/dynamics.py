@@ -47,6 +47,7 @@ class _ScalarOps:
     minimum = staticmethod(min)
     maximum = staticmethod(max)
     abs = staticmethod(abs)
+    rint = staticmethod(round)  # to the nearest integer, half to even (as np.rint)
 
     @staticmethod
     def where(c, a, b):
@@ -68,6 +69,7 @@ class _ArrayOps:
     maximum = staticmethod(np.maximum)
     abs = staticmethod(np.abs)
     where = staticmethod(np.where)
+    rint = staticmethod(np.rint)
 
     @staticmethod
     def floor_min(d):

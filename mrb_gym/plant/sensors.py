@@ -39,8 +39,7 @@ def measure(state: PlantState, sensors: SensorParams, noise: tuple | None = None
     else:
         t_noise = 0.0
     if s.speed_quant > 0.0:
-        w = np.round(w / s.speed_quant) * s.speed_quant
-        w = float(w) if not isinstance(state.omega, np.ndarray) else w
+        w = xp.rint(w / s.speed_quant) * s.speed_quant  # half to even for floats and arrays alike
     if s.torque_clearance > 0.0:
         t = xp.maximum(t - s.torque_clearance, 0.0)
     t = t + s.torque_offset + t_noise
