@@ -9,7 +9,9 @@
 Writes ``OUT/<run_name>/``: ``model.zip`` + ``vecnormalize.pkl`` (final), ``best_model.zip`` +
 ``best_vecnormalize.pkl`` (lowest IAE on the paper's six tests), ``ppo_mrbrake.npz`` (the best model,
 exported: ``agents.exported.load_policy``), ``checkpoints/``, ``tb/`` (TensorBoard), ``config.json``,
-``versions.json`` and ``evaluations.json``.
+``versions.json``, ``evaluations.json`` (paper-test IAE per evaluation, with the paper PID's) and
+``learning_curve.png`` (that IAE against env steps) and ``action_scaling.json`` (the policy's
+[-1, 1] -> A map, which ``SB3Policy.load`` applies to the run's ``.zip`` models).
 """
 from __future__ import annotations
 
@@ -317,12 +319,16 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict)
 
     from agents.exported import from_sb3
 
+    from baselines.pid import PaperPID
+
     class PaperTestEval(BaseCallback):
         def __init__(self) -> None:
             super().__init__()
             self.best = np.inf
             self.history: list[dict] = []
             self._next = eval_freq
+            # the bar to clear: the paper PID on the same tests, presets and seeds
+            self.pid = evaluate_paper_tests(PaperPID(), train_presets(metadata["config"]))
 
         def _on_step(self) -> bool:
             if self.num_timesteps >= self._next:
@@ -336,8 +342,11 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict)
             res = evaluate_paper_tests(pol, train_presets(metadata["config"]))
             score = res["mean_iae"] + 1e4 * res["stalls"]
             res["timesteps"] = self.num_timesteps
+            res["tests_below_pid"] = float(sum(res[k] < v for k, v in self.pid.items() if "/" in k))
             self.history.append(res)
             self.logger.record("eval/mean_iae", res["mean_iae"])
+            self.logger.record("eval/pid_mean_iae", self.pid["mean_iae"])
+            self.logger.record("eval/tests_below_pid", res["tests_below_pid"])
             self.logger.record("eval/stalls", res["stalls"])
             if score < self.best:
                 self.best = score
@@ -345,8 +354,28 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict)
                 train_env.save(str(run_dir / "best_vecnormalize.pkl"))
                 pol.save(run_dir / "ppo_mrbrake.npz")
             (run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
+            plot_learning_curve(self.history, self.pid, run_dir / "learning_curve.png")
 
     return PaperTestEval()
+
+
+def plot_learning_curve(history: list[dict], pid: dict, path: Path) -> None:
+    """PNG of the paper-test mean IAE (rad) against env steps, with the paper PID's as a line."""
+    from mrb_gym.plotting import _plt
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    steps = [h["timesteps"] for h in history]
+    ax.plot(steps, [h["mean_iae"] for h in history], "o-", label="policy (deterministic)")
+    ax.axhline(pid["mean_iae"], color="k", ls="--", label=f"paper PID {pid['mean_iae']:.1f} rad")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("mean IAE, six paper tests [rad]")
+    ax.set_ylim(min(min(h["mean_iae"] for h in history), pid["mean_iae"]) * 0.97, pid["mean_iae"] * 1.6)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def train(args: Args) -> Path:
@@ -373,6 +402,7 @@ def train(args: Args) -> Path:
     metadata = {"name": "ppo", "run_name": run_name, "config": cfg, "versions": vers}
 
     env = make_env(cfg, args.seed)
+    env.venv.scaling.save_beside(run_dir)
     pc, pol = dict(cfg["ppo"]), dict(cfg["policy"])
     if warm_start_teacher(cfg):
         # PPO after a clone refines it: a small step and little exploration (larger ones erased it)
@@ -427,7 +457,8 @@ def train(args: Args) -> Path:
         from_sb3(model, env, env.venv.scaling, metadata).save(run_dir / "ppo_mrbrake.npz")
     summary = {"wall_time_s": wall, "total_timesteps": int(model.num_timesteps),
                "steps_per_s": model.num_timesteps / wall,
-               "best_mean_iae": None if evalcb is None else float(evalcb.best), **bc_info}
+               "best_mean_iae": None if evalcb is None else float(evalcb.best),
+               "pid_mean_iae": None if evalcb is None else evalcb.pid["mean_iae"], **bc_info}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     print(f"trained {model.num_timesteps} steps in {wall:.1f} s ({summary['steps_per_s']:.0f} steps/s); "
           f"run dir {run_dir}; best paper-test mean IAE {summary['best_mean_iae']}")

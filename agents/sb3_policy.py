@@ -69,6 +69,8 @@ class SB3Policy:
             model = PPO.load(mp, device="cpu")
         except Exception as e:  # zipfile/pickle/torch errors: report the file, not the internals
             raise ValueError(f"{mp}: not a readable stable-baselines3 PPO model ({type(e).__name__}: {e})") from None
+        if scaling is None:
+            scaling = ActionScaling.beside(mp)
         norm = None
         if vecnormalize_path is not None:
             vp = Path(vecnormalize_path)

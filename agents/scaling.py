@@ -8,7 +8,9 @@ the exported file, so the mapping cannot drift between training, simulation and 
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -36,6 +38,28 @@ class ActionScaling:
         if box.shape != (1,):
             raise ValueError(f"expected a (1,) coil-current action space, got shape {box.shape}")
         return cls(float(box.low[0]), float(box.high[0]))
+
+    #: train.py writes the run's scaling beside its models under this name (JSON, low_A/high_A)
+    FILE = "action_scaling.json"
+
+    def save_beside(self, run_dir: "str | Path") -> Path:
+        """Write ``run_dir/action_scaling.json`` (train.py's layout), so a loader of the run's SB3
+        ``.zip`` files applies the scaling the model was trained with."""
+        p = Path(run_dir) / self.FILE
+        p.write_text(json.dumps({"low_A": self.low, "high_A": self.high}))
+        return p
+
+    @classmethod
+    def beside(cls, model_path: "str | Path") -> "ActionScaling":
+        """The scaling saved beside ``model_path`` by train.py, or the default 0..8 A if there is none."""
+        p = Path(model_path).parent / cls.FILE
+        if not p.is_file():
+            return cls()
+        try:
+            d = json.loads(p.read_text())
+            return cls(float(d["low_A"]), float(d["high_A"]))
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"{p}: not a readable action scaling file ({e})") from None
 
     def to_amps(self, y: NDArray) -> NDArray[np.float32]:
         """A, same shape as ``y``; ``y`` is clipped to [-1, 1] first (SB3's deterministic clip)."""

@@ -41,7 +41,7 @@ def run_dir(tmp_path_factory, smoke):
 
 def test_smoke_run_writes_everything(run_dir):
     for f in ("model.zip", "vecnormalize.pkl", "best_model.zip", "best_vecnormalize.pkl", "ppo_mrbrake.npz",
-              "config.json", "versions.json", "evaluations.json", "summary.json"):
+              "config.json", "versions.json", "evaluations.json", "summary.json", "learning_curve.png"):
         assert (run_dir / f).is_file(), f
     assert list((run_dir / "checkpoints").glob("ppo_*_steps.zip"))
     assert list((run_dir / "tb").rglob("events.out.tfevents.*"))
