@@ -169,8 +169,9 @@ def make_env(cfg: dict, seed: int):
         raise ValueError(f"env.n_envs = {n} must be a positive multiple of the {len(presets)} presets {presets}")
     rnd = e["randomize"]
     rnd = Randomization(**rnd) if isinstance(rnd, dict) else bool(rnd)
+    reward = RewardConfig(**cfg["reward"])
     subs = [make_sb3_vec_env(n // len(presets), seed=seed + 1000 * k, preset=pr, scenario=e["scenario"], randomize=rnd,
-                             noise=bool(e["noise"]), reward=RewardConfig(**cfg["reward"]))
+                             noise=bool(e["noise"]), reward=reward)
             for k, pr in enumerate(presets)]
     venv = subs[0] if len(subs) == 1 else ConcatVecEnv(subs)
     # the network's [-1, 1] spans the driver's 0..i_max plus a margin at each end, which the

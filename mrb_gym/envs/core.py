@@ -76,6 +76,16 @@ class RewardConfig:
     slew_weight: float = 0.002  # -, penalty on command changes (chattering), per i_max of change
     stall_speed: float = 1.0  # rad/s; below it (with a target above 5 rad/s) the wheel is lost
     stall_penalty: float = 100.0  # -, one-off penalty on a stall (kind "saturated" only)
+    # Potential-based shaping (Ng, Harada & Russell 1999), off by default: adds
+    # shaping_gamma Φ(s') − Φ(s) with Φ = −e²/(2 a) / iae_scale, e = ω − ω_d in rad/s and
+    # a = shaping_decel in rad/s² (Φ is minus the IAE still to come at a steady deceleration a),
+    # and Φ = 0 after a stall.  It leaves the optimal policy unchanged for a learner that
+    # discounts with shaping_gamma, and with shaping_gamma = 1 it changes a return only by
+    # Φ(s_T) − Φ(s_0).  What it buys: during a full-current braking the IAE reward and the
+    # shaping nearly cancel, so the large braking-phase returns no longer drown the small
+    # hold-phase advantages that decide whether a policy beats the PID (train.py uses it).
+    shaping_decel: float = 0.0  # rad/s²; 0: no shaping
+    shaping_gamma: float = 1.0  # -, the learner's discount
 
     def __post_init__(self) -> None:
         if self.kind not in REWARD_KINDS:
@@ -88,6 +98,14 @@ class RewardConfig:
                 raise ValueError(f"RewardConfig.{f.name} must be a finite number >= 0, got {v!r}")
         if self.error_scale <= 0 or self.iae_scale <= 0:
             raise ValueError("RewardConfig.error_scale and iae_scale must be > 0")
+        if self.shaping_gamma > 1:
+            raise ValueError(f"RewardConfig.shaping_gamma must be in [0, 1], got {self.shaping_gamma!r}")
+
+    def potential(self, err):
+        """Φ of the shaping for error(s) ``err`` = ω − ω_d (rad/s); 0 when shaping is off."""
+        if not self.shaping_decel:
+            return 0.0 * err
+        return -(err * err) / (2.0 * self.shaping_decel * self.iae_scale)
 
 
 #: Keys of every env's info (single, vector and SB3 alike): true signals in SI units, the
@@ -355,6 +373,7 @@ class BatchSim:
         draw no sensor noise); default all.
         """
         p, cfg = self.params, self.reward_cfg
+        phi0 = cfg.potential(self.state.omega - self.target) if cfg.shaping_decel else 0.0
         if self.scalar:
             u = min(max(float(action), 0.0), self.i_max)
         else:
@@ -394,6 +413,8 @@ class BatchSim:
             r = r - stalled * ae * (self.dt / cfg.iae_scale) * (self.horizon - self.steps)
         else:
             r = r - cfg.stall_penalty * stalled
+        if cfg.shaping_decel:
+            r = r + cfg.shaping_gamma * cfg.potential(err) * (1 - stalled) - phi0
         self.last_cmd = u
         self.prev_speed = self.meas.speed
         self.meas = measure(self.state, self.sensors, self._noise(rng, active))
