@@ -7,7 +7,7 @@
     python evaluate.py --analysis                       # the tuned PI's crossover, phase and gain margins
 
 Every policy is driven through ``mrb_gym.rollout.run`` (the same env core the training
-uses) and sees only the observation.  The time-optimal reference (``baselines.time_optimal``)
+uses) and sees only the observation.  The time-optimal reference (``mrb_gym.bounds``)
 is reported beside the policies as a bound, not run as a policy.  Errors (unknown policy,
 unreadable model file, malformed scenario or parameter file) print one line and exit with 2.
 """
@@ -21,12 +21,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from baselines import time_optimal
 from baselines.tuned import analysis_rows, format_analysis
 from mrb_gym import metrics, presets, rollout
+from mrb_gym import scenarios as scenario_lookup
 from mrb_gym import policy as policy_mod
+from mrb_gym.bounds import time_optimal
 from mrb_gym.plant.params import PlantParams
-from mrb_gym.scenarios import PAPER_TABLES, PAPER_TESTS, Scenario, load_scenarios, suite
+from mrb_gym.scenarios import PAPER_TABLES, Scenario
 
 ROOT = Path(__file__).resolve().parent
 PRETRAINED_GLOB = "agents/pretrained/*.npz"
@@ -88,21 +89,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def resolve_suite(spec: str, seed: int, episodes: int) -> list[Scenario]:
-    """The scenarios of ``--suite``."""
-    if spec == "paper":
-        return list(PAPER_TESTS.values())
-    if spec == "random":
-        if episodes < 1:
-            raise EvalError(f"--episodes must be >= 1, got {episodes}")
-        return suite(seed, episodes)
-    if spec in PAPER_TESTS:
-        return [PAPER_TESTS[spec]]
-    if not spec.endswith(".json") and not Path(spec).exists():
-        raise EvalError(f"unknown suite {spec!r}; expected paper, random, a paper test name or a .json file")
+    """The scenarios of ``--suite`` (``mrb_gym.scenarios.resolve_suite``)."""
     try:
-        return load_scenarios(spec)
-    except (ValueError, OSError) as e:
-        raise EvalError(f"malformed scenario file: {e}") from None
+        return scenario_lookup.resolve_suite(spec, seed, episodes)
+    except ValueError as e:
+        raise EvalError(str(e)) from None
 
 
 def resolve_preset(spec: str) -> PlantParams:
@@ -110,14 +101,6 @@ def resolve_preset(spec: str) -> PlantParams:
         return presets.get_params(spec)
     except (ValueError, OSError, TypeError) as e:
         raise EvalError(f"bad --preset: {e}") from None
-
-
-def make_policy(spec: str, params: PlantParams) -> tuple[str, Any]:
-    """(label, Policy) for a built-in name or a policy file path (``mrb_gym.policy.make_policy``)."""
-    try:
-        return policy_mod.make_policy(spec, params, dt=DT)
-    except ValueError as e:
-        raise EvalError(str(e).splitlines()[0]) from None
 
 
 def default_policies() -> list[str]:
@@ -139,10 +122,11 @@ def evaluate(policy_specs: Sequence[str] | None, scenarios: list[Scenario], pres
     pols: dict[str, Any] = {}
     for spec in (policy_specs if explicit else default_policies()):
         try:
-            label, pol = make_policy(spec, params)
-        except EvalError as e:
+            label, pol = policy_mod.make_policy(spec, params, dt=DT)
+        except ValueError as err:
+            e = EvalError(str(err).splitlines()[0])
             if explicit:
-                raise
+                raise e from None
             print(f"evaluate.py: skipping {spec}: {e}", file=sys.stderr)  # a found file, not one asked for
             continue
         pols.setdefault(label, pol)

@@ -63,6 +63,12 @@ class LeadPI:
             raise ValueError(f"LeadPI: unknown parameter(s) {sorted(unknown)}")
         return cls(**{**GAINS[nearest_builtin(preset)], **overrides})
 
+    @classmethod
+    def for_plant(cls, params: Any, dt: float = 0.01) -> "LeadPI":
+        """``for_preset(params)`` saturating at ``params.i_max`` A (the registry's factory; stateless, so
+        ``dt`` is unused: the observation carries the period's speed change)."""
+        return cls.for_preset(params, i_max=float(np.max(params.i_max)))
+
     def reset(self) -> None:
         """Stateless."""
 

@@ -1,6 +1,7 @@
-"""Classical controllers behind the Policy protocol, and the time-optimal reference bound."""
+"""Classical controllers behind the Policy protocol (the time-optimal bound re-exported from ``mrb_gym.bounds``)."""
+from mrb_gym.bounds import TimeOptimal, time_optimal
+
 from .pid import PaperPID
-from .time_optimal import TimeOptimal, time_optimal
 from .tuned import TunedPI
 
 __all__ = ["PaperPID", "TunedPI", "TimeOptimal", "time_optimal"]

@@ -54,6 +54,11 @@ class PaperPID:
         self._a = deriv_tau / (deriv_tau + dt)  # filter pole of the discrete derivative
         self.reset()
 
+    @classmethod
+    def for_plant(cls, params: Any, dt: float = 0.01) -> "PaperPID":
+        """The paper's gains, saturating at ``params.i_max`` A, period ``dt`` s (the registry's factory)."""
+        return cls(dt=dt, i_max=float(np.max(params.i_max)))
+
     def reset(self) -> None:
         self._integ: NDArray | None = None
         self._prev: NDArray | None = None

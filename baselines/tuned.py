@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 from scipy.optimize import brentq
 
 from mrb_gym import presets
+from mrb_gym.bounds import holding_current
 from mrb_gym.envs.observation import speeds_from_observation
 from mrb_gym.plant import dynamics
 from mrb_gym.plant.params import PlantParams
@@ -74,27 +75,6 @@ class OperatingPoint:
                 control.tf([1.0], [self.tau_coil, 1.0]),
                 control.tf([1.0], [self.tau_mag, 1.0]),
                 control.tf(num, den))
-
-
-def holding_current(params: PlantParams, target: float, theta: float) -> tuple[float, bool]:
-    """(A, reachable): the current whose steady brake torque balances the drive at ``target`` rad/s.
-
-    ``theta`` is the fluid temperature in °C (the yield stress derates with it).  Clipped to
-    [0, i_max]: 0 A if the drive alone cannot exceed the target, i_max (reachable False) if
-    even full current cannot hold it.
-    """
-    p = params
-
-    def net(m: float) -> float:  # N·m, accelerating torque at the target with magnetic state m
-        return (dynamics.drive_torque(target, p) - dynamics.brake_torque(target, m, theta, p)
-                - dynamics.bearing_torque(target, p))
-
-    i_max = float(p.i_max)
-    if net(0.0) <= 0.0:
-        return 0.0, True
-    if net(i_max) > 0.0:
-        return i_max, False
-    return float(brentq(net, 0.0, i_max, xtol=1e-9)), True
 
 
 def operating_point(params: PlantParams, target: float, dt: float) -> OperatingPoint:

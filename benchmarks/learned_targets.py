@@ -5,7 +5,7 @@
 
 Uses the shared metrics (``mrb_gym.metrics.trace_metrics``: IAE over the 20 s, settling in the
 2 % band, excursion below the target after first reaching it) and the time-optimal bound
-(``baselines.time_optimal``).  Checked: (1) IAE below the paper PID's on every paper test under
+(``mrb_gym.bounds``).  Checked: (1) IAE below the paper PID's on every paper test under
 both presets, and mean IAE not worse than the tuned PI's; (2) mean IAE on a seeded random
 suite (rig preset, randomized plant, noise) >= 20 % below the paper PID's, no stall, every
 episode reaching the target; (3) settling within 1.15x of the bound; (4) undershoot <= 1 %.

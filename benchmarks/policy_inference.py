@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> None:
         from stable_baselines3 import PPO
 
         from agents.scaling import NormalizedActionVecEnv
-        from mrb_gym.envs.vector import make_sb3_vec_env
+        from agents.vec_env import make_sb3_vec_env
 
         exp = load_policy(PRETRAINED["rig"])
         width = [W.shape[0] for W, _ in exp.weights[:-1]]

@@ -23,8 +23,8 @@ class UsageError(Exception):
     """A configuration problem reported as one line, exit status 1."""
 
 
-def make_policy(spec: str, dt: float, preset="rig"):
-    """A Policy from a name (``pid``, ``pid-tuned``, ``pretrained``) or an exported-policy path."""
+def resolve_policy(spec: str, dt: float, preset="rig"):
+    """``mrb_gym.policy.make_policy``'s Policy, its error as a UsageError."""
     from mrb_gym.policy import make_policy as resolve
 
     try:
@@ -34,20 +34,13 @@ def make_policy(spec: str, dt: float, preset="rig"):
 
 
 def resolve_scenario(spec: str):
-    """A Scenario from a paper-test name or a one-scenario .json file."""
-    from mrb_gym.scenarios import PAPER_TESTS, load_scenarios
+    """``mrb_gym.scenarios.resolve_one``'s Scenario, its error as a UsageError."""
+    from mrb_gym.scenarios import resolve_one
 
-    if spec in PAPER_TESTS:
-        return PAPER_TESTS[spec]
-    if spec.endswith(".json"):
-        try:
-            sc = load_scenarios(spec)
-        except ValueError as e:
-            raise UsageError(str(e)) from None
-        if len(sc) != 1:
-            raise UsageError(f"{spec}: the rig runs one scenario; the file holds {len(sc)}")
-        return sc[0]
-    raise UsageError(f"unknown scenario {spec!r}; expected one of {sorted(PAPER_TESTS)} or a .json file")
+    try:
+        return resolve_one(spec, "the rig")
+    except ValueError as e:
+        raise UsageError(str(e)) from None
 
 
 def free_port() -> int:
@@ -141,7 +134,7 @@ def cmd_run(a) -> int:
         limits = Limits(**lim_kw)
     except ValueError as e:
         raise UsageError(str(e)) from None
-    policy = make_policy(a.policy, T, params)
+    policy = resolve_policy(a.policy, T, params)
     if a.realtime is not None:
         from .realtime import set_realtime
 
@@ -204,7 +197,7 @@ def cmd_run(a) -> int:
         if not a.no_compare:
             from mrb_gym.rollout import run as sim_run
 
-            ref = make_policy(a.policy, T, params)
+            ref = resolve_policy(a.policy, T, params)
             tr = sim_run(ref, dataclasses.replace(sc, duration=duration), preset=a.preset, seed=a.seed, dt=T)
             ok = lg.control_rows(cols) & np.isfinite(cols["speed"])
             rig_rms = paper_rms(cols["t"][ok], cols["speed"][ok], cols["torque"][ok], cols["target"][ok])

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -157,6 +158,11 @@ class ExcitationPolicy:
         self.plan = schedule(self.config, self.dt, self.duration, self.seed, self.i_max)
         self.reset()
 
+    @classmethod
+    def for_plant(cls, params: Any, dt: float = 0.01) -> "ExcitationPolicy":
+        """The default 60 s schedule up to ``params.i_max`` A at period ``dt`` s (the registry's factory)."""
+        return cls(dt=dt, i_max=float(np.max(params.i_max)))
+
     def reset(self) -> None:
         """Back to the start of the schedule, guard released."""
         self.k = 0
@@ -193,7 +199,3 @@ class ExcitationPolicy:
         a = np.where(self.guard, 0.0, u).astype(np.float32)
         return (a.reshape(1) if single else a.reshape(-1, 1)), None
 
-
-def make_policy(dt: float = 0.01, i_max: float = 8.0, seed: int = 0, duration: float = 60.0) -> ExcitationPolicy:
-    """The excitation policy with default segments (what ``--policy excite`` should build)."""
-    return ExcitationPolicy(dt=dt, i_max=i_max, seed=seed, duration=duration)

@@ -1,7 +1,15 @@
-"""The one Policy protocol every controller implements (PID, PPO, exported, rig fallbacks)."""
+"""The one Policy protocol every controller implements, and the registry that finds them by name.
+
+Controllers live above the core (``baselines``, ``agents``); the core names them by
+``"module:attr"`` strings, as Gymnasium's registration names env classes, so resolving a name
+imports only the module that provides it (``pid`` needs neither torch nor python-control).
+"""
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+import importlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,66 +32,104 @@ class Policy(Protocol):
                 deterministic: bool = True) -> tuple[NDArray[np.float32], Any]: ...
 
 
+@dataclass(frozen=True)
+class PolicySpec:
+    """A registered controller.
+
+    ``entry_point`` is ``"module:attr"`` (``attr`` may be dotted, e.g. a classmethod); the
+    callable is called as ``factory(params)`` or, if ``periodic``, ``factory(params, dt=dt)``,
+    with ``params`` a ``PlantParams`` and ``dt`` the control period in s.
+    """
+
+    name: str
+    entry_point: str
+    doc: str = ""
+    periodic: bool = True
+
+
+#: Registered controllers by name (``register_policy``).
+registry: dict[str, PolicySpec] = {}
+#: Loaders of policy files by suffix: ``"module:attr"`` called as ``loader(path)``.
+file_loaders: dict[str, str] = {".npz": "agents.exported:load_policy"}
+DEFAULT_FILE_LOADER = ".npz"  # a policy file of another suffix is tried as an exported policy
+
+
+def register_policy(name: str, entry_point: str, doc: str = "", periodic: bool = True) -> None:
+    """Register a controller under ``name`` (see ``PolicySpec``); a name registered twice is an error."""
+    if name in registry:
+        raise ValueError(f"policy {name!r} is already registered ({registry[name].entry_point})")
+    if ":" not in entry_point:
+        raise ValueError(f"entry point {entry_point!r}: expected 'module:attr'")
+    registry[name] = PolicySpec(name, entry_point, doc, periodic)
+
+
+def load_entry_point(entry_point: str) -> Callable[..., Any]:
+    """The object ``"module:attr.sub"`` names (imports the module)."""
+    mod, _, attr = entry_point.partition(":")
+    obj: Any = importlib.import_module(mod)
+    for part in attr.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+register_policy("pid", "baselines.pid:PaperPID.for_plant", "the paper's PID + shifting rule")
+register_policy("pid-tuned", "baselines.tuned:TunedPI", "the python-control design, made for the preset")
+register_policy("lead-pi", "agents.teacher:LeadPI.for_plant",
+                "train.py's behaviour-cloning teacher, gains for the preset's actuator")
+register_policy("pretrained", "agents.exported:load_pretrained",
+                "the committed PPO export for the preset's actuator", periodic=False)
+register_policy("excite", "mrb_gym.excitation:ExcitationPolicy.for_plant",
+                "the open-loop identification excitation (60 s)")
+
 #: Controller names every front end (evaluate.py, the rig loop) understands.
-POLICY_NAMES = ("pid", "pid-tuned", "lead-pi", "pretrained", "excite")
+POLICY_NAMES = tuple(registry)
 
 
 def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str, Policy]:
-    """(label, Policy) for a controller name or an exported-policy file.
+    """(label, Policy) for a registered controller name or an exported-policy file.
 
     Parameters
     ----------
     spec : str
-        ``pid`` (the paper's PID + shifting rule), ``pid-tuned`` (the python-control design,
-        made for ``preset``), ``lead-pi`` (train.py's behaviour-cloning teacher, with the gains for
-        ``preset``'s actuator), ``pretrained`` (the committed PPO export for ``preset``'s actuator,
-        ``agents.exported.load_pretrained``), ``excite`` (the
-        open-loop identification excitation of ``mrb_gym.excitation``, 60 s) or a path to an
-        exported policy ``.npz``.
+        A name in ``registry`` (``pid``, ``pid-tuned``, ``lead-pi``, ``pretrained``, ``excite``)
+        or a path to a policy file (``file_loaders`` by suffix; ``.npz`` exported policies).
     preset : str or PlantParams
         The plant the model-based designs are made for (a preset name or parameter file).
     dt : float
         Control period, s.
+
+    Returns
+    -------
+    (str, Policy)
+        The name (or the file's stem) and the controller.
 
     Raises
     ------
     ValueError
         One line naming the problem: an unknown name, a missing or unreadable file.
     """
-    from pathlib import Path
-
     from . import presets
 
     params = presets.get_params(preset)
-    if spec == "pid":
-        from baselines.pid import PaperPID
-
-        return "pid", PaperPID(dt=dt, i_max=float(np.max(params.i_max)))
-    if spec == "pid-tuned":
-        from baselines.tuned import TunedPI
-
-        return "pid-tuned", TunedPI(params, dt=dt)
-    if spec == "lead-pi":
-        from agents.teacher import LeadPI
-
-        return "lead-pi", LeadPI.for_preset(params, i_max=float(np.max(params.i_max)))
-    if spec == "excite":
-        from .excitation import make_policy as excitation
-
-        return "excite", excitation(dt=dt, i_max=float(np.max(params.i_max)))
+    if spec in registry:
+        s = registry[spec]
+        factory = load_entry_point(s.entry_point)
+        try:
+            return spec, (factory(params, dt=dt) if s.periodic else factory(params))
+        except (OSError, KeyError) as e:  # e.g. a shipped policy file missing from the install
+            raise ValueError(f"policy {spec!r}: {str(e).splitlines()[0]}") from None
     if spec == "time-optimal":
         raise ValueError("time-optimal is a bound, not a policy: evaluate.py reports it for every "
                          "single-step scenario")
     path = Path(spec)
-    if spec != "pretrained" and not path.exists():
+    if not path.exists():
         if not path.suffix:
-            raise ValueError(f"unknown policy {spec!r}; expected one of {', '.join(POLICY_NAMES)} "
+            raise ValueError(f"unknown policy {spec!r}; expected one of {', '.join(registry)} "
                              "or a policy file path")
         raise ValueError(f"unreadable policy file {spec}: no such file")
-    from agents import exported
-
+    loader = load_entry_point(file_loaders.get(path.suffix, file_loaders[DEFAULT_FILE_LOADER]))
     try:
-        pol = exported.load_pretrained(params) if spec == "pretrained" else exported.load_policy(path)
+        pol = loader(path)
     except (OSError, KeyError, ValueError) as e:
         raise ValueError(f"unreadable policy file: {str(e).splitlines()[0]}") from None
-    return ("pretrained" if spec == "pretrained" else path.stem), pol
+    return path.stem, pol

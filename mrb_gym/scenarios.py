@@ -156,18 +156,55 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
     return [Scenario.from_dict(d, where=f"{p}[{k}]") for k, d in enumerate(items)]
 
 
+#: Suite names besides the paper-test names and scenario files: the sampler names of the env.
+SUITES = ("paper", "random")
+
+
+def resolve_suite(spec: str, seed: int = 0, episodes: int = 10, what: str = "suite") -> list[Scenario]:
+    """The one scenario lookup: ``paper`` (the six tests), ``random`` (``episodes`` seeded draws,
+    ``suite(seed, episodes)``), a paper-test name, or a scenario JSON file; ``what`` names the
+    thing looked up in the error.
+
+    Raises
+    ------
+    ValueError
+        One line: an unknown name, a bad episode count, a missing or malformed file.
+    """
+    if spec == "paper":
+        return list(PAPER_TESTS.values())
+    if spec == "random":
+        if episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {episodes}")
+        return suite(seed, episodes)
+    if spec in PAPER_TESTS:
+        return [PAPER_TESTS[spec]]
+    if not spec.endswith(".json") and not Path(spec).exists():
+        names = "" if what == "scenario" else "paper, random, "
+        raise ValueError(f"unknown {what} {spec!r}; expected {names}one of {sorted(PAPER_TESTS)} or a .json file")
+    try:
+        return load_scenarios(spec)
+    except OSError as e:
+        raise ValueError(f"{spec}: cannot read the scenario file ({e.strerror})") from None
+    except ValueError as e:
+        raise ValueError(f"malformed scenario file: {e}") from None
+
+
+def resolve_one(spec: str, who: str = "the rig") -> Scenario:
+    """One scenario (a paper-test name or a one-scenario file) for ``who``, through ``resolve_suite``."""
+    if spec in SUITES:
+        raise ValueError(f"{who} runs one scenario; {spec!r} is a suite (name one of {sorted(PAPER_TESTS)})")
+    sc = resolve_suite(spec, what="scenario")
+    if len(sc) != 1:
+        raise ValueError(f"{spec}: {who} runs one scenario; the file holds {len(sc)}")
+    return sc[0]
+
+
 def resolve(spec: "str | Scenario") -> Scenario | None:
     """A named paper test, a Scenario, or None for the sampler names ('paper', 'random', 'multistep')."""
     if isinstance(spec, Scenario):
         return spec
-    if spec in PAPER_TESTS:
-        return PAPER_TESTS[spec]
-    if spec in ("paper", "random", "multistep"):
+    if spec in SUITES + ("multistep",):
         return None
-    if isinstance(spec, str) and spec.endswith(".json"):
-        sc = load_scenarios(spec)
-        if len(sc) != 1:
-            raise ValueError(f"{spec}: an env takes one scenario; the file holds {len(sc)}")
-        return sc[0]
-    raise ValueError(f"unknown scenario {spec!r}; expected one of {sorted(PAPER_TESTS)}, "
-                     "'paper', 'random', 'multistep', or a .json file")
+    if not isinstance(spec, str):
+        raise ValueError(f"unknown scenario {spec!r}; expected a name, a .json file or a Scenario")
+    return resolve_one(spec, "an env")

@@ -12,6 +12,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from .bounds import time_optimal
 from .metrics import charged_iae, trace_metrics
 from .rollout import run
 from .scenarios import PAPER_TESTS
@@ -44,11 +45,9 @@ class TestRow:
 
 
 def bound_iae(sc, preset) -> float:
-    """rad; IAE of the time-optimal bang-hold trajectory (``baselines.time_optimal``, on its own grid).
+    """rad; IAE of the time-optimal bang-hold trajectory (``mrb_gym.bounds.time_optimal``, on its own grid).
 
     Raises ValueError for a target full current cannot hold (no bound)."""
-    from baselines.time_optimal import time_optimal
-
     return _iae_of(time_optimal(sc, preset), sc.final_target)
 
 
@@ -60,8 +59,6 @@ def _iae_of(to, target: float) -> float:
 @lru_cache(maxsize=None)
 def _references(preset: str) -> tuple[tuple[float, float, float | None, float], ...]:
     """Per paper test: (IAE paper PID, IAE tuned PI, bound settling time, bound IAE) under ``preset``."""
-    from baselines.time_optimal import time_optimal
-
     from .policy import make_policy
 
     pid, tuned = make_policy("pid", preset)[1], make_policy("pid-tuned", preset)[1]

@@ -26,7 +26,7 @@ def trained():
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from mrb_gym.envs.vector import make_sb3_vec_env
+    from agents.vec_env import make_sb3_vec_env
 
     torch.set_num_threads(1)
     env = VecNormalize(NormalizedActionVecEnv(make_sb3_vec_env(4, seed=1, preset="rig", scenario="random",
@@ -80,7 +80,7 @@ def test_policies_satisfy_protocol(trained):
 def test_sb3_adapter_rejects_ampere_action_model():
     from stable_baselines3 import PPO
 
-    from mrb_gym.envs.vector import make_sb3_vec_env
+    from agents.vec_env import make_sb3_vec_env
 
     model = PPO("MlpPolicy", make_sb3_vec_env(2, seed=0), n_steps=8, batch_size=8, device="cpu")
     with pytest.raises(ValueError, match="Box\\(-1, 1"):
@@ -185,7 +185,7 @@ def test_teacher_is_a_function_of_the_observation():
 def test_teacher_beats_paper_pid_on_every_paper_test(preset):
     # what the clone is taught must itself meet the issue-4 per-test targets on its preset
     from baselines.pid import PaperPID
-    from baselines.time_optimal import time_optimal
+    from mrb_gym.bounds import time_optimal
     from mrb_gym.metrics import charged_iae, trace_metrics
     from mrb_gym.rollout import run
     from mrb_gym.scenarios import PAPER_TESTS

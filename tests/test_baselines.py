@@ -8,7 +8,8 @@ import control
 import numpy as np
 import pytest
 
-from baselines import PaperPID, TunedPI, time_optimal
+from baselines import PaperPID, TunedPI
+from mrb_gym.bounds import time_optimal
 from baselines.tuned import design_pi, nominal_params, operating_point, pi_controller
 from mrb_gym import metrics, presets, rollout
 from mrb_gym.envs import observation as ob

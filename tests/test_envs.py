@@ -9,7 +9,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import mrb_gym
-from mrb_gym.envs import MRBrakeEnv, MRBrakeVectorEnv, make_sb3_vec_env
+from agents.vec_env import make_sb3_vec_env
+from mrb_gym.envs import MRBrakeEnv, MRBrakeVectorEnv
 from mrb_gym.envs import observation as ob
 from mrb_gym.scenarios import PAPER_TESTS, Scenario
 

@@ -1,6 +1,6 @@
 """Gymnasium environments of the MR-brake rig."""
 from .core import BatchSim, Randomization, RewardConfig
 from .mrbrake import MRBrakeEnv
-from .vector import MRBrakeVectorEnv, make_sb3_vec_env
+from .vector import MRBrakeVectorEnv
 
-__all__ = ["BatchSim", "Randomization", "RewardConfig", "MRBrakeEnv", "MRBrakeVectorEnv", "make_sb3_vec_env"]
+__all__ = ["BatchSim", "Randomization", "RewardConfig", "MRBrakeEnv", "MRBrakeVectorEnv"]
