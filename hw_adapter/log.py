@@ -51,16 +51,64 @@ class TickLog:
             self._f.close()
 
 
-def read_log(path: "str | Path") -> dict[str, np.ndarray]:
-    """Columns of a tick log as float arrays (``event`` as str); empty cells are NaN."""
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    out: dict[str, np.ndarray] = {}
-    for name in NAMES:
-        vals = [r.get(name, "") or "" for r in rows]
-        out[name] = np.array(vals, dtype=object) if name == "event" else np.array(
-            [float(v) if v not in ("",) else math.nan for v in vals])
+def read_log(path: "str | Path", required: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Columns of a tick log: float arrays (``event`` as str), empty cells NaN, blank lines skipped.
+
+    Every column of ``NAMES`` is present (NaN where the file lacks it); columns the file adds
+    are kept, as floats where they are numbers.  ``line`` holds each row's line number in the
+    file (1 = the header), for messages that name it.
+
+    Raises
+    ------
+    ValueError
+        One line naming the file and line: a missing ``required`` column, a row of the wrong
+        length, a cell of a numeric column that is not a number.  (An unreadable file raises
+        OSError.)
+    """
+    p = Path(path)
+    with open(p, newline="") as f:
+        rd = csv.reader(f)
+        header = [h.strip() for h in next(rd, [])]
+        if not header:
+            raise ValueError(f"{p}: empty file (line 1: expected a CSV header)")
+        missing = [c for c in required if c not in header]
+        if missing:
+            raise ValueError(f"{p}: line 1: missing column(s) {missing} (a log of `python -m hw_adapter run`?)")
+        rows, lines = [], []
+        for lineno, row in enumerate(rd, start=2):
+            if not any(c.strip() for c in row):
+                continue
+            if len(row) != len(header):
+                raise ValueError(f"{p}: line {lineno}: {len(row)} cells, the header has {len(header)}")
+            rows.append([c.strip() for c in row])
+            lines.append(lineno)
+    out: dict[str, np.ndarray] = {"line": np.array(lines, dtype=np.int64)}
+    for name in dict.fromkeys(NAMES + tuple(header)):
+        if name not in header:
+            out[name] = np.full(len(rows), "" if name == "event" else math.nan, dtype=object if name == "event" else float)
+            continue
+        k = header.index(name)
+        cells = [r[k] for r in rows]
+        if name == "event":
+            out[name] = np.array(cells, dtype=object)
+            continue
+        try:
+            out[name] = np.array([float(v) if v else math.nan for v in cells])
+        except ValueError:
+            bad = next(j for j, v in enumerate(cells) if v and not _is_number(v))
+            if name not in NAMES:  # a column this version does not know: kept as text
+                out[name] = np.array(cells, dtype=object)
+                continue
+            raise ValueError(f"{p}: line {lines[bad]}: column {name!r}: not a number: {cells[bad]!r}") from None
     return out
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
 
 
 def control_rows(cols: dict[str, np.ndarray]) -> np.ndarray:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from mrb_gym import identify as idf
+from mrb_gym.identify.cli import main as identify_cli
 from mrb_gym import presets
 from mrb_gym.envs.core import BatchSim
 from mrb_gym.envs.observation import build_observation
@@ -104,7 +105,7 @@ def test_unexcited_log_is_refused(tmp_path):
     path = idf.synthesize_log(tmp_path / "flat.csv", "rig", Constant(), duration=12.0, seed=0)
     with pytest.raises(ValueError, match="not excited: the coil-current command spans"):
         idf.fit(idf.read_log(path), BASE)
-    assert idf.main([str(path), "--out", str(tmp_path / "p.json")]) == 2
+    assert identify_cli([str(path), "--out", str(tmp_path / "p.json")]) == 2
     assert not (tmp_path / "p.json").exists()
 
 
@@ -135,7 +136,7 @@ def test_malformed_log_names_the_line(tmp_path, capsys):
     p.write_text("tick,t,speed\n0,0.0,127.5\n")
     with pytest.raises(ValueError, match=r"line 1: missing column\(s\) \['torque', 'current', 'command'\]"):
         idf.read_log(p)
-    assert idf.main([str(broken("text2.csv", 5, ci, "abc")), "--out", str(tmp_path / "x.json")]) == 2
+    assert identify_cli([str(broken("text2.csv", 5, ci, "abc")), "--out", str(tmp_path / "x.json")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "line 6" in err[0]
 
