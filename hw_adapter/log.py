@@ -17,6 +17,7 @@ COLUMNS = (
     ("status", "-"), ("target", "rad/s"), ("action", "A"), ("command", "A"), ("event", "-"),
 )
 NAMES = tuple(c for c, _ in COLUMNS)
+TEXT_COLUMNS = ("event",)
 
 
 class TickLog:
@@ -52,7 +53,7 @@ class TickLog:
 
 
 def read_log(path: "str | Path", required: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
-    """Columns of a tick log: float arrays (``event`` as str), empty cells NaN, blank lines skipped.
+    """Columns of a tick log: float arrays (``TEXT_COLUMNS`` as str), empty cells NaN, blank lines skipped.
 
     Every column of ``NAMES`` is present (NaN where the file lacks it); columns the file adds
     are kept, as floats where they are numbers.  ``line`` holds each row's line number in the
@@ -85,11 +86,12 @@ def read_log(path: "str | Path", required: tuple[str, ...] = ()) -> dict[str, np
     out: dict[str, np.ndarray] = {"line": np.array(lines, dtype=np.int64)}
     for name in dict.fromkeys(NAMES + tuple(header)):
         if name not in header:
-            out[name] = np.full(len(rows), "" if name == "event" else math.nan, dtype=object if name == "event" else float)
+            text = name in TEXT_COLUMNS
+            out[name] = np.full(len(rows), "" if text else math.nan, dtype=object if text else float)
             continue
         k = header.index(name)
         cells = [r[k] for r in rows]
-        if name == "event":
+        if name in TEXT_COLUMNS:
             out[name] = np.array(cells, dtype=object)
             continue
         try:

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from mrb_gym import identify as idf
-from mrb_gym.identify.cli import main as identify_cli
 from mrb_gym import presets
 from mrb_gym.envs.core import BatchSim
 from mrb_gym.envs.observation import build_observation
 from mrb_gym.excitation import ExcitationConfig, ExcitationPolicy
+from mrb_gym.identify.cli import main as identify_cli
 from mrb_gym.plant.params import PlantParams
 
 BASE = presets.get_params("rig")
@@ -186,3 +186,85 @@ def test_excitation_keeps_the_wheel_turning_on_the_plant():
         w.append(sim.state.omega)
     w = np.array(w)
     assert w.min() > 0.5 * pol.config.omega_min and np.ptp(w) > 60.0
+
+
+def test_hac_intervals_hold_where_white_ones_do_not():
+    """Least squares under AR(1) residuals (ρ = 0.9): inv(JᵀJ)·s² intervals cover the truth far less
+    than 95 % of the time; the HAC sandwich (``hac_covariance``) brings coverage back near 95 %."""
+    rng = np.random.default_rng(0)
+    n, rho, reps = 600, 0.9, 300
+    t = np.linspace(0.0, 1.0, n)
+    J = np.stack([np.ones(n), np.sin(6.0 * t)], axis=1)  # slowly varying regressor, like a replay's
+    hit_iid = hit_hac = 0
+    for _ in range(reps):
+        e = np.empty(n)
+        e[0] = rng.normal()
+        for k in range(1, n):
+            e[k] = rho * e[k - 1] + math.sqrt(1 - rho ** 2) * rng.normal()
+        y = J @ np.array([1.0, 0.5]) + e
+        beta, *_ = np.linalg.lstsq(J, y, rcond=None)
+        r = J @ beta - y  # residual sign as in the fit (model − measured)
+        cov_iid = np.linalg.inv(J.T @ J) * float(r @ r) / (n - 2)
+        cov_hac, lags = idf.hac_covariance(J, r, 1)
+        for cov, kind in ((cov_iid, "iid"), (cov_hac, "hac")):
+            ok = abs(beta[1] - 0.5) <= idf.Z95 * math.sqrt(cov[1, 1])
+            hit_iid += ok and kind == "iid"
+            hit_hac += ok and kind == "hac"
+    assert hit_iid / reps < 0.6
+    assert 0.85 <= hit_hac / reps <= 0.99
+    # white residuals: the sandwich agrees with the classical covariance
+    r = rng.normal(size=n)
+    cov_hac, _ = idf.hac_covariance(J, r, 1)
+    assert cov_hac[1, 1] == pytest.approx(np.linalg.inv(J.T @ J)[1, 1] * float(r @ r) / n, rel=0.25)
+
+
+def test_cli_checks_out_before_the_fit_and_never_overwrites(tmp_path, capsys, monkeypatch):
+    from mrb_gym.identify import cli
+
+    log = idf.synthesize_log(tmp_path / "ok.csv", "rig", ExcitationPolicy(seed=0, duration=1.0), duration=1.0)
+    monkeypatch.setattr(cli, "fit_holding", lambda *a, **k: pytest.fail("the fit ran before the inputs were checked"))
+    existing = tmp_path / "p.json"
+    existing.write_text("{}")
+    for argv, msg in (([str(log), "--out", str(tmp_path / "missing" / "x.json")], "no such directory"),
+                      ([str(log), "--out", str(existing)], "exists; choose another path or pass --force"),
+                      ([str(log), "--out", str(tmp_path / "y.json"), "--plot", str(tmp_path / "nope" / "f.png")],
+                       "no such directory"),
+                      ([str(log), "--out", str(tmp_path / "y.json"), "--hold", "viscosty"], "unknown parameter")):
+        assert identify_cli(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("python -m mrb_gym.identify: error:") and msg in err[0], err
+    assert existing.read_text() == "{}"
+
+
+def test_cli_holds_what_the_log_leaves_open_and_keeps_the_result_when_the_plot_fails(fitted, tmp_path, capsys,
+                                                                                     monkeypatch):
+    """The README flow as written: no --hold; the viscosity is held and said so in one line; a plot
+    that cannot be written is an error after the parameter file is safely written."""
+    import importlib
+
+    from mrb_gym.identify import cli, report
+
+    fit_mod = importlib.import_module("mrb_gym.identify.fit")  # the module (the package re-exports fit())
+
+    _, first, d = fitted
+    calls = []
+    real_fit = fit_mod.fit
+
+    def fit_once_cached(log, base, **kw):  # the first (unheld) fit is the fixture's: saves a 20 s fit
+        calls.append(kw.get("hold"))
+        return first if len(calls) == 1 else real_fit(log, base, **kw)
+
+    monkeypatch.setattr(fit_mod, "fit", fit_once_cached)
+    monkeypatch.setattr(report, "plot_fit", lambda *a: (_ for _ in ()).throw(OSError(28, "No space left on device")))
+    monkeypatch.setattr(cli, "plot_fit", report.plot_fit)
+    out = tmp_path / "identified.json"
+    assert identify_cli([str(d / "excite.csv"), "--out", str(out), "--plot", str(tmp_path / "fit.png")]) == 2
+    cap = capsys.readouterr()
+    assert calls == [[], ["viscosity"]]
+    held = [ln for ln in cap.err.splitlines() if "holding" in ln]
+    assert len(held) == 1 and "holding viscosity at the base's 0.1 Pa·s: the log leaves it open" in held[0]
+    assert cap.err.strip().splitlines()[-1].startswith("python -m mrb_gym.identify: error: cannot write --plot")
+    import json
+    meta = json.loads(out.read_text())["_meta"]
+    assert "viscosity" in meta["held"] and "viscosity" not in meta["ci95"]
+    assert presets.get_params(str(out)).viscosity == BASE.viscosity

@@ -41,15 +41,38 @@ the command lines; see CONTRIBUTING.md):
 """
 from __future__ import annotations
 
-from .fit import (MAX_REL_CI, Z95, Estimate, FitResult, check_excitation, check_identified, fit,
-                  noise_levels, unidentified)
+from .fit import (
+                  MAX_REL_CI,
+                  Z95,
+                  Estimate,
+                  FitResult,
+                  check_excitation,
+                  check_identified,
+                  fit,
+                  fit_holding,
+                  hac_covariance,
+                  noise_levels,
+                  unidentified,
+)
 from .quantities import BY_NAME, NUISANCE, PARAMS, STAGES, Param, values_of, with_values
 from .recording import synthesize_log
-from .replay import (MAX_DEAD_TIME, OUTPUTS, PLANT_DT, REQUIRED, TIMING, UNITS, Replay, RigLog, build_replay,
-                     read_log, simulate)
+from .replay import (
+                  MAX_DEAD_TIME,
+                  OUTPUTS,
+                  PLANT_DT,
+                  REQUIRED,
+                  TIMING,
+                  UNITS,
+                  Replay,
+                  RigLog,
+                  build_replay,
+                  read_log,
+                  simulate,
+)
 from .report import format_report, plot_fit
 
-__all__ = ["MAX_REL_CI", "Z95", "Estimate", "FitResult", "check_excitation", "check_identified", "fit",
+__all__ = ["MAX_REL_CI", "Z95", "Estimate", "FitResult", "check_excitation", "check_identified", "fit", "fit_holding",
+           "hac_covariance",
            "noise_levels", "unidentified", "BY_NAME", "NUISANCE", "PARAMS", "STAGES", "Param", "values_of",
            "with_values", "synthesize_log", "MAX_DEAD_TIME", "OUTPUTS", "PLANT_DT", "REQUIRED", "TIMING",
            "UNITS", "Replay", "RigLog", "build_replay", "read_log", "simulate", "format_report", "plot_fit"]

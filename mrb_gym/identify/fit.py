@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -48,18 +48,24 @@ class Estimate:
 @dataclass
 class FitResult:
     params: PlantParams  # identified parameters (base + fitted)
-    estimates: dict[str, Estimate]
+    estimates: dict[str, Estimate]  # 95 % intervals: HAC + what the held parameters leave open
     rms: dict[str, float]  # output -> RMS residual in its unit
     noise: dict[str, float]  # output -> weight (sensor noise std)
     replay: Replay
     sim: dict[str, NDArray]  # re-simulated outputs at the identified parameters
     nfev: int
     log: RigLog
+    estimates_iid: dict[str, Estimate] = field(default_factory=dict)  # intervals if residuals were white
+    estimates_hac: dict[str, Estimate] = field(default_factory=dict)  # HAC alone (held ones exact)
+    hac_lags: int = 0  # samples of residual correlation the intervals allow for
+    held: dict[str, str] = field(default_factory=dict)  # parameter -> why it was kept from the base
 
     def meta(self, base_name: str) -> dict:
         return {"identified_by": "mrb_gym.identify", "source_log": str(Path(self.log.path).resolve()),
                 "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                 "base": base_name, "log_duration_s": round(self.log.duration, 3),
+                "held": dict(self.held), "ci_method": f"HAC (Newey-West, Bartlett kernel, {self.hac_lags} lags) + held parameters "
+                              f"considered at ±{100 * HELD_REL_CI:g} % (95 %)",
                 "ci95": {k: [e.ci_low, e.ci_high] for k, e in self.estimates.items()},
                 "units": {k: e.unit for k, e in self.estimates.items()},
                 "residual_rms": {f"{k} [{UNITS[k]}]": v for k, v in self.rms.items()},
@@ -86,6 +92,111 @@ def check_excitation(log: RigLog, min_duration: float = 10.0, min_current_range:
     if span < min_speed_range:
         raise ValueError(f"{log.path}: not excited: the speed spans {span:.2f} rad/s (< {min_speed_range:g}); "
                          f"inertia and the drive characteristic (drive_slip_slope_total) cannot be identified")
+
+
+#: Relative 95 % half-width assumed for every parameter the fit keeps from the base (held or not
+#: separable from one log): its error moves the fitted ones, and the intervals carry that
+#: ("consider" covariance).  The bearings and a held viscosity are rarely known better than this.
+HELD_REL_CI = 0.5
+#: Absolute 95 % half-width assumed for held linear parameters (load-cell offset, clearance), N·m.
+HELD_ABS_CI = 0.1
+#: PlantParams fields no log separates from the drive (always kept from the base), considered too.
+CONSIDER = ("bearing_viscous", "bearing_coulomb")
+_H = 1e-4  # step of the forward differences in the fit's coordinates
+
+
+def _to_x(names: Sequence[str], v: dict) -> NDArray:
+    """The fit's coordinates: log of positive parameters, the value of linear ones."""
+    return np.array([math.log(max(v[k], 1e-12)) if BY_NAME[k].log else v[k] for k in names])
+
+
+def _from_x(names: Sequence[str], x: NDArray, v: dict) -> dict:
+    d = dict(v)
+    for k, xi in zip(names, x):
+        d[k] = math.exp(xi) if BY_NAME[k].log else float(xi)
+    return d
+
+
+def _scaled(rep: Replay, sig: dict, out: dict, outputs: Sequence[str]) -> NDArray:
+    """Residuals (simulated − measured) / noise, shape (batch, outputs · samples), output-major."""
+    return np.concatenate([((out[o] - rep.meas[o]) / sig[o]).reshape(out[o].shape[0], -1) for o in outputs], axis=1)
+
+
+def _solve(rep: Replay, base: PlantParams, sig: dict, names: Sequence[str], outputs: Sequence[str], v: dict,
+           max_nfev: int):
+    """Least squares over ``names`` on ``outputs`` from ``v``: (values, scipy result or None)."""
+    if not names:
+        return v, None
+    x0 = _to_x(names, v)
+    cache: dict = {}
+
+    def fun(x):
+        key = x.tobytes()
+        if key not in cache:
+            cache.clear()
+            cache[key] = _scaled(rep, sig, simulate(rep, base, [_from_x(names, x, v)]), outputs)[0]
+        return cache[key]
+
+    def jac(x):
+        # one batched roll-out: the point and a forward step in each coordinate
+        pts = [x] + [x + _H * np.eye(len(x))[i] for i in range(len(x))]
+        r = _scaled(rep, sig, simulate(rep, base, [_from_x(names, xx, v) for xx in pts]), outputs)
+        cache.clear()
+        cache[x.tobytes()] = r[0]
+        return ((r[1:] - r[0]) / _H).T
+
+    # log parameters within a factor 20 of the start (keeps a wild step from overflowing the roll-out)
+    span = math.log(20.0)
+    lb = np.array([x0[i] - span if BY_NAME[k].log else (0.0 if k == "torque_clearance" else -np.inf)
+                   for i, k in enumerate(names)])
+    ub = np.array([x0[i] + span if BY_NAME[k].log else np.inf for i, k in enumerate(names)])
+    x0 = np.maximum(x0, lb + 1e-9)
+    res = least_squares(fun, x0, jac=jac, bounds=(lb, ub), method="trf", x_scale="jac",
+                        max_nfev=max_nfev, xtol=1e-8, ftol=1e-10)
+    return _from_x(names, res.x, v), res
+
+
+def consider_covariance(rep: Replay, base: PlantParams, sig: dict, vals: dict, names: Sequence[str],
+                        J: NDArray, held: Sequence[str]) -> NDArray:
+    """Covariance the held parameters add to the fitted ones (Schmidt's "consider" parameters).
+
+    A held parameter c off by δc moves the optimum by ``S_c δc`` with ``S_c = −(JᵀJ)⁺ Jᵀ ∂r/∂c``;
+    with δc of standard deviation σ_c (``HELD_REL_CI`` in log space, ``HELD_ABS_CI`` for linear
+    ones, as 95 % half-widths) the estimates gain ``Σ_c σ_c² S_c S_cᵀ``.
+
+    Parameters
+    ----------
+    rep, base, sig, vals
+        The replay, base parameters, noise weights and values at the optimum.
+    names : sequence of str
+        Fitted parameters (the columns of ``J``).
+    J : ndarray, shape (m, len(names))
+        Jacobian of the scaled residuals at the optimum.
+    held : sequence of str
+        Names in ``PARAMS`` or ``CONSIDER``.
+    """
+    n_p = len(names)
+    out = np.zeros((n_p, n_p))
+    if not held:
+        return out
+    r0 = _scaled(rep, sig, simulate(rep, base, [vals]), OUTPUTS)[0]
+    pinv = np.linalg.pinv(J)
+    for c in held:
+        if c in BY_NAME:
+            log = BY_NAME[c].log
+            v = dict(vals)
+            v[c] = vals[c] * math.exp(_H) if log else vals[c] + _H
+            r1 = _scaled(rep, sig, simulate(rep, base, [v]), OUTPUTS)[0]
+        else:
+            log = True
+            x = float(getattr(base, c))
+            if x == 0.0:
+                continue
+            r1 = _scaled(rep, sig, simulate(rep, base.replace(**{c: x * math.exp(_H)}), [vals]), OUTPUTS)[0]
+        s = -pinv @ ((r1 - r0) / _H)
+        sd = (math.log(1.0 + HELD_REL_CI) if log else HELD_ABS_CI) / Z95
+        out += sd ** 2 * np.outer(s, s)
+    return out
 
 
 def fit(log: RigLog, base: PlantParams, *, dt: float = PLANT_DT, hold: Sequence[str] = (),
@@ -127,52 +238,11 @@ def fit(log: RigLog, base: PlantParams, *, dt: float = PLANT_DT, hold: Sequence[
     free = [p.name for p in PARAMS if p.name not in hold]
     nfev = 0
 
-    def to_x(names, v):
-        return np.array([math.log(max(v[k], 1e-12)) if BY_NAME[k].log else v[k] for k in names])
-
-    def from_x(names, x, v):
-        d = dict(v)
-        for k, xi in zip(names, x):
-            d[k] = math.exp(xi) if BY_NAME[k].log else float(xi)
-        return d
-
-    def residuals(out: dict, outputs) -> NDArray:
-        return np.concatenate([((out[o] - rep.meas[o]) / sig[o]).reshape(out[o].shape[0], -1) for o in outputs], axis=1)
-
     def solve(names, outputs, v):
         nonlocal nfev
-        names = [k for k in names if k in free]
-        if not names:
-            return v, None
-        x0 = to_x(names, v)
-        h = 1e-4
-        cache: dict = {}
-
-        def fun(x):
-            key = x.tobytes()
-            if key not in cache:
-                cache.clear()
-                cache[key] = residuals(simulate(rep, base, [from_x(names, x, v)]), outputs)[0]
-            return cache[key]
-
-        def jac(x):
-            # one batched roll-out: the point and a forward step in each coordinate
-            pts = [x] + [x + h * np.eye(len(x))[i] for i in range(len(x))]
-            r = residuals(simulate(rep, base, [from_x(names, xx, v) for xx in pts]), outputs)
-            cache.clear()
-            cache[x.tobytes()] = r[0]
-            return ((r[1:] - r[0]) / h).T
-
-        # log parameters within a factor 20 of the start (keeps a wild step from overflowing the roll-out)
-        span = math.log(20.0)
-        lb = np.array([x0[i] - span if BY_NAME[k].log else (0.0 if k == "torque_clearance" else -np.inf)
-                       for i, k in enumerate(names)])
-        ub = np.array([x0[i] + span if BY_NAME[k].log else np.inf for i, k in enumerate(names)])
-        x0 = np.maximum(x0, lb + 1e-9)
-        res = least_squares(fun, x0, jac=jac, bounds=(lb, ub), method="trf", x_scale="jac",
-                            max_nfev=max_nfev, xtol=1e-8, ftol=1e-10)
-        nfev += res.nfev
-        return from_x(names, res.x, v), res
+        v, res = _solve(rep, base, sig, [k for k in names if k in free], outputs, v, max_nfev)
+        nfev += res.nfev if res is not None else 0
+        return v, res
 
     if staged:
         for names, outputs in STAGES:
@@ -182,26 +252,117 @@ def fit(log: RigLog, base: PlantParams, *, dt: float = PLANT_DT, hold: Sequence[
     vals, res = solve(free, OUTPUTS, vals)
     say(f"joint: cost {res.cost:.4g} after {res.nfev} evaluations")
     names = [k for k in free]
-    # covariance from the Jacobian at the optimum: inv(JᵀJ) · residual variance (scaled residuals)
     J, r = res.jac, res.fun
     dof = max(len(r) - len(names), 1)
-    s2 = float(r @ r) / dof
-    cov = _covariance(J) * s2
+    cov_iid = _covariance(J) * float(r @ r) / dof  # inv(JᵀJ) · residual variance: white residuals only
+    cov_hac, lags = hac_covariance(J, r, len(OUTPUTS))
+    held = [k for k in BY_NAME if k not in free] + list(CONSIDER)
+    cov = cov_hac + consider_covariance(rep, base, sig, vals, names, J, held)
+    est = _estimates(names, vals, cov)
+    est_iid, est_hac = _estimates(names, vals, cov_iid), _estimates(names, vals, cov_hac)
+    sim = simulate(rep, base, [vals])
+    rms = {o: float(np.sqrt(np.mean((sim[o][0] - rep.meas[o]) ** 2))) for o in OUTPUTS}
+    result = FitResult(with_values(base, vals), est, rms, sig, rep, {o: sim[o][0] for o in OUTPUTS},
+                       nfev, log, est_iid, est_hac, lags, {k: "--hold" for k in hold})
+    check_identified(result, max_rel_ci)
+    return result
+
+
+def _estimates(names: Sequence[str], vals: dict, cov: NDArray) -> dict[str, Estimate]:
+    """95 % intervals from a covariance in the fit's coordinates (log for positive parameters)."""
     est = {}
     for i, k in enumerate(names):
         sd = math.sqrt(cov[i, i]) if math.isfinite(cov[i, i]) and cov[i, i] >= 0 else math.inf
         v = vals[k]
         if BY_NAME[k].log:
-            lo, hi = v * math.exp(-Z95 * sd), v * math.exp(Z95 * sd) if sd < 700 else math.inf
+            lo, hi = v * math.exp(-Z95 * sd), (v * math.exp(Z95 * sd) if sd < 700 else math.inf)
         else:
             lo, hi = v - Z95 * sd, v + Z95 * sd
         est[k] = Estimate(k, v, lo, hi, BY_NAME[k].unit)
-    sim = simulate(rep, base, [vals])
-    rms = {o: float(np.sqrt(np.mean((sim[o][0] - rep.meas[o]) ** 2))) for o in OUTPUTS}
-    result = FitResult(with_values(base, vals), est, rms, sig, rep, {o: sim[o][0] for o in OUTPUTS},
-                       nfev, log)
-    check_identified(result, max_rel_ci)
-    return result
+    return est
+
+
+def hac_lags(scores: NDArray) -> int:
+    """Bartlett bandwidth, samples: twice the longest lag at which a score's autocorrelation
+    stays above 0.1 (at least Newey and West's 4 (n/100)^(2/9); at most n/4)."""
+    n = len(scores)
+    g = scores - scores.mean(axis=0)
+    f = np.fft.rfft(g, 2 * n, axis=0)
+    ac = np.fft.irfft(f * np.conj(f), axis=0)[:n]
+    ac = ac / np.where(ac[0] > 0, ac[0], 1.0)
+    below = np.abs(ac) < 0.1
+    first = np.where(below.any(axis=0), below.argmax(axis=0), n)  # first lag under 0.1, per score
+    rule = int(4 * (n / 100.0) ** (2.0 / 9.0))
+    return int(min(max(2 * int(first.max()), rule), n // 4))
+
+
+def hac_covariance(J: NDArray, r: NDArray, n_outputs: int, lags: int | None = None) -> tuple[NDArray, int]:
+    """Sandwich covariance of least-squares estimates with correlated residuals (Newey and West 1987).
+
+    The residuals of a replay are not white: the speed quantization, the dead-time grid and any
+    model error leave runs of same-signed residuals, and ``inv(JᵀJ)·s²`` then understates the
+    variance (intervals that miss the truth).  Here ``B⁻¹ S B⁻¹`` with ``B = JᵀJ`` and ``S`` the
+    Bartlett-weighted sum of the score autocovariances, the score of sample t being
+    ``g_t = Σ_outputs J_{o,t}ᵀ r_{o,t}``.
+
+    Parameters
+    ----------
+    J : ndarray, shape (n_outputs · n, P)
+        Jacobian of the scaled residuals, rows output-major (all samples of one output, then the next).
+    r : ndarray, shape (n_outputs · n,)
+        Scaled residuals at the optimum, same order.
+    n_outputs : int
+        Outputs stacked in ``r``.
+    lags : int, optional
+        Bartlett bandwidth in samples; default ``hac_lags`` of the scores.
+
+    Returns
+    -------
+    (ndarray, int)
+        The (P, P) covariance (infinite on directions the data do not determine) and the lags used.
+    """
+    b_inv = _covariance(J)
+    m, n_p = J.shape
+    g = (J * r[:, None]).reshape(n_outputs, m // n_outputs, n_p).sum(axis=0)
+    L = hac_lags(g) if lags is None else int(lags)
+    S = g.T @ g
+    for lag in range(1, L + 1):
+        G = g[lag:].T @ g[:-lag]
+        S += (1.0 - lag / (L + 1.0)) * (G + G.T)
+    ok = np.isfinite(np.diag(b_inv))
+    cov = np.full((n_p, n_p), np.inf)
+    sub = b_inv[np.ix_(ok, ok)]
+    cov[np.ix_(ok, ok)] = sub @ S[np.ix_(ok, ok)] @ sub
+    return cov, L
+
+
+def fit_holding(log: RigLog, base: PlantParams, *, hold: Sequence[str] = (), max_rel_ci: float = MAX_REL_CI,
+                say: Callable[[str], None] | None = None, auto_hold: bool = True, **kw) -> FitResult:
+    """``fit``, then, if the log leaves ``holdable`` parameters open (``unidentified``) and
+    ``auto_hold``, the fit again with those kept at the base's value, each announced in one line
+    through ``say``.  ``kw`` go to ``fit``.
+
+    Raises ValueError (``check_identified``) if a parameter is left open that is not holdable
+    (or any, without ``auto_hold``).
+    """
+    say = say or (lambda s: None)
+    hold = list(hold)
+    res = fit(log, base, hold=hold, max_rel_ci=math.inf, **kw)
+    auto: dict[str, str] = {}
+    for _ in range(3 if auto_hold else 0):  # holding one can, rarely, leave a correlated one open
+        bad = unidentified(res, max_rel_ci)
+        soft = {k: why for k, why in bad.items() if BY_NAME[k].holdable}
+        if not soft or len(soft) < len(bad):
+            break
+        for k, why in soft.items():
+            v = values_of(base)[k]
+            say(f"holding {k} at the base's {v:.4g} {BY_NAME[k].unit}: the log leaves it open ({why.split(' ', 1)[1]})")
+        hold = hold + list(soft)
+        auto.update({k: f"left open by the log: {why.split(' ', 1)[1]}" for k, why in soft.items()})
+        res = fit(log, base, hold=hold, max_rel_ci=math.inf, **kw)
+        res.held.update(auto)
+    check_identified(res, max_rel_ci)
+    return res
 
 
 def unidentified(res: FitResult, max_rel_ci: float = MAX_REL_CI) -> dict[str, str]:

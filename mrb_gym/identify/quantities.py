@@ -15,6 +15,10 @@ class Param:
     unit: str
     log: bool = True
     ci_abs: float = 0.0  # refusal threshold on the CI half-width in the unit (linear parameters)
+    #: a log may leave it open without anything being wrong with the log: its torque is below the
+    #: load cell's noise and clearance (viscous drag, the cell's offset and dead band), so the CLI
+    #: then keeps the base's value and says so, instead of refusing
+    holdable: bool = False
 
 
 PARAMS = (
@@ -25,12 +29,12 @@ PARAMS = (
     Param("drive_speed", "rad/s"),
     Param("tau_sat", "Pa"),
     Param("k_field", "m/A"),
-    Param("viscosity", "Pa·s"),
+    Param("viscosity", "Pa·s", holdable=True),
     Param("dead_time", "s"),
     Param("tau_coil", "s"),
     Param("tau_mag", "s"),
-    Param("torque_offset", "N·m", log=False, ci_abs=0.05),
-    Param("torque_clearance", "N·m", log=False, ci_abs=0.05),
+    Param("torque_offset", "N·m", log=False, ci_abs=0.05, holdable=True),
+    Param("torque_clearance", "N·m", log=False, ci_abs=0.05, holdable=True),
 )
 BY_NAME = {p.name: p for p in PARAMS}
 #: Stages: (parameters, outputs compared).  The joint polish fits all of them on all outputs.
