@@ -23,8 +23,8 @@ from typing import Any, Sequence
 
 from baselines.tuned import analysis_rows, format_analysis
 from mrb_gym import metrics, presets, rollout
-from mrb_gym import scenarios as scenario_lookup
 from mrb_gym import policy as policy_mod
+from mrb_gym import scenarios as scenario_lookup
 from mrb_gym.bounds import time_optimal
 from mrb_gym.plant.params import PlantParams
 from mrb_gym.scenarios import PAPER_TABLES, Scenario

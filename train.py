@@ -127,8 +127,8 @@ def make_env(cfg: dict, seed: int):
 
     from agents.mixed import ConcatVecEnv
     from agents.scaling import NormalizedActionVecEnv
-    from mrb_gym.envs.core import Randomization, RewardConfig
     from agents.vec_env import make_sb3_vec_env
+    from mrb_gym.envs.core import Randomization, RewardConfig
 
     e = cfg["env"]
     presets = [e["preset"]] if isinstance(e["preset"], str) else list(e["preset"])
