@@ -6,8 +6,8 @@
     python evaluate.py --suite my_tests.json            # scenarios from a JSON file (see README)
     python evaluate.py --analysis                       # the tuned PI's crossover, phase and gain margins
 
-Every policy is driven through ``mrb_gym.rollout.run`` (the same env core the training
-uses) and sees only the observation.  The time-optimal reference (``mrb_gym.bounds``)
+Every policy is driven through ``mrb_gym.rollout.run_suite`` (the same env core and seeding rule
+the training's evaluation uses) and sees only the observation.  The time-optimal reference (``mrb_gym.bounds``)
 is reported beside the policies as a bound, not run as a policy.  Errors (unknown policy,
 unreadable model file, malformed scenario or parameter file) print one line and exit with 2.
 """
@@ -132,13 +132,13 @@ def evaluate(policy_specs: Sequence[str] | None, scenarios: list[Scenario], pres
         pols.setdefault(label, pol)
     column = "exp" if preset == "rig" else "sim"
     ev = Evaluation(preset, suite_label, column, scenarios, list(pols))
-    jobs = [(lbl, sc) for lbl in pols for sc in scenarios]
     from tqdm import tqdm
-    for lbl, sc in tqdm(jobs, desc="roll-outs", unit="ep", disable=not progress, file=sys.stderr):
-        tr = rollout.run(pols[lbl], sc, params, seed=seed, dt=DT)
-        ref = PAPER_TABLES[sc.name][column] if sc.name in PAPER_TABLES else None
-        ev.traces[(lbl, sc.name)] = tr
-        ev.results.append({"policy": lbl, "scenario": sc.name, "metrics": metrics.trace_metrics(tr, ref)})
+    for lbl in tqdm(pols, desc="policies", unit="policy", disable=not progress, file=sys.stderr):
+        # the one suite runner: scenario k runs with seed + k
+        for sc, tr in zip(scenarios, rollout.run_suite(pols[lbl], scenarios, params, seed=seed, dt=DT)):
+            ref = PAPER_TABLES[sc.name][column] if sc.name in PAPER_TABLES else None
+            ev.traces[(lbl, sc.name)] = tr
+            ev.results.append({"policy": lbl, "scenario": sc.name, "metrics": metrics.trace_metrics(tr, ref)})
     if bound:
         for sc in tqdm(scenarios, desc="bounds", unit="sc", disable=not progress, file=sys.stderr):
             try:

@@ -14,7 +14,7 @@ import numpy as np
 
 from .bounds import time_optimal
 from .metrics import charged_iae, trace_metrics
-from .rollout import run
+from .rollout import run_suite
 from .scenarios import PAPER_TESTS
 
 SETTLE_RATIO = 1.15  # -, settling time over the time-optimal bound's
@@ -62,22 +62,21 @@ def _references(preset: str) -> tuple[tuple[float, float, float | None, float], 
     from .policy import make_policy
 
     pid, tuned = make_policy("pid", preset)[1], make_policy("pid-tuned", preset)[1]
+    tests = list(PAPER_TESTS.values())
     out = []
-    for k, sc in enumerate(PAPER_TESTS.values()):
+    for sc, tp, tt in zip(tests, run_suite(pid, tests, preset=preset), run_suite(tuned, tests, preset=preset)):
         to = time_optimal(sc, preset)
-        out.append((charged_iae(run(pid, sc, preset=preset, seed=k), sc.duration),
-                    charged_iae(run(tuned, sc, preset=preset, seed=k), sc.duration),
-                    to.t_settle, _iae_of(to, sc.final_target)))
+        out.append((charged_iae(tp, sc.duration), charged_iae(tt, sc.duration), to.t_settle,
+                    _iae_of(to, sc.final_target)))
     return tuple(out)
 
 
 def paper_test_rows(policy, preset: str) -> list[TestRow]:
-    """The six paper tests of ``policy`` under ``preset`` (a built-in preset name), seeded per test
-    exactly as the baselines' roll-outs are."""
+    """The six paper tests of ``policy`` under ``preset`` (a built-in preset name), rolled out by the
+    one suite runner (``rollout.run_suite``, test k with seed k) as the baselines' are."""
     rows = []
-    for k, ((name, sc), (i_pid, i_tuned, t_bound, i_bound)) in enumerate(zip(PAPER_TESTS.items(),
-                                                                               _references(preset))):
-        tr = run(policy, sc, preset=preset, seed=k)
+    traces = run_suite(policy, list(PAPER_TESTS.values()), preset=preset)
+    for (name, sc), (i_pid, i_tuned, t_bound, i_bound), tr in zip(PAPER_TESTS.items(), _references(preset), traces):
         m = trace_metrics(tr)
         ts = m["t_settle"]
         ratio = ts / t_bound if (ts is not None and t_bound) else float("inf")
