@@ -393,26 +393,27 @@ class BatchSim:
                 self.next_switch[k] = self._switch_after(sc, self.t[k] + 1e-9)
         w = self.state.omega
         err = w - self.target
-        iae = cfg.kind == "iae"
+        iae, k_iae = cfg.kind == "iae", self.dt / cfg.iae_scale
         if self.scalar:
             ae = abs(err)
-            r = -ae * (self.dt / cfg.iae_scale) if iae else -min(ae / cfg.error_scale, 1.0)
-            du = abs(u - self.last_cmd)
+            r = -ae * k_iae if iae else -min(ae / cfg.error_scale, 1.0)
             stalled = w < cfg.stall_speed and self.target > 5.0
+            if cfg.slew_weight:
+                r -= cfg.slew_weight / self.i_max * abs(u - self.last_cmd)
+            if cfg.current_weight:
+                r -= cfg.current_weight * (u / self.i_max) ** 2
+            if stalled:  # the episode ends: charge the final error for the rest of the test (charged_iae)
+                r -= ae * k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty
         else:
             ae = np.abs(err)
-            r = -ae * (self.dt / cfg.iae_scale) if iae else -np.minimum(ae * (1.0 / cfg.error_scale), 1.0)
-            du = np.abs(u - self.last_cmd)
+            r = -ae * k_iae if iae else -np.minimum(ae * (1.0 / cfg.error_scale), 1.0)
             stalled = (w < cfg.stall_speed) & (self.target > 5.0)
-        if cfg.slew_weight:
-            r = r - cfg.slew_weight / self.i_max * du
-        if cfg.current_weight:
-            r = r - cfg.current_weight * (u / self.i_max) ** 2
-        if iae:
-            # a stall ends the episode: charge its final error for the rest of the test (charged_iae)
-            r = r - stalled * ae * (self.dt / cfg.iae_scale) * (self.horizon - self.steps)
-        else:
-            r = r - cfg.stall_penalty * stalled
+            if cfg.slew_weight:
+                r -= cfg.slew_weight / self.i_max * np.abs(u - self.last_cmd)
+            if cfg.current_weight:
+                r -= cfg.current_weight * (u / self.i_max) ** 2
+            if stalled.any():
+                r -= stalled * (ae * k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty)
         if cfg.shaping_decel:
             r = r + cfg.shaping_gamma * cfg.potential(err) * (1 - stalled) - phi0
         self.last_cmd = u
