@@ -8,6 +8,12 @@
    (read the input block, write the command block) against the same kind of emulator, on the same
    schedule, with no policy, supervisor or log; the loop's latency is printed as a ratio to it.
 
+5. ``--map2 FILE`` (default ``configs/regmaps/two-reads.toml``): the main run again with a register
+   map that needs two reads per tick, its p99 beside the default map's (same run, same machine).
+
+``--soak``: only the main run (e.g. ``--soak --duration 3600 --realtime``): ticks, missed (loop's
+and rig's), p99, max, trips.
+
 Every run is the real CLI (``python -m hw_adapter run``) with its own spawned emulator process.
 """
 from __future__ import annotations
@@ -75,6 +81,9 @@ def main(argv=None) -> int:
     ap.add_argument("--sweep-duration", type=float, default=10.0, help="s per sweep rate")
     ap.add_argument("--scenario", default="paper-10kg-300rpm", help="tracking scenario")
     ap.add_argument("--out", default=None, help="write the figures as JSON here")
+    ap.add_argument("--map2", default=str(Path(__file__).resolve().parents[1] / "configs/regmaps/two-reads.toml"),
+                    help="register map needing two reads per tick, measured beside the default ('' to skip)")
+    ap.add_argument("--soak", action="store_true", help="only the main run (a long soak): no peer, sweep, maps, tracking")
     ap.add_argument("--realtime", action="store_true",
                     help="loop, emulators and the peer under SCHED_FIFO (hw_adapter run --realtime; needs root)")
     a = ap.parse_args(argv)
@@ -89,10 +98,26 @@ def main(argv=None) -> int:
     s = cli(tmp / "main.csv", "--rate", str(a.rate), "--duration", str(a.duration), "--no-compare")
     tm = s.get("timing", {})
     res["main"] = tm
+    res["main_outcome"], res["main_reason"] = s.get("outcome"), s.get("reason")
     print(f"{a.rate:g} Hz for {a.duration:g} s: ticks {tm.get('ticks')}  missed {tm.get('missed')} "
-          f"({tm.get('missed_pct', math.nan):.3f} %)  p50 {tm.get('latency_p50_ms', math.nan):.3f} ms  "
+          f"({tm.get('missed_pct', math.nan):.3f} %; loop {tm.get('missed_loop')}, rig {tm.get('missed_rig')})  "
+          f"p50 {tm.get('latency_p50_ms', math.nan):.3f} ms  "
           f"p99 {tm.get('latency_p99_ms', math.nan):.3f} ms  max {tm.get('latency_max_ms', math.nan):.3f} ms  "
-          f"[{s.get('outcome')}]", flush=True)
+          f"trips {int(s.get('outcome') == 'trip')}  [{s.get('outcome')}: {s.get('reason')}]", flush=True)
+    if a.soak:
+        if a.out:
+            Path(a.out).write_text(json.dumps(res, indent=2) + "\n")
+        return 0 if s.get("outcome") == "ok" else 1
+    if a.map2:
+        s2 = cli(tmp / "map2.csv", "--rate", str(a.rate), "--duration", str(a.duration), "--no-compare",
+                 "--map", a.map2)
+        t2 = s2.get("timing", {})
+        res["map2"] = {"map": a.map2, **t2, "outcome": s2.get("outcome")}
+        print(f"two-read map ({Path(a.map2).name}), same rate and duration: missed {t2.get('missed_pct', math.nan):.3f} %"
+              f"  p50 {t2.get('latency_p50_ms', math.nan):.3f} ms  p99 {t2.get('latency_p99_ms', math.nan):.3f} ms"
+              f"  (default map p99 {tm.get('latency_p99_ms', math.nan):.3f} ms; ratio "
+              f"{t2.get('latency_p99_ms', math.nan) / tm.get('latency_p99_ms', math.nan):.2f})  [{s2.get('outcome')}]",
+              flush=True)
     peer = peer_pymodbus(a.rate, min(a.duration, 20.0))
     res["peer_pymodbus"] = peer
     print(f"peer (bare pymodbus exchange, same schedule): p50 {peer['latency_p50_ms']:.3f} ms  p99 "

@@ -1,8 +1,10 @@
 """``python -m hw_adapter run``: run a policy on the rig (or on a spawned emulator) over Modbus.
+``python -m hw_adapter probe URL --map FILE``: commissioning check of a rig's register map.
 
-Exit status: 0 completed; 1 usage/configuration error (bad URL, unreachable rig, unknown policy);
-3 safety trip (including a refused enable); 4 lost connection; 130 Ctrl-C; 143 SIGTERM.
-Every non-zero exit prints one line ``hw_adapter: <reason>`` on stderr.
+Exit status: 0 completed; 2 usage/configuration error (bad option, URL, map or output path,
+unreachable rig, unknown policy; one line ``hw_adapter: error: <reason>``); 3 safety trip
+(including a refused enable); 4 lost connection; 130 Ctrl-C; 143 SIGTERM.  Every non-zero exit
+prints one line ``hw_adapter: ...`` on stderr.
 """
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ import numpy as np
 
 
 class UsageError(Exception):
-    """A configuration problem reported as one line, exit status 1."""
+    """A configuration problem reported as one line, exit status 2."""
 
 
 def make_policy(spec: str, dt: float, preset="rig"):
@@ -57,13 +59,31 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def _die_with_parent() -> None:
+    """preexec_fn: the child gets SIGKILL when the spawning thread's process dies (Linux prctl)."""
+    import ctypes
+    import signal
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # not Linux: the emulator's own parent-pid poll (--parent-pid) covers it
+
+
 def spawn_emulator(preset: str, scenario: str, extra=(), port: int | None = None,
-                   timeout: float = 20.0) -> tuple[subprocess.Popen, str]:
-    """Start ``python -m hw_adapter.emulator`` on loopback; returns (process, rig URL)."""
+                   timeout: float = 20.0, regmap: str | None = None) -> tuple[subprocess.Popen, str]:
+    """Start ``python -m hw_adapter.emulator`` on loopback; returns (process, rig URL).
+
+    The emulator dies with this process on any exit, SIGKILL included (PR_SET_PDEATHSIG, and the
+    emulator polls its parent's pid as a fallback).  ``regmap``: a register-map file to serve.
+    """
     port = port or free_port()
     cmd = [sys.executable, "-m", "hw_adapter.emulator", "--host", "127.0.0.1", "--port", str(port),
-           "--preset", preset, "--scenario", scenario, *extra]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+           "--preset", preset, "--scenario", scenario, "--parent-pid", str(os.getpid()),
+           *(("--map", str(regmap)) if regmap else ()), *extra]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
     t_end = time.monotonic() + timeout
     line = p.stdout.readline()  # blocks until READY or exit; the emulator prints nothing else first
     if not line.startswith("READY ") or time.monotonic() > t_end:
@@ -93,7 +113,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--scenario", default="paper-10kg-300rpm", help="paper test name or .json file")
     r.add_argument("--rate", type=float, default=100.0, help="control rate, Hz")
     r.add_argument("--duration", type=float, default=None, help="s (default: the scenario's duration)")
-    r.add_argument("--log", default=None, help="tick log CSV (default runs/hw/<scenario>-<policy>.csv)")
+    r.add_argument("--log", default=None, help="tick log CSV (default runs/hw/<scenario>-<policy>.csv, with a "
+                   "fresh -N suffix if taken); an existing --log is refused unless --force")
+    r.add_argument("--force", action="store_true", help="overwrite an existing --log (and its .json/.png)")
+    r.add_argument("--map", default=None, metavar="FILE",
+                   help="register map TOML (default: hw_adapter/maps/default.toml); also served by a spawned emulator")
     r.add_argument("--preset", default="rig", help="preset for i_max, the load-cell arm and the sim comparison")
     r.add_argument("--seed", type=int, default=0, help="seed of the simulated reference run")
     r.add_argument("--timeout", type=float, default=None,
@@ -111,7 +135,72 @@ def build_parser() -> argparse.ArgumentParser:
                         "needs root or CAP_SYS_NICE")
     r.add_argument("--no-compare", action="store_true", help="skip the simulated reference run and plot")
     r.add_argument("--quiet", action="store_true", help="no live status line")
+    from .probe import add_parser as add_probe  # noqa: PLC0415 - probe imports this module
+
+    add_probe(sub)
     return ap
+
+
+#: Allowed ranges of the numeric options of ``run`` (checked before anything starts).
+RANGES = {"rate": (10.0, 10000.0, "Hz"), "duration": (1e-3, 86400.0, "s"), "timeout": (1e-3, 10.0, "s"),
+          "watchdog": (1e-3, 65.535, "s"), "emulator_fault_at": (0.0, 86400.0, "s"), "seed": (0, 2**32 - 1, "")}
+
+
+def check_range(name: str, v) -> None:
+    """UsageError naming the option and its allowed range unless ``v`` lies in ``RANGES[name]``."""
+    lo, hi, unit = RANGES[name]
+    if v is None:
+        return
+    if not (math.isfinite(v) and lo <= v <= hi):
+        u = f" {unit}" if unit else ""
+        raise UsageError(f"--{name.replace('_', '-')} must be in {lo:g}..{hi:g}{u}, got {v!r}")
+
+
+def _outputs(csv: Path) -> list[Path]:
+    return [csv, csv.with_suffix(".json"), csv.with_suffix(".png")]
+
+
+def choose_log_path(explicit: str | None, default: Path, force: bool) -> Path:
+    """The tick log's path, checked before the run: never overwrite silently.
+
+    An explicit path that exists (or whose .json/.png does) is refused unless ``force``; the
+    default path takes the first free ``-2``, ``-3``, ... suffix.  The directory must be writable.
+    """
+    if explicit is not None:
+        p = Path(explicit)
+        if p.suffix.lower() != ".csv":
+            raise UsageError(f"--log {explicit}: expected a .csv path (the .json and .png go beside it)")
+        taken = [q for q in _outputs(p) if q.exists()]
+        if taken and not force:
+            raise UsageError(f"--log {p}: {taken[0]} exists; pass --force to overwrite it, or choose another path")
+        if p.is_dir():
+            raise UsageError(f"--log {p} is a directory")
+    else:
+        p = default
+        n = 1
+        while any(q.exists() for q in _outputs(p)):
+            n += 1
+            p = default.with_name(f"{default.stem}-{n}{default.suffix}")
+    d = p.parent
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        import tempfile
+
+        with tempfile.NamedTemporaryFile(dir=d, prefix=".hw_adapter-write-test-"):
+            pass
+    except OSError as e:
+        raise UsageError(f"log directory {d} is not writable: {e.strerror or e}") from None
+    return p
+
+
+def load_regmap(path: str | None):
+    """The register map (default if ``path`` is None); UsageError with the map's one-line reason."""
+    from .regmap import MapError, load_map
+
+    try:
+        return load_map(path)
+    except MapError as e:
+        raise UsageError(str(e)) from None
 
 
 def cmd_run(a) -> int:
@@ -123,12 +212,17 @@ def cmd_run(a) -> int:
     from .rigio import RigError, open_rig
     from .supervisor import Limits, Supervisor
 
-    if not (math.isfinite(a.rate) and 0.5 <= a.rate <= 10000):
-        raise UsageError(f"--rate must be in 0.5..10000 Hz, got {a.rate!r}")
+    from .emulator import FAULTS
+
+    for name in ("rate", "duration", "timeout", "watchdog", "emulator_fault_at", "seed"):
+        check_range(name, getattr(a, name))
+    bad = [f for f in a.emulator_fault if f not in FAULTS]
+    if bad:
+        raise UsageError(f"--emulator-fault {bad[0]!r}: expected one of {list(FAULTS)}")
     sc = resolve_scenario(a.scenario)
     duration = sc.duration if a.duration is None else a.duration
-    if not (math.isfinite(duration) and duration > 0):
-        raise UsageError(f"--duration must be > 0 s, got {duration!r}")
+    check_range("duration", duration)
+    regmap = load_regmap(a.map)
     try:
         params = presets.get_params(a.preset)
     except (ValueError, OSError) as e:
@@ -141,7 +235,12 @@ def cmd_run(a) -> int:
         limits = Limits(**lim_kw)
     except ValueError as e:
         raise UsageError(str(e)) from None
+    try:
+        regmap.check_command_range(limits.i_max)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     policy = make_policy(a.policy, T, params)
+    log_path = choose_log_path(a.log, Path(f"runs/hw/{sc.name}-{Path(a.policy).stem}.csv"), a.force)
     if a.realtime is not None:
         from .realtime import set_realtime
 
@@ -149,7 +248,6 @@ def cmd_run(a) -> int:
             set_realtime(a.realtime)
         except ValueError as e:
             raise UsageError(str(e)) from None
-    log_path = Path(a.log or f"runs/hw/{sc.name}-{Path(a.policy).stem}.csv")
     emu = None
     url = a.rig
     if url is None:
@@ -160,7 +258,7 @@ def cmd_run(a) -> int:
             fault += ["--fault-at", str(a.emulator_fault_at)]
         if a.realtime is not None:
             fault += ["--realtime", str(a.realtime)]
-        emu, url = spawn_emulator(a.preset, a.scenario, fault)
+        emu, url = spawn_emulator(a.preset, a.scenario, fault, regmap=a.map)
     elif a.emulator_fault:
         raise UsageError("--emulator-fault applies only to the spawned emulator (omit --rig)")
     try:
@@ -168,7 +266,8 @@ def cmd_run(a) -> int:
             rig = open_rig(url, torque_arm=float(params.sensors.torque_arm),
                            # as long as the supervisor tolerates missed deadlines (a 20-35 ms OS stall
                            # is no lost rig), and shorter than the rig's 100 ms watchdog
-                           timeout=a.timeout if a.timeout is not None else max(3 * T, limits.max_late))
+                           timeout=a.timeout if a.timeout is not None else max(3 * T, limits.max_late),
+                           regmap=regmap)
             rig.connect()
         except RigError as e:
             raise UsageError(str(e)) from None
@@ -177,10 +276,17 @@ def cmd_run(a) -> int:
         except (RigError, ValueError) as e:
             rig.close()
             raise UsageError(f"cannot set the rig watchdog: {e}") from None
-        log = lg.TickLog(log_path)
+        try:
+            log = lg.TickLog(log_path, overwrite=a.force or a.log is None)
+        except OSError as e:
+            rig.close()
+            raise UsageError(f"cannot write the log {log_path}: {e.strerror or e}") from None
+        for line in regmap.limitations():
+            print(f"map {regmap.name}: {line}")
         cfg = LoopConfig(rate=a.rate, duration=duration, status=not a.quiet and sys.stderr.isatty())
         try:
-            res = run_loop(rig, policy, sc, cfg, Supervisor(limits, T), log, i_scale)
+            res = run_loop(rig, policy, sc, cfg, Supervisor(limits, T, regmap.absent(), a.realtime is not None),
+                           log, i_scale)
         finally:
             log.close()
             rig.close()
@@ -192,7 +298,8 @@ def cmd_run(a) -> int:
     summary = {"policy": a.policy, "scenario": sc.name, "rig": url, "outcome": res.outcome, "reason": res.reason,
                "exit_code": res.exit_code, "timing": timing, "safe_stop_acked": res.safe_stop_acked}
     print(f"{res.reason}; log {log_path}")
-    print(f"ticks {timing['ticks']}  missed {timing['missed']} ({timing['missed_pct']:.3f} %)  withheld "
+    print(f"ticks {timing['ticks']}  missed {timing['missed']} ({timing['missed_pct']:.3f} %; loop "
+          f"{timing['missed_loop']}, rig {timing['missed_rig']})  withheld "
           f"{timing['withheld']}  latency p50 {timing['latency_p50_ms']:.3f} ms  p99 {timing['latency_p99_ms']:.3f} ms"
           f"  max {timing['latency_max_ms']:.3f} ms")
     if res.outcome == "ok":
@@ -224,13 +331,17 @@ def cmd_run(a) -> int:
 def main(argv=None) -> int:
     a = build_parser().parse_args(argv)
     try:
+        if a.cmd == "probe":
+            from .probe import cmd_probe
+
+            return cmd_probe(a)
         return cmd_run(a)
     except UsageError as e:
-        print(f"hw_adapter: {e}", file=sys.stderr)
-        return 1
-    except OSError as e:  # e.g. the log directory cannot be created
-        print(f"hw_adapter: {e}", file=sys.stderr)
-        return 1
+        print(f"hw_adapter: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # e.g. the log directory vanished during the run
+        print(f"hw_adapter: error: {e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("hw_adapter: interrupted before the run started", file=sys.stderr)
         return 130

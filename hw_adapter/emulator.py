@@ -1,12 +1,17 @@
 """Rig emulator: a real Modbus server process running the simulated rig in real time.
 
-``python -m hw_adapter.emulator [--port 5020 | --rtu /dev/pts/N] [--preset rig] [--scenario NAME]``
+``python -m hw_adapter.emulator [--port 5020 | --rtu /dev/pts/N] [--map FILE] [--preset rig] [--scenario NAME]``
 
 The plant is ``mrb_gym.envs.core.BatchSim`` (n = 1, scalar): the env's plant step, sensors and
 noise, stepped every ``--dt`` s of wall-clock time in a thread, with the last commanded current
-held between steps (what a current driver does).  The Modbus server (pymodbus, asyncio) serves the
-register map of ``hw_adapter.regmap`` and implements the rig firmware's duties: the 0..i_max clip,
+held between steps (what a current driver does).  The Modbus server (pymodbus, asyncio) serves any
+valid register map (``--map FILE``, default ``hw_adapter/maps/default.toml``: addresses outside the
+map answer "illegal address") and implements the rig firmware's duties: the 0..i_max clip,
 enable/disable and a watchdog that drops the coil current to 0 A when writes stop.
+
+Every run starts from the scenario's initial state: an enable request after a disable (what the
+loop sends at the start of every run) resets the plant if it has run enabled since the last reset;
+so does writing 1 to the map's ``reset`` signal while disabled.
 
 Fault injection (``--fault KIND``, repeatable, active ``--fault-at`` s after the first enable):
 ``drop`` closes the server (the link is lost), ``freeze`` stops the sensor sample (sequence
@@ -18,7 +23,9 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import logging
 import math
+import os
 import sys
 import threading
 import time
@@ -52,11 +59,15 @@ class RigEmulator:
         Time after the first enable request at which the faults start, s.
     late : float
         Extra answer delay of the ``late`` fault, s.
+    regmap : RegisterMap or None
+        Register layout to serve (None: the shipped default).
+    parent : int or None
+        Exit when this process id is no longer the parent (the spawning runner died).
     """
 
     def __init__(self, preset: str = "rig", scenario: str = "paper-10kg-300rpm", dt: float = 0.002,
                  seed: int = 0, watchdog: float = rm.DEFAULT_WATCHDOG, faults=(), fault_at: float = 0.0,
-                 late: float = 0.05) -> None:
+                 late: float = 0.05, regmap: "rm.RegisterMap | None" = None, parent: int | None = None) -> None:
         from mrb_gym.envs.core import BatchSim
 
         bad = [f for f in faults if f not in FAULTS]
@@ -75,6 +86,21 @@ class RigEmulator:
         self.enabled, self.wd_latched, self.refused = False, False, False
         self.first_enable: float | None = None
         self.seq, self.applied = 0, 0.0
+        self.dirty, self._reset_req = False, False  # ran enabled since the last reset; reset pending
+        self._parent = parent
+        self.map = regmap or rm.default_map()
+        self.map.check_command_range(self.i_max)
+        self._read_sigs = [s for s in self.map.signals.values() if s.name in rm.READ_SIGNALS]
+        # addresses served: every mapped register, and the gaps a planned read spans
+        self._valid: dict[str, set[int]] = {t: set() for t in rm.TABLES}
+        self._writable: dict[str, dict[int, str]] = {t: {} for t in rm.TABLES}
+        for sig in self.map.signals.values():
+            self._valid[sig.table].update(range(sig.address, sig.end))
+            if sig.name in rm.WRITE_SIGNALS:
+                self._writable[sig.table].update({a: sig.name for a in range(sig.address, sig.end)})
+        for q in self.map.reads:
+            self._valid[q.table].update(range(q.address, q.address + q.count))
+        self.held: dict[str, dict[int, int]] = {t: {} for t in rm.TABLES}
         self.t0 = time.perf_counter()
         self._stop = threading.Event()
         self._publish(0.0)
@@ -98,9 +124,39 @@ class RigEmulator:
         self.seq = (self.seq + 1) & 0xFFFF
         s = rm.Sample(self.seq, int(now * 1e6), float(speed), float(m.force), float(m.current),
                       float(st.theta), self.applied, status, int(round(self.wdt * 1000)))
-        self.inputs = rm.encode_inputs(s)  # one reference swap: the handler never sees a torn sample
+        vals = rm.sample_values(s)
+        out: dict[str, dict[int, int]] = {t: {} for t in rm.TABLES}
+        for sig in self._read_sigs:
+            v = vals[sig.name]
+            if sig.type.startswith(("int", "uint")) and not sig.is_flag:
+                # integer registers: saturate like a PLC's conversion, and count counters modulo
+                v = self._fit(sig, v)
+            regs = sig.encode(v)
+            tab = out[sig.table]
+            for j, w in enumerate(regs):
+                tab[sig.address + j] = (tab.get(sig.address + j, 0) | w) if sig.bit is not None else w
+        self.inputs = out  # one reference swap: the handler never sees a torn sample
+
+    @staticmethod
+    def _fit(sig: rm.Signal, v: float) -> float:
+        bits = 16 * rm.TYPES[sig.type]
+        raw = (v - sig.offset) / sig.scale
+        if not math.isfinite(raw):
+            raw = 0.0
+        if sig.name in ("seq", "rig_time"):  # counters wrap
+            raw = int(round(raw)) % (1 << bits)
+            if sig.type.startswith("int") and raw >= 1 << (bits - 1):
+                raw -= 1 << bits
+        else:
+            lo, hi = (0, (1 << bits) - 1) if sig.type.startswith("u") else (-(1 << (bits - 1)), (1 << (bits - 1)) - 1)
+            raw = min(max(round(raw), lo), hi)
+        return raw * sig.scale + sig.offset
 
     def _update_drive(self, now: float) -> None:
+        if self._reset_req:
+            self._reset_req = False
+            self.sim.reset(self.rng)  # a new run starts from the scenario's initial state
+            self.dirty = False
         if self.enable_req and not self.enabled:
             if "refuse-enable" in self.faults:
                 self.refused = True
@@ -112,6 +168,8 @@ class RigEmulator:
             # firmware watchdog: the controller went quiet; off until enable is cleared and set again
             self.enabled, self.wd_latched = False, True
         self.applied = min(max(self.command, 0.0), self.i_max) if self.enabled else 0.0
+        if self.enabled:
+            self.dirty = True
 
     def run_plant(self) -> None:
         """Step the plant in real time until :meth:`stop` (call in a thread)."""
@@ -133,50 +191,79 @@ class RigEmulator:
         self._stop.set()
 
     # -- Modbus side -------------------------------------------------------------------------------
-    async def action(self, fc: int, start: int, address: int, count: int, registers, values):
-        """pymodbus SimDevice hook, called on every register access."""
+    async def get(self, fc: int, address: int, count: int):
+        """Values of a read request (also the read-back after a write); ExcCodes for a bad address."""
+        from pymodbus.constants import ExcCodes
+
+        table = _FC_TABLE.get(fc)
+        if table is None:
+            return ExcCodes.ILLEGAL_FUNCTION
         if self._fault("late"):
             await asyncio.sleep(self.late)
-        if fc == 4:
-            registers[0:rm.IR_COUNT] = self.inputs
-            return None
-        if values is None:  # FC 03 reads the holding registers as stored
-            return None
+        valid, live, held = self._valid[table], self.inputs[table], self.held[table]
+        out = []
+        for a in range(address, address + count):
+            if a not in valid:
+                return ExcCodes.ILLEGAL_ADDRESS
+            out.append(live[a] if a in live else held.get(a, 0))
+        return [bool(x) for x in out] if table in rm.BIT_TABLES else out
+
+    async def set(self, fc: int, address: int, values):
+        """Apply a write request (FC 05/06/15/16) to the map's writable signals."""
+        from pymodbus.constants import ExcCodes
+
+        table = _FC_TABLE.get(fc)
+        if table not in rm.WRITABLE:
+            return ExcCodes.ILLEGAL_FUNCTION
+        if self._fault("late"):
+            await asyncio.sleep(self.late)
+        addrs = range(address, address + len(values))
+        if any(a not in self._writable[table] for a in addrs):
+            return ExcCodes.ILLEGAL_ADDRESS
+        held = self.held[table]
+        for a, v in zip(addrs, values):
+            held[a] = int(v)
         now = time.perf_counter()
-        for a, v in zip(range(address, address + len(values)), values):
-            if a == rm.HR_CONTROL:
-                self.enable_req = bool(v & rm.CTRL_ENABLE)
-                if self.enable_req and self.first_enable is None:
+        touched = {self._writable[table][a] for a in addrs}
+        m = self.map
+        for name in touched:
+            sig = m[name]
+            v = sig.decode([held.get(a, 0) for a in range(sig.address, sig.end)])
+            if name == "enable":
+                req = bool(v)
+                if req and not self.enable_req and self.dirty:
+                    self._reset_req = True  # set before the enable, so the plant resets first
+                self.enable_req = req
+                if req and self.first_enable is None:
                     self.first_enable = now
-            elif a == rm.HR_WDT:
-                self.wdt = v / 1000.0 if v else self.wdt_default
-        if address <= rm.HR_COMMAND + 1 < address + len(values) and address <= rm.HR_COMMAND:
-            cmd = rm.regs_f32(values[rm.HR_COMMAND - address], values[rm.HR_COMMAND + 1 - address])
-            self.command = cmd if math.isfinite(cmd) else 0.0  # firmware: garbage never drives the coil
-        if address < rm.HR_WRITE_COUNT:
+            elif name == "command":
+                self.command = v if math.isfinite(v) else 0.0  # firmware: garbage never drives the coil
+            elif name == "watchdog":
+                self.wdt = v if v > 0 else self.wdt_default
+            elif name == "reset" and v and not self.enable_req:
+                self._reset_req = True
+        if touched & {"command", "enable", "heartbeat"}:
             self.last_write = now
         return None
 
-    def device(self, unit: int = 1):
-        from pymodbus.simulator import DataType, SimData, SimDevice
-
-        bits = [SimData(0, values=False, datatype=DataType.BITS)]
-        hr = [SimData(0, values=[0] * rm.HR_COUNT, datatype=DataType.REGISTERS)]
-        ir = [SimData(0, values=[0] * rm.IR_COUNT, datatype=DataType.REGISTERS, readonly=True)]
-        return SimDevice(unit, simdata=(bits, list(bits), hr, ir), action=self.action)
+    def context(self, unit: int = 1):
+        return _map_context_class()(self, unit)
 
     async def serve(self, tcp: tuple[str, int] | None = None, rtu: str | None = None, baud: int = 115200,
-                    unit: int = 1, ready=None) -> None:
+                    unit: int | None = None, ready=None) -> None:
         """Serve until stopped (or until the ``drop`` fault fires)."""
         from pymodbus.framer import FramerType
         from pymodbus.server import ModbusSerialServer, ModbusTcpServer
 
-        dev = self.device(unit)
+        unit = self.map.unit if unit is None else unit
+        ctx = self.context(unit)
         if rtu is not None:
-            server = ModbusSerialServer(dev, framer=FramerType.RTU, port=rtu, baudrate=baud, timeout=0.01)
+            # a serial device with another id stays silent, as on a real RS-485 line
+            server = ModbusSerialServer(ctx, framer=FramerType.RTU, port=rtu, baudrate=baud, timeout=0.01,
+                                        ignore_missing_devices=True)
             url = f"modbus-rtu://{rtu}?baud={baud}&unit={unit}"
         else:
-            server = ModbusTcpServer(dev, address=tcp)
+            server = ModbusTcpServer(ctx, address=tcp)
             url = f"modbus-tcp://{tcp[0]}:{tcp[1]}"
         plant = threading.Thread(target=self.run_plant, name="plant", daemon=True)
         plant.start()
@@ -189,18 +276,66 @@ class RigEmulator:
                 if self._fault("drop"):
                     print("emulator: fault injection: dropping the connection", file=sys.stderr, flush=True)
                     break
+                if self._parent is not None and os.getppid() != self._parent:
+                    break  # the process that spawned us is gone (PR_SET_PDEATHSIG's fallback)
         finally:
             self.stop()
             await server.shutdown()
 
 
+_FC_TABLE = {1: "coil", 5: "coil", 15: "coil", 2: "discrete", 3: "holding", 6: "holding", 16: "holding",
+             23: "holding", 4: "input"}
+
+
+def _map_context_class():
+    """A pymodbus server context answering from the emulator's register map.
+
+    pymodbus 3.16's SimDevice addresses coils in distinct-table mode by register, not by bit
+    (measured: reading coil 3 returned the bit of register 3), so the map is served by this
+    small context instead; the server calls only ``async_getValues``/``async_setValues``.
+    """
+    from pymodbus.datastore import ModbusServerContext
+    from pymodbus.exceptions import NoSuchIdException
+
+    class MapContext(ModbusServerContext):
+        def __init__(self, emu: "RigEmulator", unit: int) -> None:  # noqa: D107 - no base init (deprecation log)
+            self.emu, self.unit = emu, unit
+            self.old_simulator, self.simdevices, self._devices = True, [], {unit: None}
+
+        def device_ids(self):
+            return [self.unit]
+
+        def _dev(self, device_id: int) -> None:
+            if device_id != self.unit:
+                raise NoSuchIdException(f"device_id - {device_id} does not exist")
+
+        async def async_getValues(self, device_id, func_code, address, count=1):
+            self._dev(device_id)
+            return await self.emu.get(func_code, address, count)
+
+        async def async_setValues(self, device_id, func_code, address, values):
+            self._dev(device_id)
+            return await self.emu.set(func_code, address, list(values))
+
+    return MapContext
+
+
+PROG = "hw_adapter.emulator"
+
+
+def _fail(msg: str) -> int:
+    print(f"{PROG}: error: {msg}", file=sys.stderr)
+    return 2
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hw_adapter.emulator", description=__doc__.split("\n\n")[0])
     ap.add_argument("--host", default="127.0.0.1", help="TCP address to bind (default loopback)")
-    ap.add_argument("--port", type=int, default=5020, help="TCP port (default 5020)")
+    ap.add_argument("--port", type=int, default=5020, help="TCP port, 0..65535 (0: any free port; default 5020)")
     ap.add_argument("--rtu", metavar="DEVICE", help="serve Modbus RTU on this serial device instead of TCP")
     ap.add_argument("--baud", type=int, default=115200, help="RTU baud rate, bit/s")
-    ap.add_argument("--unit", type=int, default=1, help="Modbus device id")
+    ap.add_argument("--unit", type=int, default=None, help="Modbus device id (default: the map's, 1)")
+    ap.add_argument("--map", default=None, metavar="FILE", help="register map TOML (default: the shipped default)")
     ap.add_argument("--preset", default="rig", help="plant preset: rig, paper or a .json file")
     ap.add_argument("--scenario", default="paper-10kg-300rpm", help="scenario name or .json file")
     ap.add_argument("--dt", type=float, default=0.002, help="plant step, s")
@@ -212,22 +347,37 @@ def main(argv=None) -> int:
     ap.add_argument("--late-ms", type=float, default=50.0, help="answer delay of the 'late' fault, ms")
     ap.add_argument("--realtime", type=int, nargs="?", const=50, default=None, metavar="PRIO",
                     help="run under SCHED_FIFO (default priority 50; needs root or CAP_SYS_NICE)")
+    ap.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)  # set by spawn_emulator
     a = ap.parse_args(argv)
+    logging.getLogger("pymodbus").setLevel(logging.CRITICAL)  # a client's bad request is its error, not ours
+    if not 0 <= a.port <= 65535:
+        return _fail(f"--port must be in 0..65535, got {a.port}")
+    if a.unit is not None and not 0 <= a.unit <= 247:
+        return _fail(f"--unit must be in 0..247, got {a.unit}")
+    if not 300 <= a.baud <= 4_000_000:
+        return _fail(f"--baud must be in 300..4000000 bit/s, got {a.baud}")
+    if not (math.isfinite(a.dt) and 1e-4 <= a.dt <= 0.01):
+        return _fail(f"--dt must be in 0.0001..0.01 s, got {a.dt!r}")
+    if not (math.isfinite(a.late_ms) and 0 <= a.late_ms <= 10_000) or not (math.isfinite(a.fault_at) and a.fault_at >= 0):
+        return _fail("--late-ms must be in 0..10000 ms and --fault-at >= 0 s")
+    try:
+        regmap = rm.load_map(a.map)
+    except rm.MapError as e:
+        return _fail(str(e))
     if a.realtime is not None:
         from .realtime import set_realtime
 
         try:
             set_realtime(a.realtime)  # before the plant thread starts, so it inherits the policy
         except ValueError as e:
-            print(f"emulator: {e}", file=sys.stderr)
-            return 1
+            return _fail(str(e))
     # the plant thread and the server share the GIL: switch often so a request never waits 5 ms
     sys.setswitchinterval(0.0002)
     try:
-        emu = RigEmulator(a.preset, a.scenario, a.dt, a.seed, a.watchdog, a.fault, a.fault_at, a.late_ms / 1000.0)
+        emu = RigEmulator(a.preset, a.scenario, a.dt, a.seed, a.watchdog, a.fault, a.fault_at, a.late_ms / 1000.0,
+                          regmap=regmap, parent=a.parent_pid)
     except (ValueError, OSError) as e:
-        print(f"emulator: {e}", file=sys.stderr)
-        return 1
+        return _fail(str(e).splitlines()[0])
 
     def ready(url: str) -> None:
         print(f"READY {url}", flush=True)
@@ -237,7 +387,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         return 0
     except (OSError, RuntimeError) as e:
-        print(f"emulator: cannot serve: {str(e).splitlines()[0] if str(e) else e!r}", file=sys.stderr)
+        print(f"{PROG}: error: cannot serve: {str(e).splitlines()[0] if str(e) else e!r}", file=sys.stderr)
         return 1
     return 0
 

@@ -15,7 +15,11 @@ COLUMNS = (
     ("missed", "-"), ("sent", "-"), ("seq", "-"), ("rig_time_us", "µs"), ("speed", "rad/s"),
     ("force", "N"), ("torque", "N·m"), ("current", "A"), ("temperature", "°C"), ("applied", "A"),
     ("status", "-"), ("target", "rad/s"), ("action", "A"), ("command", "A"), ("event", "-"),
+    # appended in round 4 (older logs lack them; read_log gives NaN / ""):
+    ("write_ms", "ms"),  # time the command write took to be acknowledged
+    ("late_by", "-"),  # on a missed deadline: "loop" (woke up or computed late) or "rig" (answered late)
 )
+TEXT_COLUMNS = ("event", "late_by")
 NAMES = tuple(c for c, _ in COLUMNS)
 
 
@@ -26,16 +30,19 @@ class TickLog:
     ----------
     path : str or Path
         CSV file; its parent directory is created.
+    overwrite : bool
+        False: refuse an existing file (FileExistsError), atomically (``open(..., "x")``).
     """
 
-    def __init__(self, path: "str | Path") -> None:
+    def __init__(self, path: "str | Path", overwrite: bool = True) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "w", newline="", buffering=1 << 16)
+        self._f = open(self.path, "w" if overwrite else "x", newline="", buffering=1 << 16)
         self._f.write(",".join(NAMES) + "\n")
         self._f.flush()
 
-    def row(self, tick, t, wake_late, read, latency, missed, sent, r, target, action, command, event="") -> None:
+    def row(self, tick, t, wake_late, read, latency, missed, sent, r, target, action, command, event="",
+            write=math.nan, late_by="") -> None:
         """One tick; times in s (written in ms), ``r`` a Reading or None."""
         if r is None:
             meas = ","  * 8  # the nine Reading columns, empty
@@ -43,7 +50,8 @@ class TickLog:
             meas = (f"{r.seq},{r.time_us},{r.speed:.6g},{r.force:.6g},{r.torque:.6g},{r.current:.6g},"
                     f"{r.temperature:.6g},{r.applied:.6g},{r.status}")
         self._f.write(f"{tick},{t:.6f},{wake_late * 1e3:.4f},{read * 1e3:.4f},{latency * 1e3:.4f},"
-                      f"{int(missed)},{int(sent)},{meas},{target:.6g},{action:.6g},{command:.6g},{event}\n")
+                      f"{int(missed)},{int(sent)},{meas},{target:.6g},{action:.6g},{command:.6g},{event},"
+                      f"{write * 1e3:.4f},{late_by}\n")
         self._f.flush()
 
     def close(self) -> None:
@@ -58,7 +66,7 @@ def read_log(path: "str | Path") -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     for name in NAMES:
         vals = [r.get(name, "") or "" for r in rows]
-        out[name] = np.array(vals, dtype=object) if name == "event" else np.array(
+        out[name] = np.array(vals, dtype=object) if name in TEXT_COLUMNS else np.array(
             [float(v) if v not in ("",) else math.nan for v in vals])
     return out
 
@@ -76,7 +84,9 @@ def timing_stats(cols: dict[str, np.ndarray], rate: float) -> dict[str, float]:
     n = int(np.sum(ctl))
     miss = int(np.nansum(cols["missed"][ctl]))
     pct = (lambda q: float(np.percentile(lat, q)) if lat.size else math.nan)
+    by = cols["late_by"][ctl]
     return {"rate_hz": rate, "ticks": n, "missed": miss, "missed_pct": 100.0 * miss / max(n, 1),
+            "missed_loop": int(np.sum(by == "loop")), "missed_rig": int(np.sum(by == "rig")),
             "latency_p50_ms": pct(50), "latency_p99_ms": pct(99), "latency_max_ms": float(np.max(lat)) if lat.size else math.nan,
             "withheld": int(np.sum(ctl & (cols["sent"] == 0)))}
 

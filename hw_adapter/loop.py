@@ -4,6 +4,10 @@ Scheduling sleeps to ``spin`` s before each deadline and then spins (plain sleep
 to ms late).  Tick k starts at ``t0 + k·T``; its command must reach the rig before ``t0 + (k+1)·T``,
 otherwise the tick is a missed deadline.  A command computed too late is withheld (logged as
 ``withheld``), never sent stale; ticks the loop slept through are logged as ``skipped``.
+
+Every missed deadline is put down to the loop or to the rig (log column ``late_by``): the loop's
+part is its wake-up lateness plus its own compute time, the rig's part the read and the write
+round trips; the larger part is to blame.  The supervisor's trip message says which.
 """
 from __future__ import annotations
 
@@ -72,6 +76,9 @@ def _enable(rig: RigIO, sup: Supervisor, timeout: float) -> None:
         r = rig.read()
         sup.check_reading(r)
         if r.status & ST_ENABLED:
+            # the enable starts a run: a rig (or emulator) may reset its state on it, so the
+            # samples before it say nothing about the speed jump the first tick may show
+            sup.restart()
             return
         if r.status & ST_ENABLE_REFUSED or time.perf_counter() > t_end:
             raise Trip(f"rig refused to enable (status bits 0x{r.status:04x})")
@@ -121,8 +128,8 @@ def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log
                 skip = int(wake // T)
                 for j in range(skip):
                     log.row(k + j, (k + j) * T, wake, 0.0, math.nan, True, False, None,
-                            scenario.target_at((k + j) * T), math.nan, last_cmd, "skipped")
-                    sup.missed(True)
+                            scenario.target_at((k + j) * T), math.nan, last_cmd, "skipped", late_by="loop")
+                    sup.missed(True, "loop", wake, 0.0)
                 k += skip
                 continue
             target = scenario.target_at(t)
@@ -134,7 +141,8 @@ def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log
             except Trip:
                 log.row(k, t, wake, t_r1 - t_r0, math.nan, False, False, r, target, math.nan, last_cmd, "trip")
                 raise
-            obs = observe(r.speed, target, last_cmd, r.current, r.torque)
+            # a map without a current signal: the driver follows the command, the best stand-in
+            obs = observe(r.speed, target, last_cmd, last_cmd if math.isnan(r.current) else r.current, r.torque)
             a, _ = policy.predict(obs, episode_start=start, deterministic=True)
             start = np.array([False])
             try:
@@ -143,18 +151,24 @@ def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log
                 log.row(k, t, wake, t_r1 - t_r0, math.nan, False, False, r, target, math.nan, last_cmd, "trip")
                 raise
             action = float(np.asarray(a, dtype=np.float64).reshape(-1)[0])
-            if time.perf_counter() > d + T:
+            t_c = time.perf_counter()
+            read = t_r1 - t_r0
+            loop_part = wake + (t_c - t_r1)  # woke late + own compute (policy, supervisor)
+            if t_c > d + T:
                 # the reading is a period old: do not send a stale command; the next tick reads afresh
-                log.row(k, t, wake, t_r1 - t_r0, math.nan, True, False, r, target, action, u, "withheld")
+                by = "loop" if loop_part >= read else "rig"
+                log.row(k, t, wake, read, math.nan, True, False, r, target, action, u, "withheld", late_by=by)
                 sup.last_cmd = last_cmd  # the rig never got u
-                sup.missed(True)
+                sup.missed(True, by, loop_part, read)
             else:
                 rig.write(u, True)
                 t_w = time.perf_counter()
                 miss = t_w > d + T
-                log.row(k, t, wake, t_r1 - t_r0, t_w - d, miss, True, r, target, action, u, "late" if miss else "")
+                by = ("loop" if loop_part >= read + (t_w - t_c) else "rig") if miss else ""
+                log.row(k, t, wake, read, t_w - d, miss, True, r, target, action, u, "late" if miss else "",
+                        write=t_w - t_c, late_by=by)
                 last_cmd = u
-                sup.missed(miss)
+                sup.missed(miss, by or "rig", loop_part, read + (t_w - t_c))
             k += 1
             if cfg.status and t >= next_status:
                 next_status = t + cfg.status_every

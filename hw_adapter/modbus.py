@@ -1,7 +1,9 @@
 """Modbus TCP and Modbus RTU backend of :class:`hw_adapter.rigio.RigIO` (pymodbus 3.16, pyserial).
 
-Per tick the loop costs two requests: FC 04 reading the 15 input registers and FC 16 writing
-holding registers 0..3 (command, control word, heartbeat).  Register layout: ``hw_adapter.regmap``.
+The register layout comes from a :class:`hw_adapter.regmap.RegisterMap` (default: the shipped
+``default.toml``).  Per tick the loop costs the map's read requests (``RegisterMap.reads``; one
+FC 04 of 15 input registers with the default map) and its write requests (``RegisterMap.writes``;
+one FC 16 of holding registers 0..3).  An enable on a coil is written only when it changes.
 """
 from __future__ import annotations
 
@@ -26,7 +28,7 @@ class RigURL:
     port: int = 502  # tcp
     device: str = ""  # rtu: serial device path
     baud: int = 115200  # rtu, bit/s
-    unit: int = 1  # Modbus device id
+    unit: int | None = None  # Modbus device id (None: the register map's)
     text: str = ""
 
 
@@ -62,7 +64,7 @@ def parse_url(url: str) -> RigURL:
             raise RigError(f"bad rig URL {url!r}: {name} must be in {lo}..{hi}, got {v}")
         return v
 
-    unit = _int("unit", 1, 0, 247)
+    unit = _int("unit", 1, 0, 247) if "unit" in q else None
     if u.scheme == "modbus-tcp":
         if not u.hostname:
             raise RigError(f"bad rig URL {url!r}: missing host (modbus-tcp://HOST:PORT)")
@@ -81,8 +83,12 @@ def parse_url(url: str) -> RigURL:
     return RigURL("rtu", device=u.path, baud=baud, unit=unit, text=url)
 
 
+_READ_FC = {"coil": "read_coils", "discrete": "read_discrete_inputs", "input": "read_input_registers",
+            "holding": "read_holding_registers"}
+
+
 class ModbusRig:
-    """A rig reached over Modbus TCP or RTU (see ``hw_adapter.regmap`` for the registers).
+    """A rig reached over Modbus TCP or RTU, laid out by a register map.
 
     Parameters
     ----------
@@ -92,15 +98,24 @@ class ModbusRig:
         Load-cell lever arm, m (the rig reports force; torque = force × arm).
     timeout : float
         Answer timeout per request, s.  No retries: a late answer is a fault, not a retry.
+    regmap : RegisterMap or None
+        Register layout (None: the shipped default).
     """
 
-    def __init__(self, url: RigURL, torque_arm: float = 0.238, timeout: float = 0.05) -> None:
+    def __init__(self, url: RigURL, torque_arm: float = 0.238, timeout: float = 0.05,
+                 regmap: "rm.RegisterMap | None" = None) -> None:
         self.spec, self.url = url, url.text
+        self.map = regmap or rm.default_map()
+        self.unit = url.unit if url.unit is not None else self.map.unit
         self.torque_arm, self.timeout = float(torque_arm), float(timeout)
         self._hb = 0
         self._client = None
+        self._enable_sent: bool | None = None  # last enable value written (coil enables: on change only)
+        self._wdt_sent: float | None = None
+        self._seq_key = "seq" if self.map.has("seq") else ("rig_time" if self.map.has("rig_time") else None)
 
-    def connect(self) -> None:
+    def connect(self, check: bool = True) -> None:
+        """Open the link; with ``check``, read once so a silent rig fails here (RigError)."""
         from pymodbus.client import ModbusSerialClient, ModbusTcpClient
         from pymodbus.framer import FramerType
 
@@ -123,6 +138,8 @@ class ModbusRig:
             where = f"{s.host}:{s.port}" if s.kind == "tcp" else s.device
             raise RigError(f"rig unreachable at {where} ({self.url}): {why}")
         self._client = c
+        if not check:
+            return
         # an RTU link has no connection: ask once so a silent line fails here, not in the loop
         try:
             self.read()
@@ -135,57 +152,114 @@ class ModbusRig:
             raise RigConnectionError(f"rig returned a Modbus exception to {what}: {rr}")
         return rr
 
-    def read(self) -> Reading:
+    def read_request(self, q: rm.Request) -> list:
+        """Raw registers (or bools) of one planned read request; RigConnectionError names its signals."""
         if self._client is None:
             raise RigConnectionError("rig not connected")
+        what = f"the read of {q.table} {q.address}..{q.address + q.count - 1} ({', '.join(s.name for s in q.signals)})"
         try:
-            rr = self._client.read_input_registers(rm.IR_SEQ, count=rm.IR_COUNT, device_id=self.spec.unit)
+            rr = getattr(self._client, _READ_FC[q.table])(q.address, count=q.count, device_id=self.unit)
         except Exception as e:
-            raise RigConnectionError(f"reading the rig failed: {_one_line(e)}") from None
-        self._check(rr, "the input-register read")
-        try:
-            s = rm.decode_inputs(rr.registers)
-        except ValueError as e:
-            raise RigConnectionError(str(e)) from None
-        return Reading(s.seq, s.time_us, s.speed, s.force, s.force * self.torque_arm, s.current,
-                       s.temperature, s.applied, s.status, s.watchdog_ms)
+            raise RigConnectionError(f"{what} failed: {_one_line(e)}") from None
+        self._check(rr, what)
+        vals = rr.bits if q.table in rm.BIT_TABLES else rr.registers
+        if len(vals) < q.count:
+            raise RigConnectionError(f"malformed answer to {what}: {len(vals)} values, expected {q.count}")
+        return list(vals[:q.count])
 
-    def write(self, command: float, enable: bool) -> None:
+    def read_values(self) -> tuple[dict, dict]:
+        """(SI values, raw words) of every mapped read signal, keyed by signal name."""
+        vals, raws = {}, {}
+        for q in self.map.reads:
+            regs = self.read_request(q)
+            for sig in q.signals:
+                w = regs[sig.address - q.address:sig.end - q.address]
+                raws[sig.name] = w
+                vals[sig.name] = sig.decode(w)
+        return vals, raws
+
+    def read(self) -> Reading:
+        v, _ = self.read_values()
+        return self.reading(v)
+
+    def reading(self, v: dict) -> Reading:
+        """A :class:`Reading` from decoded signal values; absent optional signals become NaN."""
+        nan = math.nan
+        status = sum(b for n, b in rm.FLAG_BITS.items() if v.get(n))
+        if "enabled" not in v and self._enable_sent:
+            status |= rm.ST_ENABLED  # the rig cannot say: the map documents the assumption
+        time_us = int(round(v["rig_time"] * 1e6)) if "rig_time" in v else 0
+        seq = int(v[self._seq_key] * (1 if self._seq_key == "seq" else 1e6)) if self._seq_key else -1
+        wd = v.get("watchdog_echo", self._wdt_sent if self._wdt_sent is not None else (self.map.rig_watchdog or nan))
+        force = v["force"]
+        return Reading(seq, time_us, v["speed"], force, force * self.torque_arm, v.get("current", nan),
+                       v.get("temperature", nan), v.get("applied", nan), status,
+                       int(round(wd * 1000)) if math.isfinite(wd) else 0)
+
+    def _write_regs(self, address: int, regs: list, what: str) -> None:
+        try:
+            rr = self._client.write_registers(address, regs, device_id=self.unit)
+        except Exception as e:
+            raise RigConnectionError(f"writing {what} to the rig failed: {_one_line(e)}") from None
+        self._check(rr, f"the {what} write")
+
+    def _write_enable_coil(self, enable: bool) -> None:
+        sig = self.map["enable"]
+        try:
+            rr = self._client.write_coil(sig.address, bool(enable), device_id=self.unit)
+        except Exception as e:
+            raise RigConnectionError(f"writing the enable coil to the rig failed: {_one_line(e)}") from None
+        self._check(rr, "the enable coil write")
+
+    def write(self, command: float, enable: bool, force_enable: bool = False) -> None:
         if self._client is None:
             raise RigConnectionError("rig not connected")
         if not math.isfinite(command):
             raise ValueError(f"refusing to send a non-finite coil-current command {command!r}")
+        m = self.map
         self._hb = (self._hb + 1) & 0xFFFF
-        try:
-            rr = self._client.write_registers(rm.HR_COMMAND, rm.encode_command(command, enable, self._hb),
-                                              device_id=self.spec.unit)
-        except Exception as e:
-            raise RigConnectionError(f"writing to the rig failed: {_one_line(e)}") from None
-        self._check(rr, "the command write")
+        en = m["enable"]
+        if en.table == "coil" and (force_enable or self._enable_sent != bool(enable)):
+            if not enable:  # disable first, so the coil never sees a new command while enabled
+                self._write_enable_coil(False)
+                self._enable_sent = False
+        vals = {"command": command, "enable": 1.0 if enable else 0.0, "heartbeat": self._hb}
+        for q in m.writes:
+            regs = [0] * q.count
+            for sig in q.signals:
+                for j, w in enumerate(sig.encode(vals[sig.name])):
+                    regs[sig.address - q.address + j] |= w
+            self._write_regs(q.address, regs, "/".join(s.name for s in q.signals))
+        if en.table == "coil" and enable and (force_enable or self._enable_sent is not True):
+            self._write_enable_coil(True)
+        self._enable_sent = bool(enable)
 
     def heartbeat(self) -> None:
+        if not self.map.has("heartbeat"):
+            return
         self._hb = (self._hb + 1) & 0xFFFF
-        try:
-            rr = self._client.write_registers(rm.HR_HEARTBEAT, [self._hb], device_id=self.spec.unit)
-        except Exception as e:
-            raise RigConnectionError(f"writing to the rig failed: {_one_line(e)}") from None
-        self._check(rr, "the heartbeat write")
+        hb = self.map["heartbeat"]
+        self._write_regs(hb.address, hb.encode(self._hb), "heartbeat")
 
     def set_watchdog(self, timeout: float) -> None:
-        ms = int(round(timeout * 1000.0))
-        if not 1 <= ms <= 65535:
-            raise ValueError(f"watchdog timeout must be 0.001..65.535 s, got {timeout!r}")
+        if not self.map.has("watchdog"):
+            return  # the rig's own watchdog ([rig] watchdog_s) applies; the map documents it
+        sig = self.map["watchdog"]
         try:
-            rr = self._client.write_registers(rm.HR_WDT, [ms], device_id=self.spec.unit)
-        except Exception as e:
-            raise RigConnectionError(f"writing to the rig failed: {_one_line(e)}") from None
-        self._check(rr, "the watchdog write")
+            regs = sig.encode(timeout) if math.isfinite(timeout) and timeout > 0 else [0]
+        except ValueError as e:
+            raise ValueError(f"watchdog timeout {timeout!r} s: {e}") from None
+        if not any(regs):  # 0 means "the rig's default" on the wire: never send it by accident
+            raise ValueError(f"watchdog timeout must be > 0 s and at least one count of the register "
+                             f"({sig.scale:g} s), got {timeout!r}")
+        self._write_regs(sig.address, regs, "watchdog")
+        self._wdt_sent = float(timeout)
 
     def safe_stop(self) -> bool:
         if self._client is None:
             return False
         try:
-            self.write(0.0, False)
+            self.write(0.0, False, force_enable=True)
             return True
         except Exception:
             return False

@@ -23,14 +23,14 @@ class Reading(NamedTuple):
     (``mrb_gym.plant.sensors.force_to_torque``), as in the simulation.
     """
 
-    seq: int  # -, rig sample sequence counter (uint16, wraps)
+    seq: int  # -, rig sample sequence counter (wraps; the rig clock in µs if the map has no counter, -1 if neither)
     time_us: int  # µs, rig clock at sampling (uint32, wraps)
     speed: float  # rad/s, wheel speed
     force: float  # N, load-cell force
     torque: float  # N·m, brake torque implied by the force
-    current: float  # A, measured coil current
-    temperature: float  # °C, coil temperature
-    applied: float  # A, current set-point the rig applies now
+    current: float  # A, measured coil current (NaN if the register map has none)
+    temperature: float  # °C, coil temperature (NaN if the register map has none)
+    applied: float  # A, current set-point the rig applies now (NaN if the register map has none)
     status: int  # status bits (hw_adapter.regmap.ST_*)
     watchdog_ms: int  # ms, watchdog timeout in force on the rig
 
@@ -62,7 +62,7 @@ class RigIO(Protocol):
         """Close the link.  Never raises."""
 
 
-def open_rig(url: str, torque_arm: float = 0.238, timeout: float = 0.05) -> RigIO:
+def open_rig(url: str, torque_arm: float = 0.238, timeout: float = 0.05, regmap=None) -> RigIO:
     """A :class:`RigIO` for ``url`` (``modbus-tcp://HOST:PORT``, ``modbus-rtu:///dev/X?baud=&unit=``).
 
     Parameters
@@ -73,7 +73,9 @@ def open_rig(url: str, torque_arm: float = 0.238, timeout: float = 0.05) -> RigI
         Load-cell lever arm, m.
     timeout : float
         Per-request answer timeout, s.
+    regmap : hw_adapter.regmap.RegisterMap or None
+        Register layout (None: the shipped default map).
     """
     from .modbus import ModbusRig, parse_url
 
-    return ModbusRig(parse_url(url), torque_arm=torque_arm, timeout=timeout)
+    return ModbusRig(parse_url(url), torque_arm=torque_arm, timeout=timeout, regmap=regmap)

@@ -57,10 +57,17 @@ class Supervisor:
         Thresholds.
     period : float
         Control period, s (sets the slew step and the fallback for the jump test).
+    absent : iterable of str
+        Optional signals the register map lacks (``RegisterMap.absent()``): their checks are off.
+    realtime : bool
+        The loop already runs under SCHED_FIFO (changes the advice of a loop-lateness trip).
     """
 
-    def __init__(self, limits: Limits, period: float) -> None:
+    def __init__(self, limits: Limits, period: float, absent=(), realtime: bool = False) -> None:
         self.lim, self.period = limits, float(period)
+        self.absent = frozenset(absent)
+        self.realtime = bool(realtime)
+        self.no_counter = "seq" in self.absent and "rig_time" in self.absent
         self.du_max = limits.slew_rate * self.period  # A per tick
         # ticks of consecutive misses that trip; never fewer than 2 (one late tick is no fault)
         self.late_ticks = max(2, math.ceil(limits.max_late / self.period - 1e-9))
@@ -70,25 +77,33 @@ class Supervisor:
         self._speed: float | None = None
         self.stale = 0
         self.late = 0
+        self._late_by: list[tuple[str, float, float]] = []  # (cause, loop part s, rig part s) of the run
+
+    def restart(self) -> None:
+        """Forget the sample history (a new run: the rig may have reset its plant on enable)."""
+        self._seq = self._time_us = self._speed = None
+        self.stale = 0
 
     def check_reading(self, r: Reading) -> bool:
         """Raise :class:`Trip` for a bad reading; return True if it is a new sample."""
         L = self.lim
         vals = (("speed", r.speed), ("force", r.force), ("current", r.current), ("temperature", r.temperature))
         for name, v in vals:
+            if name in self.absent:
+                continue
             if not math.isfinite(v):
                 raise Trip(f"implausible reading: {name} is {v!r}")
         if r.speed < L.min_speed:
             raise Trip(f"implausible reading: negative speed {r.speed:.3f} rad/s")
         if r.speed > L.max_speed:
             raise Trip(f"over-speed: {r.speed:.2f} rad/s > {L.max_speed:g} rad/s")
-        if r.temperature > L.max_temperature:
+        if "temperature" not in self.absent and r.temperature > L.max_temperature:
             raise Trip(f"over-temperature: coil at {r.temperature:.1f} °C > {L.max_temperature:g} °C")
-        if abs(r.current) > L.max_abs_current:
+        if "current" not in self.absent and abs(r.current) > L.max_abs_current:
             raise Trip(f"implausible reading: coil current {r.current:.2f} A")
         if abs(r.torque) > L.max_abs_torque:
             raise Trip(f"implausible reading: torque {r.torque:.2f} N·m")
-        new = r.seq != self._seq
+        new = self.no_counter or r.seq != self._seq
         if not new:
             self.stale += 1
             if self.stale >= L.stale_ticks:
@@ -96,7 +111,7 @@ class Supervisor:
             return False
         self.stale = 0
         if self._speed is not None:
-            dt = ((r.time_us - self._time_us) & 0xFFFFFFFF) / 1e6
+            dt = ((r.time_us - self._time_us) & 0xFFFFFFFF) / 1e6 if "rig_time" not in self.absent else 0.0
             if not 0.0 < dt < 1.0:
                 dt = self.period
             jump = abs(r.speed - self._speed)
@@ -121,9 +136,39 @@ class Supervisor:
         self.last_cmd = u
         return u
 
-    def missed(self, miss: bool) -> None:
-        """Count consecutive missed deadlines; trip once they span ``Limits.max_late``."""
-        self.late = self.late + 1 if miss else 0
+    def missed(self, miss: bool, cause: str = "rig", loop_late: float = 0.0, rig_late: float = 0.0) -> None:
+        """Count consecutive missed deadlines; trip once they span ``Limits.max_late``.
+
+        Parameters
+        ----------
+        miss : bool
+            This tick's command did not reach the rig in time.
+        cause : {"loop", "rig"}
+            Whose lateness it was: the loop's (woke up late or computed too long) or the rig's
+            (answered late).
+        loop_late, rig_late : float
+            The loop's part (wake-up lateness + compute) and the rig's part (read + write), s.
+        """
+        if not miss:
+            self.late = 0
+            self._late_by.clear()
+            return
+        self.late += 1
+        self._late_by.append((cause, float(loop_late), float(rig_late)))
         if self.late >= self.late_ticks:
-            raise Trip(f"rig answers late: {self.late} consecutive missed deadlines "
-                       f"({self.late * self.period * 1e3:.0f} ms without a fresh command)")
+            raise Trip(self.lateness_reason())
+
+    def lateness_reason(self) -> str:
+        """One line naming whose lateness the current run of missed deadlines was."""
+        n = self.late
+        head = f"{n} consecutive missed deadlines ({n * self.period * 1e3:.0f} ms without a fresh command)"
+        loop_n = sum(c == "loop" for c, _, _ in self._late_by)
+        worst_loop = max((lo for _, lo, _ in self._late_by), default=0.0) * 1e3
+        worst_rig = max((ri for _, _, ri in self._late_by), default=0.0) * 1e3
+        if 2 * loop_n >= len(self._late_by):
+            advice = ("the machine is overloaded even under --realtime" if self.realtime
+                      else "run with --realtime (SCHED_FIFO)")
+            return (f"loop late, not the rig: {head}; the controller PC woke the loop up to {worst_loop:.1f} ms late "
+                    f"while the rig answered within {worst_rig:.1f} ms: {advice}")
+        return (f"rig answers late: {head}; its answers took up to {worst_rig:.1f} ms "
+                f"(the loop was late by at most {worst_loop:.1f} ms)")
