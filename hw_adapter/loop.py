@@ -117,19 +117,26 @@ def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log
         last_cmd = 0.0
         start = np.array([True])
         next_status = 0.0
+        prev_end, prev_by = -math.inf, "loop"  # when the previous tick ended, and whose part was larger
         t0 = time.perf_counter() + T
         while k < n_ticks:
             d = t0 + k * T
             wait_until(d, cfg.spin)
             wake = time.perf_counter() - d
+            # lateness carried over from the previous tick (it ended after this deadline) is that
+            # tick's: a rig that answered late delays the next wake-up too
+            carried = min(max(prev_end - d, 0.0), wake)
+            carry_loop, carry_rig = (carried, 0.0) if prev_by == "loop" else (0.0, carried)
+            own_wake = wake - carried + carry_loop
             t = k * T
             last_t = t
             if wake > T:  # slept through whole periods: those ticks never ran
                 skip = int(wake // T)
+                by = "loop" if own_wake >= carry_rig else "rig"
                 for j in range(skip):
                     log.row(k + j, (k + j) * T, wake, 0.0, math.nan, True, False, None,
-                            scenario.target_at((k + j) * T), math.nan, last_cmd, "skipped", late_by="loop")
-                    sup.missed(True, "loop", wake, 0.0)
+                            scenario.target_at((k + j) * T), math.nan, last_cmd, "skipped", late_by=by)
+                    sup.missed(True, by, own_wake, carry_rig)
                 k += skip
                 continue
             target = scenario.target_at(t)
@@ -153,22 +160,25 @@ def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log
             action = float(np.asarray(a, dtype=np.float64).reshape(-1)[0])
             t_c = time.perf_counter()
             read = t_r1 - t_r0
-            loop_part = wake + (t_c - t_r1)  # woke late + own compute (policy, supervisor)
+            loop_part = own_wake + (t_c - t_r1)  # woke late + own compute (policy, supervisor)
             if t_c > d + T:
                 # the reading is a period old: do not send a stale command; the next tick reads afresh
-                by = "loop" if loop_part >= read else "rig"
+                by = "loop" if loop_part >= read + carry_rig else "rig"
                 log.row(k, t, wake, read, math.nan, True, False, r, target, action, u, "withheld", late_by=by)
                 sup.last_cmd = last_cmd  # the rig never got u
-                sup.missed(True, by, loop_part, read)
+                prev_end, prev_by = t_c, by
+                sup.missed(True, by, loop_part, read + carry_rig)
             else:
                 rig.write(u, True)
                 t_w = time.perf_counter()
                 miss = t_w > d + T
-                by = ("loop" if loop_part >= read + (t_w - t_c) else "rig") if miss else ""
+                rig_part = read + (t_w - t_c) + carry_rig
+                by = ("loop" if loop_part >= rig_part else "rig") if miss else ""
                 log.row(k, t, wake, read, t_w - d, miss, True, r, target, action, u, "late" if miss else "",
                         write=t_w - t_c, late_by=by)
                 last_cmd = u
-                sup.missed(miss, by or "rig", loop_part, read + (t_w - t_c))
+                prev_end, prev_by = t_w, by or ("loop" if loop_part >= rig_part else "rig")
+                sup.missed(miss, by or "rig", loop_part, rig_part)
             k += 1
             if cfg.status and t >= next_status:
                 next_status = t + cfg.status_every

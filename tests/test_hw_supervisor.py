@@ -89,3 +89,46 @@ def test_register_codec_round_trip():
     assert rm.encode_command(2.5, True, 70000)[2:] == [rm.CTRL_ENABLE, 70000 & 0xFFFF]
     with pytest.raises(ValueError, match="malformed"):
         rm.decode_inputs(regs[:-1])
+
+
+def test_clamp_where_the_slew_limit_cannot_hide_it():
+    # a slew limit far above any step: only the clamp keeps the command in 0..i_max
+    s = Supervisor(Limits(i_max=8.0, slew_rate=1e6), T)
+    assert s.command(np.array([20.0])) == 8.0
+    assert s.command(np.array([-3.0])) == 0.0
+    assert s.command(np.array([5.5])) == 5.5
+
+
+def test_lateness_names_the_loop_or_the_rig():
+    s = Supervisor(Limits(max_late=2 * T), T)
+    s.missed(True, "loop", 0.030, 0.001)
+    with pytest.raises(Trip, match=r"loop late, not the rig: 2 consecutive.*up to 30.0 ms late.*--realtime"):
+        s.missed(True, "loop", 0.012, 0.001)
+    s = Supervisor(Limits(max_late=2 * T), T, realtime=True)
+    s.missed(True, "loop", 0.030, 0.001)
+    with pytest.raises(Trip, match="overloaded even under --realtime"):
+        s.missed(True, "loop", 0.030, 0.001)
+    s = Supervisor(Limits(max_late=2 * T), T)
+    s.missed(True, "rig", 0.0001, 0.012)
+    s.missed(False)  # an on-time tick ends the run of misses and its blame
+    s.missed(True, "rig", 0.0001, 0.012)
+    with pytest.raises(Trip, match=r"rig answers late: 2 consecutive.*took up to 14.0 ms"):
+        s.missed(True, "rig", 0.0002, 0.014)
+
+
+def test_absent_signals_switch_their_checks_off():
+    s = Supervisor(Limits(), T, absent=("temperature", "current"))
+    assert s.check_reading(reading(temp=math.nan, current=math.nan))
+    with pytest.raises(Trip, match="temperature is nan"):
+        Supervisor(Limits(), T).check_reading(reading(temp=math.nan))
+    # no counter and no rig clock: every reading counts as new (the stale check cannot work)
+    s = Supervisor(Limits(), T, absent=("seq", "rig_time"))
+    for _ in range(5):
+        assert s.check_reading(reading(seq=-1))
+
+
+def test_restart_forgets_the_sample_history():
+    s = Supervisor(Limits(), T)
+    s.check_reading(reading(seq=1, speed=75.0))
+    s.restart()  # the rig reset its plant on the run's enable
+    assert s.check_reading(reading(seq=2, t_us=2000, speed=127.5))
