@@ -82,14 +82,21 @@ def spawn_emulator(preset: str, scenario: str, extra=(), port: int | None = None
     cmd = [sys.executable, "-m", "hw_adapter.emulator", "--host", "127.0.0.1", "--port", str(port),
            "--preset", preset, "--scenario", scenario, "--parent-pid", str(os.getpid()),
            *(("--map", str(regmap)) if regmap else ()), *extra]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    import tempfile
+
+    # stderr to a file, not a pipe nobody reads once the run starts: a full pipe would block the rig
+    err_f = tempfile.TemporaryFile(mode="w+")
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err_f, text=True,
                          preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
     t_end = time.monotonic() + timeout
     line = p.stdout.readline()  # blocks until READY or exit; the emulator prints nothing else first
     if not line.startswith("READY ") or time.monotonic() > t_end:
         p.kill()
-        err = (p.stderr.read() or "").strip().splitlines()
+        p.wait()
+        err_f.seek(0)
+        err = err_f.read().strip().splitlines()
         raise UsageError(f"the emulator did not start: {err[-1] if err else 'no output'}")
+    p.stderr_file = err_f  # kept open for the process's life (read it for post-mortems)
     return p, line.split()[1]
 
 
