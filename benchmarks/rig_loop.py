@@ -91,7 +91,7 @@ def main(argv=None) -> int:
         RT.append("--realtime")
         from hw_adapter.realtime import set_realtime
 
-        set_realtime()  # the peer client runs in this process
+        set_realtime(reset_on_fork=True)  # the peer client runs in this process; children raise themselves
     print(f"scheduling: {'SCHED_FIFO (--realtime)' if a.realtime else 'normal (SCHED_OTHER)'}", flush=True)
     tmp = Path(tempfile.mkdtemp(prefix="rig_loop_"))
     res: dict = {}

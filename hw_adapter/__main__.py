@@ -21,8 +21,7 @@ from pathlib import Path
 import numpy as np
 
 
-class UsageError(Exception):
-    """A configuration problem reported as one line, exit status 2."""
+from .usage import UsageError, load_regmap  # noqa: F401 - load_regmap is part of this module's API
 
 
 def make_policy(spec: str, dt: float, preset="rig"):
@@ -200,14 +199,6 @@ def choose_log_path(explicit: str | None, default: Path, force: bool) -> Path:
     return p
 
 
-def load_regmap(path: str | None):
-    """The register map (default if ``path`` is None); UsageError with the map's one-line reason."""
-    from .regmap import MapError, load_map
-
-    try:
-        return load_map(path)
-    except MapError as e:
-        raise UsageError(str(e)) from None
 
 
 def cmd_run(a) -> int:
@@ -252,7 +243,7 @@ def cmd_run(a) -> int:
         from .realtime import set_realtime
 
         try:
-            set_realtime(a.realtime)
+            set_realtime(a.realtime, reset_on_fork=True)  # the emulator raises itself after its imports
         except ValueError as e:
             raise UsageError(str(e)) from None
     emu = None
@@ -297,6 +288,10 @@ def cmd_run(a) -> int:
         finally:
             log.close()
             rig.close()
+            if a.realtime is not None:
+                from .realtime import drop_realtime
+
+                drop_realtime()  # the reference run and the plot must not starve other real-time loops
     finally:
         if emu is not None:
             stop_emulator(emu)

@@ -364,13 +364,6 @@ def main(argv=None) -> int:
         regmap = rm.load_map(a.map)
     except rm.MapError as e:
         return _fail(str(e))
-    if a.realtime is not None:
-        from .realtime import set_realtime
-
-        try:
-            set_realtime(a.realtime)  # before the plant thread starts, so it inherits the policy
-        except ValueError as e:
-            return _fail(str(e))
     # the plant thread and the server share the GIL: switch often so a request never waits 5 ms
     sys.setswitchinterval(0.0002)
     try:
@@ -378,6 +371,15 @@ def main(argv=None) -> int:
                           regmap=regmap, parent=a.parent_pid)
     except (ValueError, OSError) as e:
         return _fail(str(e).splitlines()[0])
+    if a.realtime is not None:
+        from .realtime import set_realtime
+
+        try:
+            # after the imports (seconds of CPU that would starve other real-time loops), before
+            # the plant thread starts, so it inherits the policy
+            set_realtime(a.realtime)
+        except ValueError as e:
+            return _fail(str(e))
 
     def ready(url: str) -> None:
         print(f"READY {url}", flush=True)

@@ -66,7 +66,7 @@ def _explain(sig: rm.Signal, err: str) -> str:
 def cmd_probe(a) -> int:
     from mrb_gym import presets
 
-    from .__main__ import UsageError, load_regmap
+    from .usage import UsageError, load_regmap
     from .rigio import RigConnectionError, RigError, open_rig
     from .supervisor import Limits
 

@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hw_adapter import regmap as rm
@@ -253,3 +254,237 @@ def test_realtime_flag_runs_or_says_why(tmp_path):
         assert p.returncode == 2 and "SCHED_FIFO" in one_line_error(p.stderr)
     p = run_cli("--realtime", "200", "--duration", "1", "--no-compare", "--log", str(log), "--force")
     assert p.returncode == 2 and "priority must be in" in one_line_error(p.stderr)
+
+
+# -- register maps ---------------------------------------------------------------------------
+PLC_MAP = str(rm.MAPS_DIR / "plc-int16.toml")
+OMEGA0 = 127.5  # rad/s, initial speed of the paper tests (the drive's set speed)
+
+
+def test_pid_on_a_non_default_map_matches_the_default_map(tmp_path):
+    """Other addresses, int16 with scale factors, CDAB words, enable on a coil, no temperature."""
+    plc = rm.load_map(PLC_MAP)
+    assert plc["speed"].type == "int16" and plc["command"].order == "CDAB" and plc["enable"].table == "coil"
+    assert "temperature" in plc.absent() and plc["speed"].address != rm.IR_SPEED
+    rt = ("--realtime",) if os.geteuid() == 0 else ()
+    rms = {}
+    for name, extra in (("default", ()), ("plc", ("--map", PLC_MAP))):
+        log = tmp_path / f"{name}.csv"
+        p, _ = run_undisturbed(lambda: None, "--policy", "pid", "--scenario", "paper-10kg-700rpm", "--duration", "6",
+                               "--log", str(log), *extra, *rt)
+        assert p.returncode == 0, p.stderr
+        cmp = json.loads(log.with_suffix(".json").read_text())["sim_vs_rig"]
+        rms[name] = (cmp["rms_speed_rig"], cmp["rms_torque_rig"])
+        cols = read_log(log)
+        assert cols["command"].max() == 8.0 and cols["event"][-1] == "safe-stop"
+    assert "no temperature: no over-temperature trip" in p.stdout  # the run said what it cannot check
+    assert np.isnan(read_log(tmp_path / "plc.csv")["temperature"][:-1]).all()
+    for k, what in enumerate(("speed", "torque")):
+        d, q = rms["default"][k], rms["plc"][k]
+        assert abs(q - d) <= 0.005 * abs(d), (what, rms)
+
+
+def probe(*args, timeout=60):
+    return subprocess.run([PY, "-m", "hw_adapter", "probe", *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("served", [None, PLC_MAP])
+def test_probe_reads_every_signal(emulator, served):
+    _, url = emulator(*(("--map", served) if served else ()))
+    p = probe(url, *(("--map", served) if served else ()))
+    assert p.returncode == 0, p.stdout + p.stderr
+    m = rm.load_map(served)
+    for n in m.signals:
+        line = next((ln for ln in p.stdout.splitlines() if ln.split() and ln.split()[0] == n), None)
+        assert line is not None, (n, p.stdout)
+        if n in rm.READ_SIGNALS:
+            assert line.rstrip().endswith("ok") and rm.UNITS[n] in line.split(), line
+    assert p.stderr == ""
+
+
+def test_probe_wrong_unit_or_map_names_the_signal(emulator):
+    _, url = emulator()
+    p = probe(url + "?unit=4")
+    assert p.returncode == 2
+    assert "signal 'seq' (input 0" in one_line_error(p.stderr) and "unit id" in p.stderr
+    p = probe(url, "--map", PLC_MAP)  # the default rig probed with the PLC's map (its unit id is 2)
+    assert p.returncode == 2
+    assert "signal 'seq' (holding 100" in one_line_error(p.stderr) and "unit id" in p.stderr
+    p = probe(url + "?unit=1", "--map", PLC_MAP)  # the right unit, the wrong layout
+    assert p.returncode == 2
+    assert "signal 'seq' (holding 100" in one_line_error(p.stderr) and "illegal data address" in p.stderr
+    bad = probe(url, "--pulse", "20", "1")
+    assert bad.returncode == 2 and "--pulse current must be in 0..8 A" in one_line_error(bad.stderr)
+
+
+def test_probe_pulse_is_supervised_and_ends_safe(emulator):
+    _, url = emulator()
+    p = probe(url, "--pulse", "2", "0.3")
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "pulse 2 A for 0.3 s" in p.stdout and "safe stop acknowledged" in p.stdout
+    applied, status = rig_state(url)
+    assert applied == 0.0 and not status & rm.ST_ENABLED
+    assert rig_commanded(url) == (0.0, 0)
+
+
+def test_emulator_serves_a_map_and_refuses_other_addresses(emulator):
+    _, url = emulator("--map", PLC_MAP)
+    r = open_rig(url, timeout=0.5, regmap=rm.load_map(PLC_MAP))
+    r.connect()
+    try:
+        s = r.read()
+        assert abs(s.speed - OMEGA0) < 1.0 and np.isnan(s.temperature)  # int16 in 0.01 rad/s; no temperature
+    finally:
+        r.close()
+    with pytest.raises(Exception, match="does not answer"):
+        d = open_rig(url + "?unit=2", timeout=0.5)  # the default map's addresses
+        d.connect()
+
+
+def test_bad_map_is_one_line_before_the_run(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(rm.DEFAULT_MAP_PATH.read_text().replace("scale = 1e-6", "scale = 0"))
+    p = run_cli("--map", str(bad), "--duration", "1", "--log", str(tmp_path / "x.csv"), timeout=30)
+    assert p.returncode == 2 and "signal 'rig_time': scale must not be 0" in one_line_error(p.stderr)
+    assert not (tmp_path / "x.csv").exists()
+    e = subprocess.run([PY, "-m", "hw_adapter.emulator", "--map", str(bad)], capture_output=True, text=True, timeout=30)
+    assert e.returncode == 2 and e.stderr.startswith("hw_adapter.emulator: error: map ")
+
+
+# -- no silent overwrite, ranges before the run ----------------------------------------------------
+def test_existing_log_is_refused_unless_forced(tmp_path):
+    log = tmp_path / "run.csv"
+    log.write_text("precious\n")
+    p = run_cli("--duration", "1", "--no-compare", "--log", str(log), timeout=30)
+    assert p.returncode == 2 and "exists; pass --force" in one_line_error(p.stderr)
+    assert log.read_text() == "precious\n"
+    p, _ = run_undisturbed(lambda: None, "--duration", "0.5", "--no-compare", "--log", str(log), "--force")
+    assert p.returncode == 0, p.stderr
+    assert read_log(log)["event"][-1] == "safe-stop"
+
+
+def test_default_log_takes_a_fresh_suffix(tmp_path):
+    for k in range(2):
+        p = subprocess.run([PY, "-m", "hw_adapter", "run", "--quiet", "--duration", "0.3", "--no-compare",
+                            "--scenario", "paper-10kg-700rpm"], capture_output=True, text=True, timeout=60,
+                           cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+        assert p.returncode in (0, 3), p.stderr  # a stall-trip still writes its log
+    logs = sorted(q.name for q in (tmp_path / "runs/hw").glob("*.csv"))
+    assert logs == ["paper-10kg-700rpm-pid-2.csv", "paper-10kg-700rpm-pid.csv"]
+
+
+@pytest.mark.parametrize("args,words", [
+    (("--rate", "1"), "--rate must be in 10..10000 Hz, got 1.0"),
+    (("--rate", "nan"), "--rate must be in 10..10000 Hz"),
+    (("--duration", "-2"), "--duration must be in"),
+    (("--timeout", "0"), "--timeout must be in"),
+    (("--watchdog", "100"), "--watchdog must be in 0.001..65.535 s"),
+    (("--stale-ticks", "0"), "stale_ticks"),
+    (("--emulator-fault", "melt"), "--emulator-fault 'melt': expected one of"),
+    (("--log", "/dev/null/x.csv"), "log directory /dev/null is not writable"),
+    (("--log", "x.txt"), "expected a .csv path"),
+])
+def test_bad_options_one_line_before_the_run(tmp_path, args, words):
+    p = run_cli(*args, *(() if "--log" in args else ("--log", str(tmp_path / "x.csv"))), timeout=30)
+    assert p.returncode == 2 and words in one_line_error(p.stderr), p.stderr
+    assert not (tmp_path / "x.csv").exists()
+
+
+@pytest.mark.parametrize("args,words", [
+    (("--port", "99999"), "--port must be in 0..65535, got 99999"),
+    (("--unit", "300"), "--unit must be in 0..247"),
+])
+def test_emulator_bad_options_one_line(args, words):
+    p = subprocess.run([PY, "-m", "hw_adapter.emulator", *args], capture_output=True, text=True, timeout=30)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1 and lines[0] == f"hw_adapter.emulator: error: {words}" \
+        or words in lines[0], p.stderr
+
+
+# -- emulator life cycle ---------------------------------------------------------------------
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        out += [int(x) for x in (task / "children").read_text().split()]
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc and PR_SET_PDEATHSIG are Linux")
+def test_spawned_emulator_dies_with_a_sigkilled_runner(tmp_path):
+    runner = subprocess.Popen([PY, "-m", "hw_adapter", "run", "--quiet", "--duration", "30", "--no-compare",
+                               "--log", str(tmp_path / "k.csv")], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        t_end = time.monotonic() + 30
+        while not (tmp_path / "k.csv").exists():  # the log opens once the emulator answers
+            assert time.monotonic() < t_end and runner.poll() is None, runner.stderr.read()
+            time.sleep(0.05)
+        emus = _children(runner.pid)
+        assert emus, "no emulator child"
+        runner.send_signal(signal.SIGKILL)
+        runner.wait()
+        t_end = time.monotonic() + 5
+        while any(_alive(e) for e in emus):
+            assert time.monotonic() < t_end, f"emulator {emus} outlived its SIGKILLed parent"
+            time.sleep(0.05)
+    finally:
+        runner.kill()
+        runner.wait()
+
+
+def test_standalone_emulator_starts_every_run_afresh(emulator, tmp_path):
+    _, url = emulator(scenario="paper-10kg-700rpm")
+    runs = []
+    for k in range(2):
+        log = tmp_path / f"r{k}.csv"
+        p, _ = run_undisturbed(lambda: url, "--scenario", "paper-10kg-700rpm", "--duration", "2", "--no-compare",
+                               "--log", str(log))
+        assert p.returncode == 0, p.stderr
+        runs.append(read_log(log)["speed"])
+    # the second run starts where the first did (not where it ended, ~40 rad/s lower) and brakes alike
+    assert runs[0][150] < OMEGA0 - 20.0
+    assert all(abs(sp[0] - OMEGA0) < 2.0 for sp in runs), [sp[0] for sp in runs]
+    assert abs(runs[1][150] - runs[0][150]) < 3.0, (runs[0][150], runs[1][150])
+
+
+def test_emulator_reset_register(tmp_path):
+    d = rm.DEFAULT_MAP_PATH.read_text() + '\n[signals.reset]\ntable = "coil"\naddress = 0\ntype = "bool"\n'
+    mp = tmp_path / "reset.toml"
+    mp.write_text(d)
+    p, url = spawn_emulator("rig", "paper-10kg-700rpm", ["--map", str(mp)])
+    try:
+        m = rm.load_map(mp)
+        r = open_rig(url, timeout=0.5, regmap=m)
+        r.connect()
+        r.write(8.0, True)
+        t_end = time.monotonic() + 10
+        while r.read().speed > OMEGA0 - 20.0:
+            r.write(8.0, True)
+            assert time.monotonic() < t_end
+            time.sleep(0.01)
+        r.write(0.0, False)
+        r._client.write_coil(0, True, device_id=1)
+        time.sleep(0.05)
+        assert abs(r.read().speed - OMEGA0) < 2.0
+        r.close()
+    finally:
+        p.kill()
+        p.wait()
+
+
+def test_late_rig_is_blamed_on_the_rig(emulator, tmp_path):
+    # answers 8 ms late (twice per tick, under the 50 ms timeout): every tick misses its 10 ms deadline
+    log = tmp_path / "late.csv"
+    _, url = emulator("--fault", "late", "--fault-at", "0.3", "--late-ms", "8")
+    p = run_cli("--rig", url, "--scenario", "paper-10kg-700rpm", "--duration", "3", "--no-compare", "--log", str(log))
+    assert p.returncode == 3 and "rig answers late" in one_line_error(p.stderr), p.stderr
+    cols = read_log(log)
+    by = cols["late_by"][cols["missed"] == 1]
+    assert (by == "rig").sum() >= 3, by
