@@ -84,15 +84,17 @@ def main(argv=None) -> int:
     ap.add_argument("--map2", default=str(Path(__file__).resolve().parents[1] / "configs/regmaps/two-reads.toml"),
                     help="register map needing two reads per tick, measured beside the default ('' to skip)")
     ap.add_argument("--soak", action="store_true", help="only the main run (a long soak): no peer, sweep, maps, tracking")
-    ap.add_argument("--realtime", action="store_true",
-                    help="loop, emulators and the peer under SCHED_FIFO (hw_adapter run --realtime; needs root)")
+    ap.add_argument("--realtime", type=int, nargs="?", const=50, default=None, metavar="PRIO",
+                    help="loop, emulators and the peer under SCHED_FIFO, default priority 50 (hw_adapter run "
+                         "--realtime; needs root); a soak beside other real-time tests wants a higher one")
     a = ap.parse_args(argv)
-    if a.realtime:
-        RT.append("--realtime")
+    if a.realtime is not None:
+        RT.extend(["--realtime", str(a.realtime)])
         from hw_adapter.realtime import set_realtime
 
-        set_realtime(reset_on_fork=True)  # the peer client runs in this process; children raise themselves
-    print(f"scheduling: {'SCHED_FIFO (--realtime)' if a.realtime else 'normal (SCHED_OTHER)'}", flush=True)
+        set_realtime(a.realtime, reset_on_fork=True)  # the peer client runs in this process; children raise themselves
+    print(f"scheduling: {f'SCHED_FIFO priority {a.realtime} (--realtime)' if a.realtime is not None else 'normal (SCHED_OTHER)'}",
+          flush=True)
     tmp = Path(tempfile.mkdtemp(prefix="rig_loop_"))
     res: dict = {}
     s = cli(tmp / "main.csv", "--rate", str(a.rate), "--duration", str(a.duration), "--no-compare")
@@ -126,7 +128,7 @@ def main(argv=None) -> int:
           f"{tm.get('latency_p99_ms', math.nan) / peer['latency_p99_ms']:.2f}", flush=True)
     best = a.rate if tm.get("missed_pct", 100) <= 0.5 and s.get("outcome") == "ok" else None
     res["sweep"] = []
-    for r in (float(x) for x in a.sweep.split(",")):
+    for r in (float(x) for x in a.sweep.split(",") if x.strip()):
         # the emulator publishes a new sample every 2 ms: allow that many repeated sequence numbers
         stale = max(2, math.ceil(r * 0.002) + 2)
         s = cli(tmp / f"r{r:g}.csv", "--rate", str(r), "--duration", str(a.sweep_duration), "--no-compare",

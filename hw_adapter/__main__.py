@@ -240,6 +240,8 @@ def cmd_run(a) -> int:
     policy = make_policy(a.policy, T, params)
     log_path = choose_log_path(a.log, Path(f"runs/hw/{sc.name}-{Path(a.policy).stem}.csv"), a.force)
     if a.realtime is not None:
+        import pymodbus.client  # noqa: F401 - imported now, not under SCHED_FIFO (CPU that starves other loops)
+
         from .realtime import set_realtime
 
         try:

@@ -63,11 +63,14 @@ class RigEmulator:
         Register layout to serve (None: the shipped default).
     parent : int or None
         Exit when this process id is no longer the parent (the spawning runner died).
+    noise : bool
+        Sensor noise on (the preset's); off makes runs comparable tick for tick (quantization stays).
     """
 
     def __init__(self, preset: str = "rig", scenario: str = "paper-10kg-300rpm", dt: float = 0.002,
                  seed: int = 0, watchdog: float = rm.DEFAULT_WATCHDOG, faults=(), fault_at: float = 0.0,
-                 late: float = 0.05, regmap: "rm.RegisterMap | None" = None, parent: int | None = None) -> None:
+                 late: float = 0.05, regmap: "rm.RegisterMap | None" = None, parent: int | None = None,
+                 noise: bool = True) -> None:
         from mrb_gym.envs.core import BatchSim
 
         bad = [f for f in faults if f not in FAULTS]
@@ -75,7 +78,7 @@ class RigEmulator:
             raise ValueError(f"unknown fault(s) {bad}; expected {list(FAULTS)}")
         if not (0.0 < watchdog <= 65.535):
             raise ValueError(f"watchdog must be in (0, 65.535] s, got {watchdog!r}")
-        self.sim = BatchSim(1, preset=preset, scenario=scenario, scalar=True, dt=dt)
+        self.sim = BatchSim(1, preset=preset, scenario=scenario, scalar=True, dt=dt, noise=noise)
         self.rng = np.random.default_rng(seed)
         self.sim.reset(self.rng)
         self.dt, self.faults, self.fault_at, self.late = float(dt), frozenset(faults), float(fault_at), float(late)
@@ -340,6 +343,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="paper-10kg-300rpm", help="scenario name or .json file")
     ap.add_argument("--dt", type=float, default=0.002, help="plant step, s")
     ap.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    ap.add_argument("--no-noise", action="store_true", help="sensor noise off (quantization stays)")
     ap.add_argument("--watchdog", type=float, default=rm.DEFAULT_WATCHDOG,
                     help="watchdog timeout, s (default 0.1)")
     ap.add_argument("--fault", action="append", default=[], choices=FAULTS, help="inject a fault (repeatable)")
@@ -368,10 +372,14 @@ def main(argv=None) -> int:
     sys.setswitchinterval(0.0002)
     try:
         emu = RigEmulator(a.preset, a.scenario, a.dt, a.seed, a.watchdog, a.fault, a.fault_at, a.late_ms / 1000.0,
-                          regmap=regmap, parent=a.parent_pid)
+                          regmap=regmap, parent=a.parent_pid, noise=not a.no_noise)
     except (ValueError, OSError) as e:
         return _fail(str(e).splitlines()[0])
     if a.realtime is not None:
+        import pymodbus.datastore  # noqa: F401 - imported here, not at SCHED_FIFO in serve()
+        import pymodbus.framer  # noqa: F401
+        import pymodbus.server  # noqa: F401
+
         from .realtime import set_realtime
 
         try:
