@@ -261,8 +261,14 @@ PLC_MAP = str(rm.MAPS_DIR / "plc-int16.toml")
 OMEGA0 = 127.5  # rad/s, initial speed of the paper tests (the drive's set speed)
 
 
-def test_pid_on_a_non_default_map_matches_the_default_map(tmp_path):
-    """Other addresses, int16 with scale factors, CDAB words, enable on a coil, no temperature."""
+def test_pid_on_a_non_default_map_matches_the_default_map(emulator, tmp_path):
+    """Other addresses, int16 with scale factors, CDAB words, enable on a coil, no temperature.
+
+    Both emulators run without sensor noise: the plant steps in wall-clock time, so with noise two
+    runs draw different noise sequences and their RMS torque differs by ~0.5-0.8 % whatever the
+    map (measured); without it the runs differ only by the loop's timing: over 12 s (a long hold in
+    the RMS window) by <= 0.3 % in six runs on a loaded machine, over 6 s by up to 0.7 %.
+    """
     plc = rm.load_map(PLC_MAP)
     assert plc["speed"].type == "int16" and plc["command"].order == "CDAB" and plc["enable"].table == "coil"
     assert "temperature" in plc.absent() and plc["speed"].address != rm.IR_SPEED
@@ -270,7 +276,8 @@ def test_pid_on_a_non_default_map_matches_the_default_map(tmp_path):
     rms = {}
     for name, extra in (("default", ()), ("plc", ("--map", PLC_MAP))):
         log = tmp_path / f"{name}.csv"
-        p, _ = run_undisturbed(lambda: None, "--policy", "pid", "--scenario", "paper-10kg-700rpm", "--duration", "6",
+        _, url = emulator("--no-noise", *extra)  # each run starts from the initial state (reset on enable)
+        p, _ = run_undisturbed(lambda: url, "--policy", "pid", "--scenario", "paper-10kg-700rpm", "--duration", "12",
                                "--log", str(log), *extra, *rt)
         assert p.returncode == 0, p.stderr
         cmp = json.loads(log.with_suffix(".json").read_text())["sim_vs_rig"]
