@@ -26,7 +26,6 @@ import sys
 import tempfile
 from pathlib import Path
 
-
 RT: list[str] = []  # ["--realtime"] when the benchmark runs under SCHED_FIFO
 
 

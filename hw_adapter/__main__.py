@@ -20,8 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-from .usage import UsageError, load_regmap  # noqa: F401 - load_regmap is part of this module's API
+from .usage import UsageError, load_regmap
 
 
 def make_policy(spec: str, dt: float, preset="rig"):
@@ -141,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "needs root or CAP_SYS_NICE")
     r.add_argument("--no-compare", action="store_true", help="skip the simulated reference run and plot")
     r.add_argument("--quiet", action="store_true", help="no live status line")
-    from .probe import add_parser as add_probe  # noqa: PLC0415 - probe imports this module
+    from .probe import add_parser as add_probe  # here: probe imports hw_adapter.usage, not this module
 
     add_probe(sub)
     return ap
@@ -206,11 +205,10 @@ def cmd_run(a) -> int:
     from mrb_gym.envs.core import BatchSim
 
     from . import log as lg
+    from .emulator import FAULTS
     from .loop import LoopConfig, run_loop
     from .rigio import RigError, open_rig
     from .supervisor import Limits, Supervisor
-
-    from .emulator import FAULTS
 
     for name in ("rate", "duration", "timeout", "watchdog", "emulator_fault_at", "seed"):
         check_range(name, getattr(a, name))
@@ -237,6 +235,13 @@ def cmd_run(a) -> int:
         regmap.check_command_range(limits.i_max)
     except ValueError as e:
         raise UsageError(str(e)) from None
+    if not regmap.has("watchdog"):
+        if a.watchdog is not None:
+            raise UsageError(f"--watchdog: map {regmap.source} has no watchdog register; the rig's own "
+                             f"watchdog is {regmap.rig_watchdog:g} s (stated in the map)")
+        if regmap.rig_watchdog < 2.0 / a.rate:
+            raise UsageError(f"map {regmap.source}: the rig's own watchdog ({regmap.rig_watchdog:g} s) is shorter "
+                             f"than two control periods at {a.rate:g} Hz; raise --rate")
     policy = make_policy(a.policy, T, params)
     log_path = choose_log_path(a.log, Path(f"runs/hw/{sc.name}-{Path(a.policy).stem}.csv"), a.force)
     if a.realtime is not None:

@@ -301,7 +301,8 @@ def _map_context_class():
     from pymodbus.exceptions import NoSuchIdException
 
     class MapContext(ModbusServerContext):
-        def __init__(self, emu: "RigEmulator", unit: int) -> None:  # noqa: D107 - no base init (deprecation log)
+        def __init__(self, emu: "RigEmulator", unit: int) -> None:
+            # the base __init__ is skipped: it only logs a deprecation warning and wraps devices
             self.emu, self.unit = emu, unit
             self.old_simulator, self.simdevices, self._devices = True, [], {unit: None}
 
@@ -376,8 +377,9 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as e:
         return _fail(str(e).splitlines()[0])
     if a.realtime is not None:
-        import pymodbus.datastore  # noqa: F401 - imported here, not at SCHED_FIFO in serve()
-        import pymodbus.framer  # noqa: F401
+        # imported now, not under SCHED_FIFO in serve() (CPU that would starve other loops)
+        import pymodbus.datastore
+        import pymodbus.framer
         import pymodbus.server  # noqa: F401
 
         from .realtime import set_realtime

@@ -219,10 +219,9 @@ class ModbusRig:
         m = self.map
         self._hb = (self._hb + 1) & 0xFFFF
         en = m["enable"]
-        if en.table == "coil" and (force_enable or self._enable_sent != bool(enable)):
-            if not enable:  # disable first, so the coil never sees a new command while enabled
-                self._write_enable_coil(False)
-                self._enable_sent = False
+        if en.table == "coil" and not enable and (force_enable or self._enable_sent is not False):
+            self._write_enable_coil(False)  # disable first: no new command while still enabled
+            self._enable_sent = False
         vals = {"command": command, "enable": 1.0 if enable else 0.0, "heartbeat": self._hb}
         for q in m.writes:
             regs = [0] * q.count

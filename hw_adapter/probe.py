@@ -66,9 +66,9 @@ def _explain(sig: rm.Signal, err: str) -> str:
 def cmd_probe(a) -> int:
     from mrb_gym import presets
 
-    from .usage import UsageError, load_regmap
     from .rigio import RigConnectionError, RigError, open_rig
     from .supervisor import Limits
+    from .usage import UsageError, load_regmap
 
     if not 2 <= a.samples <= 1000:
         raise UsageError(f"--samples must be in 2..1000, got {a.samples}")

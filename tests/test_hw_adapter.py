@@ -277,7 +277,7 @@ def test_pid_on_a_non_default_map_matches_the_default_map(emulator, tmp_path):
     for name, extra in (("default", ()), ("plc", ("--map", PLC_MAP))):
         log = tmp_path / f"{name}.csv"
         _, url = emulator("--no-noise", *extra)  # each run starts from the initial state (reset on enable)
-        p, _ = run_undisturbed(lambda: url, "--policy", "pid", "--scenario", "paper-10kg-700rpm", "--duration", "12",
+        p, _ = run_undisturbed(lambda u=url: u, "--policy", "pid", "--scenario", "paper-10kg-700rpm", "--duration", "12",
                                "--log", str(log), *extra, *rt)
         assert p.returncode == 0, p.stderr
         cmp = json.loads(log.with_suffix(".json").read_text())["sim_vs_rig"]
