@@ -1,14 +1,17 @@
 """Train PPO on the batched MR-brake sim and export a torch-free policy.
 
-    python train.py                                   # default config (rig preset), ~1.5 min on 2 CPU cores
+    python train.py                                   # PPO from scratch (rig preset), no teacher
     python train.py --total-timesteps 200000 --seed 3 --out runs
     python train.py --preset paper                    # the paper's near-ideal actuator (one policy per actuator)
+    python train.py --warm-start lead-pi              # behaviour-clone the LeadPI teacher first (DAgger), then PPO
     python train.py --config configs/ppo.toml --n-envs 32
 
 Writes ``OUT/<run_name>/``: ``model.zip`` + ``vecnormalize.pkl`` (final), ``best_model.zip`` +
 ``best_vecnormalize.pkl`` (lowest IAE on the paper's six tests), ``ppo_mrbrake.npz`` (the best model,
 exported: ``agents.exported.load_policy``), ``checkpoints/``, ``tb/`` (TensorBoard), ``config.json``,
-``versions.json`` and ``evaluations.json``.
+``versions.json``, ``evaluations.json`` (paper-test IAE per evaluation, with the paper PID's) and
+``learning_curve.png`` (that IAE against env steps) and ``action_scaling.json`` (the policy's
+[-1, 1] -> A map, which ``SB3Policy.load`` applies to the run's ``.zip`` models).
 """
 from __future__ import annotations
 
@@ -42,6 +45,9 @@ class Args:
                 "evaluations; comma-separated for several (config: env.preset)"})
     out: str = field(default="runs", metadata={"help": "output directory; the run goes to OUT/<run_name>"})
     run_name: str | None = field(default=None, metadata={"help": "default: ppo_<env>_s<seed>"})
+    warm_start: str | None = field(default=None, metadata={
+        "help": "none (PPO from a random initialisation) or a teacher to behaviour-clone first: lead-pi or pid "
+                "(config: train.warm_start, default none)"})
     progress_bar: bool = field(default=True, metadata={"help": "show a progress bar (tqdm/rich)"})
     tensorboard: bool = field(default=True, metadata={"help": "write TensorBoard logs to RUN/tb"})
     eval_freq: int | None = field(default=None, metadata={"help": "env steps between evaluations (config: train.eval_freq; 0: off)"})
@@ -82,6 +88,7 @@ def resolve_config(args: Args) -> dict[str, dict[str, Any]]:
     """Config file with the CLI overrides applied (this is what gets written beside the model)."""
     cfg = load_config(args.config)
     for sec, key, val in (("train", "total_timesteps", args.total_timesteps), ("env", "n_envs", args.n_envs),
+                          ("train", "warm_start", args.warm_start),
                           ("train", "eval_freq", args.eval_freq), ("train", "checkpoint_freq", args.checkpoint_freq)):
         if val is not None:
             cfg[sec][key] = val
@@ -89,7 +96,32 @@ def resolve_config(args: Args) -> dict[str, dict[str, Any]]:
         parts = [x.strip() for x in args.preset.split(",") if x.strip()]
         cfg["env"]["preset"] = parts[0] if len(parts) == 1 else parts
     cfg["train"]["seed"] = args.seed
+    ws = cfg["train"].get("warm_start", "none")
+    if ws not in WARM_STARTS:
+        raise ValueError(f"warm start must be one of {list(WARM_STARTS)}, got {ws!r}")
+    cfg["train"]["warm_start"] = ws
     return cfg
+
+
+#: ``--warm-start`` values: none (PPO from scratch, the default) or a teacher to clone first.
+WARM_STARTS = ("none", "lead-pi", "pid")
+
+
+def schedule(v: "float | str"):
+    """A constant, or rl-baselines3-zoo's ``"lin_<v>"``: linear from v to 0 over the run (SB3 calls
+    it with the remaining progress, 1 -> 0)."""
+    if isinstance(v, str):
+        if not v.startswith("lin_"):
+            raise ValueError(f"a schedule must be a number or 'lin_<number>', got {v!r}")
+        v0 = float(v[4:])
+        return lambda progress_remaining: progress_remaining * v0
+    return float(v)
+
+
+def warm_start_teacher(cfg: dict) -> str | None:
+    """The teacher the run clones before PPO (None: PPO from a random initialisation)."""
+    ws = cfg["train"]["warm_start"]
+    return None if ws == "none" else ws
 
 
 def train_presets(cfg: dict) -> tuple[str, ...]:
@@ -126,9 +158,9 @@ def make_env(cfg: dict, seed: int):
     from stable_baselines3.common.vec_env import VecNormalize
 
     from agents.mixed import ConcatVecEnv
-    from agents.scaling import NormalizedActionVecEnv
+    from agents.scaling import ActionScaling, NormalizedActionVecEnv
+    from agents.vec_env import make_sb3_vec_env
     from mrb_gym.envs.core import Randomization, RewardConfig
-    from mrb_gym.envs.vector import make_sb3_vec_env
 
     e = cfg["env"]
     presets = [e["preset"]] if isinstance(e["preset"], str) else list(e["preset"])
@@ -137,40 +169,43 @@ def make_env(cfg: dict, seed: int):
         raise ValueError(f"env.n_envs = {n} must be a positive multiple of the {len(presets)} presets {presets}")
     rnd = e["randomize"]
     rnd = Randomization(**rnd) if isinstance(rnd, dict) else bool(rnd)
-    subs = [make_sb3_vec_env(n // len(presets), seed=seed + 1000 * k, max_episode_steps=int(e["max_episode_steps"]),
-                             preset=pr, scenario=e["scenario"], randomize=rnd,
-                             noise=bool(e["noise"]), reward=RewardConfig(**cfg["reward"]))
+    reward = RewardConfig(**cfg["reward"])
+    subs = [make_sb3_vec_env(n // len(presets), seed=seed + 1000 * k, preset=pr, scenario=e["scenario"], randomize=rnd,
+                             noise=bool(e["noise"]), reward=reward)
             for k, pr in enumerate(presets)]
     venv = subs[0] if len(subs) == 1 else ConcatVecEnv(subs)
-    venv = NormalizedActionVecEnv(venv)
+    # the network's [-1, 1] spans the driver's 0..i_max plus a margin at each end, which the
+    # driver clips: full braking (and off) are then whole regions of the action, not one edge
+    # that the Gaussian's deterministic mean must reach exactly (without it the mean braked at 6.5-7.8 A)
+    box = venv.action_space
+    m = float(e.get("action_margin", 0.0))
+    venv = NormalizedActionVecEnv(venv, ActionScaling(float(box.low[0]) - m, float(box.high[0]) + m))
     nz = cfg["normalize"]
     return VecNormalize(venv, norm_obs=nz["norm_obs"], norm_reward=nz["norm_reward"], clip_obs=nz["clip_obs"],
                         clip_reward=nz["clip_reward"], gamma=cfg["ppo"]["gamma"])
 
 
 def evaluate_paper_tests(policy, presets: tuple[str, ...] = ("paper", "rig"), seed: int = 0) -> dict[str, float]:
-    """IAE (rad, = ∫|ω − ω_d| dt) of ``policy`` on the paper's six tests under each preset, plus stalls."""
-    from mrb_gym.metrics import charged_iae
-    from mrb_gym.rollout import run
+    """Charged IAE (rad, ∫|ω − ω_d| dt, a stall charged to the end) of ``policy`` on the paper's six
+    tests under each preset (``mrb_gym.rollout.run_suite``'s seeding), plus the number of stalls."""
+    from mrb_gym.rollout import run_suite
     from mrb_gym.scenarios import PAPER_TESTS
 
     out: dict[str, float] = {}
     stalls = 0
     for preset in presets:
-        for k, (name, sc) in enumerate(PAPER_TESTS.items()):
-            tr = run(policy, sc, preset=preset, seed=seed + k)
-            out[f"{preset}/{name}"] = charged_iae(tr, sc.duration)
-            stalls += int(tr.terminated)
+        for tr in run_suite(policy, list(PAPER_TESTS.values()), preset=preset, seed=seed):
+            out[f"{preset}/{tr.scenario}"] = tr.charged_iae
+            stalls += int(tr.stalled)
     out["mean_iae"] = float(np.mean([v for k, v in out.items() if "/" in k]))
     out["stalls"] = float(stalls)
     return out
 
 
-def make_teacher(bc: dict, i_max: float, presets: tuple[str, ...] = ("rig",)):
-    """The behaviour-cloning teacher of the ``[bc]`` section: ``pid`` (the paper PID, stateful)
+def make_teacher(name: str, bc: dict, i_max: float, presets: tuple[str, ...] = ("rig",)):
+    """The behaviour-cloning teacher ``name`` (``--warm-start``): ``pid`` (the paper PID, stateful)
     or ``lead-pi`` (``agents.teacher.LeadPI``, stateless, with the gains for the training
     presets' actuator and ``[bc.teacher_params]`` on top)."""
-    name = bc.get("teacher", "pid")
     if name == "pid":
         from baselines.pid import PaperPID
 
@@ -181,10 +216,10 @@ def make_teacher(bc: dict, i_max: float, presets: tuple[str, ...] = ("rig",)):
 
         kinds = sorted({nearest_builtin(p) for p in presets})
         if len(kinds) > 1:
-            raise ValueError(f"bc.teacher lead-pi: presets {list(presets)} have different actuators ({kinds}); "
+            raise ValueError(f"warm start lead-pi: presets {list(presets)} have different actuators ({kinds}); "
                              "its switch-off lead fits one, so train one policy per preset")
         return LeadPI.for_preset(kinds[0], i_max=i_max, **bc.get("teacher_params", {}))
-    raise ValueError(f"bc.teacher must be 'pid' or 'lead-pi', got {name!r}")
+    raise ValueError(f"warm start teacher must be 'pid' or 'lead-pi', got {name!r}")
 
 
 def _actor_mean(pol, x):
@@ -215,7 +250,7 @@ def warm_start(model, env, cfg: dict, seed: int) -> dict[str, float]:
     bc = cfg["bc"]
     venv = env.venv  # the [-1, 1] action wrapper; its scaling is the one exported
     scaling = venv.scaling
-    teacher = make_teacher(bc, scaling.high, train_presets(cfg))
+    teacher = make_teacher(warm_start_teacher(cfg), bc, scaling.high, train_presets(cfg))
     stateless = not hasattr(teacher, "_integ")
     rounds = 1 + (int(bc.get("dagger_rounds", 0)) if stateless else 0)
     rng = np.random.default_rng(seed)
@@ -285,12 +320,16 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict)
 
     from agents.exported import from_sb3
 
+    from baselines.pid import PaperPID
+
     class PaperTestEval(BaseCallback):
         def __init__(self) -> None:
             super().__init__()
             self.best = np.inf
             self.history: list[dict] = []
             self._next = eval_freq
+            # the bar to clear: the paper PID on the same tests, presets and seeds
+            self.pid = evaluate_paper_tests(PaperPID(), train_presets(metadata["config"]))
 
         def _on_step(self) -> bool:
             if self.num_timesteps >= self._next:
@@ -304,8 +343,11 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict)
             res = evaluate_paper_tests(pol, train_presets(metadata["config"]))
             score = res["mean_iae"] + 1e4 * res["stalls"]
             res["timesteps"] = self.num_timesteps
+            res["tests_below_pid"] = float(sum(res[k] < v for k, v in self.pid.items() if "/" in k))
             self.history.append(res)
             self.logger.record("eval/mean_iae", res["mean_iae"])
+            self.logger.record("eval/pid_mean_iae", self.pid["mean_iae"])
+            self.logger.record("eval/tests_below_pid", res["tests_below_pid"])
             self.logger.record("eval/stalls", res["stalls"])
             if score < self.best:
                 self.best = score
@@ -313,8 +355,28 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict)
                 train_env.save(str(run_dir / "best_vecnormalize.pkl"))
                 pol.save(run_dir / "ppo_mrbrake.npz")
             (run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
+            plot_learning_curve(self.history, self.pid, run_dir / "learning_curve.png")
 
     return PaperTestEval()
+
+
+def plot_learning_curve(history: list[dict], pid: dict, path: Path) -> None:
+    """PNG of the paper-test mean IAE (rad) against env steps, with the paper PID's as a line."""
+    from mrb_gym.plotting import _plt
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    steps = [h["timesteps"] for h in history]
+    ax.plot(steps, [h["mean_iae"] for h in history], "o-", label="policy (deterministic)")
+    ax.axhline(pid["mean_iae"], color="k", ls="--", label=f"paper PID {pid['mean_iae']:.1f} rad")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("mean IAE, six paper tests [rad]")
+    ax.set_ylim(min(min(h["mean_iae"] for h in history), pid["mean_iae"]) * 0.97, pid["mean_iae"] * 1.6)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def train(args: Args) -> Path:
@@ -335,12 +397,21 @@ def train(args: Args) -> Path:
     run_dir = Path(args.out) / run_name
     run_dir.mkdir(parents=True, exist_ok=True)
     vers = versions()
-    (run_dir / "config.json").write_text(json.dumps({"args": dataclasses.asdict(args), "config": cfg}, indent=1))
+    (run_dir / "config.json").write_text(json.dumps({"args": dataclasses.asdict(args), "config": cfg,
+                                                     "warm_start": warm_start_teacher(cfg)}, indent=1))
     (run_dir / "versions.json").write_text(json.dumps(vers, indent=1))
     metadata = {"name": "ppo", "run_name": run_name, "config": cfg, "versions": vers}
 
     env = make_env(cfg, args.seed)
-    pc, pol = cfg["ppo"], cfg["policy"]
+    env.venv.scaling.save_beside(run_dir)
+    pc, pol = dict(cfg["ppo"]), dict(cfg["policy"])
+    if warm_start_teacher(cfg):
+        # PPO after a clone refines it: a small step and little exploration (larger ones erased it)
+        pc["learning_rate"] = cfg["bc"]["ppo_learning_rate"]
+        pc["target_kl"] = cfg["bc"]["ppo_target_kl"]
+        pol["log_std_init"] = cfg["bc"]["ppo_log_std_init"]
+    for key in ("learning_rate", "clip_range"):
+        pc[key] = schedule(pc[key])
     act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[pol["activation"]]
     model = PPO("MlpPolicy", env, seed=args.seed, device="cpu", verbose=0,
                 tensorboard_log=str(run_dir / "tb") if args.tensorboard else None,
@@ -349,8 +420,9 @@ def train(args: Args) -> Path:
                 **pc)
     n_envs = int(cfg["env"]["n_envs"])
     t0 = time.perf_counter()
-    bc_info = warm_start(model, env, cfg, args.seed) if cfg["bc"]["enabled"] else {}
-    if cfg["bc"]["enabled"] and cfg["normalize"].get("freeze_obs_after_bc", False):
+    teacher = warm_start_teacher(cfg)
+    bc_info = warm_start(model, env, cfg, args.seed) if teacher else {}
+    if teacher and cfg["normalize"].get("freeze_obs_after_bc", False):
         from agents.mixed import frozen_running_mean_std
 
         env.obs_rms = frozen_running_mean_std(env.obs_rms)
@@ -364,7 +436,7 @@ def train(args: Args) -> Path:
                                             str(run_dir / "checkpoints"), name_prefix="ppo",
                                             save_vecnormalize=True))
     total = int(cfg["train"]["total_timesteps"])
-    warm = min(int(cfg["bc"]["critic_warmup_steps"]), total) if cfg["bc"]["enabled"] else 0
+    warm = min(int(cfg["bc"]["critic_warmup_steps"]), total) if teacher else 0
     if warm:
         # a random critic's advantages would drag the cloned actor off; let the critic learn the
         # clone's values first (frozen actor tensors get no gradient, so Adam leaves them alone)
@@ -386,7 +458,8 @@ def train(args: Args) -> Path:
         from_sb3(model, env, env.venv.scaling, metadata).save(run_dir / "ppo_mrbrake.npz")
     summary = {"wall_time_s": wall, "total_timesteps": int(model.num_timesteps),
                "steps_per_s": model.num_timesteps / wall,
-               "best_mean_iae": None if evalcb is None else float(evalcb.best), **bc_info}
+               "best_mean_iae": None if evalcb is None else float(evalcb.best),
+               "pid_mean_iae": None if evalcb is None else evalcb.pid["mean_iae"], **bc_info}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     print(f"trained {model.num_timesteps} steps in {wall:.1f} s ({summary['steps_per_s']:.0f} steps/s); "
           f"run dir {run_dir}; best paper-test mean IAE {summary['best_mean_iae']}")
@@ -400,8 +473,8 @@ def check(args: Args) -> None:
     cfg = resolve_config(args)
     for pr in train_presets(cfg):
         presets.get_params(pr)
-    if cfg["bc"].get("enabled"):
-        make_teacher(cfg["bc"], 8.0, train_presets(cfg))
+    if warm_start_teacher(cfg):
+        make_teacher(warm_start_teacher(cfg), cfg["bc"], 8.0, train_presets(cfg))
 
 
 def main(argv: list[str] | None = None) -> None:
