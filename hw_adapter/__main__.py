@@ -294,7 +294,12 @@ def cmd_run(a) -> int:
                 drop_realtime()  # the reference run and the plot must not starve other real-time loops
     finally:
         if emu is not None:
+            died = emu.poll()  # a spawned emulator that ended by itself explains a lost rig
             stop_emulator(emu)
+    if emu is not None and died is not None:
+        emu.stderr_file.seek(0)
+        tail = emu.stderr_file.read().strip().splitlines()
+        res.reason += f" (the spawned emulator had exited with status {died}{': ' + tail[-1] if tail else ''})"
     cols = lg.read_log(log_path)
     timing = lg.timing_stats(cols, a.rate)
     summary = {"policy": a.policy, "scenario": sc.name, "rig": url, "outcome": res.outcome, "reason": res.reason,
