@@ -214,10 +214,17 @@ def _pulse(rig, m: rm.RegisterMap, lim, amp: float, dur: float, rate: float = 10
         print("hw_adapter: probe: interrupted during the pulse (rig stopped)", file=sys.stderr)
         return 130
     finally_ok = rig.safe_stop()
-    after = rig.read()
+    t_end = time.perf_counter() + 0.25  # the driver applies the new set-point at its next sample
+    while True:
+        after = rig.read()
+        if not after.applied or not math.isfinite(after.applied) or time.perf_counter() > t_end:
+            break
+        time.sleep(0.005)
     print(f"pulse {amp:g} A for {dur:g} s: measured current at the end {last.current:.3f} A, applied peak "
           f"{peak_applied:.3f} A, speed {last.speed:.2f} rad/s; safe stop "
           f"{'acknowledged' if finally_ok else 'NOT acknowledged'}, applied now {after.applied:.3f} A")
     if not finally_ok:
         return _fail("probe: the rig did not acknowledge the safe stop after the pulse")
+    if math.isfinite(after.applied) and after.applied:
+        return _fail(f"probe: the rig still applies {after.applied:.3f} A 0.25 s after the safe stop")
     return 0
