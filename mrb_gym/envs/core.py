@@ -177,6 +177,9 @@ class BatchSim:
             raise ValueError(f"n must be a positive int (1 when scalar), got {n!r}")
         if not (isinstance(substeps, int) and substeps >= 1):
             raise ValueError(f"substeps must be an int >= 1, got {substeps!r}")
+        # plain dicts too, so config files (rl-baselines3-zoo's env_kwargs, TOML) can set them
+        reward = RewardConfig(**reward) if isinstance(reward, dict) else reward
+        randomize = Randomization(**randomize) if isinstance(randomize, dict) else randomize
         self.n, self.dt, self.substeps, self.scalar = n, float(dt), substeps, scalar
         # ``params`` (a parameter file or PlantParams, e.g. an identified rig) overrides ``preset``
         self.nominal = presets.get_params(preset if params is None else params)
