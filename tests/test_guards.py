@@ -1,0 +1,194 @@
+"""Guards: tests that a deliberate bug in the core makes fail (issue 14's mutation check).
+
+Each test checks a behaviour against something computed independently of the code under
+test: the plant step against a fine-step scipy solution of the documented ODE, the paper
+PID's output against its control law written out, the stall charge against the formula,
+the time-optimal bound's IAE against a replay of its command integrated another way.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from baselines import PaperPID, time_optimal
+from mrb_gym import metrics, presets, rollout
+from mrb_gym.envs import observation as ob
+from mrb_gym.plant import dynamics as D
+from mrb_gym.scenarios import PAPER_TESTS
+from mrb_gym.targets import bound_iae
+
+DT = 0.01  # s
+
+
+# -- the plant integrator against an independent reference ---------------------
+def _reference_speed(p, omega0: float, cmd, T: float, dt: float = DT) -> tuple[np.ndarray, np.ndarray]:
+    """(ω rad/s, coil current A) at t = dt, 2 dt, ..., T from the model equations of
+    ``mrb_gym.plant.dynamics``' docstring, written out here and solved by DOP853 at rtol 1e-10.
+    ``cmd(t)`` is the command in A; the driver clips it and the dead time delays it."""
+    t_lim0 = p.drive_torque + p.drive_torque_per_kg * p.load_mass  # N·m
+    slope = p.drive_slip_slope + p.drive_slip_slope_per_kg * p.load_mass  # N·m/(rad/s)
+    t_sat = (2.0 * math.pi / 3.0) * p.n_surfaces * (p.r_outer ** 3 - p.r_inner ** 3) * p.tau_sat  # N·m
+    c_visc = math.pi / (2.0 * p.gap) * p.n_surfaces * p.viscosity * (p.r_outer ** 4 - p.r_inner ** 4)  # N·m·s/rad
+
+    def rhs(t, y):
+        w, i, m, th = y
+        td = t - p.dead_time
+        u = 0.0 if td < 0.0 else min(max(cmd(td), 0.0), p.i_max)
+        x = p.drive_speed - w
+        lim = t_lim0 + slope * abs(x)
+        t_drive = min(max(p.drive_stiffness * x, -lim), lim)
+        t_brake = (t_sat * math.tanh(p.k_field * p.alpha_i * m) * max(1.0 - p.derate_per_k * (th - p.theta_ref), 0.0)
+                   + c_visc * w)
+        dw = (t_drive - t_brake - p.n_bearings * p.bearing_viscous * w - p.bearing_coulomb) / p.inertia
+        return [dw, (u - i) / p.tau_coil, (i - m) / p.tau_mag,
+                (t_brake * w - (th - p.theta_ambient) / p.thermal_resistance) / p.heat_capacity]
+
+    n = int(round(T / dt))
+    tt = dt * np.arange(1, n + 1)
+    sol = solve_ivp(rhs, (0.0, T), [omega0, 0.0, 0.0, p.theta_ambient], method="DOP853", rtol=1e-10,
+                    atol=1e-10, t_eval=tt, max_step=dt / 4)
+    assert sol.success
+    return sol.y[0], sol.y[1]
+
+
+def _plant(p, omega0: float, cmd, T: float, substeps: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    s = D.initial_state(p, omega0, dt=DT)
+    w, i = [], []
+    for k in range(int(round(T / DT))):
+        s = D.step(s, p, cmd(k * DT + 1e-9), DT, substeps)
+        w.append(s.omega)
+        i.append(s.i_coil)
+    return np.array(w), np.array(i)
+
+
+@pytest.mark.parametrize("preset, tol", [("paper", 0.02), ("rig", 0.005)])
+def test_plant_step_matches_a_fine_step_ode_solution(preset, tol):
+    """Sudden braking (8 A for 5 s, then 2.5 A) against DOP853: Heun's error is 0.007 rad/s
+    (paper actuator, torque rising in 15 ms) and 0.001 rad/s (rig); a corrector that reuses the
+    period's starting torque is off by 0.08-0.09 rad/s, so ``tol`` sits between."""
+    p = presets.for_scenario(presets.get_params(preset), PAPER_TESTS["paper-10kg-300rpm"])
+
+    def cmd(t):
+        return 8.0 if t < 5.0 - 1e-12 else 2.5
+
+    w_ref, i_ref = _reference_speed(p, 127.5, cmd, 10.0)
+    assert w_ref.min() < 60.0  # the test brakes hard: the torque term matters
+    w, i = _plant(p, 127.5, cmd, 10.0)
+    assert np.max(np.abs(w - w_ref)) < tol
+    np.testing.assert_allclose(i, i_ref, atol=1e-6)  # the actuator chain is integrated exactly
+    w4, _ = _plant(p, 127.5, cmd, 10.0, substeps=4)
+    assert np.max(np.abs(w4 - w_ref)) < tol / 4  # second order: 4 substeps, ~16x smaller error
+
+
+# -- the paper PID's integral action ---------------------------------------------
+def _obs(speed, target):
+    w, wd = np.atleast_1d(speed).astype(float), np.atleast_1d(target).astype(float)
+    z = np.zeros_like(w)
+    return ob.build_observation(w, w, wd, z, z, z, z, DT, 8.0)
+
+
+def test_paper_pid_integrates_the_error_into_its_output():
+    """Constant small error (unsaturated, brake on): u_k = kp e + ki k e dt, the control law
+    written out; a dead integrator gives a constant u, a sign-flipped one a falling u."""
+    kp, ki = 44.0, 2.0
+    pid = PaperPID(kp=kp, ki=ki, kd=0.03)
+    e = 0.05  # rad/s: kp e = 2.2 A, inside 0..8 A
+    o = _obs([30.0 + e], [30.0])
+    e_obs = float(ob.speeds_from_observation(o)[2][0])  # the error the float32 observation carries
+    u = np.array([pid.predict(o)[0].item() for _ in range(200)])
+    k = np.arange(200)
+    np.testing.assert_allclose(u, kp * e_obs + ki * k * e_obs * DT, rtol=1e-5)
+    assert u[-1] - u[0] == pytest.approx(ki * 199 * e_obs * DT, rel=1e-4)  # 0.02 A of integral action
+
+
+def test_paper_pid_default_integrator_accumulates_and_freezes_when_braking_stops():
+    pid = PaperPID()  # the paper's gains: ki = 0.001 A/rad
+    o = _obs([30.05], [30.0])
+    for _ in range(100):
+        pid.predict(o)
+    e_obs = float(ob.speeds_from_observation(o)[2][0])
+    assert pid._integ[0] == pytest.approx(100 * e_obs * DT, rel=1e-9)
+    before = pid._integ[0]
+    for _ in range(50):  # below the target: Eq. 9 switches the brake off and the integrator holds
+        assert pid.predict(_obs([29.0], [30.0]))[0].item() == 0.0
+    assert pid._integ[0] == before
+    pid.reset()
+    assert pid.predict(o)[0].item() == pytest.approx(44.0 * e_obs, rel=1e-5)  # reset clears it
+
+
+# -- stall charging in metrics.charged_iae -----------------------------------------
+def _trace(speed, target, dt=DT):
+    n = len(speed)
+    z = np.zeros(n)
+    return rollout.Trace("t", dt * np.arange(1, n + 1), np.asarray(speed, float), np.asarray(speed, float),
+                         np.asarray(target, float), z, z, z, z, z, z, n < 2000)
+
+
+def test_charged_iae_charges_a_stall_its_final_error_for_the_rest_of_the_test():
+    rng = np.random.default_rng(3)
+    w = np.concatenate([np.linspace(120.0, 0.5, 500), rng.uniform(0.0, 0.9, 10)])  # stalls at 5.1 s
+    tr = _trace(w, np.full(w.size, 31.42))
+    plain = float(np.sum(np.abs(w - 31.42)) * DT)
+    expect = plain + (2000 - w.size) * abs(w[-1] - 31.42) * DT
+    assert metrics.charged_iae(tr, 20.0) == pytest.approx(expect, rel=1e-12)
+    assert metrics.charged_iae(tr, 20.0) > plain + 400.0  # 14.9 s × ~31 rad/s charged
+
+
+def test_charged_iae_of_a_full_episode_is_its_iae():
+    t = DT * np.arange(1, 2001)
+    w = np.maximum(127.5 - 20.0 * t, 52.37)
+    tr = _trace(w, np.full(w.size, 52.37))
+    m = metrics.episode_metrics(tr.t, tr.speed, tr.target, tr.current, tr.command)
+    assert metrics.charged_iae(tr, 20.0) == pytest.approx(m["iae"], rel=1e-12)
+    # closed form: the triangle (127.5 − 52.37)² / (2 × 20 rad/s²), sampled after each step
+    assert m["iae"] == pytest.approx((127.5 - 52.37) ** 2 / 40.0, rel=0.01)
+
+
+# -- the time-optimal bound's IAE ---------------------------------------------------
+@pytest.mark.parametrize("preset, name", [("paper", "paper-10kg-300rpm"), ("rig", "paper-15kg-700rpm")])
+def test_bound_iae_matches_a_replay_of_its_command(preset, name):
+    """Replay the bound's command through the plant at 1 ms and integrate |ω − ω_d| with the
+    trapezoid rule from t = 0 (the bound sums rectangles after each step): within 0.2 %."""
+    sc = PAPER_TESTS[name]
+    b = time_optimal(sc, preset)
+    p = presets.for_scenario(presets.get_params(preset), sc)
+    h = float(b.t[1] - b.t[0])
+    s = D.initial_state(p, sc.omega0, dt=h)
+    w = [sc.omega0]
+    for u in b.command:
+        s = D.step(s, p, float(u), h)
+        w.append(s.omega)
+    err = np.abs(np.array(w) - sc.final_target)
+    replay = float(np.sum(0.5 * (err[1:] + err[:-1])) * h)
+    assert b.t[-1] == pytest.approx(sc.duration)
+    assert bound_iae(sc, preset) == pytest.approx(replay, rel=2e-3)
+
+
+@pytest.mark.parametrize("preset", ["paper", "rig"])
+def test_bound_switch_is_the_latest_that_does_not_undershoot(preset):
+    """The bound's IAE is set by its switching time.  (It is a time bound, not an IAE bound: the
+    paper PID, which dips below the target, scores 198.6 rad against its 199.1 rad here.)"""
+    sc = PAPER_TESTS["paper-10kg-500rpm"]
+    b = time_optimal(sc, preset)
+    # within the bound's 2 s look-ahead after the switch: switching 20 ms later than t_switch goes
+    # below the target (the bisection's invariant), 20 ms earlier stays above but costs IAE
+    from baselines.time_optimal import LOOKAHEAD
+
+    p = presets.for_scenario(presets.get_params(preset), sc)
+    h = float(b.t[1] - b.t[0])
+    k_s = int(round(b.t_switch / h))
+    n = k_s + int(round(LOOKAHEAD / h))
+    iae_window = float(np.sum(np.abs(b.speed[:n] - sc.final_target)) * h)
+    for shift, undershoots in ((+20, True), (-20, False)):
+        s = D.initial_state(p, sc.omega0, dt=h)
+        w = []
+        for k in range(n):
+            s = D.step(s, p, float(p.i_max if k < k_s + shift else b.i_hold), h)
+            w.append(s.omega)
+        w = np.array(w)
+        assert bool(w.min() < sc.final_target) is undershoots
+        if not undershoots:
+            assert np.sum(np.abs(w - sc.final_target)) * h > iae_window + 0.1  # rad
