@@ -46,7 +46,7 @@ def _reference_speed(p, omega0: float, cmd, T: float, dt: float = DT) -> tuple[n
         return [dw, (u - i) / p.tau_coil, (i - m) / p.tau_mag,
                 (t_brake * w - (th - p.theta_ambient) / p.thermal_resistance) / p.heat_capacity]
 
-    n = int(round(T / dt))
+    n = round(T / dt)
     tt = dt * np.arange(1, n + 1)
     sol = solve_ivp(rhs, (0.0, T), [omega0, 0.0, 0.0, p.theta_ambient], method="DOP853", rtol=1e-10,
                     atol=1e-10, t_eval=tt, max_step=dt / 4)
@@ -57,7 +57,7 @@ def _reference_speed(p, omega0: float, cmd, T: float, dt: float = DT) -> tuple[n
 def _plant(p, omega0: float, cmd, T: float, substeps: int = 1) -> tuple[np.ndarray, np.ndarray]:
     s = D.initial_state(p, omega0, dt=DT)
     w, i = [], []
-    for k in range(int(round(T / DT))):
+    for k in range(round(T / DT)):
         s = D.step(s, p, cmd(k * DT + 1e-9), DT, substeps)
         w.append(s.omega)
         i.append(s.i_coil)
@@ -179,8 +179,8 @@ def test_bound_switch_is_the_latest_that_does_not_undershoot(preset):
 
     p = presets.for_scenario(presets.get_params(preset), sc)
     h = float(b.t[1] - b.t[0])
-    k_s = int(round(b.t_switch / h))
-    n = k_s + int(round(LOOKAHEAD / h))
+    k_s = round(b.t_switch / h)
+    n = k_s + round(LOOKAHEAD / h)
     iae_window = float(np.sum(np.abs(b.speed[:n] - sc.final_target)) * h)
     for shift, undershoots in ((+20, True), (-20, False)):
         s = D.initial_state(p, sc.omega0, dt=h)
