@@ -27,11 +27,13 @@ from mrb_gym import metrics, presets, rollout
 from mrb_gym import policy as policy_mod
 from mrb_gym.plant.params import PlantParams
 from mrb_gym.scenarios import PAPER_TABLES, PAPER_TESTS, Scenario, load_scenarios, suite
+from mrb_gym.validation import OneLineParser, check_inside, check_int, check_output_file, check_writable
 
 ROOT = Path(__file__).resolve().parent
 PRETRAINED_GLOB = "agents/pretrained/*.npz"
 BUILTIN = ("pid", "pid-tuned")
 DT = 0.01  # s, control period of every roll-out (the env's default)
+MAX_EPISODES = 10_000  # scenarios in one random suite
 
 
 class EvalError(Exception):
@@ -69,8 +71,7 @@ class Evaluation:
 
 # -- inputs ------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="evaluate.py", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OneLineParser(prog="evaluate.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policy", action="append", metavar="NAME|PATH",
                     help="pid, pid-tuned, lead-pi, pretrained (the shipped policy for the preset's actuator), or "
                          "an exported policy .npz (repeatable); default: pid, pid-tuned and pretrained")
@@ -78,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0, help="seed of the random suite and of the sensor noise")
     ap.add_argument("--episodes", type=int, default=10, help="scenarios in the random suite")
     ap.add_argument("--preset", default="paper", help="paper, rig, or a plant parameter .json file")
-    ap.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    ap.add_argument("--json", metavar="PATH", help="write the results as JSON (its directory is created if missing)")
     ap.add_argument("--plots", metavar="DIR", default="plots", help="directory for the PNG plots (default plots/)")
     ap.add_argument("--no-plots", action="store_true", help="write no plots")
     ap.add_argument("--no-bound", action="store_true", help="skip the time-optimal bound")
@@ -92,8 +93,10 @@ def resolve_suite(spec: str, seed: int, episodes: int) -> list[Scenario]:
     if spec == "paper":
         return list(PAPER_TESTS.values())
     if spec == "random":
-        if episodes < 1:
-            raise EvalError(f"--episodes must be >= 1, got {episodes}")
+        try:
+            check_int("--episodes", episodes, 1, MAX_EPISODES)
+        except ValueError as e:
+            raise EvalError(str(e)) from None
         return suite(seed, episodes)
     if spec in PAPER_TESTS:
         return [PAPER_TESTS[spec]]
@@ -103,6 +106,43 @@ def resolve_suite(spec: str, seed: int, episodes: int) -> list[Scenario]:
         return load_scenarios(spec)
     except (ValueError, OSError) as e:
         raise EvalError(f"malformed scenario file: {e}") from None
+
+
+def check_inputs(a: argparse.Namespace) -> None:
+    """The flags that need no roll-out, checked before any: counts, seed, output paths."""
+    try:
+        check_int("--seed", a.seed, 0)
+        if a.json:
+            check_output_file(a.json, "--json")
+        if not a.no_plots:
+            check_writable(a.plots, "--plots")
+    except ValueError as e:
+        raise EvalError(str(e)) from None
+
+
+def check_scenarios(scenarios: list[Scenario], params: PlantParams) -> None:
+    """Every scenario's overrides are valid on this preset (as the roll-out will apply them)."""
+    for sc in scenarios:
+        try:
+            presets.for_scenario(params, sc)
+        except (ValueError, TypeError) as e:
+            raise EvalError(f"scenario {sc.name!r} on this preset: {str(e).splitlines()[0]}") from None
+
+
+def distinct_labels(specs: Sequence[str], labels: Sequence[str]) -> list[str]:
+    """Labels with no two alike for different policies: a policy file whose label (its stem)
+    another file shares is labelled with as many parent directories as it takes
+    (``run_a/ppo_mrbrake``); the same file given twice keeps one label."""
+    keys = [str(Path(s).resolve()) if Path(s).suffix else s for s in specs]
+    out = list(labels)
+    for depth in range(1, 64):
+        clash = [k for k, lb in enumerate(out) if any(x == lb and keys[j] != keys[k] for j, x in enumerate(out))]
+        if not clash:
+            break
+        for k in clash:
+            if Path(specs[k]).suffix:  # a file: prefix parent directories
+                out[k] = "/".join(Path(keys[k]).with_suffix("").parts[-depth - 1:])
+    return out
 
 
 def resolve_preset(spec: str) -> PlantParams:
@@ -135,8 +175,9 @@ def evaluate(policy_specs: Sequence[str] | None, scenarios: list[Scenario], pres
              seed: int = 0, bound: bool = True, progress: bool = True) -> Evaluation:
     """Roll out every policy on every scenario and compute the metrics (and the bounds)."""
     params = resolve_preset(preset)
+    check_scenarios(scenarios, params)
     explicit = policy_specs is not None
-    pols: dict[str, Any] = {}
+    made: list[tuple[str, str, Any]] = []
     for spec in (policy_specs if explicit else default_policies()):
         try:
             label, pol = make_policy(spec, params)
@@ -145,7 +186,10 @@ def evaluate(policy_specs: Sequence[str] | None, scenarios: list[Scenario], pres
                 raise
             print(f"evaluate.py: skipping {spec}: {e}", file=sys.stderr)  # a found file, not one asked for
             continue
-        pols.setdefault(label, pol)
+        made.append((spec, label, pol))
+    pols: dict[str, Any] = {}
+    for lbl, (_, _, pol) in zip(distinct_labels([m[0] for m in made], [m[1] for m in made]), made):
+        pols.setdefault(lbl, pol)  # the same name or file given twice is evaluated once
     column = "exp" if preset == "rig" else "sim"
     ev = Evaluation(preset, suite_label, column, scenarios, list(pols))
     jobs = [(lbl, sc) for lbl in pols for sc in scenarios]
@@ -173,17 +217,18 @@ def _f(v: float | None, fmt: str = "8.3f") -> str:
 def format_tables(ev: Evaluation) -> str:
     """Plain-text Table 2/3 comparison, per-scenario metrics, suite mean/worst, bounds."""
     col = {"sim": "simulation", "exp": "experiment"}[ev.column]
+    pw = max([14] + [len(p) for p in ev.policies])  # policy column: labels are never cut (they are distinct)
     out = []
     paper = [r for r in ev.results if r["metrics"]["paper_rms_speed"] is not None]
     if paper:
         out += [f"Tables 2 and 3: preset {ev.preset!r} vs the paper's {col} column "
                 f"(RMS over {metrics.RMS_WINDOW:g} s from first reaching within {metrics.REACH_BAND:.0%}; measured signals)",
-                f"{'scenario':18s} {'policy':14s} | {'T2 paper':>8s} {'ours':>8s} {'dev %':>7s} | "
+                f"{'scenario':18s} {'policy':{pw}s} | {'T2 paper':>8s} {'ours':>8s} {'dev %':>7s} | "
                 f"{'T3 paper':>8s} {'ours':>8s} {'dev %':>7s}",
-                f"{'':18s} {'':14s} | {'rad/s':>8s} {'rad/s':>8s} {'':>7s} | {'N·m':>8s} {'N·m':>8s} {'':>7s}"]
+                f"{'':18s} {'':{pw}s} | {'rad/s':>8s} {'rad/s':>8s} {'':>7s} | {'N·m':>8s} {'N·m':>8s} {'':>7s}"]
         for r in sorted(paper, key=lambda r: (r["scenario"], ev.policies.index(r["policy"]))):
             m = r["metrics"]
-            out.append(f"{r['scenario']:18s} {r['policy']:14s} | {_f(m['paper_rms_speed'])} {_f(m['rms_speed'])} "
+            out.append(f"{r['scenario']:18s} {r['policy']:{pw}s} | {_f(m['paper_rms_speed'])} {_f(m['rms_speed'])} "
                        f"{_f(m['dev_rms_speed'], '+7.2f')} | {_f(m['paper_rms_torque'])} {_f(m['rms_torque'])} "
                        f"{_f(m['dev_rms_torque'], '+7.2f')}")
         out.append("")
@@ -191,17 +236,17 @@ def format_tables(ev: Evaluation) -> str:
             "rms_current", "peak_current", "energy", "current_tv")
     short = ("IAE", "ITAE", "t_reach", "t_settle", "exc_below", "exc_above", "ss_err", "i_rms", "i_peak",
              "energy", "TV(i)")
-    head = f"{'scenario':18s} {'policy':14s} " + " ".join(f"{s:>9s}" for s in short)
-    units = f"{'':18s} {'':14s} " + " ".join(f"{metrics.METRICS[c][0]:>9s}" for c in cols)
+    head = f"{'scenario':18s} {'policy':{pw}s} " + " ".join(f"{s:>9s}" for s in short)
+    units = f"{'':18s} {'':{pw}s} " + " ".join(f"{metrics.METRICS[c][0]:>9s}" for c in cols)
     out += ["Response metrics (true signals; settling band 2 %, energy with R = "
             f"{metrics.COIL_RESISTANCE:g} Ω)", head, units]
     for r in ev.results:
-        out.append(f"{r['scenario'][:18]:18s} {r['policy'][:14]:14s} "
+        out.append(f"{r['scenario'][:18]:18s} {r['policy']:{pw}s} "
                    + " ".join(_f(r["metrics"][c], "9.3f") for c in cols))
     out += ["", "Suite mean and worst case", head, units]
     for s in ev.summary():
         for kind in ("mean", "worst"):
-            out.append(f"{kind:18s} {s['policy'][:14]:14s} " + " ".join(_f(s[kind][c], "9.3f") for c in cols))
+            out.append(f"{kind:18s} {s['policy']:{pw}s} " + " ".join(_f(s[kind][c], "9.3f") for c in cols))
     if ev.bounds:
         out += ["", "Time-optimal reference (a bound, not a policy): full current, then the holding current",
                 f"{'scenario':18s} {'t_reach >=':>10s} {'t_settle >=':>11s} {'bang-hold':>10s} {'t_switch':>9s}",
@@ -242,7 +287,7 @@ def write_plots(ev: Evaluation, directory: Path) -> list[Path]:
         a1.set_ylabel("brake torque [N·m]")
         a1.set_xlabel("time [s]")
         fig.tight_layout()
-        f = directory / f"{sc.name}.png"
+        f = check_inside(directory / f"{sc.name}.png", directory, f"plot of scenario {sc.name!r}")
         fig.savefig(f)
         plt.close(fig)
         files.append(f)
@@ -254,6 +299,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = build_parser()
     a = ap.parse_args(argv)
     try:
+        check_inputs(a)
         if a.analysis:
             resolve_preset(a.preset)
             try:
@@ -271,6 +317,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(format_tables(ev))
         if a.json:
             try:
+                Path(a.json).parent.mkdir(parents=True, exist_ok=True)
                 Path(a.json).write_text(json.dumps(ev.to_json(), indent=2, allow_nan=False) + "\n")
             except OSError as e:
                 raise EvalError(f"cannot write --json {a.json}: {e}") from None
@@ -278,7 +325,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not a.no_plots:
             try:
                 files = write_plots(ev, Path(a.plots))
-            except OSError as e:
+            except (OSError, ValueError) as e:
                 raise EvalError(f"cannot write plots to {a.plots}: {e}") from None
             print(f"wrote {len(files)} plot(s) to {a.plots}/")
     except EvalError as e:

@@ -46,11 +46,16 @@ class Args:
     tensorboard: bool = field(default=True, metadata={"help": "write TensorBoard logs to RUN/tb"})
     eval_freq: int | None = field(default=None, metadata={"help": "env steps between evaluations (config: train.eval_freq; 0: off)"})
     checkpoint_freq: int | None = field(default=None, metadata={"help": "env steps between checkpoints (config: train.checkpoint_freq; 0: off)"})
+    force: bool = field(default=False, metadata={
+        "help": "replace an existing run directory OUT/<run_name> (its files are deleted first); "
+                "without it an existing, non-empty run directory is an error"})
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
     """Parse ``argv`` into ``Args`` (one flag per field, ``--no-<flag>`` for booleans)."""
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    from mrb_gym.validation import OneLineParser
+
+    p = OneLineParser(prog="train.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     for f in dataclasses.fields(Args):
         flag = "--" + f.name.replace("_", "-")
         if f.type in (bool, "bool"):
@@ -74,8 +79,133 @@ def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{p}: not valid TOML ({e})") from None
     if set(cfg) != _SECTIONS:
-        raise ValueError(f"{p}: sections must be {sorted(_SECTIONS)}, got {sorted(cfg)}")
+        from mrb_gym.validation import nearest
+
+        odd = sorted(set(cfg) - _SECTIONS)
+        hint = f" (unknown [{odd[0]}]{nearest(odd[0], _SECTIONS)})" if odd else ""
+        raise ValueError(f"{p}: sections must be {sorted(_SECTIONS)}, got {sorted(cfg)}{hint}")
+    for sec in _SECTIONS:
+        if not isinstance(cfg[sec], dict):
+            raise ValueError(f"{p}: {sec} must be a [{sec}] table, got {cfg[sec]!r}")
     return cfg
+
+
+#: (section, key) -> (CLI flag or None, lowest, highest) for the counts and rates of the config.
+RANGES: dict[tuple[str, str], tuple[str | None, int | float, int | float | None]] = {
+    ("env", "n_envs"): ("--n-envs", 1, 4096),
+    ("env", "max_episode_steps"): (None, 1, 1_000_000),
+    ("train", "total_timesteps"): ("--total-timesteps", 1, None),
+    ("train", "eval_freq"): ("--eval-freq", 0, None),
+    ("train", "checkpoint_freq"): ("--checkpoint-freq", 0, None),
+    ("ppo", "n_steps"): (None, 1, None),
+    ("ppo", "batch_size"): (None, 2, None),
+    ("ppo", "n_epochs"): (None, 1, None),
+    ("ppo", "gamma"): (None, 0.0, 1.0),
+    ("ppo", "gae_lambda"): (None, 0.0, 1.0),
+    ("bc", "steps_per_env"): (None, 1, None),
+    ("bc", "dagger_rounds"): (None, 0, 100),
+    ("bc", "epochs"): (None, 1, None),
+    ("bc", "round_epochs"): (None, 1, None),
+    ("bc", "batch_size"): (None, 1, None),
+    ("bc", "critic_warmup_steps"): (None, 0, None),
+}
+
+
+#: Keys of the default config that the code reads with a default of its own.
+_OPTIONAL = {"teacher", "dagger_rounds", "explore_std", "hold_weight", "round_epochs", "teacher_params",
+             "freeze_obs_after_bc"}
+
+
+def _valid_keys(sec: str, default: dict) -> set[str]:
+    """Keys a config section may hold: the default config's, plus the fields of what the section
+    configures where that is a dataclass or PPO itself (so every PPO keyword is allowed)."""
+    from dataclasses import fields
+
+    from mrb_gym.envs.core import RewardConfig
+
+    keys = set(default.get(sec, {}))
+    if sec == "reward":
+        keys |= {f.name for f in fields(RewardConfig)}
+    elif sec == "ppo":
+        import inspect
+
+        from stable_baselines3 import PPO
+
+        keys |= set(inspect.signature(PPO.__init__).parameters) - {
+            "self", "policy", "env", "seed", "device", "verbose", "tensorboard_log", "policy_kwargs",
+            "_init_setup_model"}
+    elif sec == "train":
+        keys.add("seed")
+    return keys
+
+
+def _check_value(name: str, value: Any, like: Any) -> None:
+    """``value`` has the type of the default config's ``like`` (an int is a valid float)."""
+    kinds = {bool: "true or false", int: "an integer", float: "a number", str: "a string", list: "a list",
+             dict: "a table"}
+    want = type(like)
+    ok = (isinstance(value, bool) if want is bool else
+          isinstance(value, (int, float)) and not isinstance(value, bool) if want is float else
+          isinstance(value, int) and not isinstance(value, bool) if want is int else isinstance(value, want))
+    if not ok:
+        raise ValueError(f"{name} must be {kinds.get(want, want.__name__)}, got {value!r}")
+
+
+def check_config(cfg: dict, source: str = "config") -> None:
+    """Keys (unknown ones named, with the nearest valid key), types (those of the default
+    config) and ranges (``RANGES``) of a resolved config; ValueError with one line."""
+    from dataclasses import fields
+
+    from agents.teacher import LeadPI
+    from mrb_gym.envs.core import Randomization
+    from mrb_gym.validation import check_int, check_keys, check_number
+
+    default = load_config(DEFAULT_CONFIG)
+    for sec in sorted(_SECTIONS):
+        body = cfg[sec]
+        check_keys(f"{source} [{sec}]", body, _valid_keys(sec, default))
+        if sec not in ("reward", "ppo"):  # those two fall back to RewardConfig's and PPO's defaults
+            missing = sorted(set(default[sec]) - set(body) - _OPTIONAL)
+            if missing:
+                raise ValueError(f"{source} [{sec}]: missing key {missing[0]!r}")
+        for k, v in body.items():
+            name = f"{sec}.{k}"
+            like = default.get(sec, {}).get(k)
+            if (sec, k) == ("env", "preset"):
+                if not (isinstance(v, str) or isinstance(v, list) and v and all(isinstance(x, str) for x in v)):
+                    raise ValueError(f"{name} must be a preset name or file, or a non-empty list of them, got {v!r}")
+            elif (sec, k) == ("env", "randomize"):
+                if isinstance(v, dict):
+                    check_keys(f"{source} [env.randomize]", v, {f.name for f in fields(Randomization)})
+                    Randomization(**v)
+                elif not isinstance(v, bool):
+                    raise ValueError(f"{name} must be true, false or a table of Randomization fields, got {v!r}")
+            elif (sec, k) == ("bc", "teacher_params"):
+                check_keys(f"{source} [bc.teacher_params]", v, {f.name for f in fields(LeadPI)} - {"name", "i_max"})
+            elif (sec, k) == ("policy", "net_arch"):
+                if not (isinstance(v, list) and v and all(isinstance(x, int) and not isinstance(x, bool) and x >= 1
+                                                          for x in v)):
+                    raise ValueError(f"{name} must be a non-empty list of layer widths >= 1, got {v!r}")
+            elif like is not None:
+                _check_value(name, v, like)
+            elif sec == "reward":
+                check_number(name, v, 0.0)
+            if (sec, k) in RANGES:
+                flag, lo, hi = RANGES[(sec, k)]
+                label = f"{flag} ({name})" if flag else name
+                (check_int if isinstance(lo, int) else check_number)(label, v, lo, hi)
+    if cfg["policy"]["activation"] not in ("tanh", "relu"):
+        raise ValueError(f"policy.activation must be 'tanh' or 'relu', got {cfg['policy']['activation']!r}")
+    n, presets = cfg["env"]["n_envs"], train_presets(cfg)
+    if n % len(presets):
+        raise ValueError(f"--n-envs (env.n_envs) = {n} must be a multiple of the {len(presets)} presets {list(presets)}")
+
+
+def run_dir_for(args: Args, cfg: dict) -> Path:
+    """``OUT/<run_name>``: the run name defaults to ``ppo_<presets>-<scenario>[-dr]_s<seed>``."""
+    env_id = "+".join(Path(p).stem for p in train_presets(cfg)) + f"-{Path(str(cfg['env']['scenario'])).stem}" + (
+        "-dr" if cfg["env"]["randomize"] else "")
+    return Path(args.out) / (args.run_name or f"ppo_{env_id}_s{args.seed}")
 
 
 def resolve_config(args: Args) -> dict[str, dict[str, Any]]:
@@ -328,12 +458,12 @@ def train(args: Args) -> Path:
 
     torch.set_num_threads(1)  # 2 shared cores; also part of run-to-run reproducibility
     set_random_seed(args.seed)
+    from mrb_gym.validation import fresh_dir, prepare_dir
+
     cfg = resolve_config(args)
-    env_id = "+".join(Path(p).stem for p in train_presets(cfg)) + f"-{cfg['env']['scenario']}" + (
-        "-dr" if cfg["env"]["randomize"] else "")
-    run_name = args.run_name or f"ppo_{env_id}_s{args.seed}"
-    run_dir = Path(args.out) / run_name
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = run_dir_for(args, cfg)
+    run_name = run_dir.name
+    prepare_dir(fresh_dir(run_dir, "run directory", force=args.force))  # no earlier run's files stay
     vers = versions()
     (run_dir / "config.json").write_text(json.dumps({"args": dataclasses.asdict(args), "config": cfg}, indent=1))
     (run_dir / "versions.json").write_text(json.dumps(vers, indent=1))
@@ -394,23 +524,33 @@ def train(args: Args) -> Path:
 
 
 def check(args: Args) -> None:
-    """Reject a bad config file or preset before anything is built (ValueError, one line)."""
+    """Reject bad input before anything is built or written (ValueError, one line): the config
+    (keys, types, ranges, with the CLI overrides), the presets, the teacher, the scenario, and
+    the run directory (inside --out, writable, new unless --force)."""
     from mrb_gym import presets
+    from mrb_gym.scenarios import resolve
+    from mrb_gym.validation import check_inside, fresh_dir
 
     cfg = resolve_config(args)
+    check_config(cfg, args.config)
     for pr in train_presets(cfg):
         presets.get_params(pr)
+    resolve(cfg["env"]["scenario"])
     if cfg["bc"].get("enabled"):
         make_teacher(cfg["bc"], 8.0, train_presets(cfg))
+    run_dir = run_dir_for(args, cfg)
+    check_inside(run_dir, args.out, f"--run-name {run_dir.name if args.run_name is None else args.run_name!r}")
+    fresh_dir(run_dir, "run directory", force=args.force)
 
 
 def main(argv: list[str] | None = None) -> None:
+    from mrb_gym.validation import fail
+
     args = parse_args(argv)
     try:
         check(args)
     except ValueError as e:
-        print(f"train.py: error: {str(e).splitlines()[0]}", file=sys.stderr)
-        raise SystemExit(2) from None
+        fail("train.py", e)
     train(args)
 
 

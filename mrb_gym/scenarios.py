@@ -1,7 +1,11 @@
 """Test scenarios: the paper's six sudden-braking tests, a seeded random sampler, multi-step profiles.
 
 A scenario fixes the initial speed (which is also the motor drive's set speed), a
-piecewise-constant target-speed profile, the steel load and the duration.
+piecewise-constant target-speed profile, the steel load and the duration.  Every target lies
+below the initial speed (the brake can only slow the wheel; the drive cannot push it past its
+free-running speed), the duration is at most ``MAX_DURATION`` s, and ``overrides`` name
+numeric ``PlantParams`` fields with valid values; a scenario file must state ``load_mass`` and
+``duration`` (the dataclass defaults, 10 kg and 20 s, are for code).
 """
 from __future__ import annotations
 
@@ -13,8 +17,41 @@ from typing import Any
 import numpy as np
 
 from .fileio import read_json
+from .validation import check_file_name, check_keys, nearest
 
 RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
+#: s, longest scenario: 10 min at 100 Hz is 60 000 steps (the traces are preallocated).
+MAX_DURATION = 600.0
+#: PlantParams fields a scenario may not override: set from the scenario itself (load_mass,
+#: drive_speed from omega0) or not numbers.
+_NOT_OVERRIDABLE = ("load_mass", "drive_speed", "sensors", "field_model", "table_current", "table_torque")
+
+
+def check_overrides(overrides: "tuple | dict", where: str = "scenario") -> tuple:
+    """Sorted ``(field, value)`` pairs of PlantParams overrides, each a numeric field with a
+    valid value (checked on the default parameters); ValueError naming the field otherwise."""
+    from dataclasses import fields
+
+    from .plant.params import PlantParams
+
+    pairs = dict(overrides)
+    valid = sorted(f.name for f in fields(PlantParams) if f.name not in _NOT_OVERRIDABLE)
+    out = []
+    for k, v in pairs.items():
+        if k in _NOT_OVERRIDABLE:
+            raise ValueError(f"{where}: override {k!r} is not allowed (set 'load_mass' and 'omega0' in the "
+                             "scenario, sensors and field model in a parameter file)")
+        if k not in valid:
+            raise ValueError(f"{where}: unknown override {k!r}{nearest(str(k), valid)}")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"{where}: override {k!r} must be a finite number, got {v!r}")
+        out.append((str(k), float(v)))
+    out.sort()
+    try:
+        PlantParams(**dict(out))
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{where}: override {str(e).splitlines()[0]}") from None
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -31,6 +68,7 @@ class Scenario:
 
     def __post_init__(self) -> None:
         where = f"scenario {self.name!r}"
+        check_file_name(self.name, "scenario name")  # it names the scenario's plot file
         if len(self.times) != len(self.targets) or not self.times:
             raise ValueError(f"{where}: times and targets must be non-empty and of equal length")
         if self.times[0] != 0.0 or any(b <= a for a, b in zip(self.times, self.times[1:])):
@@ -42,6 +80,16 @@ class Scenario:
             raise ValueError(f"{where}: omega0 must be > 0 and targets >= 0 rad/s")
         if self.load_mass < 0 or self.duration <= 0:
             raise ValueError(f"{where}: load_mass must be >= 0 kg and duration > 0 s")
+        if self.duration > MAX_DURATION:
+            raise ValueError(f"{where}: duration must be in (0, {MAX_DURATION:g}] s, got {self.duration:g} s")
+        if self.times[-1] >= self.duration:
+            raise ValueError(f"{where}: the last target switch at {self.times[-1]:g} s is not before "
+                             f"the end ({self.duration:g} s)")
+        high = [w for w in self.targets if w >= self.omega0]
+        if high:
+            raise ValueError(f"{where}: targets must be below omega0 = {self.omega0:g} rad/s (a braking "
+                             f"test; the drive cannot exceed its free-running speed), got {high[0]:g} rad/s")
+        object.__setattr__(self, "overrides", check_overrides(self.overrides, where))
 
     def target_at(self, t: float) -> float:
         """rad/s, the target at time ``t`` s."""
@@ -68,14 +116,22 @@ class Scenario:
         if not isinstance(d, dict):
             raise ValueError(f"{where}: a scenario must be a JSON object")
         known = {"name", "omega0", "target", "profile", "load_mass", "duration", "overrides"}
-        extra = set(d) - known
-        if extra:
-            raise ValueError(f"{where}: unknown key(s) {sorted(extra)}; expected {sorted(known)}")
+        check_keys(where, d, known)
+        for k in ("omega0", "target", "load_mass", "duration"):
+            v = d.get(k, 0.0)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ValueError(f"{where}: {k!r} must be a number, got {v!r}")
+        if not isinstance(d["name"], str):
+            raise ValueError(f"{where}: 'name' must be a string, got {d['name']!r}")
+        need = "a scenario file states name, omega0 rad/s, a target or profile, load_mass kg and duration s"
         for k in ("name", "omega0"):
             if k not in d:
-                raise ValueError(f"{where}: missing key {k!r}")
+                raise ValueError(f"{where}: missing key {k!r} ({need})")
         if ("target" in d) == ("profile" in d):
             raise ValueError(f"{where}: give exactly one of 'target' (rad/s) or 'profile' ([[t s, rad/s], ...])")
+        for k in ("load_mass", "duration"):
+            if k not in d:
+                raise ValueError(f"{where}: missing key {k!r} ({need})")
         try:
             if "target" in d:
                 times, targets = (0.0,), (float(d["target"]),)
@@ -86,8 +142,8 @@ class Scenario:
             ov = d.get("overrides", {})
             if not isinstance(ov, dict):
                 raise ValueError("'overrides' must be an object")
-            return cls(str(d["name"]), float(d["omega0"]), times, targets, float(d.get("load_mass", 10.0)),
-                       float(d.get("duration", 20.0)), tuple(sorted((str(k), float(v)) for k, v in ov.items())))
+            return cls(d["name"], float(d["omega0"]), times, targets, float(d["load_mass"]),
+                       float(d["duration"]), check_overrides(ov, where))
         except (TypeError, IndexError, KeyError) as e:
             raise ValueError(f"{where}: malformed value ({e})") from None
 

@@ -68,7 +68,7 @@ def test_pretrained_discovery_is_guarded(monkeypatch):
     (["--policy", "missing.npz"], "unreadable policy file"),
     (["--preset", "nope"], "bad --preset"),
     (["--suite", "nope"], "unknown suite"),
-    (["--suite", "random", "--episodes", "0"], "--episodes must be >= 1"),
+    (["--suite", "random", "--episodes", "0"], "--episodes must be an integer in [1, "),
 ])
 def test_cli_errors_one_line_exit_2(argv, msg, capsys):
     with pytest.raises(SystemExit) as ex:

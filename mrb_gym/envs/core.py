@@ -67,13 +67,21 @@ class RewardConfig:
             raise ValueError("RewardConfig.error_scale must be > 0")
 
 
+def _numeric(a: Any) -> np.ndarray:
+    """``a`` as float64 if it holds numbers; a string such as "3" is an error, not 3 A."""
+    arr = np.asarray(a)
+    if arr.dtype.kind not in "biuf":
+        raise ValueError(f"action must be a number (coil current in A), got {a!r} of type {type(a).__name__}")
+    return arr.astype(np.float64, copy=False)
+
+
 def check_scalar_action(a: Any) -> float:
     """One coil-current command in A from an action of shape (1,); NaN or inf is an error."""
-    if type(a) is np.ndarray and a.shape == (1,):
+    if type(a) is np.ndarray and a.shape == (1,) and a.dtype.kind == "f":
         v = float(a[0])
         if v - v == 0.0:  # finite (NaN and inf give NaN here)
             return v
-    arr = np.asarray(a, dtype=np.float64)
+    arr = _numeric(a)
     if arr.size != 1:
         raise ValueError(f"action must have shape (1,) (coil current in A), got shape {arr.shape}")
     v = float(arr.reshape(-1)[0])
@@ -84,7 +92,7 @@ def check_scalar_action(a: Any) -> float:
 
 def check_action(a: Any, shape: tuple) -> np.ndarray:
     """The action as a float64 array; a NaN or infinite command is an error, never a current."""
-    arr = np.asarray(a, dtype=np.float64)
+    arr = _numeric(a)
     if arr.size != int(np.prod(shape)):
         raise ValueError(f"action must have shape {shape} (coil current in A), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -105,6 +113,14 @@ class BatchSim:
             raise ValueError(f"n must be a positive int (1 when scalar), got {n!r}")
         if not (isinstance(substeps, int) and substeps >= 1):
             raise ValueError(f"substeps must be an int >= 1, got {substeps!r}")
+        if not isinstance(randomize, (bool, Randomization)):
+            raise ValueError(f"randomize must be True, False or a Randomization, got {randomize!r}")
+        if noise is not None and not isinstance(noise, bool):
+            raise ValueError(f"noise must be True, False or None (the preset's sensors), got {noise!r}")
+        if reward is not None and not isinstance(reward, RewardConfig):
+            raise ValueError(f"reward must be a RewardConfig or None, got {reward!r}")
+        if sampler is not None and not isinstance(sampler, RandomScenarioSampler):
+            raise ValueError(f"sampler must be a RandomScenarioSampler or None, got {sampler!r}")
         self.n, self.dt, self.substeps, self.scalar = n, float(dt), substeps, scalar
         # ``params`` (a parameter file or PlantParams, e.g. an identified rig) overrides ``preset``
         self.nominal = presets.get_params(preset if params is None else params)
