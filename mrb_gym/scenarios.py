@@ -20,8 +20,9 @@ from .fileio import read_json
 from .validation import check_file_name, check_keys, nearest
 
 RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
-#: s, longest scenario: 10 min at 100 Hz is 60 000 steps (the traces are preallocated).
-MAX_DURATION = 600.0
+#: s, longest scenario: the rig's 1-hour soak; 360 000 steps at 100 Hz (traces are preallocated:
+#: 29 MB), where 1e9 s would ask for 745 GiB.
+MAX_DURATION = 3600.0
 #: PlantParams fields a scenario may not override: set from the scenario itself (load_mass,
 #: drive_speed from omega0) or not numbers.
 _NOT_OVERRIDABLE = ("load_mass", "drive_speed", "sensors", "field_model", "table_current", "table_torque")
