@@ -74,8 +74,17 @@ TRAIN_PROBES = [
      "ppo.n_steps must be an integer, got 256.0"),
     ("config randomize yes", lambda d: ["--config", _config(d, "r.toml", r"^randomize = \S+", 'randomize = "yes"')],
      "env.randomize must be true, false or a table"),
-    ("config missing key", lambda d: ["--config", _config(d, "m.toml", r"^max_episode_steps = .*$", "")],
-     "missing key 'max_episode_steps'"),
+    ("config missing key", lambda d: ["--config", _config(d, "m.toml", r"^n_envs = .*$", "")],
+     "missing key 'n_envs'"),
+    ("config bad schedule", lambda d: ["--config", _config(d, "l.toml", r"^learning_rate = \S+", 'learning_rate = "fast"')],
+     "a schedule must be a number or 'lin_<number>', got 'fast'"),
+    ("config negative rate", lambda d: ["--config", _config(d, "n.toml", r"^learning_rate = \S+", "learning_rate = -1e-3")],
+     "ppo.learning_rate must be a number > 0"),
+    ("config reward kind", lambda d: ["--config", _config(d, "rk.toml", r'^kind = "iae"', 'kind = "dense"')],
+     "RewardConfig.kind must be one of"),
+    ("warm-start unknown", lambda d: ["--warm-start", "dagger"], "warm start must be one of"),
+    ("warm-start two actuators", lambda d: ["--warm-start", "lead-pi", "--preset", "paper,rig", "--n-envs", "4"],
+     "different actuators"),
     ("config bad activation", lambda d: ["--config", _config(d, "a.toml", r'^activation = "tanh"', 'activation = "gelu"')],
      "policy.activation must be 'tanh' or 'relu'"),
     ("config teacher param", lambda d: ["--config", _config(d, "tp.toml", r"^\[bc.teacher_params\]", "[bc.teacher_params]\nkpp = 1.0")],
@@ -224,11 +233,11 @@ def test_randomization_fields_are_checked():
 def test_non_numeric_action_is_refused(action):
     env = MRBrakeEnv()
     env.reset(seed=0)
-    with pytest.raises(ValueError, match="action must be a number"):
+    with pytest.raises(ValueError, match="action must be numeric"):
         env.step(action)
     venv = MRBrakeVectorEnv(2)
     venv.reset(seed=0)
-    with pytest.raises(ValueError, match="action must be a number"):
+    with pytest.raises(ValueError, match="action must be numeric"):
         venv.step(np.array([[action], [action]], dtype=object) if not isinstance(action, dict) else action)
 
 
