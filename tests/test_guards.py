@@ -192,3 +192,82 @@ def test_bound_switch_is_the_latest_that_does_not_undershoot(preset):
         assert bool(w.min() < sc.final_target) is undershoots
         if not undershoots:
             assert np.sum(np.abs(w - sc.final_target)) * h > iae_window + 0.1  # rad
+
+
+# -- stall detection and its charge in every env ---------------------------------------
+def _until_stall(step, n_max=2000):
+    """Step ``step()`` -> (reward, terminated) until the first env terminates; (k, rewards, terms)."""
+    for k in range(n_max):
+        r, term = step()
+        if np.any(term):
+            return k, np.atleast_1d(r), np.atleast_1d(term)
+    raise AssertionError("no stall within the episode")
+
+
+def test_every_env_detects_a_stall_at_the_same_step_and_charges_it_alike():
+    """8 A stalls the wheel (ω < 1 rad/s with a 31.42 rad/s target); 0 A beside it does not.
+    The single env, the gymnasium vector env and the SB3 adapter terminate the stalled episode
+    at the same step with the same charged reward (its final error for the rest of the test)."""
+    from mrb_gym.envs import MRBrakeEnv, MRBrakeVectorEnv, make_sb3_vec_env
+
+    sc = PAPER_TESTS["paper-10kg-300rpm"]
+    single = MRBrakeEnv(scenario=sc, noise=False)
+    single.reset(seed=0)
+    k1, r1, _ = _until_stall(lambda: single.step(np.array([8.0], np.float32))[1:3])
+    assert single.sim.state.omega < 1.0 and k1 < 1500
+    rest = (sc.duration - single.sim.t) * abs(single.sim.state.omega - sc.final_target)
+    assert -r1[0] > rest > 100.0  # the charge dominates the stall step's reward
+
+    vec = MRBrakeVectorEnv(2, scenario=sc, noise=False)
+    vec.reset(seed=0)
+    both = np.array([[8.0], [0.0]], np.float32)
+    k2, r2, t2 = _until_stall(lambda: vec.step(both)[1:3])
+    assert (k2, bool(t2[0]), bool(t2[1])) == (k1, True, False)
+    assert r2[0] == pytest.approx(r1[0], rel=1e-9)
+
+    sb3 = make_sb3_vec_env(2, seed=0, scenario=sc, noise=False)
+    sb3.reset()
+
+    def sb3_step():
+        sb3.step_async(both)
+        _, r, done, infos = sb3.step_wait()
+        if done[0]:
+            assert infos[0]["TimeLimit.truncated"] is False  # a termination, not the time limit
+        return r, done
+
+    k3, r3, d3 = _until_stall(sb3_step)
+    assert (k3, bool(d3[0]), bool(d3[1])) == (k1, True, False)
+    assert r3[0] == pytest.approx(r1[0], rel=1e-6)  # float32 rewards
+
+
+def test_no_stall_when_the_target_is_a_stop_or_the_wheel_still_turns():
+    from mrb_gym.envs import MRBrakeEnv
+    from mrb_gym.scenarios import Scenario
+
+    stop = MRBrakeEnv(scenario=Scenario("stop", 100.0, (0.0,), (0.0,), 10.0, 15.0), noise=False)
+    stop.reset(seed=0)
+    for _ in range(1500):  # the wheel stops at 0 rad/s: that is the target, not a stall
+        _, _, term, trunc, _ = stop.step(np.array([8.0], np.float32))
+        assert not term
+    assert trunc and stop.sim.state.omega == 0.0
+
+
+def test_saturated_reward_pays_the_stall_penalty_once():
+    from mrb_gym.envs import MRBrakeEnv
+    from mrb_gym.envs.core import RewardConfig
+
+    sc = PAPER_TESTS["paper-10kg-300rpm"]
+    runs = []
+    for penalty in (100.0, 0.0):
+        env = MRBrakeEnv(scenario=sc, noise=False, reward=RewardConfig(kind="saturated", stall_penalty=penalty))
+        env.reset(seed=0)
+        rewards, term = [], False
+        while not term:
+            _, r, term, trunc, _ = env.step(np.array([8.0], np.float32))
+            assert not trunc
+            rewards.append(r)
+        runs.append(np.array(rewards))
+    with_penalty, without = runs
+    assert with_penalty.size == without.size
+    np.testing.assert_array_equal(with_penalty[:-1], without[:-1])
+    assert with_penalty[-1] - without[-1] == pytest.approx(-100.0)
