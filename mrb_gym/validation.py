@@ -12,8 +12,9 @@ import math
 import shutil
 import sys
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable, NoReturn
+from typing import Any, NoReturn
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -83,7 +84,7 @@ def _range_text(lo, hi, lo_open: bool = False, unit: str = "") -> str:
     return ""
 
 
-def check_inside(path: "str | Path", root: "str | Path", what: str) -> Path:
+def check_inside(path: str | Path, root: str | Path, what: str) -> Path:
     """``path`` resolved; ValueError unless it lies strictly inside ``root`` (no ``..`` or
     absolute-path escape).  ``what`` names the input, e.g. ``"--run-name '../x'"``."""
     p, r = Path(path).resolve(), Path(root).resolve()
@@ -100,7 +101,7 @@ def check_file_name(name: str, what: str) -> str:
     return name
 
 
-def check_writable(path: "str | Path", what: str) -> None:
+def check_writable(path: str | Path, what: str) -> None:
     """The directory ``path`` (or, if it does not exist yet, its nearest existing ancestor) is a
     directory this process can create files in: tried with a temporary file, so a read-only
     file system or a path under a regular file is caught even for root."""
@@ -117,7 +118,7 @@ def check_writable(path: "str | Path", what: str) -> None:
         raise ValueError(f"cannot write {what} {str(path)!r}: {e.strerror or e} ({probe})") from None
 
 
-def fresh_dir(path: "str | Path", what: str, force: bool = False) -> Path:
+def fresh_dir(path: str | Path, what: str, force: bool = False) -> Path:
     """Check that the directory ``path`` can be written and holds nothing (or, with ``force``,
     that it may be cleared).  Returns the path; ``prepare_dir`` then creates or clears it."""
     p = Path(path)
@@ -130,7 +131,7 @@ def fresh_dir(path: "str | Path", what: str, force: bool = False) -> Path:
     return p
 
 
-def prepare_dir(path: "str | Path") -> Path:
+def prepare_dir(path: str | Path) -> Path:
     """Create ``path`` empty: an existing directory (checked by ``fresh_dir``) is removed first,
     so no file of an earlier run is left beside the new ones."""
     p = Path(path)
@@ -140,7 +141,7 @@ def prepare_dir(path: "str | Path") -> Path:
     return p
 
 
-def check_output_file(path: "str | Path", what: str) -> Path:
+def check_output_file(path: str | Path, what: str) -> Path:
     """``path`` can be written as a file: not a directory, and its directory (created later if
     missing) writable."""
     p = Path(path)

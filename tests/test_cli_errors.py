@@ -35,7 +35,7 @@ def _one_line_exit_2(main, argv, capsys, tool: str) -> str:
 
 # -- train.py -------------------------------------------------------------------
 def _config(tmp: Path, name: str, pattern: str, repl: str) -> str:
-    text, n = re.subn(pattern, repl, train.DEFAULT_CONFIG.read_text(), count=1, flags=re.M)
+    text, n = re.subn(pattern, repl, train.DEFAULT_CONFIG.read_text(), count=1, flags=re.MULTILINE)
     assert n == 1, pattern
     f = tmp / name
     f.write_text(text)
