@@ -571,8 +571,9 @@ def check(args: Args) -> None:
     from mrb_gym import presets
     from mrb_gym.envs.core import RewardConfig
     from mrb_gym.scenarios import resolve
-    from mrb_gym.validation import check_inside, fresh_dir
+    from mrb_gym.validation import check_inside, check_int, fresh_dir
 
+    check_int("--seed", args.seed, 0)  # numpy's seeding refuses negative seeds
     cfg = resolve_config(args)
     check_config(cfg, args.config)
     for pr in train_presets(cfg):

@@ -53,6 +53,7 @@ TRAIN_PROBES = [
     ("total-timesteps -5", lambda d: ["--total-timesteps", "-5"], "must be an integer >= 1, got -5"),
     ("eval-freq -1", lambda d: ["--eval-freq", "-1"], "--eval-freq (train.eval_freq) must be an integer >= 0"),
     ("checkpoint-freq -1", lambda d: ["--checkpoint-freq", "-1"], "train.checkpoint_freq"),
+    ("seed -1", lambda d: ["--seed", "-1"], "--seed must be an integer >= 0, got -1"),
     ("run-name escapes", lambda d: ["--run-name", "../../escape"], "--run-name '../../escape' must stay inside"),
     ("run-name absolute", lambda d: ["--run-name", str(d / "elsewhere")], "must stay inside"),
     ("out read-only fs", lambda d: ["--out", "/proc/mrb-gym-runs"], "cannot write run directory"),
