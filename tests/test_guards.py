@@ -271,3 +271,139 @@ def test_saturated_reward_pays_the_stall_penalty_once():
     assert with_penalty.size == without.size
     np.testing.assert_array_equal(with_penalty[:-1], without[:-1])
     assert with_penalty[-1] - without[-1] == pytest.approx(-100.0)
+
+
+# -- survivors of the mutation check (docs/testing.md) ---------------------------------
+def test_table_model_band_is_the_nearest_at_every_speed():
+    """Fig. 4 band of the nearest speed: also below 200 rpm (first band), above 1200 rpm (last)
+    and on either side of a midpoint (699 rpm -> 600 rpm band, 701 rpm -> 800 rpm band)."""
+    cur = (0.0, 8.0)
+    rows = tuple((0.0, 1.0 + j) for j in range(6))  # band j gives (1 + j) N·m at 8 A
+    p = presets.get_params("paper").replace(field_model="table", table_current=cur, table_torque=rows)
+    rpm = 2 * math.pi / 60  # rad/s per rpm
+    for speed_rpm, band in ((0.0, 0), (50.0, 0), (699.0, 2), (701.0, 3), (1200.0, 5), (1500.0, 5)):
+        assert D.field_torque(8.0, p.theta_ref, speed_rpm * rpm, p) == pytest.approx(1.0 + band), speed_rpm
+    arr = D.field_torque(np.array([8.0, 4.0]), np.full(2, p.theta_ref), np.array([50.0, 1500.0]) * rpm, p)
+    np.testing.assert_allclose(arr, [1.0, 3.0])
+
+
+def test_table_from_yield_switches_the_model_to_the_table():
+    pt = D.table_from_yield(presets.get_params("paper"))
+    assert pt.field_model == "table" and len(pt.table_torque) == 6
+
+
+def test_suite_summary_worst_is_the_largest_magnitude_and_all_none_is_none():
+    s = metrics.suite_summary([{"ss_error": 0.1, "iae": None}, {"ss_error": -0.4, "iae": None},
+                               {"ss_error": 0.3, "iae": None}])
+    assert s["worst"]["ss_error"] == -0.4  # not the first row's
+    assert s["mean"]["iae"] is None and s["worst"]["iae"] is None
+
+
+def _sb3(activation: str, normalize: bool):
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from agents.scaling import NormalizedActionVecEnv
+    from mrb_gym.envs.vector import make_sb3_vec_env
+
+    torch.set_num_threads(1)
+    env = NormalizedActionVecEnv(make_sb3_vec_env(2, seed=1, scenario="random"))
+    if normalize:
+        env = VecNormalize(env)
+        env.reset()
+        for _ in range(20):
+            env.step(np.random.default_rng(0).uniform(-1, 1, (2, 1)).astype(np.float32))
+        env.training = False
+    act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[activation]
+    model = PPO("MlpPolicy", env, seed=2, device="cpu", policy_kwargs=dict(activation_fn=act, net_arch=[16]))
+    with torch.no_grad():  # a non-trivial mean layer, so the exported action varies
+        model.policy.action_net.weight.normal_(0.0, 1.0, generator=torch.Generator().manual_seed(0))
+    return model, (env if normalize else None)
+
+
+@pytest.mark.parametrize("activation, normalize", [("relu", True), ("tanh", False)])
+def test_export_matches_sb3_for_relu_and_without_normalization(activation, normalize):
+    from agents.exported import from_sb3
+    from agents.sb3_policy import SB3Policy
+
+    model, norm = _sb3(activation, normalize)
+    exp = from_sb3(model, norm)
+    assert exp.activation == activation
+    obs = np.random.default_rng(1).uniform(ob.LOW, ob.HIGH, (2000, ob.OBS_DIM)).astype(np.float32)
+    a_sb3, _ = SB3Policy(model, norm).predict(obs)
+    a_np, _ = exp.predict(obs)
+    assert np.ptp(a_sb3) > 0.5 and np.max(np.abs(a_np - a_sb3)) < 1e-4
+
+
+def test_exported_policy_refuses_a_wrong_observation_and_saves_anywhere(tmp_path):
+    from agents.exported import PRETRAINED, load_policy
+
+    pol = load_policy(PRETRAINED["rig"])
+    for bad in (np.zeros(6), np.zeros((3, 6)), np.zeros((2, 2, 8))):
+        with pytest.raises(ValueError, match="observation must have shape"):
+            pol.predict(bad)
+    pol.metadata = {"source": tmp_path / "run", "n": 1}  # a Path is not JSON: saved as its text
+    f = pol.save(tmp_path / "new" / "dir" / "p.npz")
+    again = load_policy(f)
+    assert again.metadata["source"] == str(tmp_path / "run")
+    obs = np.random.default_rng(2).uniform(ob.LOW, ob.HIGH, (50, ob.OBS_DIM)).astype(np.float32)
+    np.testing.assert_array_equal(again.predict(obs)[0], pol.predict(obs)[0])
+
+
+def test_load_pretrained_warns_only_on_a_lag_mismatch():
+    import warnings
+
+    from agents.exported import load_pretrained
+
+    for name in ("paper", "rig"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # the built-in presets match their own policies
+            load_pretrained(name)
+    slow = presets.get_params("rig").replace(tau_coil=0.4)
+    with pytest.warns(UserWarning, match="actuator lags"):
+        load_pretrained(slow)
+
+
+def _reading(seq=1, t_us=0, speed=100.0, current=2.0, temp=30.0, torque=2.0):
+    from hw_adapter import regmap as rm
+    from hw_adapter.rigio import Reading
+
+    return Reading(seq, t_us, speed, torque / 0.238, torque, current, temp, 0.0, rm.ST_ENABLED, 100)
+
+
+@pytest.mark.parametrize("field, at_limit, beyond", [
+    ("speed", 160.0, 160.01), ("speed", -1.0, -1.01), ("temp", 120.0, 120.1), ("current", 12.0, 12.01),
+    ("current", -12.0, -12.01), ("torque", 50.0, 50.01)])
+def test_supervisor_limits_trip_beyond_not_at_the_limit(field, at_limit, beyond):
+    from hw_adapter.supervisor import Limits, Supervisor, Trip
+
+    Supervisor(Limits(), 0.01).check_reading(_reading(**{field: at_limit}))
+    with pytest.raises(Trip):
+        Supervisor(Limits(), 0.01).check_reading(_reading(**{field: beyond}))
+
+
+def test_supervisor_speed_jump_uses_the_rig_clock():
+    """600 rad/s² + 2 rad/s allowed: 20 rad/s in 50 ms (rig time stamps in µs, wrapping at 2³²)
+    is plausible; in 10 ms it is not; a gap of 1 s or more falls back to the control period."""
+    from hw_adapter.supervisor import Limits, Supervisor, Trip
+
+    for t0 in (0, 0xFFFFFFFF - 20_000):  # also across the uint32 wrap
+        s = Supervisor(Limits(), 0.01)
+        s.check_reading(_reading(1, t0, 100.0))
+        s.check_reading(_reading(2, (t0 + 50_000) & 0xFFFFFFFF, 80.0))  # 20 rad/s in 50 ms: fine
+        with pytest.raises(Trip, match="jumped"):
+            s.check_reading(_reading(3, (t0 + 60_000) & 0xFFFFFFFF, 60.0))  # 20 rad/s in 10 ms
+    s = Supervisor(Limits(), 0.01)
+    s.check_reading(_reading(1, 0, 100.0))
+    with pytest.raises(Trip, match="jumped"):
+        s.check_reading(_reading(2, 2_000_000, 80.0))  # 2 s on the rig clock: judged over 10 ms
+
+
+def test_supervisor_limits_are_validated():
+    from hw_adapter.supervisor import Limits
+
+    Limits(stale_ticks=1)  # the smallest valid count
+    for bad in ({"stale_ticks": 0}, {"i_max": 0.0}, {"max_speed": float("nan")}, {"slew_rate": -1.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            Limits(**bad)
