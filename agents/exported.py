@@ -1,19 +1,26 @@
-"""Torch-free policy file: export an SB3 PPO actor to ``.npz`` and run it with numpy.
+"""Torch-free policy file: export an SB3 actor (PPO, SAC, TD3, TQC) to ``.npz`` and run it with numpy.
 
-File format (numpy ``.npz``, no pickles; ``FORMAT_VERSION`` = 1):
+File format (numpy ``.npz``, no pickles; ``FORMAT_VERSION`` = 2, version-1 files still load):
 
 =====================  =========================================================
-``format_version``     int, 1
-``activation``         str, ``tanh`` or ``relu`` (hidden layers; the output is linear)
+``format_version``     int, 2 (1: the same without ``output_map``)
+``activation``         str, ``tanh`` or ``relu`` (hidden layers; the output layer is linear)
 ``n_layers``           int L, number of Linear layers including the output layer
 ``W{k}``, ``b{k}``     float32 (out, in) and (out,), k = 0 … L−1, y = W x + b
 ``obs_mean``           float64 (8,), VecNormalize running mean of the raw observation
 ``obs_var``            float64 (8,), running variance
 ``obs_clip``           float, normalized observations are clipped to ±obs_clip
 ``obs_epsilon``        float, x_n = clip((x − mean) / sqrt(var + epsilon), ±clip)
-``action_low_A``       float, A at network output −1 (``agents.scaling.ActionScaling``)
-``action_high_A``      float, A at network output +1; the output is clipped to [−1, 1] first
-``metadata``           str, JSON: training config, package versions, run name
+``action_low_A``       float, A: the low end of the output map (below)
+``action_high_A``      float, A: the high end of the output map
+``output_map``         str (version 2), how the network output y becomes a current i in A:
+                       ``clip``: i = low + (clip(y, −1, 1) + 1)/2 · (high − low)  (version 1's
+                       only map: train.py's PPO through ``agents.scaling.ActionScaling``);
+                       ``tanh``: i = low + (tanh(y) + 1)/2 · (high − low)  (SAC, TD3, TQC: SB3's
+                       squashed actors, rescaled onto the action box);
+                       ``amps``: i = clip(y, low, high)  (PPO trained on the env's ampere box,
+                       e.g. by rl-baselines3-zoo: SB3 clips the Gaussian mean to the box)
+``metadata``           str, JSON: training config, package versions, run name, algorithm
 =====================  =========================================================
 """
 from __future__ import annotations
@@ -28,9 +35,11 @@ from numpy.typing import NDArray
 
 from mrb_gym.envs import observation as ob
 
-from .scaling import ActionScaling
+from .scaling import ActionScaling, is_normalized_box
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+OUTPUT_MAPS = ("clip", "tanh", "amps")
 _ACTIVATIONS = {"tanh": np.tanh, "relu": lambda x: np.maximum(x, 0.0)}
 
 
@@ -48,14 +57,19 @@ class ExportedPolicy:
     obs_clip, obs_epsilon : float
         Normalization clip and epsilon (VecNormalize's ``clip_obs`` and ``epsilon``).
     scaling : ActionScaling
-        Network action [-1, 1] to A.
+        The ends (A) of the output map.
     metadata : dict
         Free-form (config, versions).
+    output_map : str
+        ``clip``, ``tanh`` or ``amps``: network output to A (module docstring).
     """
 
     def __init__(self, weights: list[tuple[NDArray, NDArray]], activation: str, obs_mean: NDArray,
                  obs_var: NDArray, obs_clip: float, obs_epsilon: float, scaling: ActionScaling,
-                 metadata: dict | None = None, name: str = "ppo") -> None:
+                 metadata: dict | None = None, name: str = "ppo", output_map: str = "clip") -> None:
+        if output_map not in OUTPUT_MAPS:
+            raise ValueError(f"unknown output_map {output_map!r}; expected one of {', '.join(OUTPUT_MAPS)}")
+        self.output_map = output_map
         if activation not in _ACTIVATIONS:
             raise ValueError(f"unknown activation {activation!r}; expected one of {sorted(_ACTIVATIONS)}")
         self.weights = [(np.asarray(W, np.float32), np.asarray(b, np.float32)) for W, b in weights]
@@ -91,8 +105,14 @@ class ExportedPolicy:
         o2 = o.reshape(1, -1) if single else o
         if o2.ndim != 2 or o2.shape[1] != ob.OBS_DIM:
             raise ValueError(f"{self.name}: observation must have shape (8,) or (n, 8), got {o.shape}")
-        a = self.scaling.to_amps(self.net_action(o2))
+        a = self.to_amps(self.net_action(o2))
         return (a.reshape(1) if single else a), state
+
+    def to_amps(self, y: NDArray) -> NDArray[np.float32]:
+        """A from the network output ``y`` through ``output_map`` (float32, as SB3 computes it)."""
+        if self.output_map == "amps":
+            return np.clip(y, np.float32(self.scaling.low), np.float32(self.scaling.high)).astype(np.float32)
+        return self.scaling.to_amps(np.tanh(y) if self.output_map == "tanh" else y)
 
     def save(self, path: str | Path) -> Path:
         """Write the policy file (see module docstring); returns the path."""
@@ -106,53 +126,87 @@ class ExportedPolicy:
                 n_layers=np.int64(len(self.weights)), obs_mean=self.obs_mean, obs_var=self.obs_var,
                 obs_clip=np.float64(self.obs_clip), obs_epsilon=np.float64(self.obs_epsilon),
                 action_low_A=np.float64(self.scaling.low), action_high_A=np.float64(self.scaling.high),
+                output_map=np.str_(self.output_map),
                 metadata=np.str_(json.dumps(self.metadata, sort_keys=True, default=str)), **arrays)
         return p
 
 
-def from_sb3(model: Any, obs_norm: Any = None, scaling: ActionScaling | None = None,
-             metadata: dict | None = None) -> ExportedPolicy:
-    """Extract the deterministic actor of an SB3 PPO ``MlpPolicy`` (separate pi network).
-
-    Parameters
-    ----------
-    model : stable_baselines3.PPO
-        Acting in Box(-1, 1, (1,)) on (normalized) 7-entry observations.
-    obs_norm : VecNormalize, optional
-        Source of the observation statistics; None exports an identity normalization.
-    scaling : ActionScaling, optional
-        Defaults to [0, 8] A.
-    """
+def _mlp_layers(modules: Any, where: str) -> tuple[list[tuple[NDArray, NDArray]], str | None, bool]:
+    """(Linear layers, the one hidden activation, whether the stack ends in Tanh) of an nn.Sequential."""
     import torch.nn as nn
 
-    pol = model.policy
-    from stable_baselines3.common.torch_layers import FlattenExtractor
-
-    if not isinstance(pol.pi_features_extractor, FlattenExtractor):
-        raise ValueError("from_sb3: only the default flatten features extractor is supported")
-    if getattr(pol, "squash_output", False):
-        raise ValueError("from_sb3: squashed (gSDE) outputs are not supported")
     layers: list[tuple[NDArray, NDArray]] = []
-    act_name = None
-    for m in pol.mlp_extractor.policy_net:
+    acts: list[str] = []
+    for m in modules:
         if isinstance(m, nn.Linear):
             layers.append((m.weight.detach().cpu().numpy().copy(), m.bias.detach().cpu().numpy().copy()))
         elif isinstance(m, (nn.Tanh, nn.ReLU)):
-            name = "tanh" if isinstance(m, nn.Tanh) else "relu"
-            if act_name not in (None, name):
-                raise ValueError("from_sb3: mixed activations are not supported")
-            act_name = name
+            acts.append("tanh" if isinstance(m, nn.Tanh) else "relu")
         else:
-            raise ValueError(f"from_sb3: unsupported layer {type(m).__name__} in the policy network")
-    an = pol.action_net
-    layers.append((an.weight.detach().cpu().numpy().copy(), an.bias.detach().cpu().numpy().copy()))
+            raise ValueError(f"from_sb3: unsupported layer {type(m).__name__} in the {where}")
+    mods = list(modules)
+    final_tanh = bool(mods) and isinstance(mods[-1], nn.Tanh) and len(acts) == len(layers)
+    hidden = acts[:-1] if final_tanh else acts
+    if len(set(hidden)) > 1:
+        raise ValueError("from_sb3: mixed activations are not supported")
+    return layers, (hidden[0] if hidden else None), final_tanh
+
+
+def from_sb3(model: Any, obs_norm: Any = None, scaling: ActionScaling | None = None,
+             metadata: dict | None = None) -> ExportedPolicy:
+    """Extract the deterministic actor of an SB3 PPO, SAC, TD3 or TQC ``MlpPolicy``.
+
+    Parameters
+    ----------
+    model : stable_baselines3 PPO, SAC, TD3 or sb3_contrib TQC
+        On (normalized) 8-entry observations, acting in Box(-1, 1, (1,)) (train.py's
+        ``NormalizedActionVecEnv``) or in the env's ampere box Box(low, high, (1,)).
+    obs_norm : VecNormalize, optional
+        Source of the observation statistics; None exports an identity normalization.
+    scaling : ActionScaling, optional
+        The [-1, 1] -> A map of a Box(-1, 1) model (default [0, 8] A); for an ampere-box model it
+        is the box itself and must not be given.
+    """
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    pol, space = model.policy, model.action_space
+    if getattr(space, "shape", None) != (1,):
+        raise ValueError(f"from_sb3: expected a (1,) Box action space (coil current), got {space}")
+    normalized = is_normalized_box(space)
+    if normalized:
+        scaling = scaling or ActionScaling()
+    elif scaling is not None:
+        raise ValueError(f"from_sb3: the model acts in amperes ({space}); a [-1, 1] scaling does not apply")
+    else:
+        scaling = ActionScaling(float(space.low[0]), float(space.high[0]))
+    actor = getattr(pol, "actor", None)
+    if actor is None:  # PPO's ActorCriticPolicy: Gaussian mean = action_net(policy_net(x))
+        if not isinstance(pol.pi_features_extractor, FlattenExtractor):
+            raise ValueError("from_sb3: only the default flatten features extractor is supported")
+        if getattr(pol, "squash_output", False):
+            raise ValueError("from_sb3: squashed (gSDE) outputs are not supported")
+        layers, act_name, _ = _mlp_layers(list(pol.mlp_extractor.policy_net) + [pol.action_net], "policy network")
+        output_map = "clip" if normalized else "amps"  # SB3 clips the mean to the box before any scaling
+    else:
+        if not isinstance(actor.features_extractor, FlattenExtractor):
+            raise ValueError("from_sb3: only the default flatten features extractor is supported")
+        if getattr(actor, "use_sde", False):
+            raise ValueError("from_sb3: gSDE actors (use_sde=True) are not supported")
+        if hasattr(actor, "latent_pi"):  # SAC, TQC: tanh(mu(latent_pi(x)))
+            layers, act_name, _ = _mlp_layers(list(actor.latent_pi) + [actor.mu], "actor")
+        else:  # TD3: mu(x) ends in Tanh
+            layers, act_name, final_tanh = _mlp_layers(actor.mu, "actor")
+            if not final_tanh:
+                raise ValueError("from_sb3: a TD3 actor must end in Tanh")
+        output_map = "tanh"  # SB3's squashed actors: rescaled from [-1, 1] onto the box
     if obs_norm is not None and getattr(obs_norm, "norm_obs", True):
         rms = obs_norm.obs_rms
         mean, var, clip, eps = rms.mean, rms.var, obs_norm.clip_obs, obs_norm.epsilon
     else:  # identity normalization: (x − 0)/sqrt(1 − 0) and a clip that never binds
         mean, var, clip, eps = np.zeros(ob.OBS_DIM), np.ones(ob.OBS_DIM), np.inf, 0.0
-    return ExportedPolicy(layers, act_name or "tanh", mean, var, clip, eps, scaling or ActionScaling(),
-                          metadata)
+    meta = {"algo": type(model).__name__, **(metadata or {})}
+    return ExportedPolicy(layers, act_name or "tanh", mean, var, clip, eps, scaling, meta,
+                          name=meta.get("name", "ppo"), output_map=output_map)
 
 
 def load_policy(path: str | Path) -> ExportedPolicy:
@@ -170,8 +224,14 @@ def load_policy(path: str | Path) -> ExportedPolicy:
     missing = [k for k in need if k not in d]
     if missing:
         raise ValueError(f"{p}: not a policy export, missing {missing}")
-    if int(d["format_version"]) != FORMAT_VERSION:
-        raise ValueError(f"{p}: format_version {int(d['format_version'])}, this loader reads {FORMAT_VERSION}")
+    version = int(d["format_version"])
+    if version not in READABLE_VERSIONS:
+        raise ValueError(f"{p}: format_version {version}, this loader reads {READABLE_VERSIONS}")
+    if version >= 2 and "output_map" not in d:
+        raise ValueError(f"{p}: a format_version {version} file needs output_map")
+    output_map = str(d["output_map"]) if version >= 2 else "clip"
+    if output_map not in OUTPUT_MAPS:
+        raise ValueError(f"{p}: unknown output_map {output_map!r}; expected one of {', '.join(OUTPUT_MAPS)}")
     n = int(d["n_layers"])
     try:
         weights = [(d[f"W{k}"], d[f"b{k}"]) for k in range(n)]
@@ -188,7 +248,7 @@ def load_policy(path: str | Path) -> ExportedPolicy:
         raise ValueError(f"{p}: the output layer has {width} outputs; expected 1 (coil current)")
     for k in ("obs_mean", "obs_var"):
         if d[k].shape != (ob.OBS_DIM,) or not np.all(np.isfinite(d[k])):
-            raise ValueError(f"{p}: {k} must be 7 finite numbers, got shape {d[k].shape}")
+            raise ValueError(f"{p}: {k} must be {ob.OBS_DIM} finite numbers, got shape {d[k].shape}")
     if np.any(d["obs_var"] < 0):
         raise ValueError(f"{p}: obs_var has negative entries")
     meta = json.loads(str(d["metadata"])) if "metadata" in d else {}
@@ -197,7 +257,7 @@ def load_policy(path: str | Path) -> ExportedPolicy:
     except ValueError as e:
         raise ValueError(f"{p}: {e}") from None
     return ExportedPolicy(weights, str(d["activation"]), d["obs_mean"], d["obs_var"], float(d["obs_clip"]),
-                          float(d["obs_epsilon"]), scaling, meta, name=meta.get("name", "ppo"))
+                          float(d["obs_epsilon"]), scaling, meta, name=meta.get("name", "ppo"), output_map=output_map)
 
 
 #: The pretrained policies shipped in the repo, one per built-in preset (``python train.py

@@ -1,6 +1,23 @@
-"""A ``Policy`` around a stable-baselines3 model: VecNormalize statistics and action scaling included."""
+"""A ``Policy`` around a stable-baselines3 model: algorithm, VecNormalize statistics and action map found.
+
+``SB3Policy.load("x.zip")`` scores any PPO, SAC, TD3 or TQC (sb3-contrib) model trained on an
+MR-brake env, whichever tool wrote it:
+
+* the algorithm is read from the zip's ``data`` entry (the policy class's module), so no loader
+  is tried blindly and a foreign or malformed file is reported in one line;
+* the VecNormalize statistics are found beside the model in train.py's layout and in
+  rl-baselines3-zoo's (:func:`find_vecnormalize`);
+* the action map is the one the model was trained with, read from its action space: a model acting
+  in Box(-1, 1) (train.py's ``NormalizedActionVecEnv``) goes through ``agents.scaling``; a model
+  trained on the env's own Box(0, i_max) acts in amperes already (SB3's ``predict`` clips PPO's
+  Gaussian mean to the box and rescales the tanh-squashed SAC/TD3/TQC actors onto it).
+"""
 from __future__ import annotations
 
+import json
+import re
+import warnings
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -9,30 +26,203 @@ from numpy.typing import NDArray
 
 from mrb_gym.envs import observation as ob
 
-from .scaling import ActionScaling
+from .scaling import ActionScaling, is_normalized_box
+
+#: Policy-class module (as recorded in the zip's ``data``) -> algorithm.  PPO's MlpPolicy is SB3's
+#: generic ActorCriticPolicy, which A2C shares; A2C is told apart by its missing PPO fields.
+_POLICY_MODULES = {
+    "stable_baselines3.common.policies": "PPO",
+    "stable_baselines3.ppo.policies": "PPO",
+    "stable_baselines3.sac.policies": "SAC",
+    "stable_baselines3.td3.policies": "TD3",
+    "sb3_contrib.tqc.policies": "TQC",
+}
+SUPPORTED = ("PPO", "SAC", "TD3", "TQC")
+
+
+def read_zip_data(path: str | Path) -> dict:
+    """The JSON ``data`` entry of an SB3 model zip (hyperparameters, spaces, policy class).
+
+    Raises
+    ------
+    ValueError
+        One line: not a file, not a zip, or a zip without SB3's ``data`` entry.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"SB3 model file not found: {p}")
+    try:
+        with zipfile.ZipFile(p) as z:
+            if "data" not in z.namelist():
+                raise ValueError(f"{p}: not a stable-baselines3 model (the zip has no 'data' entry)")
+            raw = z.read("data")
+    except (zipfile.BadZipFile, OSError, EOFError) as e:
+        raise ValueError(f"{p}: not a readable zip file ({type(e).__name__}: {e})") from None
+    try:
+        data = json.loads(raw)
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ValueError(f"{p}: malformed stable-baselines3 'data' entry ({e})") from None
+    if not isinstance(data, dict) or "policy_class" not in data:
+        raise ValueError(f"{p}: not a stable-baselines3 model ('data' has no policy_class)")
+    return data
+
+
+def detect_algo(data: dict, path: str | Path = "model") -> str:
+    """``"PPO"``, ``"SAC"``, ``"TD3"`` or ``"TQC"`` from a zip's ``data`` (:func:`read_zip_data`)."""
+    pc = data.get("policy_class")
+    module = pc.get("__module__") if isinstance(pc, dict) else None
+    algo = _POLICY_MODULES.get(module or "")
+    if algo == "PPO" and not {"clip_range", "n_epochs"} <= set(data):
+        algo = None  # A2C (same policy class): not among the supported algorithms
+    if algo is None:
+        raise ValueError(f"{path}: policy class from {module!r} is not one of the supported algorithms "
+                         f"({', '.join(SUPPORTED)})")
+    return algo
+
+
+def algo_class(algo: str):
+    """The SB3 (or sb3-contrib) class for an algorithm name."""
+    if algo == "TQC":
+        try:
+            from sb3_contrib import TQC
+        except ImportError:
+            raise ValueError("a TQC model needs sb3-contrib: pip install sb3-contrib") from None
+        return TQC
+    import stable_baselines3 as sb3
+
+    return getattr(sb3, algo)
+
+
+def _zoo_env_name(run_dir: Path) -> str:
+    """The env id of a zoo run directory ``<ENV_ID>_<N>`` (``_<uuid>`` appended with --uuid)."""
+    return re.sub(r"_\d+(_[0-9a-f]{8}-[0-9a-f-]{27})?$", "", run_dir.name)
+
+
+def find_vecnormalize(model_path: str | Path) -> Path | None:
+    """The VecNormalize statistics saved beside an SB3 model, or None if it was trained without.
+
+    Layouts searched, in this order:
+
+    * train.py: ``model.zip`` + ``vecnormalize.pkl``, ``best_model.zip`` + ``best_vecnormalize.pkl``,
+      checkpoints ``<prefix>_<N>_steps.zip`` + ``<prefix>_vecnormalize_<N>_steps.pkl`` (SB3's
+      ``CheckpointCallback``);
+    * rl-baselines3-zoo: ``logs/<algo>/<ENV_ID>_<exp>/`` holding ``<ENV_ID>.zip``, ``best_model.zip``
+      and ``rl_model_<N>_steps.zip``, all with ``<ENV_ID>/vecnormalize.pkl`` (the zoo's own enjoy.py
+      reads that one file for every model of the run).
+
+    Raises
+    ------
+    ValueError
+        Several candidate statistics and none named by the layout.
+    """
+    mp = Path(model_path)
+    d, stem = mp.parent, mp.stem
+    candidates = []
+    if stem == "model":
+        candidates.append(d / "vecnormalize.pkl")
+    elif stem == "best_model":
+        candidates.append(d / "best_vecnormalize.pkl")
+    ck = re.fullmatch(r"(.+)_(\d+)_steps", stem)
+    if ck:
+        candidates.append(d / f"{ck[1]}_vecnormalize_{ck[2]}_steps.pkl")
+    candidates += [d / stem / "vecnormalize.pkl", d / _zoo_env_name(d) / "vecnormalize.pkl"]
+    for c in candidates:
+        if c.is_file():
+            return c
+    zoo = sorted(d.glob("*/vecnormalize.pkl"))
+    if len(zoo) > 1:
+        raise ValueError(f"{mp}: several VecNormalize files beside the model ({', '.join(map(str, zoo))}); "
+                         "which one belongs to it is not given by the zoo's or train.py's layout")
+    return zoo[0] if zoo else None
+
+
+def _zoo_config(model_path: Path) -> dict | None:
+    """The zoo's saved hyperparameters (``<ENV_ID>/config.yml`` beside the model), or None."""
+    d = model_path.parent
+    for c in (d / model_path.stem / "config.yml", d / _zoo_env_name(d) / "config.yml"):
+        if c.is_file():
+            import yaml
+
+            class _Loader(yaml.SafeLoader):
+                """The zoo dumps an OrderedDict: read it as a list of pairs, run nothing."""
+
+            _Loader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict",
+                                    lambda ld, node: dict(ld.construct_sequence(node.value[0], deep=True)))
+            try:
+                return dict(yaml.load(c.read_text(), Loader=_Loader) or {})
+            except (yaml.YAMLError, TypeError, ValueError, IndexError) as e:
+                raise ValueError(f"{c}: unreadable zoo config ({str(e).splitlines()[0]})") from None
+    return None
+
+
+def load_vecnormalize(path: str | Path) -> Any:
+    """A frozen VecNormalize (statistics only, no env) from a ``.pkl`` written by ``VecNormalize.save``."""
+    import pickle
+
+    vp = Path(path)
+    try:
+        with open(vp, "rb") as f:
+            norm = pickle.load(f)
+    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError) as e:
+        raise ValueError(f"{vp}: not a readable VecNormalize file ({type(e).__name__}: {e})") from None
+    if not hasattr(norm, "normalize_obs") or not hasattr(norm, "obs_rms"):
+        raise ValueError(f"{vp}: not a VecNormalize file (holds a {type(norm).__name__})")
+    norm.training = False
+    if getattr(norm, "norm_obs", True) and np.shape(norm.obs_rms.mean) != (ob.OBS_DIM,):
+        raise ValueError(f"{vp}: observation statistics of shape {np.shape(norm.obs_rms.mean)}; "
+                         f"MR-brake observations have shape ({ob.OBS_DIM},)")
+    return norm
+
+
+def _training_scaling(model_path: Path) -> ActionScaling:
+    """train.py's [-1, 1] -> A map: onto [0, i_max] of the first training preset (``config.json``)."""
+    cfg = model_path.parent / "config.json"
+    if not cfg.is_file():
+        return ActionScaling()
+    try:
+        preset = json.loads(cfg.read_text())["config"]["env"]["preset"]
+    except (ValueError, KeyError, TypeError):
+        return ActionScaling()
+    from mrb_gym.presets import get_params
+
+    first = preset[0] if isinstance(preset, list) else str(preset).split(",")[0]
+    try:
+        return ActionScaling(0.0, float(np.max(get_params(first).i_max)))
+    except (ValueError, OSError, TypeError):
+        return ActionScaling()
 
 
 class SB3Policy:
-    """Amperes out of an SB3 actor that acts in [-1, 1] on VecNormalize-normalized observations.
+    """Amperes out of an SB3 actor on VecNormalize-normalized observations.
 
     Parameters
     ----------
     model : stable_baselines3 BaseAlgorithm
-        Trained on ``NormalizedActionVecEnv`` (action space Box(-1, 1, (1,))).
+        PPO, SAC, TD3 or TQC with a (1,) Box action space: Box(-1, 1) (train.py, through
+        ``scaling``) or the env's Box(0, i_max) in A (rl-baselines3-zoo; SB3 maps onto it).
     obs_norm : VecNormalize or None
         Its frozen observation statistics are applied before the network (None: raw obs).
-    scaling : ActionScaling
-        The map from the network's action to A (``ActionScaling()`` = [0, 8] A).
+    scaling : ActionScaling, optional
+        The [-1, 1] -> A map of a Box(-1, 1) model (default ``ActionScaling()`` = [0, 8] A);
+        must be None for a model acting in amperes.
     name : str
         Shown by evaluate.py.
     """
 
     def __init__(self, model: Any, obs_norm: Any = None, scaling: ActionScaling | None = None,
                  name: str = "ppo-sb3") -> None:
-        space = model.action_space
-        if tuple(space.shape) != (1,) or not (np.all(space.low == -1.0) and np.all(space.high == 1.0)):
-            raise ValueError(f"SB3Policy expects a model acting in Box(-1, 1, (1,)), got {space}")
-        self.model, self.obs_norm, self.scaling, self.name = model, obs_norm, scaling or ActionScaling(), name
+        space, obs_space = model.action_space, model.observation_space
+        if getattr(space, "shape", None) != (1,) or not hasattr(space, "low"):
+            raise ValueError(f"{name}: expected a model acting in a (1,) Box (coil current), got {space}")
+        if getattr(obs_space, "shape", None) != (ob.OBS_DIM,):
+            raise ValueError(f"{name}: trained on observations {obs_space}; MR-brake observations have "
+                             f"shape ({ob.OBS_DIM},)")
+        self.normalized = is_normalized_box(space)
+        if not self.normalized and scaling is not None:
+            raise ValueError(f"{name}: the model acts in amperes ({space}); a [-1, 1] scaling does not apply")
+        self.model, self.obs_norm, self.name = model, obs_norm, name
+        self.scaling = (scaling or ActionScaling()) if self.normalized else None
+        self.algo = type(model).__name__
 
     def reset(self) -> None:
         """Stateless (an MLP): nothing to clear."""
@@ -51,31 +241,62 @@ class SB3Policy:
         if o2.shape[1:] != (ob.OBS_DIM,):
             raise ValueError(f"{self.name}: observation must have shape (8,) or (n, 8), got {o.shape}")
         y, _ = self.model.predict(self.normalize(o2), deterministic=deterministic)
-        a = self.scaling.to_amps(np.asarray(y).reshape(-1, 1))
+        y = np.asarray(y, dtype=np.float32).reshape(-1, 1)
+        a = self.scaling.to_amps(y) if self.scaling is not None else y  # else SB3 mapped it onto the box
         return (a.reshape(1) if single else a), state
 
     @classmethod
-    def load(cls, model_path: str | Path, vecnormalize_path: str | Path | None = None,
-             scaling: ActionScaling | None = None) -> "SB3Policy":
-        """Load a ``model.zip`` written by train.py and, if given, its ``vecnormalize.pkl``."""
-        import pickle
+    def load(cls, model_path: str | Path, vecnormalize_path: str | Path | None | str = "auto",
+             scaling: ActionScaling | None = None, name: str | None = None) -> "SB3Policy":
+        """Load an SB3 model zip and its VecNormalize statistics.
 
-        from stable_baselines3 import PPO
+        Parameters
+        ----------
+        model_path : path
+            A PPO, SAC, TD3 or TQC ``.zip`` (train.py's, rl-baselines3-zoo's or any SB3 ``save``).
+        vecnormalize_path : path, None or "auto"
+            ``"auto"`` (default): :func:`find_vecnormalize`, warning if a model has none and no zoo
+            config says it was trained without; None: raw observations.
+        scaling : ActionScaling, optional
+            For a Box(-1, 1) model; default: train.py's map for the run (``config.json``) or [0, 8] A.
+        name : str, optional
+            Label; default ``<algo>:<file stem>``.
 
+        Raises
+        ------
+        ValueError
+            One line naming the file: not an SB3 zip, an unsupported algorithm, unreadable statistics,
+            a model for other observation or action spaces.
+        """
         mp = Path(model_path)
-        if not mp.is_file():
-            raise ValueError(f"SB3 model file not found: {mp}")
+        algo = detect_algo(read_zip_data(mp), mp)
+        cls_ = algo_class(algo)
         try:
-            model = PPO.load(mp, device="cpu")
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # SB3's "could not deserialize" notes for lr schedules etc.
+                model = cls_.load(mp, device="cpu")
         except Exception as e:  # zipfile/pickle/torch errors: report the file, not the internals
-            raise ValueError(f"{mp}: not a readable stable-baselines3 PPO model ({type(e).__name__}: {e})") from None
+            msg = str(e).splitlines()[0] if str(e) else ""
+            raise ValueError(f"{mp}: not a readable stable-baselines3 {algo} model ({type(e).__name__}: {msg})") from None
         norm = None
-        if vecnormalize_path is not None:
-            vp = Path(vecnormalize_path)
-            try:
-                with open(vp, "rb") as f:
-                    norm = pickle.load(f)
-            except (OSError, pickle.UnpicklingError, EOFError) as e:
-                raise ValueError(f"{vp}: not a readable VecNormalize file ({e})") from None
-            norm.training = False
-        return cls(model, norm, scaling)
+        if vecnormalize_path == "auto":
+            cfg = _zoo_config(mp)
+            if cfg is not None:
+                for key in ("env_wrapper", "frame_stack", "vec_env_wrapper"):
+                    if cfg.get(key):
+                        raise ValueError(f"{mp}: trained with the zoo's {key} {cfg[key]!r}; only models "
+                                         "on the bare env (plus VecNormalize) can be scored")
+            found = find_vecnormalize(mp)
+            if found is not None:
+                norm = load_vecnormalize(found)
+            elif cfg is not None and cfg.get("normalize"):
+                raise ValueError(f"{mp}: the zoo config says normalize: {cfg['normalize']!r} but no "
+                                 "vecnormalize.pkl is beside the model")
+            elif cfg is None:
+                warnings.warn(f"{mp}: no VecNormalize statistics found beside the model; using raw "
+                              "observations", UserWarning, stacklevel=2)
+        elif vecnormalize_path is not None:
+            norm = load_vecnormalize(vecnormalize_path)
+        if scaling is None and is_normalized_box(model.action_space):
+            scaling = _training_scaling(mp)
+        return cls(model, norm, scaling, name or f"{algo.lower()}:{mp.stem}")

@@ -53,6 +53,12 @@ def normalized_action_space() -> spaces.Box:
     return spaces.Box(-1.0, 1.0, (1,), np.float32)
 
 
+def is_normalized_box(space: Any) -> bool:
+    """True if an action space is Box(-1, 1, (1,)): a network acting in it goes through ``ActionScaling``;
+    any other (1,) Box is in amperes already (a model trained on the env's own space)."""
+    return bool(np.all(np.asarray(space.low) == -1.0) and np.all(np.asarray(space.high) == 1.0))
+
+
 def NormalizedActionVecEnv(venv: Any, scaling: ActionScaling | None = None):
     """Wrap an SB3 ``VecEnv`` with an ampere action space so it takes actions in [-1, 1].
 

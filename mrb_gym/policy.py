@@ -38,8 +38,9 @@ def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str
         made for ``preset``), ``lead-pi`` (train.py's behaviour-cloning teacher, with the gains for
         ``preset``'s actuator), ``pretrained`` (the committed PPO export for ``preset``'s actuator,
         ``agents.exported.load_pretrained``), ``excite`` (the
-        open-loop identification excitation of ``mrb_gym.excitation``, 60 s) or a path to an
-        exported policy ``.npz``.
+        open-loop identification excitation of ``mrb_gym.excitation``, 60 s), a path to an
+        exported policy ``.npz``, or a stable-baselines3 model ``.zip`` (PPO, SAC, TD3, TQC; its
+        VecNormalize statistics and action map found beside it: ``agents.sb3_policy``).
     preset : str or PlantParams
         The plant the model-based designs are made for (a preset name or parameter file).
     dt : float
@@ -80,6 +81,11 @@ def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str
             raise ValueError(f"unknown policy {spec!r}; expected one of {', '.join(POLICY_NAMES)} "
                              "or a policy file path")
         raise ValueError(f"unreadable policy file {spec}: no such file")
+    if path.suffix == ".zip":
+        from agents.sb3_policy import SB3Policy
+
+        sb3 = SB3Policy.load(path)  # ValueError, one line naming the file
+        return sb3.name, sb3
     from agents import exported
 
     try:

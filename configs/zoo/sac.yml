@@ -1,0 +1,35 @@
+# rl-baselines3-zoo hyperparameters for SAC on the MR-brake envs (keyed by the registered ids).
+#
+#   python -m rl_zoo3.train --algo sac --env MRBrakeRig-v0 --gym-packages mrb_gym \
+#       --conf-file configs/zoo/sac.yml --seed 1
+#   python evaluate.py --preset rig --policy logs/sac/MRBrakeRig-v0_1/MRBrakeRig-v0.zip
+#
+# SAC's actor is tanh-squashed and SB3 rescales it onto the env's Box(0, 8 A) (evaluate.py and
+# agents.export apply the same map).  Times: dt = 0.01 s, a paper test is 2000 steps.  First values,
+# to be retuned once the env's IAE-like reward lands (issue 10); figures in docs/clients.md.
+
+MRBrakeRig-v0: &rig
+  normalize: true              # VecNormalize on observations and returns; statistics saved to
+                               # <run>/MRBrakeRig-v0/vecnormalize.pkl (evaluate.py finds them there)
+  n_envs: 1                    # one env: SAC's cost is the gradient steps, not the env
+  n_timesteps: !!float 1.5e5   # env steps (75 episodes; SAC does one gradient step per env step)
+  policy: MlpPolicy
+  learning_rate: !!float 3e-4  # Adam step for actor, critics and the entropy coefficient
+  buffer_size: 300000          # replay buffer, transitions: the whole run
+  learning_starts: 10000       # random-action steps before the first update (5 episodes)
+  batch_size: 256              # transitions per gradient step
+  tau: 0.005                   # Polyak averaging of the target critics
+  gamma: 0.995                 # horizon ~ 200 steps = 2 s against a 4-11 s braking
+  train_freq: 1                # env steps between updates
+  gradient_steps: 1            # gradient steps per update
+  ent_coef: auto               # learned entropy coefficient (target entropy -1 for the 1-D action)
+  use_sde: false               # plain Gaussian + tanh (gSDE's clipped mean is not exported)
+  # 2 x 256 ReLU actor and critics (SB3's SAC default); agents.export writes the actor
+  policy_kwargs: "dict(net_arch=[256, 256])"
+
+MRBrake-v0:                    # the paper preset: near-ideal actuator, ideal sensors
+  <<: *rig
+
+MRBrakeRandomized-v0:          # rig preset, random tests (5-20 kg) and domain randomization
+  <<: *rig
+  n_timesteps: !!float 3e5     # env steps
