@@ -23,7 +23,7 @@ from typing import Any, Sequence
 
 from baselines import time_optimal
 from baselines.tuned import analysis_rows, format_analysis
-from mrb_gym import metrics, presets, rollout
+from mrb_gym import metrics, presets, rollout, targets
 from mrb_gym import policy as policy_mod
 from mrb_gym.plant.params import PlantParams
 from mrb_gym.scenarios import PAPER_TABLES, PAPER_TESTS, Scenario, load_scenarios, suite
@@ -47,16 +47,18 @@ class Evaluation:
     column: str  # "sim" or "exp": the paper column the tables are compared with
     scenarios: list[Scenario]
     policies: list[str]
-    results: list[dict] = field(default_factory=list)  # {"policy", "scenario", "metrics"}
+    results: list[dict] = field(default_factory=list)  # {"policy", "scenario", "metrics", "stalled"}
     traces: dict[tuple[str, str], rollout.Trace] = field(default_factory=dict)
     bounds: dict[str, Any] = field(default_factory=dict)  # scenario -> TimeOptimal or an error string
+    gain: dict[str, float | None] = field(default_factory=dict)  # policy -> mean share of the achievable gain
 
     def summary(self) -> list[dict]:
         """Per policy: mean and worst case of each metric over the suite."""
         out = []
         for pol in self.policies:
             rows = [r["metrics"] for r in self.results if r["policy"] == pol]
-            out.append({"policy": pol, **metrics.suite_summary(rows)})
+            out.append({"policy": pol, **metrics.suite_summary(rows), "gain_share": self.gain.get(pol),
+                        "stalled": sum(r["stalled"] for r in self.results if r["policy"] == pol)})
         return out
 
     def to_json(self) -> dict:
@@ -154,13 +156,17 @@ def evaluate(policy_specs: Sequence[str] | None, scenarios: list[Scenario], pres
         tr = rollout.run(pols[lbl], sc, params, seed=seed, dt=DT)
         ref = PAPER_TABLES[sc.name][column] if sc.name in PAPER_TABLES else None
         ev.traces[(lbl, sc.name)] = tr
-        ev.results.append({"policy": lbl, "scenario": sc.name, "metrics": metrics.trace_metrics(tr, ref)})
+        # a stalled episode's IAE is charged its final error for the rest of the scenario
+        ev.results.append({"policy": lbl, "scenario": sc.name, "stalled": bool(tr.terminated),
+                           "metrics": metrics.trace_metrics(tr, ref, duration=sc.duration)})
     if bound:
         for sc in tqdm(scenarios, desc="bounds", unit="sc", disable=not progress, file=sys.stderr):
             try:
                 ev.bounds[sc.name] = time_optimal(sc, params)
             except ValueError as e:
                 ev.bounds[sc.name] = str(e)
+        iae = {lbl: {r["scenario"]: r["metrics"]["iae"] for r in ev.results if r["policy"] == lbl} for lbl in pols}
+        ev.gain = targets.suite_gain_shares(iae, scenarios, params, ev.bounds, seed=seed, dt=DT)
     return ev
 
 
@@ -170,10 +176,27 @@ def _f(v: float | None, fmt: str = "8.3f") -> str:
     return f"{'—':>{width}s}" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
 
 
+STALL = " *"  # marks a stalled episode's row (footnote under every table)
+
+
+def _stall_note(ev: Evaluation) -> list[str]:
+    """The footnote of the stall marker, if any episode stalled."""
+    stalls = [f"{r['policy']} on {r['scenario']} at t = {ev.traces[(r['policy'], r['scenario'])].t[-1]:.2f} s"
+              for r in ev.results if r["stalled"]]
+    if not stalls:
+        return []
+    return [f"  * stalled (the wheel stopped, the episode ended early): {'; '.join(stalls)}.",
+            "   Its IAE is charged the final error for the rest of the scenario (mrb_gym.metrics.charged_iae);",
+            "   the other metrics cover the run up to the stall."]
+
+
 def format_tables(ev: Evaluation) -> str:
-    """Plain-text Table 2/3 comparison, per-scenario metrics, suite mean/worst, bounds."""
+    """Plain-text Table 2/3 comparison, per-scenario metrics, suite mean/worst, gain share, bounds.
+
+    A stalled episode's rows end in `` *``, explained in a footnote under each table."""
     col = {"sim": "simulation", "exp": "experiment"}[ev.column]
     out = []
+    note = _stall_note(ev)
     paper = [r for r in ev.results if r["metrics"]["paper_rms_speed"] is not None]
     if paper:
         out += [f"Tables 2 and 3: preset {ev.preset!r} vs the paper's {col} column "
@@ -185,8 +208,8 @@ def format_tables(ev: Evaluation) -> str:
             m = r["metrics"]
             out.append(f"{r['scenario']:18s} {r['policy']:14s} | {_f(m['paper_rms_speed'])} {_f(m['rms_speed'])} "
                        f"{_f(m['dev_rms_speed'], '+7.2f')} | {_f(m['paper_rms_torque'])} {_f(m['rms_torque'])} "
-                       f"{_f(m['dev_rms_torque'], '+7.2f')}")
-        out.append("")
+                       f"{_f(m['dev_rms_torque'], '+7.2f')}" + (STALL if r["stalled"] else ""))
+        out += [*(note if any(r["stalled"] for r in paper) else []), ""]
     cols = ("iae", "itae", "t_reach", "t_settle", "excursion_below", "excursion_above", "ss_error",
             "rms_current", "peak_current", "energy", "current_tv")
     short = ("IAE", "ITAE", "t_reach", "t_settle", "exc_below", "exc_above", "ss_err", "i_rms", "i_peak",
@@ -197,11 +220,23 @@ def format_tables(ev: Evaluation) -> str:
             f"{metrics.COIL_RESISTANCE:g} Ω)", head, units]
     for r in ev.results:
         out.append(f"{r['scenario'][:18]:18s} {r['policy'][:14]:14s} "
-                   + " ".join(_f(r["metrics"][c], "9.3f") for c in cols))
-    out += ["", "Suite mean and worst case", head, units]
-    for s in ev.summary():
+                   + " ".join(_f(r["metrics"][c], "9.3f") for c in cols) + (STALL if r["stalled"] else ""))
+    out += [*note, "", "Suite mean and worst case", head, units]
+    summary = ev.summary()
+    for s in summary:
+        mark = f"{STALL} ({s['stalled']} stalled)" if s["stalled"] else ""
         for kind in ("mean", "worst"):
-            out.append(f"{kind:18s} {s['policy'][:14]:14s} " + " ".join(_f(s[kind][c], "9.3f") for c in cols))
+            out.append(f"{kind:18s} {s['policy'][:14]:14s} " + " ".join(_f(s[kind][c], "9.3f") for c in cols)
+                       + mark)
+    out += note
+    if ev.gain:
+        out += ["", "Share of the achievable gain: (IAE_pid - IAE) / (IAE_pid - IAE_bound), mean over the suite",
+                "(1 = the time-optimal bound, 0 = the paper PID, < 0 worse than the PID; charged IAE)",
+                f"{'policy':18s} {'share':>9s}"]
+        for s in summary:
+            out.append(f"{s['policy'][:18]:18s} {_f(s['gain_share'], '9.3f')}"
+                       + (f"{STALL} ({s['stalled']} stalled)" if s["stalled"] else ""))
+        out += note
     if ev.bounds:
         out += ["", "Time-optimal reference (a bound, not a policy): full current, then the holding current",
                 f"{'scenario':18s} {'t_reach >=':>10s} {'t_settle >=':>11s} {'bang-hold':>10s} {'t_switch':>9s}",

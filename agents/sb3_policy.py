@@ -54,16 +54,16 @@ def read_zip_data(path: str | Path) -> dict:
     try:
         with zipfile.ZipFile(p) as z:
             if "data" not in z.namelist():
-                raise ValueError(f"{p}: not a stable-baselines3 model (the zip has no 'data' entry)")
+                raise ValueError(f"{p}: not a readable stable-baselines3 model (the zip has no 'data' entry)")
             raw = z.read("data")
     except (zipfile.BadZipFile, OSError, EOFError) as e:
-        raise ValueError(f"{p}: not a readable zip file ({type(e).__name__}: {e})") from None
+        raise ValueError(f"{p}: not a readable stable-baselines3 model (not a zip file: {e})") from None
     try:
         data = json.loads(raw)
     except (ValueError, UnicodeDecodeError) as e:
-        raise ValueError(f"{p}: malformed stable-baselines3 'data' entry ({e})") from None
+        raise ValueError(f"{p}: not a readable stable-baselines3 model (malformed 'data' entry: {e})") from None
     if not isinstance(data, dict) or "policy_class" not in data:
-        raise ValueError(f"{p}: not a stable-baselines3 model ('data' has no policy_class)")
+        raise ValueError(f"{p}: not a readable stable-baselines3 model ('data' has no policy_class)")
     return data
 
 

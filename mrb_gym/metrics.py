@@ -179,10 +179,39 @@ def charged_iae(trace, duration: float) -> float:
     return float((np.sum(np.abs(trace.speed - trace.target)) + rest * abs(trace.speed[-1] - trace.target[-1])) * dt)
 
 
-def trace_metrics(trace, paper: tuple[float, float] | None = None) -> dict[str, float | None]:
-    """:func:`episode_metrics` of a ``mrb_gym.rollout.Trace``."""
-    return episode_metrics(trace.t, trace.speed, trace.target, trace.current, trace.command,
-                           trace.speed_measured, trace.torque_measured, paper)
+def trace_metrics(trace, paper: tuple[float, float] | None = None,
+                  duration: float | None = None) -> dict[str, float | None]:
+    """:func:`episode_metrics` of a ``mrb_gym.rollout.Trace``.
+
+    With ``duration`` (s, the scenario's), ``iae`` is :func:`charged_iae`: a stalled episode pays
+    its final error for the rest of the duration.  The other metrics cover the samples run.
+    """
+    m = episode_metrics(trace.t, trace.speed, trace.target, trace.current, trace.command,
+                        trace.speed_measured, trace.torque_measured, paper)
+    if duration is not None:
+        m["iae"] = charged_iae(trace, duration)
+    return m
+
+
+def gain_share(iae: float, iae_pid: float, iae_bound: float | None) -> float | None:
+    """Share of the achievable gain, (IAE_pid − IAE) / (IAE_pid − IAE_bound), all in rad.
+
+    1 at the time-optimal bound, 0 at the paper PID, negative when worse than the PID.  None
+    without a bound, or when the PID is already at the bound (no gain to share).
+    """
+    if iae_bound is None or not all(math.isfinite(x) for x in (iae, iae_pid, iae_bound)):
+        return None
+    room = iae_pid - iae_bound
+    if room <= 1e-9 * max(abs(iae_pid), 1.0):
+        return None
+    return float((iae_pid - iae) / room)
+
+
+def mean_gain_share(iae: Sequence[float], iae_pid: Sequence[float],
+                    iae_bound: Sequence[float | None]) -> float | None:
+    """:func:`gain_share` averaged over a suite's scenarios (those with a defined share); None if none."""
+    got = [g for g in map(gain_share, iae, iae_pid, iae_bound) if g is not None]
+    return float(np.mean(got)) if got else None
 
 
 def suite_summary(rows: Sequence[Mapping[str, float | None]]) -> dict[str, dict[str, float | None]]:

@@ -12,7 +12,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .metrics import charged_iae, trace_metrics
+from .metrics import charged_iae, gain_share, trace_metrics
 from .rollout import run
 from .scenarios import PAPER_TESTS
 
@@ -42,19 +42,35 @@ class TestRow:
         return (self.iae < self.iae_pid and self.ratio <= SETTLE_RATIO and self.undershoot <= UNDERSHOOT
                 and not self.stalled)
 
+    @property
+    def gain(self) -> float | None:
+        """Share of the achievable gain over the paper PID (``metrics.gain_share``; 1 at the bound)."""
+        return gain_share(self.iae, self.iae_pid, self.iae_bound)
 
-def bound_iae(sc, preset) -> float:
-    """rad; IAE of the time-optimal bang-hold trajectory (``baselines.time_optimal``, on its own grid).
+
+def bound_iae(sc, preset, dt: float = 0.01) -> float:
+    """rad; IAE of the time-optimal bang-hold trajectory (``baselines.time_optimal``), sampled at the
+    control period ``dt`` s as the roll-outs are (``trajectory_iae``).
 
     Raises ValueError for a target full current cannot hold (no bound)."""
     from baselines.time_optimal import time_optimal
 
-    return _iae_of(time_optimal(sc, preset), sc.final_target)
+    return trajectory_iae(time_optimal(sc, preset), sc.final_target, dt)
 
 
-def _iae_of(to, target: float) -> float:
-    """rad; IAE of a ``TimeOptimal`` trajectory about ``target`` rad/s."""
-    return float(np.abs(to.speed - target).sum() * (to.t[1] - to.t[0]))
+def trajectory_iae(to, target: float, dt: float = 0.01) -> float:
+    """rad; IAE of a ``TimeOptimal`` trajectory about ``target`` rad/s, by the roll-outs' rule.
+
+    A roll-out's IAE is a rectangle sum over the samples taken after each control period ``dt``
+    (``metrics.episode_metrics``); on a falling speed that is ~e0·dt/2 below the integral (0.5 rad
+    for a 96 rad/s step at 10 ms).  The bound is sampled the same way (every ``dt`` on its finer
+    grid), so a policy is never "better than the bound" by the quadrature alone.
+    """
+    h = float(to.t[1] - to.t[0])
+    m = int(round(dt / h))
+    if m < 1 or abs(m * h - dt) > 1e-9:
+        raise ValueError(f"trajectory_iae: dt = {dt!r} s is not a multiple of the bound's step {h!r} s")
+    return float(np.abs(to.speed[m - 1::m] - target).sum() * dt)
 
 
 @lru_cache(maxsize=None)
@@ -70,7 +86,7 @@ def _references(preset: str) -> tuple[tuple[float, float, float | None, float], 
         to = time_optimal(sc, preset)
         out.append((charged_iae(run(pid, sc, preset=preset, seed=k), sc.duration),
                     charged_iae(run(tuned, sc, preset=preset, seed=k), sc.duration),
-                    to.t_settle, _iae_of(to, sc.final_target)))
+                    to.t_settle, trajectory_iae(to, sc.final_target)))
     return tuple(out)
 
 
@@ -88,3 +104,37 @@ def paper_test_rows(policy, preset: str) -> list[TestRow]:
         rows.append(TestRow(preset, name, charged_iae(tr, sc.duration), i_pid, i_tuned, ts, t_bound, ratio,
                             under, i_bound, bool(tr.terminated)))
     return rows
+
+
+def suite_gain_shares(iae: dict[str, dict[str, float]], scenarios, preset, bounds: dict, seed: int = 0,
+                      dt: float = 0.01) -> dict[str, float | None]:
+    """Per policy, the share of the achievable gain averaged over a suite (``metrics.mean_gain_share``).
+
+    Parameters
+    ----------
+    iae : dict
+        policy label -> scenario name -> charged IAE, rad.  A ``"pid"`` entry is used as the
+        reference; otherwise the paper PID is rolled out on each scenario (same ``seed``, ``dt``).
+    scenarios : sequence of Scenario
+    preset : str or PlantParams
+        The plant of the roll-outs.
+    bounds : dict
+        scenario name -> ``baselines.time_optimal`` result (or an error string: no bound there).
+    seed : int
+        Sensor-noise seed of the reference roll-outs.
+    dt : float
+        Control period, s.
+    """
+    from .metrics import mean_gain_share
+    from .policy import make_policy
+
+    pid = iae.get("pid")
+    if pid is None:
+        ref = make_policy("pid", preset, dt=dt)[1]
+        pid = {sc.name: charged_iae(run(ref, sc, preset=preset, seed=seed, dt=dt), sc.duration) for sc in scenarios}
+    names = [sc.name for sc in scenarios]
+    targets = {sc.name: sc.final_target for sc in scenarios}
+    bound = [None if isinstance(bounds.get(n), (str, type(None))) else trajectory_iae(bounds[n], targets[n])
+             for n in names]
+    return {pol: mean_gain_share([rows[n] for n in names], [pid[n] for n in names], bound)
+            for pol, rows in iae.items()}

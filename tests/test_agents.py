@@ -77,14 +77,20 @@ def test_policies_satisfy_protocol(trained):
     assert isinstance(from_sb3(model, env), Policy)
 
 
-def test_sb3_adapter_rejects_ampere_action_model():
+def test_sb3_adapter_takes_an_ampere_action_model_as_is():
+    """A model trained on the env's Box(0, 8 A) (rl-baselines3-zoo) acts in A: no [-1, 1] scaling."""
     from stable_baselines3 import PPO
 
     from mrb_gym.envs.vector import make_sb3_vec_env
 
     model = PPO("MlpPolicy", make_sb3_vec_env(2, seed=0), n_steps=8, batch_size=8, device="cpu")
-    with pytest.raises(ValueError, match="Box\\(-1, 1"):
-        SB3Policy(model)
+    with pytest.raises(ValueError, match="acts in amperes"):
+        SB3Policy(model, scaling=ActionScaling())
+    pol = SB3Policy(model)
+    obs = _random_obs(200)
+    a, _ = pol.predict(obs)
+    y, _ = model.predict(obs, deterministic=True)
+    assert pol.scaling is None and np.array_equal(a, y.astype(np.float32))  # SB3's clip to the box, unscaled
 
 
 def test_metadata_and_scaling_travel_with_file(trained, tmp_path):

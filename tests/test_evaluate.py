@@ -27,7 +27,7 @@ def test_json_schema_and_tables(tmp_path, capsys):
     assert d["preset"] == "paper" and d["suite"] == ONE
     assert [(r["policy"], r["scenario"]) for r in d["results"]] == [("pid", ONE), ("pid-tuned", ONE)]
     for r in d["results"]:
-        assert set(r) == {"policy", "scenario", "metrics"}
+        assert set(r) == {"policy", "scenario", "metrics", "stalled"} and r["stalled"] is False
         assert set(r["metrics"]) == set(metrics.METRICS)
         assert all(v is None or isinstance(v, float) for v in r["metrics"].values())
         assert abs(r["metrics"]["dev_rms_speed"]) < 5.0
