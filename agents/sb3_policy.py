@@ -211,18 +211,24 @@ class SB3Policy:
 
     def __init__(self, model: Any, obs_norm: Any = None, scaling: ActionScaling | None = None,
                  name: str = "ppo-sb3") -> None:
-        space, obs_space = model.action_space, model.observation_space
-        if getattr(space, "shape", None) != (1,) or not hasattr(space, "low"):
-            raise ValueError(f"{name}: expected a model acting in a (1,) Box (coil current), got {space}")
-        if getattr(obs_space, "shape", None) != (ob.OBS_DIM,):
-            raise ValueError(f"{name}: trained on observations {obs_space}; MR-brake observations have "
-                             f"shape ({ob.OBS_DIM},)")
+        space = model.action_space
+        self.check_spaces(model, name)
         self.normalized = is_normalized_box(space)
         if not self.normalized and scaling is not None:
             raise ValueError(f"{name}: the model acts in amperes ({space}); a [-1, 1] scaling does not apply")
         self.model, self.obs_norm, self.name = model, obs_norm, name
         self.scaling = (scaling or ActionScaling()) if self.normalized else None
         self.algo = type(model).__name__
+
+    @staticmethod
+    def check_spaces(model: Any, where: str) -> None:
+        """ValueError unless ``model`` acts in a (1,) Box on the 8-entry MR-brake observation."""
+        space, obs_space = model.action_space, model.observation_space
+        if getattr(space, "shape", None) != (1,) or not hasattr(space, "low"):
+            raise ValueError(f"{where}: expected a model acting in a (1,) Box (coil current), got {space}")
+        if getattr(obs_space, "shape", None) != (ob.OBS_DIM,):
+            raise ValueError(f"{where}: trained on observations {obs_space}; MR-brake observations have "
+                             f"shape ({ob.OBS_DIM},)")
 
     def reset(self) -> None:
         """Stateless (an MLP): nothing to clear."""
@@ -278,6 +284,7 @@ class SB3Policy:
         except Exception as e:  # zipfile/pickle/torch errors: report the file, not the internals
             msg = str(e).splitlines()[0] if str(e) else ""
             raise ValueError(f"{mp}: not a readable stable-baselines3 {algo} model ({type(e).__name__}: {msg})") from None
+        cls.check_spaces(model, str(mp))
         norm = None
         if vecnormalize_path == "auto":
             cfg = _zoo_config(mp)

@@ -1,0 +1,254 @@
+"""Standard RL clients: rl-baselines3-zoo and SB3 models scored by evaluate.py, exported with parity;
+train.py's layout; malformed zips; stalled episodes marked and charged; the achievable-gain share."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import evaluate
+from agents import export
+from agents.exported import ExportedPolicy, load_policy
+from agents.scaling import ActionScaling
+from agents.sb3_policy import SB3Policy, find_vecnormalize, load_vecnormalize
+from mrb_gym import metrics, rollout, targets
+from mrb_gym.envs import observation as ob
+from mrb_gym.scenarios import PAPER_TESTS
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = "MRBrakeRig-v0"
+TEST = "paper-10kg-700rpm"  # the shortest braking: quickest roll-outs
+
+
+def _zoo_train(algo: str, log: Path, *extra: str) -> Path:
+    """Run rl-baselines3-zoo's own train CLI for a few thousand steps; returns the run directory."""
+    pytest.importorskip("rl_zoo3")
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", algo, "--env", ENV, "--gym-packages", "mrb_gym",
+           "--conf-file", str(ROOT / "configs" / "zoo" / f"{algo}.yml"), "--seed", "1", "-f", str(log),
+           "--device", "cpu", "--num-threads", "1", "--verbose", "0", *extra]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    run = log / algo / f"{ENV}_1"
+    assert (run / f"{ENV}.zip").is_file() and (run / ENV / "vecnormalize.pkl").is_file()
+    return run
+
+
+@pytest.fixture(scope="module")
+def zoo_ppo(tmp_path_factory):
+    # one 4096-sample update (8 envs x 512) and one evaluation, so best_model.zip exists too
+    return _zoo_train("ppo", tmp_path_factory.mktemp("zoo"), "-n", "4096", "--eval-freq", "4096",
+                      "--eval-episodes", "1")
+
+
+@pytest.fixture(scope="module")
+def zoo_sac(tmp_path_factory):
+    return _zoo_train("sac", tmp_path_factory.mktemp("zoo"), "-n", "800", "--eval-freq", "-1", "-params",
+                      "learning_starts:300", "batch_size:64", "policy_kwargs:dict(net_arch=[64, 64])")
+
+
+def _reference_iae(model_zip: Path, stats: Path, algo_cls, preset: str = "rig") -> float:
+    """Charged IAE of ``TEST`` by SB3 directly: VecNormalize.load's statistics, ``predict`` in A."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    import gymnasium as gym
+
+    model = algo_cls.load(model_zip, device="cpu")
+    norm = VecNormalize.load(str(stats), DummyVecEnv([lambda: gym.make(ENV)]))
+    norm.training = False
+
+    class Direct:
+        name = "direct"
+
+        def reset(self):
+            pass
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            a, _ = model.predict(norm.normalize_obs(np.asarray(obs, np.float32).reshape(1, -1)), deterministic=True)
+            return np.asarray(a, np.float32).reshape(1), state
+
+    sc = PAPER_TESTS[TEST]
+    return metrics.charged_iae(rollout.run(Direct(), sc, preset, seed=0), sc.duration)
+
+
+def _evaluate_json(tmp_path, capsys, *policies: str, suite: str = TEST) -> tuple[dict, str]:
+    out = tmp_path / "ev.json"
+    argv = ["--preset", "rig", "--suite", suite, "--no-plots", "--json", str(out)]
+    for p in policies:
+        argv += ["--policy", p]
+    assert evaluate.main(argv) == 0
+    return json.loads(out.read_text()), capsys.readouterr().out
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_zoo_round_trip(algo, request, tmp_path, capsys):
+    from stable_baselines3 import PPO, SAC
+
+    run = request.getfixturevalue(f"zoo_{algo}")
+    model_zip, stats = run / f"{ENV}.zip", run / ENV / "vecnormalize.pkl"
+    assert find_vecnormalize(model_zip) == stats
+    d, out = _evaluate_json(tmp_path, capsys, str(model_zip), "pid")
+    row = next(r for r in d["results"] if r["policy"] == f"{algo}:{ENV}")
+    # evaluate.py found the zoo's statistics and applied SB3's own action map (in A)
+    ref = _reference_iae(model_zip, stats, {"ppo": PPO, "sac": SAC}[algo])
+    assert row["metrics"]["iae"] == pytest.approx(ref, rel=1e-9, abs=1e-9)
+    # ... which matters: the same model on raw observations flies differently
+    raw = SB3Policy.load(model_zip, None)
+    sc = PAPER_TESTS[TEST]
+    assert metrics.charged_iae(rollout.run(raw, sc, "rig", seed=0), sc.duration) != pytest.approx(ref, rel=1e-6)
+    assert "Share of the achievable gain" in out
+    summ = {s["policy"]: s for s in d["summary"]}
+    assert isinstance(summ[f"{algo}:{ENV}"]["gain_share"], float) and summ["pid"]["gain_share"] == 0.0
+
+    npz = tmp_path / f"{algo}.npz"
+    assert export.main([str(model_zip), "--out", str(npz)]) == 0
+    line = capsys.readouterr().out
+    assert "parity" in line and line.rstrip().endswith("ok")
+    exp = load_policy(npz)
+    assert exp.output_map == {"ppo": "amps", "sac": "tanh"}[algo] and exp.metadata["algo"] == algo.upper()
+    sb3 = SB3Policy.load(model_zip)
+    obs = export.random_observations(5000, seed=3)
+    assert export.parity(sb3, exp, obs) < 1e-5
+    a, _ = exp.predict(obs)
+    assert np.all((a >= 0.0) & (a <= 8.0))
+
+
+def test_zoo_best_model_and_config(zoo_ppo):
+    best = zoo_ppo / "best_model.zip"
+    assert best.is_file() and find_vecnormalize(best) == zoo_ppo / ENV / "vecnormalize.pkl"
+    pol = SB3Policy.load(best)
+    assert pol.algo == "PPO" and pol.scaling is None and pol.obs_norm is not None
+    # the zoo's config says normalize: true: statistics that went missing are an error, not raw obs
+    (zoo_ppo / ENV / "vecnormalize.pkl").rename(zoo_ppo / "moved.pkl")
+    try:
+        with pytest.raises(ValueError, match="normalize"):
+            SB3Policy.load(best)
+    finally:
+        (zoo_ppo / "moved.pkl").rename(zoo_ppo / ENV / "vecnormalize.pkl")
+
+
+def test_train_py_layout(tmp_path, capsys):
+    """model.zip + vecnormalize.pkl, best_model.zip + best_vecnormalize.pkl, SB3 checkpoints: each zip
+    pairs with its own statistics, and the [-1, 1] actor goes through agents.scaling."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from agents.scaling import NormalizedActionVecEnv
+    from mrb_gym.envs.vector import make_sb3_vec_env
+
+    torch.set_num_threads(1)
+    env = VecNormalize(NormalizedActionVecEnv(make_sb3_vec_env(4, seed=2, preset="rig", scenario="random")))
+    model = PPO("MlpPolicy", env, n_steps=64, batch_size=128, n_epochs=1, seed=2, device="cpu")
+    model.learn(256)
+    run = tmp_path / "ppo_rig-random_s2"
+    (run / "checkpoints").mkdir(parents=True)
+    model.save(run / "best_model.zip")
+    env.save(str(run / "best_vecnormalize.pkl"))
+    model.save(run / "checkpoints" / "ppo_256_steps.zip")
+    env.save(str(run / "checkpoints" / "ppo_vecnormalize_256_steps.pkl"))
+    model.learn(256)  # the final model's statistics differ from the best's
+    model.save(run / "model.zip")
+    env.save(str(run / "vecnormalize.pkl"))
+    (run / "config.json").write_text(json.dumps({"config": {"env": {"preset": "rig"}}}))
+    pairs = {"model.zip": "vecnormalize.pkl", "best_model.zip": "best_vecnormalize.pkl",
+             "checkpoints/ppo_256_steps.zip": "checkpoints/ppo_vecnormalize_256_steps.pkl"}
+    for z, pkl in pairs.items():
+        assert find_vecnormalize(run / z) == run / pkl
+    best, final = load_vecnormalize(run / "best_vecnormalize.pkl"), load_vecnormalize(run / "vecnormalize.pkl")
+    assert not np.allclose(best.obs_rms.mean, final.obs_rms.mean)
+
+    pol = SB3Policy.load(run / "model.zip")
+    assert pol.scaling == ActionScaling(0.0, 8.0) and np.array_equal(pol.obs_norm.obs_rms.mean, final.obs_rms.mean)
+    obs = export.random_observations(500, seed=1)
+    y, _ = pol.model.predict(final.normalize_obs(obs), deterministic=True)
+    a, _ = pol.predict(obs)
+    np.testing.assert_array_equal(a, ActionScaling().to_amps(y))
+    d, _ = _evaluate_json(tmp_path, capsys, str(run / "best_model.zip"))
+    assert d["results"][0]["policy"] == "ppo:best_model"
+    npz = tmp_path / "t.npz"
+    assert export.main([str(run / "best_model.zip"), "--out", str(npz)]) == 0
+    assert load_policy(npz).output_map == "clip"
+
+
+def test_malformed_and_foreign_zips_exit_2_with_one_line(tmp_path, capsys):
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+
+    text = tmp_path / "text.zip"
+    text.write_text("not a zip")
+    import zipfile
+
+    nodata = tmp_path / "nodata.zip"
+    with zipfile.ZipFile(nodata, "w") as z:
+        z.writestr("policy.pth", b"\0" * 16)
+    pendulum = tmp_path / "pendulum.zip"  # a real SB3 model, for another env's observations
+    PPO("MlpPolicy", gym.make("Pendulum-v1"), n_steps=8, batch_size=8, device="cpu").save(pendulum)
+    trunc = tmp_path / "trunc.zip"
+    trunc.write_bytes(pendulum.read_bytes()[:400])
+    for bad, words in ((text, "not a zip"), (nodata, "no 'data'"), (pendulum, "observations"),
+                       (trunc, "not a readable")):
+        with pytest.raises(SystemExit) as ex:
+            evaluate.main(["--policy", str(bad), "--suite", TEST, "--no-plots", "--no-bound"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert ex.value.code == 2 and len(err) == 1, err
+        assert err[0].startswith("evaluate.py: error:") and bad.name in err[0] and words in err[0], err
+        assert export.main([str(bad), "--out", str(tmp_path / "x.npz")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("python -m agents.export: error:"), err
+    assert not (tmp_path / "x.npz").exists()
+
+
+def test_export_parity_failure_exits_1_and_removes_the_file(zoo_sac, tmp_path, capsys):
+    out = tmp_path / "s.npz"
+    # float32 tanh differs from torch's by ~1e-7 A: a 1e-12 A tolerance must fail
+    assert export.main([str(zoo_sac / f"{ENV}.zip"), "--out", str(out), "--tolerance", "1e-12"]) == 1
+    assert "FAILED" in capsys.readouterr().out and not out.exists()
+
+
+def _constant_policy(tmp_path, amps: float) -> Path:
+    """An exported policy whose output is a constant current (zero weights, bias → ``amps``)."""
+    d = ob.OBS_DIM
+    y = float(ActionScaling().from_amps(np.array([amps]))[0])
+    pol = ExportedPolicy([(np.zeros((1, d)), np.array([y]))], "tanh", np.zeros(d), np.ones(d), 10.0, 1e-8,
+                         ActionScaling(), {"name": "const"})
+    return pol.save(tmp_path / f"const{amps:g}A.npz")
+
+
+def test_stalled_episode_is_marked_and_charged(tmp_path, capsys):
+    stall = _constant_policy(tmp_path, 8.0)  # full current stalls the wheel on the slow 300 rpm test
+    sc = PAPER_TESTS["paper-10kg-300rpm"]
+    d, out = _evaluate_json(tmp_path, capsys, str(stall), "pid", suite=sc.name)
+    rows = {r["policy"]: r for r in d["results"]}
+    r = rows[stall.stem]
+    assert r["stalled"] is True and rows["pid"]["stalled"] is False
+    tr = rollout.run(load_policy(stall), sc, "rig", seed=0)
+    assert tr.terminated and tr.t[-1] < sc.duration - 1.0
+    uncharged = float(np.sum(np.abs(tr.speed - tr.target)) * 0.01)
+    assert r["metrics"]["iae"] == pytest.approx(metrics.charged_iae(tr, sc.duration), rel=1e-12)
+    assert r["metrics"]["iae"] > uncharged + 100.0  # the final error paid for the seconds after the stall
+    lines = out.splitlines()
+    marked = [ln for ln in lines if stall.stem[:14] in ln and ln.rstrip().endswith(("*", "stalled)"))]
+    assert len(marked) >= 5  # Tables 2/3, response metrics, mean, worst, gain share
+    assert not any(ln.rstrip().endswith("*") for ln in lines if ln.startswith(sc.name) and " pid " in ln)
+    assert sum("* stalled" in ln for ln in lines) >= 4  # a footnote under every table with a stall
+    summ = {s["policy"]: s for s in d["summary"]}
+    assert summ[stall.stem]["stalled"] == 1 and summ["pid"]["stalled"] == 0
+    # the share is the metrics.gain_share of the charged IAEs and the bound sampled like the roll-outs
+    bound = targets.bound_iae(sc, "rig")
+    assert summ[stall.stem]["gain_share"] == pytest.approx(
+        metrics.gain_share(r["metrics"]["iae"], rows["pid"]["metrics"]["iae"], bound), rel=1e-12)
+    assert summ[stall.stem]["gain_share"] < 0
+
+
+def test_gain_share_definition():
+    assert metrics.gain_share(7.0, 10.0, 4.0) == pytest.approx(0.5)
+    assert metrics.gain_share(4.0, 10.0, 4.0) == 1.0 and metrics.gain_share(10.0, 10.0, 4.0) == 0.0
+    assert metrics.gain_share(5.0, 4.0, 4.0) is None  # the PID at the bound: no gain to share
+    assert metrics.gain_share(5.0, 10.0, None) is None
+    assert metrics.mean_gain_share([7.0, 1.0, 3.0], [10.0, 2.0, 4.0], [4.0, None, 2.0]) == pytest.approx(0.5)
