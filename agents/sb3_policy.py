@@ -252,8 +252,8 @@ class SB3Policy:
         return (a.reshape(1) if single else a), state
 
     @classmethod
-    def load(cls, model_path: str | Path, vecnormalize_path: str | Path | None | str = "auto",
-             scaling: ActionScaling | None = None, name: str | None = None) -> "SB3Policy":
+    def load(cls, model_path: str | Path, vecnormalize_path: str | Path | None = "auto",
+             scaling: ActionScaling | None = None, name: str | None = None) -> SB3Policy:
         """Load an SB3 model zip and its VecNormalize statistics.
 
         Parameters
@@ -281,7 +281,7 @@ class SB3Policy:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # SB3's "could not deserialize" notes for lr schedules etc.
                 model = cls_.load(mp, device="cpu")
-        except Exception as e:  # zipfile/pickle/torch errors: report the file, not the internals
+        except Exception as e:  # noqa: BLE001  zipfile/pickle/torch errors: report the file, not the internals
             msg = str(e).splitlines()[0] if str(e) else ""
             raise ValueError(f"{mp}: not a readable stable-baselines3 {algo} model ({type(e).__name__}: {msg})") from None
         cls.check_spaces(model, str(mp))

@@ -14,8 +14,8 @@ import pytest
 import evaluate
 from agents import export
 from agents.exported import ExportedPolicy, load_policy
-from agents.scaling import ActionScaling
 from agents.sb3_policy import SB3Policy, find_vecnormalize, load_vecnormalize
+from agents.scaling import ActionScaling
 from mrb_gym import metrics, rollout, targets
 from mrb_gym.envs import observation as ob
 from mrb_gym.scenarios import PAPER_TESTS
@@ -32,7 +32,7 @@ def _zoo_train(algo: str, log: Path, *extra: str) -> Path:
     cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", algo, "--env", ENV, "--gym-packages", "mrb_gym",
            "--conf-file", str(ROOT / "configs" / "zoo" / f"{algo}.yml"), "--seed", "1", "-f", str(log),
            "--device", "cpu", "--num-threads", "1", "--verbose", "0", *extra]
-    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600, check=False)
     assert r.returncode == 0, r.stderr[-2000:]
     run = log / algo / f"{ENV}_1"
     assert (run / f"{ENV}.zip").is_file() and (run / ENV / "vecnormalize.pkl").is_file()
@@ -54,9 +54,8 @@ def zoo_sac(tmp_path_factory):
 
 def _reference_iae(model_zip: Path, stats: Path, algo_cls, preset: str = "rig") -> float:
     """Charged IAE of ``TEST`` by SB3 directly: VecNormalize.load's statistics, ``predict`` in A."""
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-
     import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     model = algo_cls.load(model_zip, device="cpu")
     norm = VecNormalize.load(str(stats), DummyVecEnv([lambda: gym.make(ENV)]))
