@@ -251,3 +251,40 @@ def test_gain_share_definition():
     assert metrics.gain_share(5.0, 4.0, 4.0) is None  # the PID at the bound: no gain to share
     assert metrics.gain_share(5.0, 10.0, None) is None
     assert metrics.mean_gain_share([7.0, 1.0, 3.0], [10.0, 2.0, 4.0], [4.0, None, 2.0]) == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("algo", ["TD3", "TQC"])
+def test_td3_and_tqc_load_and_export(algo, tmp_path, capsys):
+    """The other squashed actors: algorithm read from the zip, zoo-layout statistics, parity (untrained
+    networks with their final layer scaled up, so the actions span the box and the tanh is exercised)."""
+    import gymnasium as gym
+    import torch
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from agents.sb3_policy import algo_class
+
+    try:
+        cls = algo_class(algo)
+    except ValueError:
+        pytest.skip("sb3-contrib not installed")
+    torch.set_num_threads(1)
+    venv = VecNormalize(DummyVecEnv([lambda: gym.make(ENV)]))
+    rng = np.random.default_rng(5)
+    venv.obs_rms.mean = rng.uniform(-0.5, 0.5, ob.OBS_DIM)
+    venv.obs_rms.var = rng.uniform(0.01, 2.0, ob.OBS_DIM)
+    model = cls("MlpPolicy", venv, policy_kwargs=dict(net_arch=[32, 32]), device="cpu", seed=5)
+    last = model.actor.mu if algo == "TQC" else model.actor.mu[-2]
+    with torch.no_grad():
+        last.weight.mul_(30.0)
+    run = tmp_path / algo.lower() / f"{ENV}_1"
+    (run / ENV).mkdir(parents=True)
+    model.save(run / f"{ENV}.zip")
+    venv.save(str(run / ENV / "vecnormalize.pkl"))
+    pol = SB3Policy.load(run / f"{ENV}.zip")
+    assert pol.algo == algo and np.array_equal(pol.obs_norm.obs_rms.var, venv.obs_rms.var)
+    npz = tmp_path / "x.npz"
+    assert export.main([str(run / f"{ENV}.zip"), "--out", str(npz)]) == 0
+    exp = load_policy(npz)
+    obs = export.random_observations(5000, seed=4)
+    a, _ = exp.predict(obs)
+    assert exp.output_map == "tanh" and export.parity(pol, exp, obs) < 1e-5 and np.ptp(a) > 4.0
