@@ -8,9 +8,10 @@ MR-brake env, whichever tool wrote it:
 * the VecNormalize statistics are found beside the model in train.py's layout and in
   rl-baselines3-zoo's (:func:`find_vecnormalize`);
 * the action map is the one the model was trained with, read from its action space: a model acting
-  in Box(-1, 1) (train.py's ``NormalizedActionVecEnv``) goes through ``agents.scaling``; a model
-  trained on the env's own Box(0, i_max) acts in amperes already (SB3's ``predict`` clips PPO's
-  Gaussian mean to the box and rescales the tanh-squashed SAC/TD3/TQC actors onto it).
+  in Box(-1, 1) (train.py's ``NormalizedActionVecEnv``, or the zoo's ``env_wrapper:
+  gymnasium.wrappers.RescaleAction`` to [-1, 1]) goes through ``agents.scaling`` onto [0, i_max];
+  a model trained on the env's own Box(0, i_max) acts in amperes already (SB3's ``predict`` clips
+  PPO's Gaussian mean to the box and rescales the tanh-squashed SAC/TD3/TQC actors onto it).
 """
 from __future__ import annotations
 
@@ -155,6 +156,50 @@ def _zoo_config(model_path: Path) -> dict | None:
     return None
 
 
+#: Zoo env wrappers that leave the observation alone: RescaleAction onto [-1, 1] (the zoo's advice for
+#: PPO; its inverse is ``ActionScaling`` onto the env's box) and ClipAction (SB3's actions are in the box).
+_RESCALE, _CLIP = "gymnasium.wrappers.RescaleAction", "gymnasium.wrappers.ClipAction"
+
+
+def _zoo_action_scaling(model_path: Path, cfg: dict) -> ActionScaling | None:
+    """The [-1, 1] -> A map of a zoo run with ``env_wrapper: RescaleAction(-1, 1)``; None without one.
+
+    Raises ValueError for a wrapper that changes what the network sees (frame stacks, observation
+    wrappers, VecEnv wrappers): such a model cannot be run on the bare observation.
+    """
+    for key in ("frame_stack", "vec_env_wrapper"):
+        if cfg.get(key):
+            raise ValueError(f"{model_path}: trained with the zoo's {key} {cfg[key]!r}; only models on the "
+                             "bare env (plus VecNormalize, RescaleAction, ClipAction) can be scored")
+    wrappers = cfg.get("env_wrapper") or []
+    scaling = None
+    for w in wrappers if isinstance(wrappers, list) else [wrappers]:
+        name, kw = (next(iter(w.items())) if isinstance(w, dict) and len(w) == 1 else (w, {}))
+        kw = kw or {}
+        if name == _CLIP:
+            continue
+        lo, hi = (np.asarray(kw.get(k, np.nan), dtype=float) for k in ("min_action", "max_action"))
+        if name != _RESCALE or not (np.all(lo == -1.0) and np.all(hi == 1.0)):
+            raise ValueError(f"{model_path}: trained with the zoo's env_wrapper {w!r}; only models on the bare "
+                             "env (plus VecNormalize, RescaleAction to [-1, 1], ClipAction) can be scored")
+        scaling = ActionScaling(0.0, _zoo_i_max(model_path, cfg))
+    return scaling
+
+
+def _zoo_i_max(model_path: Path, cfg: dict) -> float:
+    """A, the top of the env's action box in a zoo run: the preset's (or ``params``') driver limit,
+    from the registered id's kwargs updated by the run's ``env_kwargs``."""
+    import gymnasium as gym
+
+    import mrb_gym  # noqa: F401  (registers the ids)
+    from mrb_gym.presets import get_params
+
+    env_id = _zoo_env_name(model_path.parent)
+    kwargs = dict(gym.spec(env_id).kwargs) if env_id in gym.registry else {}
+    kwargs.update(cfg.get("env_kwargs") or {})
+    return float(np.max(get_params(kwargs.get("params") or kwargs.get("preset", "paper")).i_max))
+
+
 def load_vecnormalize(path: str | Path) -> Any:
     """A frozen VecNormalize (statistics only, no env) from a ``.pkl`` written by ``VecNormalize.save``."""
     import pickle
@@ -286,13 +331,12 @@ class SB3Policy:
             raise ValueError(f"{mp}: not a readable stable-baselines3 {algo} model ({type(e).__name__}: {msg})") from None
         cls.check_spaces(model, str(mp))
         norm = None
+        cfg = _zoo_config(mp)
+        if cfg is not None:
+            zoo_scaling = _zoo_action_scaling(mp, cfg)
+            if scaling is None and zoo_scaling is not None:
+                scaling = zoo_scaling
         if vecnormalize_path == "auto":
-            cfg = _zoo_config(mp)
-            if cfg is not None:
-                for key in ("env_wrapper", "frame_stack", "vec_env_wrapper"):
-                    if cfg.get(key):
-                        raise ValueError(f"{mp}: trained with the zoo's {key} {cfg[key]!r}; only models "
-                                         "on the bare env (plus VecNormalize) can be scored")
             found = find_vecnormalize(mp)
             if found is not None:
                 norm = load_vecnormalize(found)

@@ -288,3 +288,46 @@ def test_td3_and_tqc_load_and_export(algo, tmp_path, capsys):
     obs = export.random_observations(5000, seed=4)
     a, _ = exp.predict(obs)
     assert exp.output_map == "tanh" and export.parity(pol, exp, obs) < 1e-5 and np.ptp(a) > 4.0
+
+
+def _zoo_run_dir(tmp_path, model, hyperparams: dict) -> Path:
+    """A zoo run directory as ExperimentManager writes it (config.yml: yaml.dump of an OrderedDict)."""
+    from collections import OrderedDict
+
+    import yaml
+
+    run = tmp_path / "ppo" / f"{ENV}_1"
+    (run / ENV).mkdir(parents=True)
+    model.save(run / f"{ENV}.zip")
+    (run / ENV / "config.yml").write_text(yaml.dump(OrderedDict(sorted(hyperparams.items()))))
+    return run
+
+
+def test_zoo_rescale_action_wrapper_and_foreign_wrappers(tmp_path, capsys):
+    """The zoo's ``env_wrapper: RescaleAction(-1, 1)`` (its advice for PPO) maps back onto [0, 8] A;
+    a wrapper that changes the observation is refused in one line."""
+    import gymnasium as gym
+    import torch
+    from gymnasium.wrappers import RescaleAction
+    from stable_baselines3 import PPO
+
+    torch.set_num_threads(1)
+    model = PPO("MlpPolicy", RescaleAction(gym.make(ENV), np.float32(-1.0), np.float32(1.0)), n_steps=8, batch_size=8, device="cpu", seed=3)
+    with torch.no_grad():
+        model.policy.action_net.weight.mul_(300.0)  # actions across the whole box, both clips hit
+    wrap = [{"gymnasium.wrappers.RescaleAction": {"min_action": -1.0, "max_action": 1.0}}]
+    run = _zoo_run_dir(tmp_path, model, {"normalize": False, "env_wrapper": wrap, "n_timesteps": 1000.0})
+    pol = SB3Policy.load(run / f"{ENV}.zip")  # normalize: false in config.yml: raw observations, no warning
+    assert pol.obs_norm is None and pol.scaling == ActionScaling(0.0, 8.0)
+    obs = export.random_observations(2000, seed=2)
+    y, _ = model.predict(obs, deterministic=True)
+    a, _ = pol.predict(obs)
+    np.testing.assert_allclose(a, 4.0 * (np.clip(y, -1, 1) + 1.0), atol=1e-6)
+    assert a.min() == 0.0 and a.max() == 8.0
+    assert export.main([str(run / f"{ENV}.zip"), "--out", str(tmp_path / "r.npz")]) == 0
+    capsys.readouterr()
+    other = _zoo_run_dir(tmp_path / "b", model, {"normalize": False, "env_wrapper": ["rl_zoo3.wrappers.TimeFeatureWrapper"]})
+    with pytest.raises(SystemExit):
+        evaluate.main(["--policy", str(other / f"{ENV}.zip"), "--suite", TEST, "--no-plots", "--no-bound"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "TimeFeatureWrapper" in err[0], err
