@@ -272,7 +272,7 @@ def test_td3_and_tqc_load_and_export(algo, tmp_path, capsys):
     rng = np.random.default_rng(5)
     venv.obs_rms.mean = rng.uniform(-0.5, 0.5, ob.OBS_DIM)
     venv.obs_rms.var = rng.uniform(0.01, 2.0, ob.OBS_DIM)
-    model = cls("MlpPolicy", venv, policy_kwargs=dict(net_arch=[32, 32]), device="cpu", seed=5)
+    model = cls("MlpPolicy", venv, policy_kwargs={"net_arch": [32, 32]}, device="cpu", seed=5)
     last = model.actor.mu if algo == "TQC" else model.actor.mu[-2]
     with torch.no_grad():
         last.weight.mul_(30.0)
