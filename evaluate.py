@@ -4,11 +4,14 @@
     python evaluate.py --policy pid --policy lead-pi --policy agents/pretrained/ppo_mrbrake_rig.npz --preset rig
     python evaluate.py --suite random --seed 3 --episodes 20 --preset rig --json out.json --plots plots/
     python evaluate.py --suite my_tests.json            # scenarios from a JSON file (see README)
+    python evaluate.py --preset rig --policy logs/ppo/MRBrakeRig-v0_1/MRBrakeRig-v0.zip   # an SB3 / zoo model
     python evaluate.py --analysis                       # the tuned PI's crossover, phase and gain margins
 
 Every policy is driven through ``mrb_gym.rollout.run`` (the same env core the training
 uses) and sees only the observation.  The time-optimal reference (``baselines.time_optimal``)
-is reported beside the policies as a bound, not run as a policy.  Errors (unknown policy,
+is reported beside the policies as a bound, not run as a policy; each policy's share of the gain
+from the paper PID to that bound is printed.  A stalled episode is marked `` *`` in every table
+and its IAE charged to the scenario's end.  Errors (unknown policy,
 unreadable model file, malformed scenario or parameter file) print one line and exit with 2.
 """
 from __future__ import annotations
@@ -75,7 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--policy", action="append", metavar="NAME|PATH",
                     help="pid, pid-tuned, lead-pi, pretrained (the shipped policy for the preset's actuator), or "
-                         "an exported policy .npz (repeatable); default: pid, pid-tuned and pretrained")
+                         "an exported policy .npz, or a stable-baselines3 model .zip (PPO, SAC, TD3, TQC; its VecNormalize "
+                         "statistics found beside it, docs/clients.md) (repeatable); default: pid, pid-tuned and pretrained")
     ap.add_argument("--suite", default="paper", help="paper (the six tests), random, or a scenario JSON file")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random suite and of the sensor noise")
     ap.add_argument("--episodes", type=int, default=10, help="scenarios in the random suite")
@@ -185,9 +189,8 @@ def _stall_note(ev: Evaluation) -> list[str]:
               for r in ev.results if r["stalled"]]
     if not stalls:
         return []
-    return [f"  * stalled (the wheel stopped, the episode ended early): {'; '.join(stalls)}.",
-            "   Its IAE is charged the final error for the rest of the scenario (mrb_gym.metrics.charged_iae);",
-            "   the other metrics cover the run up to the stall."]
+    return [f"  * stalled (the episode ended early): {'; '.join(stalls)}. IAE charged the final error for the "
+            "rest of the scenario (metrics.charged_iae); the other metrics stop at the stall."]
 
 
 def format_tables(ev: Evaluation) -> str:

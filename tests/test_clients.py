@@ -235,7 +235,7 @@ def test_stalled_episode_is_marked_and_charged(tmp_path, capsys):
     marked = [ln for ln in lines if stall.stem[:14] in ln and ln.rstrip().endswith(("*", "stalled)"))]
     assert len(marked) >= 5  # Tables 2/3, response metrics, mean, worst, gain share
     assert not any(ln.rstrip().endswith("*") for ln in lines if ln.startswith(sc.name) and " pid " in ln)
-    assert sum("* stalled" in ln for ln in lines) >= 4  # a footnote under every table with a stall
+    assert sum(ln.startswith("  * stalled") for ln in lines) == 4  # a footnote under every table with a stall
     summ = {s["policy"]: s for s in d["summary"]}
     assert summ[stall.stem]["stalled"] == 1 and summ["pid"]["stalled"] == 0
     # the share is the metrics.gain_share of the charged IAEs and the bound sampled like the roll-outs
