@@ -55,11 +55,15 @@ def zoo_sac(tmp_path_factory):
 def _reference_iae(model_zip: Path, stats: Path, algo_cls, preset: str = "rig") -> float:
     """Charged IAE of ``TEST`` by SB3 directly: VecNormalize.load's statistics, ``predict`` in A."""
     import gymnasium as gym
+    from gymnasium.wrappers import RescaleAction
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     model = algo_cls.load(model_zip, device="cpu")
     norm = VecNormalize.load(str(stats), DummyVecEnv([lambda: gym.make(ENV)]))
     norm.training = False
+    # a model acting in [-1, 1] was trained through the zoo's RescaleAction: use gymnasium's own map
+    rescale = (RescaleAction(gym.make(ENV), np.float32(-1.0), np.float32(1.0)).action
+               if float(model.action_space.low[0]) == -1.0 else (lambda a: a))
 
     class Direct:
         name = "direct"
@@ -69,7 +73,7 @@ def _reference_iae(model_zip: Path, stats: Path, algo_cls, preset: str = "rig") 
 
         def predict(self, obs, state=None, episode_start=None, deterministic=True):
             a, _ = model.predict(norm.normalize_obs(np.asarray(obs, np.float32).reshape(1, -1)), deterministic=True)
-            return np.asarray(a, np.float32).reshape(1), state
+            return np.asarray(rescale(np.asarray(a).reshape(1)), np.float32), state
 
     sc = PAPER_TESTS[TEST]
     return metrics.charged_iae(rollout.run(Direct(), sc, preset, seed=0), sc.duration)
@@ -109,7 +113,7 @@ def test_zoo_round_trip(algo, request, tmp_path, capsys):
     line = capsys.readouterr().out
     assert "parity" in line and line.rstrip().endswith("ok")
     exp = load_policy(npz)
-    assert exp.output_map == {"ppo": "amps", "sac": "tanh"}[algo] and exp.metadata["algo"] == algo.upper()
+    assert exp.output_map == {"ppo": "clip", "sac": "tanh"}[algo] and exp.metadata["algo"] == algo.upper()
     sb3 = SB3Policy.load(model_zip)
     obs = export.random_observations(5000, seed=3)
     assert export.parity(sb3, exp, obs) < 1e-5
@@ -121,7 +125,8 @@ def test_zoo_best_model_and_config(zoo_ppo):
     best = zoo_ppo / "best_model.zip"
     assert best.is_file() and find_vecnormalize(best) == zoo_ppo / ENV / "vecnormalize.pkl"
     pol = SB3Policy.load(best)
-    assert pol.algo == "PPO" and pol.scaling is None and pol.obs_norm is not None
+    # configs/zoo/ppo.yml acts through RescaleAction(-1, 1): read back from the run's config.yml
+    assert pol.algo == "PPO" and pol.scaling == ActionScaling(0.0, 8.0) and pol.obs_norm is not None
     # the zoo's config says normalize: true: statistics that went missing are an error, not raw obs
     (zoo_ppo / ENV / "vecnormalize.pkl").rename(zoo_ppo / "moved.pkl")
     try:
@@ -253,10 +258,11 @@ def test_gain_share_definition():
     assert metrics.mean_gain_share([7.0, 1.0, 3.0], [10.0, 2.0, 4.0], [4.0, None, 2.0]) == pytest.approx(0.5)
 
 
-@pytest.mark.parametrize("algo", ["TD3", "TQC"])
-def test_td3_and_tqc_load_and_export(algo, tmp_path, capsys):
-    """The other squashed actors: algorithm read from the zip, zoo-layout statistics, parity (untrained
-    networks with their final layer scaled up, so the actions span the box and the tanh is exercised)."""
+@pytest.mark.parametrize("algo", ["PPO", "TD3", "TQC"])
+def test_other_actors_load_and_export(algo, tmp_path, capsys):
+    """PPO on the raw ampere box and the other squashed actors: algorithm read from the zip, zoo-layout
+    statistics, parity (untrained networks with their final layer scaled up, so the actions span the
+    box and the clip or the tanh is exercised)."""
     import gymnasium as gym
     import torch
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -273,9 +279,10 @@ def test_td3_and_tqc_load_and_export(algo, tmp_path, capsys):
     venv.obs_rms.mean = rng.uniform(-0.5, 0.5, ob.OBS_DIM)
     venv.obs_rms.var = rng.uniform(0.01, 2.0, ob.OBS_DIM)
     model = cls("MlpPolicy", venv, policy_kwargs={"net_arch": [32, 32]}, device="cpu", seed=5)
-    last = model.actor.mu if algo == "TQC" else model.actor.mu[-2]
+    last = {"PPO": lambda: model.policy.action_net, "TQC": lambda: model.actor.mu,
+            "TD3": lambda: model.actor.mu[-2]}[algo]()
     with torch.no_grad():
-        last.weight.mul_(30.0)
+        last.weight.mul_(3000.0 if algo == "PPO" else 30.0)  # PPO's action_net starts at gain 0.01
     run = tmp_path / algo.lower() / f"{ENV}_1"
     (run / ENV).mkdir(parents=True)
     model.save(run / f"{ENV}.zip")
@@ -287,7 +294,8 @@ def test_td3_and_tqc_load_and_export(algo, tmp_path, capsys):
     exp = load_policy(npz)
     obs = export.random_observations(5000, seed=4)
     a, _ = exp.predict(obs)
-    assert exp.output_map == "tanh" and export.parity(pol, exp, obs) < 1e-5 and np.ptp(a) > 4.0
+    assert exp.output_map == ("amps" if algo == "PPO" else "tanh") and pol.scaling is None
+    assert export.parity(pol, exp, obs) < 1e-5 and np.ptp(a) > 4.0
 
 
 def _zoo_run_dir(tmp_path, model, hyperparams: dict) -> Path:

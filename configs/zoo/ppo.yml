@@ -4,30 +4,36 @@
 #       --conf-file configs/zoo/ppo.yml --seed 1
 #   python evaluate.py --preset rig --policy logs/ppo/MRBrakeRig-v0_1/MRBrakeRig-v0.zip
 #
-# The zoo trains on the env's own action space, Box(0, 8 A): SB3's Gaussian acts in amperes and its
-# deterministic action is the mean clipped to the box (evaluate.py and agents.export know this).
-# Times: dt = 0.01 s, a paper test lasts 20 s = 2000 steps.  First values, to be retuned once the
-# env's IAE-like reward lands (issue 10); see docs/clients.md for measured figures.
+# PPO's Gaussian acts on [-1, 1] through gymnasium's RescaleAction onto the env's Box(0, 8 A), as the
+# zoo advises for PPO and as train.py does: its mean starts mid-range (4 A).  On the raw ampere box
+# the mean starts at the 0 A edge, half the samples clip there, and in a 200k-step run it never left
+# 0 A (docs/clients.md).  evaluate.py and agents.export read the wrapper from the run's config.yml.
+# Times: dt = 0.01 s, a paper test lasts 20 s = 2000 steps.  First values, to be retuned on the
+# IAE reward of issue 10; measured figures in docs/clients.md.
 
 MRBrakeRig-v0: &rig
   normalize: true              # VecNormalize on observations and returns (the zoo saves the statistics
                                # to <run>/MRBrakeRig-v0/vecnormalize.pkl; evaluate.py finds them there)
   n_envs: 8                    # parallel DummyVecEnv copies; 8 x n_steps samples per update
-  n_timesteps: !!float 1e6     # env steps (~10 s of wall time per 10k steps on a shared 2-core machine)
+  n_timesteps: !!float 1e6     # env steps: ~6 min of one core (37 s of CPU per 100k steps, docs/clients.md)
   policy: MlpPolicy
+  env_wrapper:                 # the network acts in [-1, 1]; i = 4 A (a + 1) on the 0-8 A box
+    - gymnasium.wrappers.RescaleAction:
+        min_action: -1.0
+        max_action: 1.0
   n_steps: 512                 # steps per env per rollout: 8 x 512 = 4096 samples = 2 episodes' worth
   batch_size: 256              # minibatch (16 minibatches per epoch)
   n_epochs: 10                 # passes over each rollout
   gamma: 0.995                 # horizon ~ 1/(1 - gamma) = 200 steps = 2 s: the braking lasts 4-11 s
   gae_lambda: 0.95             # GAE bias/variance trade-off
-  learning_rate: !!float 3e-4  # Adam step (SB3 default), constant
+  learning_rate: lin_3e-4      # Adam step, linear from 3e-4 to 0 over the run (late updates refine the hold)
   clip_range: 0.2              # PPO ratio clip
   ent_coef: 0.0                # no entropy bonus: the optimum is near bang-bang, exploration is the std
   vf_coef: 0.5                 # value-loss weight
   max_grad_norm: 0.5           # gradient clip
-  # log_std_init = 0: std 1 A at the start (the action is in amperes, 0-8 A); separate 64-64 tanh
-  # actor and critic (SB3 default), which agents.export writes to the torch-free format
-  policy_kwargs: "dict(log_std_init=0.0, net_arch=dict(pi=[64, 64], vf=[64, 64]))"
+  # log_std_init = -1: std 0.37 in [-1, 1] = 1.5 A at the start (train.py's value); separate 64-64
+  # tanh actor and critic (SB3 default), which agents.export writes to the torch-free format
+  policy_kwargs: "dict(log_std_init=-1.0, net_arch=dict(pi=[64, 64], vf=[64, 64]))"
 
 MRBrake-v0:                    # the paper preset: near-ideal actuator, ideal sensors
   <<: *rig
