@@ -49,7 +49,7 @@ def zoo_ppo(tmp_path_factory):
 @pytest.fixture(scope="module")
 def zoo_sac(tmp_path_factory):
     return _zoo_train("sac", tmp_path_factory.mktemp("zoo"), "-n", "800", "--eval-freq", "-1", "-params",
-                      "learning_starts:300", "batch_size:64", "policy_kwargs:dict(net_arch=[64, 64])")
+                      "learning_starts:300", "batch_size:64")
 
 
 def _reference_iae(model_zip: Path, stats: Path, algo_cls, preset: str = "rig") -> float:

@@ -12,24 +12,26 @@ MRBrakeRig-v0: &rig
   normalize: true              # VecNormalize on observations and returns; statistics saved to
                                # <run>/MRBrakeRig-v0/vecnormalize.pkl (evaluate.py finds them there)
   n_envs: 1                    # one env: SAC's cost is the gradient steps, not the env
-  n_timesteps: !!float 1.5e5   # env steps (75 episodes; SAC does one gradient step per env step)
+  n_timesteps: !!float 1e5     # env steps (50 episodes); with train_freq 2: 50k gradient steps, ~10 min
+                               # of one core (~12 ms of CPU per gradient step here, docs/clients.md)
   policy: MlpPolicy
   learning_rate: !!float 3e-4  # Adam step for actor, critics and the entropy coefficient
-  buffer_size: 300000          # replay buffer, transitions: the whole run
+  buffer_size: 300000          # replay buffer, transitions: holds the whole run
   learning_starts: 10000       # random-action steps before the first update (5 episodes)
   batch_size: 256              # transitions per gradient step
   tau: 0.005                   # Polyak averaging of the target critics
   gamma: 0.995                 # horizon ~ 200 steps = 2 s against a 4-11 s braking
-  train_freq: 1                # env steps between updates
+  train_freq: 2                # env steps between updates: the gradient steps are the cost, not the env
   gradient_steps: 1            # gradient steps per update
   ent_coef: auto               # learned entropy coefficient (target entropy -1 for the 1-D action)
   use_sde: false               # plain Gaussian + tanh (gSDE's clipped mean is not exported)
-  # 2 x 256 ReLU actor and critics (SB3's SAC default); agents.export writes the actor
-  policy_kwargs: "dict(net_arch=[256, 256])"
+  # 2 x 64 ReLU actor and critics: a 1-D action from 8 observations; SB3's default 2 x 256 costs
+  # ~1.6x the CPU per gradient step here for no need shown yet.  agents.export writes the actor
+  policy_kwargs: "dict(net_arch=[64, 64])"
 
 MRBrake-v0:                    # the paper preset: near-ideal actuator, ideal sensors
   <<: *rig
 
 MRBrakeRandomized-v0:          # rig preset, random tests (5-20 kg) and domain randomization
   <<: *rig
-  n_timesteps: !!float 3e5     # env steps
+  n_timesteps: !!float 2e5     # env steps
