@@ -7,8 +7,8 @@
     python evaluate.py --preset rig --policy logs/ppo/MRBrakeRig-v0_1/MRBrakeRig-v0.zip   # an SB3 / zoo model
     python evaluate.py --analysis                       # the tuned PI's crossover, phase and gain margins
 
-Every policy is driven through ``mrb_gym.rollout.run`` (the same env core the training
-uses) and sees only the observation.  The time-optimal reference (``baselines.time_optimal``)
+Every policy is driven through ``mrb_gym.rollout.run_suite`` (the same env core and seeding rule
+the training's evaluation uses) and sees only the observation.  The time-optimal reference (``mrb_gym.bounds``)
 is reported beside the policies as a bound, not run as a policy; each policy's share of the gain
 from the paper PID to that bound is printed.  A stalled episode is marked `` *`` in every table
 and its IAE charged to the scenario's end.  Errors (unknown policy,
@@ -24,12 +24,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from baselines import time_optimal
 from baselines.tuned import analysis_rows, format_analysis
 from mrb_gym import metrics, presets, rollout, targets
 from mrb_gym import policy as policy_mod
+from mrb_gym import scenarios as scenario_lookup
+from mrb_gym.bounds import time_optimal
 from mrb_gym.plant.params import PlantParams
-from mrb_gym.scenarios import PAPER_TABLES, PAPER_TESTS, Scenario, load_scenarios, suite
+from mrb_gym.scenarios import PAPER_TABLES, Scenario
 
 ROOT = Path(__file__).resolve().parent
 PRETRAINED_GLOB = "agents/pretrained/*.npz"
@@ -94,21 +95,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def resolve_suite(spec: str, seed: int, episodes: int) -> list[Scenario]:
-    """The scenarios of ``--suite``."""
-    if spec == "paper":
-        return list(PAPER_TESTS.values())
-    if spec == "random":
-        if episodes < 1:
-            raise EvalError(f"--episodes must be >= 1, got {episodes}")
-        return suite(seed, episodes)
-    if spec in PAPER_TESTS:
-        return [PAPER_TESTS[spec]]
-    if not spec.endswith(".json") and not Path(spec).exists():
-        raise EvalError(f"unknown suite {spec!r}; expected paper, random, a paper test name or a .json file")
+    """The scenarios of ``--suite`` (``mrb_gym.scenarios.resolve_suite``)."""
     try:
-        return load_scenarios(spec)
-    except (ValueError, OSError) as e:
-        raise EvalError(f"malformed scenario file: {e}") from None
+        return scenario_lookup.resolve_suite(spec, seed, episodes)
+    except ValueError as e:
+        raise EvalError(str(e)) from None
 
 
 def resolve_preset(spec: str) -> PlantParams:
@@ -116,14 +107,6 @@ def resolve_preset(spec: str) -> PlantParams:
         return presets.get_params(spec)
     except (ValueError, OSError, TypeError) as e:
         raise EvalError(f"bad --preset: {e}") from None
-
-
-def make_policy(spec: str, params: PlantParams) -> tuple[str, Any]:
-    """(label, Policy) for a built-in name or a policy file path (``mrb_gym.policy.make_policy``)."""
-    try:
-        return policy_mod.make_policy(spec, params, dt=DT)
-    except ValueError as e:
-        raise EvalError(str(e).splitlines()[0]) from None
 
 
 def default_policies() -> list[str]:
@@ -145,24 +128,25 @@ def evaluate(policy_specs: Sequence[str] | None, scenarios: list[Scenario], pres
     pols: dict[str, Any] = {}
     for spec in (policy_specs if explicit else default_policies()):
         try:
-            label, pol = make_policy(spec, params)
-        except EvalError as e:
+            label, pol = policy_mod.make_policy(spec, params, dt=DT)
+        except ValueError as err:
+            e = EvalError(str(err).splitlines()[0])
             if explicit:
-                raise
+                raise e from None
             print(f"evaluate.py: skipping {spec}: {e}", file=sys.stderr)  # a found file, not one asked for
             continue
         pols.setdefault(label, pol)
     column = "exp" if preset == "rig" else "sim"
     ev = Evaluation(preset, suite_label, column, scenarios, list(pols))
-    jobs = [(lbl, sc) for lbl in pols for sc in scenarios]
     from tqdm import tqdm
-    for lbl, sc in tqdm(jobs, desc="roll-outs", unit="ep", disable=not progress, file=sys.stderr):
-        tr = rollout.run(pols[lbl], sc, params, seed=seed, dt=DT)
-        ref = PAPER_TABLES[sc.name][column] if sc.name in PAPER_TABLES else None
-        ev.traces[(lbl, sc.name)] = tr
-        # a stalled episode's IAE is charged its final error for the rest of the scenario
-        ev.results.append({"policy": lbl, "scenario": sc.name, "stalled": bool(tr.terminated),
-                           "metrics": metrics.trace_metrics(tr, ref, duration=sc.duration)})
+    for lbl in tqdm(pols, desc="policies", unit="policy", disable=not progress, file=sys.stderr):
+        # the one suite runner: scenario k runs with seed + k
+        for sc, tr in zip(scenarios, rollout.run_suite(pols[lbl], scenarios, params, seed=seed, dt=DT)):
+            ref = PAPER_TABLES[sc.name][column] if sc.name in PAPER_TABLES else None
+            ev.traces[(lbl, sc.name)] = tr
+            # a stalled episode's IAE is charged its final error for the rest of the scenario
+            ev.results.append({"policy": lbl, "scenario": sc.name, "stalled": bool(tr.terminated),
+                               "metrics": metrics.trace_metrics(tr, ref, duration=sc.duration)})
     if bound:
         for sc in tqdm(scenarios, desc="bounds", unit="sc", disable=not progress, file=sys.stderr):
             try:

@@ -219,24 +219,6 @@ def load_vecnormalize(path: str | Path) -> Any:
     return norm
 
 
-def _training_scaling(model_path: Path) -> ActionScaling:
-    """train.py's [-1, 1] -> A map: onto [0, i_max] of the first training preset (``config.json``)."""
-    cfg = model_path.parent / "config.json"
-    if not cfg.is_file():
-        return ActionScaling()
-    try:
-        preset = json.loads(cfg.read_text())["config"]["env"]["preset"]
-    except (ValueError, KeyError, TypeError):
-        return ActionScaling()
-    from mrb_gym.presets import get_params
-
-    first = preset[0] if isinstance(preset, list) else str(preset).split(",")[0]
-    try:
-        return ActionScaling(0.0, float(np.max(get_params(first).i_max)))
-    except (ValueError, OSError, TypeError):
-        return ActionScaling()
-
-
 class SB3Policy:
     """Amperes out of an SB3 actor on VecNormalize-normalized observations.
 
@@ -262,6 +244,7 @@ class SB3Policy:
         if not self.normalized and scaling is not None:
             raise ValueError(f"{name}: the model acts in amperes ({space}); a [-1, 1] scaling does not apply")
         self.model, self.obs_norm, self.name = model, obs_norm, name
+        self.label = name  # evaluate.py's column (mrb_gym.policy.make_policy)
         self.scaling = (scaling or ActionScaling()) if self.normalized else None
         self.algo = type(model).__name__
 
@@ -309,7 +292,8 @@ class SB3Policy:
             ``"auto"`` (default): :func:`find_vecnormalize`, warning if a model has none and no zoo
             config says it was trained without; None: raw observations.
         scaling : ActionScaling, optional
-            For a Box(-1, 1) model; default: train.py's map for the run (``config.json``) or [0, 8] A.
+            For a Box(-1, 1) model; default: the zoo's RescaleAction onto the env's box, or train.py's
+            ``action_scaling.json`` beside the model (``ActionScaling.beside``), or [0, 8] A.
         name : str, optional
             Label; default ``<algo>:<file stem>``.
 
@@ -349,5 +333,7 @@ class SB3Policy:
         elif vecnormalize_path is not None:
             norm = load_vecnormalize(vecnormalize_path)
         if scaling is None and is_normalized_box(model.action_space):
-            scaling = _training_scaling(mp)
+            # train.py's action_scaling.json (beside the run's zips; checkpoints/ sits one level down)
+            beside = mp.parent.parent if mp.parent.name == "checkpoints" else mp.parent
+            scaling = ActionScaling.beside(beside / mp.name)
         return cls(model, norm, scaling, name or f"{algo.lower()}:{mp.stem}")

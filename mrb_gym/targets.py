@@ -12,8 +12,9 @@ from functools import lru_cache
 
 import numpy as np
 
+from .bounds import time_optimal
 from .metrics import charged_iae, gain_share, trace_metrics
-from .rollout import run
+from .rollout import run_suite
 from .scenarios import PAPER_TESTS
 
 SETTLE_RATIO = 1.15  # -, settling time over the time-optimal bound's
@@ -49,12 +50,10 @@ class TestRow:
 
 
 def bound_iae(sc, preset, dt: float = 0.01) -> float:
-    """rad; IAE of the time-optimal bang-hold trajectory (``baselines.time_optimal``), sampled at the
-    control period ``dt`` s as the roll-outs are (``trajectory_iae``).
+    """rad; IAE of the time-optimal bang-hold trajectory (``mrb_gym.bounds.time_optimal``), sampled at
+    the control period ``dt`` s as the roll-outs are (``trajectory_iae``).
 
     Raises ValueError for a target full current cannot hold (no bound)."""
-    from baselines.time_optimal import time_optimal
-
     return trajectory_iae(time_optimal(sc, preset), sc.final_target, dt)
 
 
@@ -76,27 +75,24 @@ def trajectory_iae(to, target: float, dt: float = 0.01) -> float:
 @lru_cache(maxsize=None)
 def _references(preset: str) -> tuple[tuple[float, float, float | None, float], ...]:
     """Per paper test: (IAE paper PID, IAE tuned PI, bound settling time, bound IAE) under ``preset``."""
-    from baselines.time_optimal import time_optimal
-
     from .policy import make_policy
 
     pid, tuned = make_policy("pid", preset)[1], make_policy("pid-tuned", preset)[1]
+    tests = list(PAPER_TESTS.values())
     out = []
-    for k, sc in enumerate(PAPER_TESTS.values()):
+    for sc, tp, tt in zip(tests, run_suite(pid, tests, preset=preset), run_suite(tuned, tests, preset=preset)):
         to = time_optimal(sc, preset)
-        out.append((charged_iae(run(pid, sc, preset=preset, seed=k), sc.duration),
-                    charged_iae(run(tuned, sc, preset=preset, seed=k), sc.duration),
-                    to.t_settle, trajectory_iae(to, sc.final_target)))
+        out.append((charged_iae(tp, sc.duration), charged_iae(tt, sc.duration), to.t_settle,
+                    trajectory_iae(to, sc.final_target)))
     return tuple(out)
 
 
 def paper_test_rows(policy, preset: str) -> list[TestRow]:
-    """The six paper tests of ``policy`` under ``preset`` (a built-in preset name), seeded per test
-    exactly as the baselines' roll-outs are."""
+    """The six paper tests of ``policy`` under ``preset`` (a built-in preset name), rolled out by the
+    one suite runner (``rollout.run_suite``, test k with seed k) as the baselines' are."""
     rows = []
-    for k, ((name, sc), (i_pid, i_tuned, t_bound, i_bound)) in enumerate(zip(PAPER_TESTS.items(),
-                                                                               _references(preset))):
-        tr = run(policy, sc, preset=preset, seed=k)
+    traces = run_suite(policy, list(PAPER_TESTS.values()), preset=preset)
+    for (name, sc), (i_pid, i_tuned, t_bound, i_bound), tr in zip(PAPER_TESTS.items(), _references(preset), traces):
         m = trace_metrics(tr)
         ts = m["t_settle"]
         ratio = ts / t_bound if (ts is not None and t_bound) else float("inf")
@@ -114,14 +110,15 @@ def suite_gain_shares(iae: dict[str, dict[str, float]], scenarios, preset, bound
     ----------
     iae : dict
         policy label -> scenario name -> charged IAE, rad.  A ``"pid"`` entry is used as the
-        reference; otherwise the paper PID is rolled out on each scenario (same ``seed``, ``dt``).
+        reference; otherwise the paper PID is rolled out on the suite (``rollout.run_suite``: the
+        same ``seed`` rule and ``dt`` as evaluate.py's roll-outs).
     scenarios : sequence of Scenario
     preset : str or PlantParams
         The plant of the roll-outs.
     bounds : dict
-        scenario name -> ``baselines.time_optimal`` result (or an error string: no bound there).
+        scenario name -> ``mrb_gym.bounds.time_optimal`` result (or an error string: no bound there).
     seed : int
-        Sensor-noise seed of the reference roll-outs.
+        Seed of the suite's first scenario in the reference roll-outs.
     dt : float
         Control period, s.
     """
@@ -131,7 +128,8 @@ def suite_gain_shares(iae: dict[str, dict[str, float]], scenarios, preset, bound
     pid = iae.get("pid")
     if pid is None:
         ref = make_policy("pid", preset, dt=dt)[1]
-        pid = {sc.name: charged_iae(run(ref, sc, preset=preset, seed=seed, dt=dt), sc.duration) for sc in scenarios}
+        pid = {sc.name: charged_iae(tr, sc.duration)  # the one suite runner: scenario k with seed + k
+               for sc, tr in zip(scenarios, run_suite(ref, list(scenarios), preset=preset, seed=seed, dt=dt))}
     names = [sc.name for sc in scenarios]
     targets = {sc.name: sc.final_target for sc in scenarios}
     bound = [None if isinstance(bounds.get(n), (str, type(None))) else trajectory_iae(bounds[n], targets[n])

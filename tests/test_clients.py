@@ -144,7 +144,7 @@ def test_train_py_layout(tmp_path, capsys):
     from stable_baselines3.common.vec_env import VecNormalize
 
     from agents.scaling import NormalizedActionVecEnv
-    from mrb_gym.envs.vector import make_sb3_vec_env
+    from agents.vec_env import make_sb3_vec_env
 
     torch.set_num_threads(1)
     env = VecNormalize(NormalizedActionVecEnv(make_sb3_vec_env(4, seed=2, preset="rig", scenario="random")))
@@ -159,7 +159,8 @@ def test_train_py_layout(tmp_path, capsys):
     model.learn(256)  # the final model's statistics differ from the best's
     model.save(run / "model.zip")
     env.save(str(run / "vecnormalize.pkl"))
-    (run / "config.json").write_text(json.dumps({"config": {"env": {"preset": "rig"}}}))
+    margin = ActionScaling(-0.4, 8.4)  # train.py's action_scaling.json: the map the run trained with
+    margin.save_beside(run)
     pairs = {"model.zip": "vecnormalize.pkl", "best_model.zip": "best_vecnormalize.pkl",
              "checkpoints/ppo_256_steps.zip": "checkpoints/ppo_vecnormalize_256_steps.pkl"}
     for z, pkl in pairs.items():
@@ -168,16 +169,18 @@ def test_train_py_layout(tmp_path, capsys):
     assert not np.allclose(best.obs_rms.mean, final.obs_rms.mean)
 
     pol = SB3Policy.load(run / "model.zip")
-    assert pol.scaling == ActionScaling(0.0, 8.0) and np.array_equal(pol.obs_norm.obs_rms.mean, final.obs_rms.mean)
+    assert pol.scaling == margin and np.array_equal(pol.obs_norm.obs_rms.mean, final.obs_rms.mean)
+    assert SB3Policy.load(run / "checkpoints" / "ppo_256_steps.zip").scaling == margin
     obs = export.random_observations(500, seed=1)
     y, _ = pol.model.predict(final.normalize_obs(obs), deterministic=True)
     a, _ = pol.predict(obs)
-    np.testing.assert_array_equal(a, ActionScaling().to_amps(y))
+    np.testing.assert_array_equal(a, margin.to_amps(y))
     d, _ = _evaluate_json(tmp_path, capsys, str(run / "best_model.zip"))
     assert d["results"][0]["policy"] == "ppo:best_model"
     npz = tmp_path / "t.npz"
     assert export.main([str(run / "best_model.zip"), "--out", str(npz)]) == 0
-    assert load_policy(npz).output_map == "clip"
+    exp = load_policy(npz)
+    assert exp.output_map == "clip" and exp.scaling == margin
 
 
 def test_malformed_and_foreign_zips_exit_2_with_one_line(tmp_path, capsys):
