@@ -50,7 +50,7 @@ class PolicySpec:
 #: Registered controllers by name (``register_policy``).
 registry: dict[str, PolicySpec] = {}
 #: Loaders of policy files by suffix: ``"module:attr"`` called as ``loader(path)``.
-file_loaders: dict[str, str] = {".npz": "agents.exported:load_policy"}
+file_loaders: dict[str, str] = {".npz": "agents.exported:load_policy", ".zip": "agents.sb3_policy:SB3Policy.load"}
 DEFAULT_FILE_LOADER = ".npz"  # a policy file of another suffix is tried as an exported policy
 
 
@@ -92,7 +92,9 @@ def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str
     ----------
     spec : str
         A name in ``registry`` (``pid``, ``pid-tuned``, ``lead-pi``, ``pretrained``, ``excite``)
-        or a path to a policy file (``file_loaders`` by suffix; ``.npz`` exported policies).
+        or a path to a policy file (``file_loaders`` by suffix): ``.npz`` exported policies, ``.zip``
+        stable-baselines3 models (PPO, SAC, TD3, TQC; VecNormalize statistics and action map found
+        beside them: ``agents.sb3_policy``).
     preset : str or PlantParams
         The plant the model-based designs are made for (a preset name or parameter file).
     dt : float
@@ -132,4 +134,6 @@ def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str
         pol = loader(path)
     except (OSError, KeyError, ValueError) as e:
         raise ValueError(f"unreadable policy file: {str(e).splitlines()[0]}") from None
-    return path.stem, pol
+    # a loader may label its policy (an SB3 zip: "<algo>:<stem>", so a zoo run's PPO and SAC
+    # models, both <ENV_ID>.zip, do not collide)
+    return getattr(pol, "label", path.stem), pol
