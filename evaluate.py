@@ -267,7 +267,7 @@ def format_tables(ev: Evaluation) -> str:
     if ev.gain:
         out += ["", "Share of the achievable gain: (IAE_pid - IAE) / (IAE_pid - IAE_bound), mean over the suite",
                 "(1 = the time-optimal bound, 0 = the paper PID, < 0 worse than the PID; charged IAE)",
-                f"{'policy':18s} {'share':>9s}"]
+                f"{'policy':{max(pw, 18)}s} {'share':>9s}"]
         for s in summary:
             out.append(f"{s['policy']:{max(pw, 18)}s} {_f(s['gain_share'], '9.3f')}"
                        + (f"{STALL} ({s['stalled']} stalled)" if s["stalled"] else ""))
