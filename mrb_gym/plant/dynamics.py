@@ -207,30 +207,15 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
     """
     p = params
     xp = _ops(state.omega)
-    u = xp.minimum(xp.maximum(i_cmd, 0.0), p.i_max)
-    hist = (u,) + state.u_hist[:-1]
-    # Dead time τ_d = (D + f) dt: over this period the delayed ZOH command is u[k−D] for a
-    # fraction (1 − f) and u[k−D−1] for f; its period-average drives the coil lag.
-    d, j0, j1, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul = _period_constants(p, dt, substeps, xp)
-    if j1 >= len(hist):
-        raise ValueError(f"dead_time {float(np.max(p.dead_time))} s exceeds the state's delay line "
-                         f"({len(hist) - 2} periods of {dt} s); rebuild the state with initial_state")
-    # Dead time τ_d = (D + f) dt: over this period the delayed ZOH command is u[k−D] for a
-    # fraction (1 − f) and u[k−D−1] for f; its period-average drives the coil lag.
-    if j1 - j0 == 1:
-        f = d - j0
-        u_d = (1.0 - f) * hist[j0] + f * hist[j1]
-    else:
-        u_d = 0.0
-        for j in range(j0, j1 + 1):
-            u_d = u_d + xp.maximum(1.0 - xp.abs(d - j), 0.0) * hist[j]
+    c = _period_constants(p, dt, substeps, xp)
+    d, j0, j1, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul = c
+    hist, u_d = delayed_command(state.u_hist, p, i_cmd, dt, c, xp)
 
     h = dt / substeps
     w, i, m, th = state.omega, state.i_coil, state.m_mag, state.theta
     t_f0 = state.torque - vg * w  # field torque at the start of the period
     for _ in range(substeps):
-        m1 = u_d + (i - u_d) * g + (m - u_d) * e_m
-        i = u_d + (i - u_d) * e_i
+        i, m1 = lag_substep(u_d, i, m, e_i, e_m, g)
         t_f1 = _field(m1, th, w, p, xp, fgain, fk)
         k1 = (_drive(w, p, xp, t_lim0, slope) - t_f0 - lin * w - coul) * inv_j
         wp = xp.maximum(w + h * k1, 0.0)
@@ -238,9 +223,58 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
         w = xp.maximum(w + 0.5 * h * (k1 + k2), 0.0)
         m, t_f0 = m1, t_f1
     torque = t_f0 + vg * w
-    # Thermal: slow (C R ≈ 400 s), explicit Euler over the period is ample.
-    th = th + dt * (torque * w - (th - p.theta_ambient) / p.thermal_resistance) / p.heat_capacity
-    return PlantState(w, i, m, th, torque, hist)
+    return PlantState(w, i, m, thermal_step(th, torque * w, p, dt), torque, hist)
+
+
+# -- the actuator chain and the thermal state, shared with mrb_gym.plant.road ------------------
+def period_constants(p: PlantParams, dt: float, substeps: int, xp=None) -> tuple:
+    """Constants of one control period ``dt`` s split into ``substeps`` (see ``step``):
+    ``(d, j0, j1, e_i, e_m, g, viscous_gain, lin, 1/J, ..., field_gain·τ_sat, k_H α_i, coulomb)``."""
+    return _period_constants(p, dt, substeps, _ArrayOps if xp is None and not p._scalar else (xp or _ScalarOps))
+
+
+def delayed_command(u_hist: tuple, p: PlantParams, i_cmd: Scalar, dt: float, c: tuple, xp) -> tuple:
+    """(new delay line, period-average of the delayed command u_d in A) for command ``i_cmd`` A.
+
+    The driver saturates ``i_cmd`` to [0, i_max].  Dead time τ_d = (D + f) dt: over this period
+    the delayed ZOH command is u[k−D] for a fraction (1 − f) and u[k−D−1] for f; its
+    period-average drives the coil lag.  ``c`` is ``period_constants``' tuple.
+    """
+    u = xp.minimum(xp.maximum(i_cmd, 0.0), p.i_max)
+    hist = (u,) + u_hist[:-1]
+    d, j0, j1 = c[0], c[1], c[2]
+    if j1 >= len(hist):
+        raise ValueError(f"dead_time {float(np.max(p.dead_time))} s exceeds the state's delay line "
+                         f"({len(hist) - 2} periods of {dt} s); rebuild the state with initial_state")
+    if j1 - j0 == 1:
+        f = d - j0
+        return hist, (1.0 - f) * hist[j0] + f * hist[j1]
+    u_d = 0.0
+    for j in range(j0, j1 + 1):
+        u_d = u_d + xp.maximum(1.0 - xp.abs(d - j), 0.0) * hist[j]
+    return hist, u_d
+
+
+def lag_substep(u_d: Scalar, i: Scalar, m: Scalar, e_i: Scalar, e_m: Scalar, g: Scalar) -> tuple:
+    """(coil current A, magnetic state A) one substep on: the exact solution of the two cascaded
+    first-order lags driven by the constant ``u_d`` A (``e_i``, ``e_m``, ``g`` from ``period_constants``)."""
+    return u_d + (i - u_d) * e_i, u_d + (i - u_d) * g + (m - u_d) * e_m
+
+
+def thermal_step(theta: Scalar, power: Scalar, p: PlantParams, dt: float) -> Scalar:
+    """°C, fluid temperature after ``dt`` s dissipating ``power`` W.  Slow (C R ≈ 400 s on the
+    rig): explicit Euler over the period is ample."""
+    return theta + dt * (power - (theta - p.theta_ambient) / p.thermal_resistance) / p.heat_capacity
+
+
+def field_constants(c: tuple) -> tuple:
+    """(field_gain·τ_sat N·m/Pa·Pa, k_H α_i 1/A) from ``period_constants``' tuple, for ``field_fast``."""
+    return c[11], c[12]
+
+
+def field_fast(m: Scalar, theta: Scalar, omega: Scalar, p: PlantParams, xp, gain, k) -> Scalar:
+    """N·m, the field torque T_H as ``field_torque`` with precomputed constants (hot loops)."""
+    return _field(m, theta, omega, p, xp, gain, k)
 
 
 def simulate(state: PlantState, params: PlantParams, commands: Sequence, dt: float,

@@ -1,0 +1,273 @@
+"""The road step: the MR brake on one wheel of a vehicle, with tyre slip, on a Burckhardt surface.
+
+A pure, batched function of (state, parameters, command, dt) in the style of
+``mrb_gym.plant.dynamics.step``; it reuses that module's actuator chain (driver clip, dead
+time, coil and magnetic lags), its Bingham field torque with thermal derating and its thermal
+state, so the brake is the same brake on the rig and on the road.
+
+Model (one wheel carrying the vehicle mass share ``m``; SI units)::
+
+    m dv/dt    = −F_x − F_roll − F_aero                    vehicle (v ≥ 0)
+    J dω/dt    = F_x r − T_brake(ω, m_mag, θ)              wheel (ω ≥ 0: the Bingham brake sticks)
+    σ dλ_t/dt  = (v − ω r) − max(v, ω r, ε) λ_t            tyre relaxation (Pacejka's transient slip)
+    F_x        = μ(λ_t) F_z,   μ(λ) = sign λ (c1 (1 − e^(−c2 |λ|)) − c3 |λ|)    (Burckhardt 1993)
+    F_z        = m (g + χ a),  a = −dv/dt                  load transfer χ (0: off)
+    F_roll     = c_rr F_z,     F_aero = ½ ρ C_d A v²
+    T_brake    = T_H(m_mag, θ) + T_μ ω                      (dynamics.brake_torque)
+
+The steady state of the relaxation is the kinematic slip λ = (v − ω r)/max(v, ω r, ε); its
+time constant σ/max(v, ω r) keeps the wheel–tyre mode bounded (≈ sqrt(μ' F_z r²/(J σ)),
+about 200 rad/s for the vehicle preset) as v → 0, where the kinematic slip alone is singular.
+Heun substeps of ``dt/substeps`` (1 ms by default) integrate it; ``tests/test_road.py``
+checks that halving them changes a stop by less than 0.5 %.  The state carries the brake
+work, the tyre slip losses and the resistance work, so a stop's energy can be audited.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import NamedTuple
+
+import numpy as np
+
+from . import dynamics as D
+from .params import GRAVITY, PlantParams, Scalar, _positive
+
+
+# -- tyre–road friction ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Burckhardt:
+    """Burckhardt's friction law μ(λ) = c1 (1 − exp(−c2 λ)) − c3 λ (fields float or shape (n,))."""
+
+    c1: Scalar  # -, friction asymptote
+    c2: Scalar  # -, rise rate per unit slip
+    c3: Scalar  # -, friction loss per unit slip beyond the peak
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            _positive(f"Burckhardt.{f.name}", getattr(self, f.name), allow_zero=f.name == "c3")
+
+    def mu(self, slip: Scalar) -> Scalar:
+        """-, friction coefficient at slip ``slip`` (odd in the slip: driving slip pushes)."""
+        a = np.abs(slip)
+        return np.sign(slip) * (self.c1 * (1.0 - np.exp(-self.c2 * a)) - self.c3 * a)
+
+    def slope(self, slip: Scalar) -> Scalar:
+        """-, dμ/dλ at ``slip`` >= 0."""
+        return self.c1 * self.c2 * np.exp(-self.c2 * np.asarray(slip)) - self.c3
+
+    def peak(self) -> tuple[Scalar, Scalar]:
+        """(λ*, μ*): the slip of peak friction (clipped to 1) and the peak friction, over 0 ≤ λ ≤ 1."""
+        c1, c2, c3 = (np.asarray(v, dtype=float) for v in (self.c1, self.c2, self.c3))
+        with np.errstate(divide="ignore"):
+            lam = np.where(c3 > 0, np.log(np.maximum(c1 * c2 / np.where(c3 > 0, c3, 1.0), 1.0)) / c2, 1.0)
+        lam = np.minimum(lam, 1.0)
+        mu = c1 * (1.0 - np.exp(-c2 * lam)) - c3 * lam
+        return (float(lam), float(mu)) if lam.ndim == 0 else (lam, mu)
+
+
+#: Burckhardt's coefficients for the six standard surfaces: M. Burckhardt, *Fahrwerktechnik:
+#: Radschlupf-Regelsysteme*, Vogel, Würzburg 1993, as tabulated in U. Kiencke and L. Nielsen,
+#: *Automotive Control Systems*, Springer 2000 (2nd ed. 2005), Table "Friction coefficients".
+SURFACES: dict[str, Burckhardt] = {
+    "dry-asphalt": Burckhardt(1.2801, 23.99, 0.52),
+    "wet-asphalt": Burckhardt(0.857, 33.822, 0.347),
+    "dry-cobblestone": Burckhardt(1.3713, 6.4565, 0.6691),
+    "wet-cobblestone": Burckhardt(0.4004, 33.708, 0.1204),
+    "snow": Burckhardt(0.1946, 94.129, 0.0646),
+    "ice": Burckhardt(0.05, 306.39, 0.0),
+}
+SURFACE_NAMES = tuple(SURFACES)
+
+
+def surface(name: str) -> Burckhardt:
+    """The named surface; an unknown name is a one-line ValueError listing the six."""
+    try:
+        return SURFACES[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown surface {name!r}; expected one of {', '.join(SURFACE_NAMES)} "
+                         "(or 'random' where a sampler is offered)") from None
+
+
+def stack_surfaces(items: "list[Burckhardt]") -> Burckhardt:
+    """One Burckhardt whose coefficients are arrays of shape (n,)."""
+    return Burckhardt(*(np.array([getattr(s, f) for s in items], dtype=float) for f in ("c1", "c2", "c3")))
+
+
+# -- the vehicle ----------------------------------------------------------------------------------
+MAX_LOAD_TRANSFER = 0.7  # -, χ (μ + c_rr) < 1 for every surface's μ ≤ 1.4: no wheel lift (stoppie)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """The wheel and the vehicle share it carries (fields float or shape (n,), SI units)."""
+
+    mass: Scalar = 100.0  # kg, m: vehicle mass carried by the wheel (static share)
+    wheel_radius: Scalar = 0.25  # m, r: effective rolling radius
+    wheel_inertia: Scalar = 0.30  # kg·m², J: wheel, tyre and brake rotor
+    relaxation_length: Scalar = 0.15  # m, σ: longitudinal tyre relaxation length
+    rolling_resistance: Scalar = 0.015  # -, c_rr: rolling-resistance coefficient
+    drag_area: Scalar = 0.30  # m², C_d A: aerodynamic drag area of the vehicle share
+    air_density: Scalar = 1.2  # kg/m³, ρ
+    load_transfer: Scalar = 0.0  # -, χ = ΔF_z / (m a): normal-load gain per deceleration (0: off)
+    slip_eps: float = 0.01  # m/s, ε: floor of the slip's denominator
+
+    def __post_init__(self) -> None:
+        for name in ("mass", "wheel_radius", "wheel_inertia", "relaxation_length", "slip_eps"):
+            _positive(f"VehicleParams.{name}", getattr(self, name))
+        for name in ("rolling_resistance", "drag_area", "air_density", "load_transfer"):
+            _positive(f"VehicleParams.{name}", getattr(self, name), allow_zero=True)
+        if np.any(np.asarray(self.load_transfer) >= MAX_LOAD_TRANSFER):
+            raise ValueError(f"VehicleParams.load_transfer must be < {MAX_LOAD_TRANSFER} (the wheel would lift), "
+                             f"got {self.load_transfer!r}")
+
+    @property
+    def drag_coefficient(self) -> Scalar:
+        """N/(m/s)², k = ½ ρ C_d A: F_aero = k v²."""
+        return 0.5 * self.air_density * self.drag_area
+
+
+class RoadState(NamedTuple):
+    """Named road state; every field a float (n = 1) or an array of shape (n,)."""
+
+    v: Scalar  # m/s, vehicle speed
+    x: Scalar  # m, distance travelled
+    slip: Scalar  # -, tyre slip λ_t (relaxed)
+    omega: Scalar  # rad/s, wheel speed
+    i_coil: Scalar  # A, coil current
+    m_mag: Scalar  # A, magnetic state
+    theta: Scalar  # °C, fluid temperature
+    torque: Scalar  # N·m, brake torque at this instant
+    u_hist: tuple  # A, driver outputs, newest first (dead-time line)
+    w_brake: Scalar  # J, work done by the brake (∫ T_brake ω dt)
+    w_tyre: Scalar  # J, tyre slip losses (∫ F_x (v − ω r) dt)
+    w_resist: Scalar  # J, work of rolling and aerodynamic resistance (∫ (F_roll + F_aero) v dt)
+
+
+def initial_state(brake: PlantParams, vehicle: VehicleParams, v0: Scalar, n: int | None = None, *,
+                  dt: float, max_dead_time: float | None = None) -> RoadState:
+    """Free rolling at ``v0`` m/s (ω = v0/r, zero slip), zero current, ambient temperature.
+
+    ``n=None`` gives Python floats; an int gives arrays of shape (n,).
+    """
+    pst = D.initial_state(brake, 1.0, n, dt=dt, max_dead_time=max_dead_time)
+    if n is None:
+        v = float(v0)
+        w = v / float(vehicle.wheel_radius)
+        z = 0.0
+    else:
+        v = np.broadcast_to(np.asarray(v0, dtype=float), (n,)).copy()
+        w = v / vehicle.wheel_radius
+        z = np.zeros(n)
+    x, lam, wb, wt, wr = (z if n is None else z.copy() for _ in range(5))
+    return RoadState(v, x, lam, w, pst.i_coil, pst.m_mag, pst.theta,
+                     D.brake_torque(w, pst.m_mag, pst.theta, brake), pst.u_hist, wb, wt, wr)
+
+
+def _mu(lam, s: Burckhardt, xp):
+    a = xp.abs(lam)
+    mag = s.c1 * (1.0 - xp.exp(-s.c2 * a)) - s.c3 * a
+    return xp.where(lam < 0.0, -mag, mag)
+
+
+def step(state: RoadState, brake: PlantParams, vehicle: VehicleParams, road: Burckhardt, i_cmd: Scalar,
+         dt: float, substeps: int = 10) -> RoadState:
+    """Advance the wheel, the vehicle and the brake by one control period.
+
+    Parameters
+    ----------
+    state : RoadState
+        Fields of shape (n,) or floats.
+    brake : PlantParams
+        The MR brake and its actuator (``dynamics``' parameters; the rig's drive and bearing
+        fields are not used on the road).
+    vehicle : VehicleParams
+        Fields float or shape (n,).
+    road : Burckhardt
+        The surface under the tyre over this period (coefficients float or shape (n,)).
+    i_cmd : float or ndarray (n,)
+        Coil-current command in A, held over the period; the driver clips it to [0, i_max].
+    dt : float
+        Control period in s (one dead-time sample per period).
+    substeps : int
+        Heun substeps of the mechanics (the actuator chain is exact per substep).
+
+    Returns
+    -------
+    RoadState
+        The state at t + dt.
+    """
+    xp = D._ops(state.v)
+    c = D.period_constants(brake, dt, substeps, xp)
+    e_i, e_m, g, vg = c[3], c[4], c[5], c[6]
+    fgain, fk = D.field_constants(c)
+    hist, u_d = D.delayed_command(state.u_hist, brake, i_cmd, dt, c, xp)
+    V = vehicle
+    r, inv_j, m_ = V.wheel_radius, 1.0 / V.wheel_inertia, V.mass
+    inv_sig, crr, kd, chi, eps, grav = 1.0 / V.relaxation_length, V.rolling_resistance, \
+        V.drag_coefficient, V.load_transfer, V.slip_eps, GRAVITY
+    inv_m = 1.0 / m_
+
+    def rates(v, w, lam, t_field):
+        mu = _mu(lam, road, xp)
+        drag = kd * v * v
+        acc = ((mu + crr) * grav + drag * inv_m) / (1.0 - (mu + crr) * chi)  # m/s², deceleration
+        fz = m_ * (grav + chi * acc)
+        fx = mu * fz
+        tb = t_field + vg * w
+        slip_v = v - w * r
+        dlam = (slip_v - xp.maximum(xp.maximum(v, w * r), eps) * lam) * inv_sig
+        return -acc, (fx * r - tb) * inv_j, dlam, tb * w, fx * slip_v, (crr * fz + drag) * v
+
+    h = dt / substeps
+    v, x, lam, w = state.v, state.x, state.slip, state.omega
+    i, m, th = state.i_coil, state.m_mag, state.theta
+    wb, wt, wr = state.w_brake, state.w_tyre, state.w_resist
+    t_f0 = state.torque - vg * w  # field torque at the start of the period
+    for _ in range(substeps):
+        i, m1 = D.lag_substep(u_d, i, m, e_i, e_m, g)
+        dv1, dw1, dl1, pb1, pt1, pr1 = rates(v, w, lam, t_f0)
+        vp = xp.maximum(v + h * dv1, 0.0)
+        wp = xp.maximum(w + h * dw1, 0.0)
+        t_f1 = D.field_fast(m1, th, wp, brake, xp, fgain, fk)
+        dv2, dw2, dl2, pb2, pt2, pr2 = rates(vp, wp, lam + h * dl1, t_f1)
+        x = x + 0.5 * h * (v + vp)
+        v = xp.maximum(v + 0.5 * h * (dv1 + dv2), 0.0)
+        w = xp.maximum(w + 0.5 * h * (dw1 + dw2), 0.0)
+        lam = lam + 0.5 * h * (dl1 + dl2)
+        wb = wb + 0.5 * h * (pb1 + pb2)
+        wt = wt + 0.5 * h * (pt1 + pt2)
+        wr = wr + 0.5 * h * (pr1 + pr2)
+        m, t_f0 = m1, t_f1
+    torque = t_f0 + vg * w
+    th = D.thermal_step(th, (wb - state.w_brake) / dt, brake, dt)
+    return RoadState(v, x, lam, w, i, m, th, torque, hist, wb, wt, wr)
+
+
+def kinematic_slip(v: Scalar, omega: Scalar, vehicle: VehicleParams) -> Scalar:
+    """-, λ = (v − ω r)/max(v, ω r, ε) for vehicle speed ``v`` m/s and wheel speed ``omega`` rad/s."""
+    wr = omega * vehicle.wheel_radius
+    return (v - wr) / np.maximum(np.maximum(v, wr), vehicle.slip_eps)
+
+
+def kinetic_energy(state: RoadState, vehicle: VehicleParams) -> Scalar:
+    """J, ½ m v² + ½ J ω²."""
+    return 0.5 * vehicle.mass * state.v ** 2 + 0.5 * vehicle.wheel_inertia * state.omega ** 2
+
+
+def normal_load(mu: Scalar, v: Scalar, vehicle: VehicleParams) -> Scalar:
+    """N, F_z at friction ``mu`` and speed ``v`` m/s (with load transfer: F_z = m (g + χ a))."""
+    V = vehicle
+    acc = ((mu + V.rolling_resistance) * GRAVITY + V.drag_coefficient * v * v / V.mass) / (
+        1.0 - (mu + V.rolling_resistance) * V.load_transfer)
+    return V.mass * (GRAVITY + V.load_transfer * acc)
+
+
+def lock_torque(road: Burckhardt, vehicle: VehicleParams, v: float = 0.0) -> float:
+    """N·m, brake torque that holds the tyre at peak friction at ``v`` m/s: μ* F_z r (more locks it)."""
+    _, mu = road.peak()
+    return float(mu * normal_load(mu, v, vehicle) * vehicle.wheel_radius)
+
+
+__all__ = ["Burckhardt", "SURFACES", "SURFACE_NAMES", "surface", "stack_surfaces", "VehicleParams", "RoadState",
+           "initial_state", "step", "kinematic_slip", "kinetic_energy", "normal_load", "lock_torque"]
