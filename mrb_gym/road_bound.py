@@ -1,0 +1,158 @@
+"""Bounds no road controller can beat: the ideal stop, and what the actuator's lags cost at least.
+
+Ideal stop.  The tyre force never exceeds μ* F_z (Burckhardt's peak), so at every position
+the vehicle's deceleration is at most ``A + B v²`` with (load transfer χ included)::
+
+    A = (μ* + c_rr) g / (1 − (μ* + c_rr) χ),    B = ½ ρ C_d A / (m (1 − (μ* + c_rr) χ))
+
+In E = v²/2 along the road, dE/dx ≥ −(A + 2 B E): solved in closed form per surface segment,
+``E(x) = (E0 + A/2B) e^(−2Bx) − A/2B``.  Every stop's E(x) lies above it, so no controller
+stops shorter (without the resistances it is v0² / (2 g μ*)).
+
+Actuator lag and torque capacity.  The wheel only passes to the road what the brake gives it: from J dω/dt =
+F_x r − T_brake, ∫₀ᵗ F_x dt ≤ (1/r) ∫₀ᵗ T_max dt while ω(t) ≤ ω(0) (the wheel never spins faster
+than it started: the tyre force pulls it toward v/r ≤ v0/r), where T_max(t) is the brake torque
+of a full-current command from t = 0 through the dead time and both lags (monotone in the
+command, so no command gives more) plus the viscous term at ω0.  With the resistances at most
+their value at v0, v(t) ≥ v_lo(t) = v0 − (∫T_max/r + F_res(v0) t)/m, and x(t) ≥ ∫ v_lo; from any
+such (v, x) the rest of the stop is at least the ideal stop (monotone in v and x).  The bound
+is the best of these over the switching time t1 (each t1 gives a valid bound).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .plant import dynamics as D
+from .plant.params import GRAVITY
+from .plant.road import VehicleParams, surface
+
+
+@dataclass(frozen=True)
+class StopBound:
+    """A lower bound of a stop (SI units)."""
+
+    distance: float  # m, from v0 to v_stop
+    time: float  # s, the ideal stop's duration (to v_stop)
+
+
+def _coeffs(mu_peak: float, v: VehicleParams) -> tuple[float, float]:
+    f = mu_peak + float(v.rolling_resistance)
+    den = 1.0 - f * float(v.load_transfer)
+    return f * GRAVITY / den, float(v.drag_coefficient) / (float(v.mass) * den)
+
+
+def _segment(e0: float, a: float, b: float, length: float, e_stop: float) -> tuple[float, float, bool]:
+    """(energy at the end of the segment or at the stop, distance used, stopped?) along one surface."""
+    if b > 0:
+        k = a / (2.0 * b)
+        d_stop = math.log((e0 + k) / (e_stop + k)) / (2.0 * b)
+        if d_stop <= length:
+            return e_stop, d_stop, True
+        return (e0 + k) * math.exp(-2.0 * b * length) - k, length, False
+    d_stop = (e0 - e_stop) / a
+    if d_stop <= length:
+        return e_stop, d_stop, True
+    return e0 - a * length, length, False
+
+
+def _seg_time(v0: float, v1: float, a: float, b: float) -> float:
+    if b > 0:
+        s = math.sqrt(b / a)
+        return (math.atan(v0 * s) - math.atan(v1 * s)) / math.sqrt(a * b)
+    return (v0 - v1) / a
+
+
+def ideal_from(v: float, x: float, segments: list[tuple[float, str]], vehicle: VehicleParams,
+               v_stop: float) -> tuple[float, float]:
+    """(stop position m, remaining time s) of the ideal stop from speed ``v`` m/s at position ``x`` m.
+
+    ``segments`` is [(start m, surface name)] along the road, starting at 0.
+    """
+    if v <= v_stop:
+        return x, 0.0
+    e, e_stop, t = 0.5 * v * v, 0.5 * v_stop * v_stop, 0.0
+    starts = [s for s, _ in segments] + [math.inf]
+    for k, (start, name) in enumerate(segments):
+        end = starts[k + 1]
+        if end <= x:
+            continue
+        a, b = _coeffs(surface(name).peak()[1], vehicle)
+        v_in = math.sqrt(2.0 * e)
+        e, used, done = _segment(e, a, b, end - max(x, start), e_stop)
+        t += _seg_time(v_in, math.sqrt(2.0 * e), a, b)
+        x = max(x, start) + used
+        if done:
+            return x, t
+    raise AssertionError("the last segment is unbounded")  # pragma: no cover
+
+
+def ideal_stop(scenario, preset) -> StopBound:
+    """The ideal stop of ``scenario`` (a RoadScenario) on ``preset`` (a RoadPreset)."""
+    veh = vehicle_for(scenario, preset)
+    x, t = ideal_from(scenario.v0, 0.0, scenario.segments(), veh, preset.v_stop)
+    return StopBound(x, t)
+
+
+def vehicle_for(scenario, preset) -> VehicleParams:
+    """The preset's vehicle with the scenario's mass (if it sets one)."""
+    from dataclasses import replace
+
+    return preset.vehicle if scenario.mass is None else replace(preset.vehicle, mass=scenario.mass)
+
+
+def full_current_torque(brake, dt: float, omega0: float, substeps: int = 10) -> tuple:
+    """(t s, T_max N·m): the brake torque of a full-current command from rest at t = 0 (dead
+    time, both lags, field torque at ambient temperature) plus the viscous torque at ``omega0``
+    rad/s (its largest value in a stop), on a grid of ``dt/substeps`` until it has settled
+    (dead time + 12 × both lags); it is constant afterwards."""
+    st = D.initial_state(brake, omega0, dt=dt)
+    c = D.period_constants(brake, dt, substeps, D._ScalarOps)
+    e_i, e_m, g = c[3], c[4], c[5]
+    i_max = float(np.max(brake.i_max))
+    t_end = float(brake.dead_time) + 12.0 * (float(brake.tau_coil) + float(brake.tau_mag))
+    ts, tq = [0.0], [0.0]
+    hist, i, m = st.u_hist, 0.0, 0.0
+    h = dt / substeps
+    for k in range(int(math.ceil(t_end / dt))):
+        hist, u_d = D.delayed_command(hist, brake, i_max, dt, c, D._ScalarOps)
+        for j in range(substeps):
+            i, m = D.lag_substep(u_d, i, m, e_i, e_m, g)
+            ts.append(k * dt + (j + 1) * h)
+            tq.append(D.field_torque(m, float(brake.theta_ambient), omega0, brake))
+    return np.array(ts), np.array(tq) + float(brake.viscous_gain) * omega0
+
+
+def brake_bound(scenario, preset, t_max: float = 120.0) -> StopBound:
+    """The ideal stop plus the least the dead time, the lags and the brake's torque capacity
+    cost (see the module docstring): ``distance`` >= ``ideal_stop(...).distance``."""
+    veh = vehicle_for(scenario, preset)
+    v0, r, m = scenario.v0, float(veh.wheel_radius), float(veh.mass)
+    segs = scenario.segments()
+    mu_max = max(surface(s).peak()[1] for _, s in segs)
+    a_id, b_id = _coeffs(mu_max, veh)
+    fz_max = m * (GRAVITY + float(veh.load_transfer) * (a_id + b_id * v0 * v0))
+    f_res = float(veh.rolling_resistance) * fz_max + float(veh.drag_coefficient) * v0 * v0  # N, at most
+    tf, tq = full_current_torque(preset.brake, preset.dt, v0 / r, preset.substeps)
+    # the greedy tyre impulse: min(T_max/r, μ* F_z) is the largest force rate the wheel can pass on
+    t_tail = np.arange(tf[-1] + preset.dt, t_max, preset.dt)
+    t = np.concatenate((tf, t_tail))
+    f_cap = np.minimum(np.concatenate((tq, np.full(len(t_tail), tq[-1]))) / r, mu_max * fz_max)
+    h = np.diff(t, prepend=0.0)
+    impulse = np.cumsum(0.5 * (f_cap + np.concatenate(([0.0], f_cap[:-1]))) * h)  # N·s
+    v_lo = v0 - (impulse + f_res * t) / m
+    if b_id > 0:  # and no faster than the ideal deceleration v' = −(A + B v²) anywhere
+        s = math.sqrt(b_id / a_id)
+        v_id = np.tan(np.maximum(math.atan(v0 * s) - math.sqrt(a_id * b_id) * t, 0.0)) / s
+    else:
+        v_id = np.maximum(v0 - a_id * t, 0.0)
+    v_lb = np.maximum(np.maximum(v_lo, v_id), 0.0)
+    x_lb = np.cumsum(0.5 * (v_lb + np.concatenate(([v0], v_lb[:-1]))) * h)
+    best = ideal_from(v0, 0.0, segs, veh, preset.v_stop)[0]
+    k_end = int(np.argmax(v_lb <= preset.v_stop)) if np.any(v_lb <= preset.v_stop) else len(t)
+    for k in np.unique(np.concatenate((np.arange(0, min(k_end, len(tf)), 5),
+                                       np.arange(len(tf), k_end, 10), [k_end - 1]))):
+        best = max(best, ideal_from(float(v_lb[k]), float(x_lb[k]), segs, veh, preset.v_stop)[0])
+    return StopBound(best, ideal_stop(scenario, preset).time)
