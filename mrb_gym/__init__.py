@@ -5,6 +5,7 @@
 * ``MRBrake-v0``            paper preset, the paper's six tests, nominal plant, ideal sensors
 * ``MRBrakeRig-v0``         rig preset: hardware lags, load-cell clearance and noise, quantized speed
 * ``MRBrakeRandomized-v0``  rig preset, random scenarios (5-20 kg), domain randomization (training)
+* ``MRBrakeRoad-v0``        the brake on a vehicle's wheel, stopping on a road surface (docs/road.md)
 """
 from __future__ import annotations
 
@@ -26,3 +27,9 @@ for _id, _kw in _IDS.items():
                  max_episode_steps=MAX_EPISODE_STEPS, kwargs=_kw)
 
 ENV_IDS = tuple(_IDS)
+
+if "MRBrakeRoad-v0" not in registry:
+    register(id="MRBrakeRoad-v0", entry_point="mrb_gym.envs.road:MRBrakeRoadEnv",
+             vector_entry_point="mrb_gym.envs.road:MRBrakeRoadVectorEnv",
+             max_episode_steps=6000, kwargs=dict(preset="vehicle", surface="random"))  # 60 s at 0.01 s
+ROAD_ENV_IDS = ("MRBrakeRoad-v0",)

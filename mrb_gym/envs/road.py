@@ -1,0 +1,503 @@
+"""``MRBrakeRoad-v0``: stopping a vehicle with the MR brake on a road surface it is not told."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from typing import Any, NamedTuple, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+from numpy.typing import NDArray
+
+from .. import road_bound
+from ..plant import road as R
+from ..road_presets import RoadPreset, RoadSampler, RoadScenario, get_road_preset, resolve_road_scenario
+from .core import check_action, check_scalar_action
+
+# Observation entries and their scales: only what a car with ABS measures (docs/road.md).
+WHEEL_SPEED, WHEEL_ACCEL, ACCEL, LAST_CMD, CURRENT, SPEED_EST, SLIP_EST = range(7)
+OBS_NAMES = ("wheel_speed", "wheel_accel", "accel", "last_cmd", "current", "speed_estimate", "slip_estimate")
+OBS_DIM = 7
+SPEED_SCALE = 30.0  # m/s (wheel circumferential speed ω r and the vehicle-speed estimate)
+ACCEL_SCALE = 10.0  # m/s²
+SLIP_SPEED_FLOOR = 0.1  # m/s, floor of the slip estimate's denominator
+LOW = np.array([0.0, -50.0, -5.0, 0.0, -1.0, 0.0, -1.0], dtype=np.float32)
+HIGH = np.array([2.0, 50.0, 5.0, 1.0, 2.0, 2.0, 1.0], dtype=np.float32)
+MAX_EPISODE_STEPS = 6000  # 60 s at dt = 0.01 s (the longest suite stop, ice from 20 m/s, takes 24 s)
+N_SEGMENTS = 2  # surfaces per road (one change)
+
+
+@dataclass(frozen=True)
+class RoadReward:
+    """r = −ΔX / distance_scale − lock_weight · dt · [ω r < lock_ratio · v] per period.
+
+    X is the ideal stopping position from the current (v, x) (``road_bound.stop_position``):
+    the return telescopes to −(stop distance − ideal distance)/distance_scale minus the lock
+    penalty, so it ranks policies by stopping distance exactly (potential-based shaping).
+    """
+
+    distance_scale: float = 1.0  # m
+    lock_weight: float = 2.0  # m/s: metres of stopping distance one second of lock-up is worth
+    lock_ratio: float = 0.05  # -, locked while the wheel's speed ω r is below this share of v
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"RoadReward.{f.name} must be a finite number >= 0, got {v!r}")
+        if self.distance_scale <= 0:
+            raise ValueError("RoadReward.distance_scale must be > 0")
+
+
+@dataclass(frozen=True)
+class RoadRandomization:
+    """Relative half-widths of the uniform domain randomization per episode (0: off)."""
+
+    tau_sat: float = 0.15  # brake gain
+    tau_coil: float = 0.3  # coil lag
+    tau_mag: float = 0.3  # magnetic lag
+    dead_time: float = 0.3  # dead time
+    wheel_inertia: float = 0.1
+    relaxation_length: float = 0.3
+    rolling_resistance: float = 0.3
+    drag_area: float = 0.3
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, (int, float)) and 0.0 <= v < 1.0):
+                raise ValueError(f"RoadRandomization.{f.name} must be in [0, 1), got {v!r}")
+
+
+_BRAKE_FIELDS = ("tau_sat", "tau_coil", "tau_mag", "dead_time")
+
+
+class RoadSim:
+    """n stops in lock-step (``scalar=True``: one, in Python floats); the physics is ``plant.road.step``."""
+
+    def __init__(self, n: int = 1, *, preset: "str | RoadPreset" = "vehicle", surface: Any = "random",
+                 v0: Any = None, randomize: "bool | RoadRandomization" = False, noise: bool = True,
+                 reward: RoadReward | None = None, scalar: bool = False, sampler: RoadSampler | None = None) -> None:
+        if not (isinstance(n, int) and n >= 1) or (scalar and n != 1):
+            raise ValueError(f"n must be a positive int (1 when scalar), got {n!r}")
+        self.preset = get_road_preset(preset)
+        # a list of RoadScenarios: one fixed scenario per row (the suite runner's batch)
+        self.rows = list(surface) if isinstance(surface, (list, tuple)) else None
+        if self.rows is not None and (len(self.rows) != n or not all(isinstance(x, RoadScenario) for x in self.rows)):
+            raise ValueError(f"surface as a list must hold {n} RoadScenarios (one per row)")
+        self.fixed = None if self.rows is not None else resolve_road_scenario(surface, v0, self.preset)
+        self.fixed_v0 = None if (self.fixed is not None or v0 is None) else float(v0)
+        self.sampler = sampler or RoadSampler()
+        self.randomization = (RoadRandomization() if randomize is True else randomize) or None
+        self.n, self.scalar, self.noise = n, scalar, bool(noise)
+        self.reward_cfg = reward or RoadReward()
+        p = self.preset
+        self.dt, self.substeps, self.v_stop = p.dt, p.substeps, p.v_stop
+        self.i_max = float(np.max(p.brake.i_max))
+        max_dead = float(np.max(p.brake.dead_time)) * (1.0 + (self.randomization.dead_time if self.randomization else 0))
+        self.max_dead = max_dead
+        self.scenarios: list[RoadScenario] = [None] * n  # type: ignore[list-item]
+        self.state: R.RoadState | None = None
+
+    # -- episode start ----------------------------------------------------------------------------
+    def _scenario(self, rng: np.random.Generator, k: int = 0) -> RoadScenario:
+        if self.rows is not None:
+            return self.rows[k]
+        if self.fixed is not None:
+            return self.fixed
+        sc = self.sampler.sample(rng, self.preset)
+        if self.fixed_v0 is not None:
+            sc = replace(sc, v0=self.fixed_v0, name=sc.name)
+        return sc
+
+    def _factors(self, rng: np.random.Generator, m: int) -> dict[str, np.ndarray]:
+        if self.randomization is None:
+            return {}
+        return {f.name: rng.uniform(1 - getattr(self.randomization, f.name), 1 + getattr(self.randomization, f.name), m)
+                for f in fields(self.randomization) if getattr(self.randomization, f.name) > 0}
+
+    def reset(self, rng: np.random.Generator, mask: np.ndarray | None = None) -> None:
+        """Start new episodes (all, or where ``mask`` is True), drawing from ``rng``."""
+        ii = np.arange(self.n) if mask is None else np.flatnonzero(mask)
+        scs = [self._scenario(rng, k) for k in ii]
+        fac = self._factors(rng, len(ii))
+        sens = self.preset.sensors
+        scale_err = rng.uniform(-1.0, 1.0, len(ii)) * sens.speed_scale_error if self.noise else np.zeros(len(ii))
+        bias = rng.standard_normal(len(ii)) * sens.accel_bias if self.noise else np.zeros(len(ii))
+        p = self.preset
+        mass = np.array([p.vehicle.mass if sc.mass is None else sc.mass for sc in scs], dtype=float)
+        vfields = {"mass": mass}
+        bfields = {}
+        for k, f in fac.items():
+            if k in _BRAKE_FIELDS:
+                bfields[k] = float(getattr(p.brake, k)) * f
+            else:
+                vfields[k] = float(getattr(p.vehicle, k)) * f
+        v0 = np.array([sc.v0 for sc in scs])
+        if mask is None:
+            self._alloc(scs, vfields, bfields, v0, scale_err, bias)
+            return
+        # partial reset (vector envs): write the fresh rows into the running arrays
+        for j, k in enumerate(ii):
+            self.scenarios[k] = scs[j]
+        for name, val in vfields.items():
+            self._varr[name][ii] = val
+        for name, val in bfields.items():
+            self._barr[name][ii] = val
+        self.vehicle = replace(self.vehicle, **{k: a for k, a in self._varr.items()})
+        self.brake = self.preset.brake._replace_unchecked(**self._barr)
+        fresh = R.initial_state(self.preset.brake, self.preset.vehicle, v0, len(ii), dt=self.dt,
+                                max_dead_time=self.max_dead)
+        st = self.state
+        for name in R.RoadState._fields:
+            if name == "u_hist":
+                for arr in st.u_hist:
+                    arr[ii] = 0.0
+            else:
+                getattr(st, name)[ii] = getattr(fresh, name)
+        self._start_rows(ii, scs, scale_err, bias)
+
+    def _alloc(self, scs, vfields, bfields, v0, scale_err, bias) -> None:
+        n = self.n
+        self.scenarios = list(scs)
+        if self.scalar:
+            self.vehicle = replace(self.preset.vehicle, **{k: float(v[0]) for k, v in vfields.items()})
+            self.brake = self.preset.brake.replace(**{k: float(v[0]) for k, v in bfields.items()}) if bfields \
+                else self.preset.brake
+            self.state = R.initial_state(self.brake, self.vehicle, float(v0[0]), None, dt=self.dt,
+                                         max_dead_time=self.max_dead)
+        else:
+            self._varr = {k: np.array(v, dtype=float) for k, v in vfields.items()}
+            self._barr = {k: np.array(v, dtype=float) for k, v in bfields.items()}
+            self.vehicle = replace(self.preset.vehicle, **self._varr)
+            self.brake = self.preset.brake._replace_unchecked(**self._barr) if bfields else self.preset.brake
+            self.state = R.initial_state(self.brake, self.vehicle, v0, n, dt=self.dt, max_dead_time=self.max_dead)
+        z = np.zeros(n)
+        self.t, self.last_cmd, self.steps = z.copy(), z.copy(), np.zeros(n, dtype=np.int64)
+        self.scale_err, self.bias = z.copy(), z.copy()
+        self.seg_start, self.seg_a, self.seg_b = (np.zeros((N_SEGMENTS, n)) for _ in range(3))
+        self.c = np.zeros((3, n))
+        self.next_change = np.full(n, np.inf)
+        self.seg_idx = np.zeros(n, dtype=np.int64)
+        self.potential, self.x0_ideal, self.stop_distance = z.copy(), z.copy(), np.full(n, np.nan)
+        self.meas_w, self.prev_w, self.meas_a, self.meas_v, self.meas_i = (z.copy() for _ in range(5))
+        self._start_rows(np.arange(n), scs, scale_err, bias)
+
+    def _row(self, name: str, k: int) -> float:
+        v = getattr(self.vehicle, name)
+        return float(v[k]) if isinstance(v, np.ndarray) else float(v)
+
+    def _start_rows(self, ii, scs, scale_err, bias) -> None:
+        veh_rows = replace(self.vehicle, **{f: getattr(self.vehicle, f)[ii] for f in ("mass", *self._vec_fields())
+                                            if isinstance(getattr(self.vehicle, f), np.ndarray)})
+        st_, a_, b_ = road_bound.segment_coefficients(scs, veh_rows, N_SEGMENTS)
+        self.seg_start[:, ii], self.seg_a[:, ii], self.seg_b[:, ii] = st_, a_, b_
+        for j, k in enumerate(ii):
+            sc = scs[j]
+            s = R.surface(sc.surfaces[0])
+            self.c[:, k] = (s.c1, s.c2, s.c3)
+            self.next_change[k] = sc.changes[0] if sc.changes else np.inf
+        self.seg_idx[ii] = 0
+        self.t[ii] = 0.0
+        self.last_cmd[ii] = 0.0
+        self.steps[ii] = 0
+        self.scale_err[ii], self.bias[ii] = scale_err, bias
+        v0 = np.array([sc.v0 for sc in scs])
+        x0 = road_bound.stop_position(v0, np.zeros(len(ii)), st_, a_, b_, self.v_stop)
+        self.potential[ii], self.x0_ideal[ii] = x0, x0
+        self.stop_distance[ii] = np.nan
+        self._sync_surface()
+        w = self._field("omega")[ii]
+        self.meas_w[ii] = w
+        self.prev_w[ii] = w
+        self.meas_a[ii] = bias
+        self.meas_v[ii] = v0 * (1.0 + scale_err)
+        self.meas_i[ii] = 0.0
+
+    def _vec_fields(self) -> tuple:
+        return tuple(f.name for f in fields(R.VehicleParams) if f.name != "mass")
+
+    def _field(self, name: str) -> np.ndarray:
+        v = getattr(self.state, name)
+        return np.atleast_1d(np.asarray(v, dtype=float))
+
+    def _sync_surface(self) -> None:
+        if self.scalar:
+            self.road = R.Burckhardt(float(self.c[0, 0]), float(self.c[1, 0]), float(self.c[2, 0]))
+        else:
+            self.road = R.Burckhardt(self.c[0], self.c[1], self.c[2])
+
+    # -- one control period -----------------------------------------------------------------------
+    def observe(self) -> np.ndarray:
+        r = self.vehicle.wheel_radius
+        wr = self.meas_w * r
+        vh = self.meas_v
+        slip = (vh - wr) / np.maximum(np.maximum(vh, wr), SLIP_SPEED_FLOOR)
+        o = np.stack([wr / SPEED_SCALE, (self.meas_w - self.prev_w) * r / (self.dt * ACCEL_SCALE),
+                      self.meas_a / ACCEL_SCALE, self.last_cmd / self.i_max, self.meas_i / self.i_max,
+                      vh / SPEED_SCALE, slip], axis=-1).astype(np.float32)
+        o = np.clip(o, LOW, HIGH)
+        return o[0] if self.scalar else o
+
+    def step(self, action, rng: np.random.Generator):
+        """Apply coil-current commands (A, checked finite); returns (reward, terminated), arrays (n,)."""
+        cfg = self.reward_cfg
+        u = np.clip(np.asarray(action, dtype=float).reshape(self.n), 0.0, self.i_max)
+        st0 = self.state
+        cmd = float(u[0]) if self.scalar else u
+        self.state = st = R.step(st0, self.brake, self.vehicle, self.road, cmd, self.dt, self.substeps)
+        self.t = self.t + self.dt
+        self.steps = self.steps + 1
+        v0, v, x0, x = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (st0.v, st.v, st0.x, st.x))
+        w = self._field("omega")
+        # surface changes (at most one per period: a period covers < 0.3 m)
+        crossed = x >= self.next_change
+        if crossed.any():
+            for k in np.flatnonzero(crossed):
+                sc = self.scenarios[k]
+                self.seg_idx[k] += 1
+                s = R.surface(sc.surfaces[self.seg_idx[k]])
+                self.c[:, k] = (s.c1, s.c2, s.c3)
+                j = self.seg_idx[k]
+                self.next_change[k] = sc.changes[j] if j < len(sc.changes) else np.inf
+            self._sync_surface()
+        done = v <= self.v_stop
+        frac = np.where(done, (v0 - self.v_stop) / np.maximum(v0 - v, 1e-12), 1.0)
+        x_stop = x0 + np.clip(frac, 0.0, 1.0) * (x - x0)
+        pot = road_bound.stop_position(v, x, self.seg_start, self.seg_a, self.seg_b, self.v_stop)
+        pot = np.where(done, x_stop, pot)
+        r_w = np.asarray(self.vehicle.wheel_radius, dtype=float)
+        locked = (w * r_w < cfg.lock_ratio * v) & (v > self.v_stop)
+        rew = -(pot - self.potential) / cfg.distance_scale - cfg.lock_weight * self.dt * locked
+        self.potential = pot
+        self.stop_distance = np.where(done, x_stop, self.stop_distance)
+        self.locked = locked
+        # sensors
+        sens = self.preset.sensors
+        self.last_cmd = u.copy()
+        self.prev_w = self.meas_w
+        i = self._field("i_coil")
+        if self.noise:
+            z = rng.standard_normal((4, self.n))
+            self.meas_w = w + sens.wheel_speed_noise * z[0]
+            self.meas_a = (v - v0) / self.dt + self.bias + sens.accel_noise * z[1]
+            self.meas_v = v * (1.0 + self.scale_err) + sens.speed_noise * z[2]
+            self.meas_i = i + float(self.preset.brake.sensors.current_noise) * z[3]
+        else:
+            self.meas_w, self.meas_a, self.meas_v, self.meas_i = w, (v - v0) / self.dt, v.copy(), i
+        self.meas_v = np.maximum(self.meas_v, 0.0)
+        return rew, done
+
+    def info(self) -> dict:
+        """True physical signals (SI) for logging and metrics; the policy never sees these."""
+        st = self.state
+        mu = R._mu(st.slip, self.road, np if not self.scalar else R.D._ScalarOps)
+        d = {"vehicle_speed": st.v, "wheel_speed": st.omega,
+             "slip": R.kinematic_slip(st.v, st.omega, self.vehicle), "distance": st.x, "mu": mu,
+             "tyre_slip": st.slip, "time": self.t, "current": st.i_coil, "command": self.last_cmd,
+             "torque": st.torque, "temperature": st.theta, "stop_distance": self.stop_distance,
+             "ideal_distance": self.x0_ideal}
+        if self.scalar:
+            d = {k: float(np.asarray(v).reshape(-1)[0]) for k, v in d.items()}
+            if math.isnan(d["stop_distance"]):
+                del d["stop_distance"]  # only once stopped (and NaN would break equality checks)
+            d["surface"] = self.scenarios[0].surfaces[int(self.seg_idx[0])]
+        return d
+
+
+class MRBrakeRoadEnv(gym.Env):
+    """Stopping a vehicle with the MR brake, on a road surface the policy is not told.
+
+    Description
+    -----------
+    One wheel of a vehicle (the mass share it carries, its inertia and radius, a tyre whose
+    slip relaxes over σ) brakes from ``v0`` on a Burckhardt surface (dry or wet asphalt, dry
+    or wet cobblestone, snow, ice), possibly changing during the stop.  The brake is the MR
+    brake of ``MRBrake-v0`` with its whole actuator chain (``mrb_gym.plant.road.step``).
+    Locking the wheel loses friction past the peak slip on every surface but ice.
+
+    Action Space
+    ------------
+    ``Box(0, i_max, (1,), float32)``: coil-current command in A; the driver saturates it;
+    NaN or inf raises ``ValueError``.
+
+    Observation Space
+    -----------------
+    ``Box(LOW, HIGH, (7,), float32)``, signals a car with ABS has (docs/road.md):
+    ``[ω_m r/30, (Δω_m/dt) r/10, a_m/10, u_prev/i_max, i_m/i_max, v̂/30, λ̂]`` with wheel
+    speed ω_m (rad/s, sensor noise), longitudinal accelerometer a_m (m/s², bias and noise),
+    the vehicle-speed estimate v̂ = v (1 + ε) + n (m/s; ε ~ U(±3 %) per episode, n 0.1 m/s),
+    λ̂ = (v̂ − ω_m r)/max(v̂, ω_m r, 0.1).  Never the surface.
+
+    Rewards
+    -------
+    Minus the increase of the ideal stopping position per period, minus a lock-up penalty
+    (``RoadReward``): the return is −(stop distance − ideal distance)/1 m − 2 m/s · lock time.
+
+    Starting State
+    --------------
+    Free rolling at ``v0``, brake off, ambient temperature.
+
+    Episode End
+    -----------
+    Terminated when the vehicle speed falls to the preset's ``v_stop`` (0.5 m/s); truncated by
+    the registered TimeLimit (6000 steps = 60 s).
+
+    Arguments
+    ---------
+    surface : a surface name, ``random`` (the sampler: surfaces, changes, speeds, masses) or a RoadScenario
+    v0 : initial speed, m/s (1..60; None: the preset's middle speed, or the sampler's with ``random``)
+    preset : ``vehicle`` or ``rig`` (``mrb_gym.road_presets``) or a RoadPreset
+    randomize : bool or RoadRandomization; noise : bool; reward : RoadReward; render_mode : None
+
+    Version History
+    ---------------
+    v0: initial release.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, surface: Any = "random", v0: Any = None, preset: Any = "vehicle",
+                 randomize: "bool | RoadRandomization" = False, noise: bool = True,
+                 reward: RoadReward | None = None, render_mode: str | None = None) -> None:
+        if render_mode is not None:
+            raise ValueError(f"render_mode must be None, got {render_mode!r}")
+        self.sim = RoadSim(1, preset=preset, surface=surface, v0=v0, randomize=randomize, noise=noise,
+                           reward=reward, scalar=True)
+        self.i_max = self.sim.i_max
+        self.action_space = spaces.Box(0.0, self.i_max, (1,), np.float32)
+        self.observation_space = spaces.Box(LOW, HIGH, dtype=np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.sim.reset(self.np_random)
+        info = self.sim.info()
+        info["scenario"] = self.sim.scenarios[0].name
+        return self.sim.observe(), info
+
+    def step(self, action):
+        r, done = self.sim.step(check_scalar_action(action), self.np_random)
+        return self.sim.observe(), float(r[0]), bool(done[0]), False, self.sim.info()
+
+
+class MRBrakeRoadVectorEnv(VectorEnv):
+    """``num_envs`` road stops stepped together in numpy (the ``vector_entry_point``); same
+    arguments as ``MRBrakeRoadEnv`` plus ``num_envs`` and ``max_episode_steps``; NEXT_STEP autoreset."""
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = MAX_EPISODE_STEPS, **kwargs: Any) -> None:
+        kwargs.pop("render_mode", None)
+        self.sim = RoadSim(num_envs, **kwargs)
+        self.num_envs = num_envs
+        self.max_episode_steps = max_episode_steps or np.iinfo(np.int64).max
+        self.single_action_space = spaces.Box(0.0, self.sim.i_max, (1,), np.float32)
+        self.single_observation_space = spaces.Box(LOW, HIGH, dtype=np.float32)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self._rng, _ = seeding.np_random(None)
+        self._autoreset = np.zeros(num_envs, dtype=bool)
+
+    def reset(self, *, seed: int | Sequence[int] | None = None, options: dict | None = None):
+        if seed is not None:
+            self._rng, _ = seeding.np_random(seed if isinstance(seed, int) else int(seed[0]))
+        self.sim.reset(self._rng)
+        self._autoreset[:] = False
+        return self.sim.observe(), self.sim.info()
+
+    def step(self, actions):
+        a = check_action(actions, (self.num_envs, 1))[:, 0]
+        ar = self._autoreset
+        r, term = self.sim.step(a, self._rng)
+        if ar.any():
+            self.sim.reset(self._rng, ar)
+            r = np.where(ar, 0.0, r)
+            term = term & ~ar
+        trunc = (self.sim.steps >= self.max_episode_steps) & ~term & ~ar
+        self._autoreset = term | trunc
+        return self.sim.observe(), r.astype(np.float64), term, trunc, self.sim.info()
+
+
+def make_road_sb3_vec_env(num_envs: int = 16, seed: int | None = None, max_episode_steps: int = MAX_EPISODE_STEPS,
+                          **kwargs: Any):
+    """An SB3 ``VecEnv`` over one RoadSim (same-step autoreset, ``terminal_observation``)."""
+    from stable_baselines3.common.vec_env import VecEnv
+
+    class RoadSB3VecEnv(VecEnv):
+        def __init__(self) -> None:
+            self.sim = RoadSim(num_envs, **kwargs)
+            self.render_mode = None
+            super().__init__(num_envs, spaces.Box(LOW, HIGH, dtype=np.float32),
+                             spaces.Box(0.0, self.sim.i_max, (1,), np.float32))
+            self._rng, _ = seeding.np_random(seed)
+            self._actions = np.zeros(num_envs)
+            self._ep_ret = np.zeros(num_envs)
+
+        def reset(self):
+            self.sim.reset(self._rng)
+            self._ep_ret[:] = 0.0
+            return self.sim.observe()
+
+        def step_async(self, actions) -> None:
+            self._actions = check_action(actions, (self.num_envs, 1))[:, 0]
+
+        def step_wait(self):
+            r, term = self.sim.step(self._actions, self._rng)
+            trunc = (self.sim.steps >= max_episode_steps) & ~term
+            done = term | trunc
+            obs = self.sim.observe()
+            self._ep_ret += r
+            infos: list[dict] = [{} for _ in range(self.num_envs)]
+            if done.any():
+                for k in np.flatnonzero(done):
+                    infos[k] = {"terminal_observation": obs[k].copy(), "TimeLimit.truncated": bool(trunc[k]),
+                                "episode": {"r": float(self._ep_ret[k]), "l": int(self.sim.steps[k]), "t": 0.0}}
+                self._ep_ret[done] = 0.0
+                self.sim.reset(self._rng, done)
+                obs = self.sim.observe()
+            return obs, r.astype(np.float32), done, infos
+
+        def close(self) -> None:
+            pass
+
+        def get_attr(self, attr_name: str, indices=None):
+            return [getattr(self, attr_name)] * len(self._idx(indices))
+
+        def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+            setattr(self, attr_name, value)
+
+        def env_method(self, method_name: str, *args, indices=None, **kw):
+            return [getattr(self, method_name)(*args, **kw) for _ in self._idx(indices)]
+
+        def env_is_wrapped(self, wrapper_class, indices=None):
+            return [False] * len(self._idx(indices))
+
+        def _idx(self, indices):
+            if indices is None:
+                return range(self.num_envs)
+            return [indices] if isinstance(indices, int) else list(indices)
+
+    return RoadSB3VecEnv()
+
+
+class RoadSignals(NamedTuple):
+    """The road observation decoded into SI units (arrays of shape (n,))."""
+
+    wheel_speed: NDArray  # m/s, measured wheel circumferential speed ω_m r
+    wheel_accel: NDArray  # m/s², its rate of change over the last period
+    accel: NDArray  # m/s², longitudinal accelerometer
+    last_cmd: NDArray  # -, last command / i_max
+    current: NDArray  # -, measured current / i_max
+    speed_estimate: NDArray  # m/s, vehicle-speed estimate v̂
+    slip_estimate: NDArray  # -, λ̂
+
+
+def signals_from_observation(obs: NDArray) -> RoadSignals:
+    """Decode road observations of shape (7,) or (n, 7) (rows kept 2-D: (n, 7) -> fields (n,))."""
+    o = np.asarray(obs, dtype=np.float64).reshape(-1, OBS_DIM)
+    return RoadSignals(o[:, WHEEL_SPEED] * SPEED_SCALE, o[:, WHEEL_ACCEL] * ACCEL_SCALE, o[:, ACCEL] * ACCEL_SCALE,
+                       o[:, LAST_CMD], o[:, CURRENT], o[:, SPEED_EST] * SPEED_SCALE, o[:, SLIP_EST])
