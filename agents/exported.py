@@ -7,8 +7,8 @@ File format (numpy ``.npz``, no pickles; ``FORMAT_VERSION`` = 1):
 ``activation``         str, ``tanh`` or ``relu`` (hidden layers; the output is linear)
 ``n_layers``           int L, number of Linear layers including the output layer
 ``W{k}``, ``b{k}``     float32 (out, in) and (out,), k = 0 … L−1, y = W x + b
-``obs_mean``           float64 (8,), VecNormalize running mean of the raw observation
-``obs_var``            float64 (8,), running variance
+``obs_mean``           float64 (8,) (rig) or (7,) (road), VecNormalize running mean of the raw observation
+``obs_var``            float64, same shape, running variance
 ``obs_clip``           float, normalized observations are clipped to ±obs_clip
 ``obs_epsilon``        float, x_n = clip((x − mean) / sqrt(var + epsilon), ±clip)
 ``action_low_A``       float, A at network output −1 (``agents.scaling.ActionScaling``)
@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mrb_gym.envs import observation as ob
+from mrb_gym.envs.road import OBS_DIM as ROAD_OBS_DIM
 
 from .scaling import ActionScaling
 
@@ -89,8 +90,9 @@ class ExportedPolicy:
         o = np.asarray(obs)
         single = o.ndim == 1
         o2 = o.reshape(1, -1) if single else o
-        if o2.ndim != 2 or o2.shape[1] != ob.OBS_DIM:
-            raise ValueError(f"{self.name}: observation must have shape (8,) or (n, 8), got {o.shape}")
+        d = len(self.obs_mean)  # 8 on the rig task, 7 on the road task
+        if o2.ndim != 2 or o2.shape[1] != d:
+            raise ValueError(f"{self.name}: observation must have shape ({d},) or (n, {d}), got {o.shape}")
         a = self.scaling.to_amps(self.net_action(o2))
         return (a.reshape(1) if single else a), state
 
@@ -150,7 +152,8 @@ def from_sb3(model: Any, obs_norm: Any = None, scaling: ActionScaling | None = N
         rms = obs_norm.obs_rms
         mean, var, clip, eps = rms.mean, rms.var, obs_norm.clip_obs, obs_norm.epsilon
     else:  # identity normalization: (x − 0)/sqrt(1 − 0) and a clip that never binds
-        mean, var, clip, eps = np.zeros(ob.OBS_DIM), np.ones(ob.OBS_DIM), np.inf, 0.0
+        d = int(np.prod(pol.observation_space.shape))
+        mean, var, clip, eps = np.zeros(d), np.ones(d), np.inf, 0.0
     return ExportedPolicy(layers, act_name or "tanh", mean, var, clip, eps, scaling or ActionScaling(),
                           metadata)
 
@@ -177,7 +180,10 @@ def load_policy(path: str | Path) -> ExportedPolicy:
         weights = [(d[f"W{k}"], d[f"b{k}"]) for k in range(n)]
     except KeyError as e:
         raise ValueError(f"{p}: missing layer array {e}") from None
-    width = ob.OBS_DIM
+    obs_dim = int(d["obs_mean"].size)  # the rig's observation (8) or the road's (7)
+    if obs_dim not in (ob.OBS_DIM, ROAD_OBS_DIM):
+        raise ValueError(f"{p}: obs_mean has {obs_dim} entries; expected {ob.OBS_DIM} (rig) or {ROAD_OBS_DIM} (road)")
+    width = obs_dim
     for k, (W, b) in enumerate(weights):
         if W.ndim != 2 or W.shape[1] != width or b.shape != (W.shape[0],):
             raise ValueError(f"{p}: layer {k} has shapes W{W.shape}, b{b.shape}; expected W(out, {width}), b(out,)")
@@ -187,8 +193,8 @@ def load_policy(path: str | Path) -> ExportedPolicy:
     if width != 1:
         raise ValueError(f"{p}: the output layer has {width} outputs; expected 1 (coil current)")
     for k in ("obs_mean", "obs_var"):
-        if d[k].shape != (ob.OBS_DIM,) or not np.all(np.isfinite(d[k])):
-            raise ValueError(f"{p}: {k} must be 7 finite numbers, got shape {d[k].shape}")
+        if d[k].shape != (obs_dim,) or not np.all(np.isfinite(d[k])):
+            raise ValueError(f"{p}: {k} must be {obs_dim} finite numbers, got shape {d[k].shape}")
     if np.any(d["obs_var"] < 0):
         raise ValueError(f"{p}: obs_var has negative entries")
     meta = json.loads(str(d["metadata"])) if "metadata" in d else {}

@@ -26,6 +26,8 @@ class Policy(Protocol):
 
 #: Controller names every front end (evaluate.py, the rig loop) understands.
 POLICY_NAMES = ("pid", "pid-tuned", "lead-pi", "pretrained", "excite")
+#: The road task's controllers (``baselines.abs``); with a RoadPreset, ``pretrained`` is the road policy.
+ROAD_POLICY_NAMES = ("no-abs", "abs-rule", "slip-pi", "abs-pid")
 
 
 def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str, Policy]:
@@ -53,7 +55,12 @@ def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str
     from pathlib import Path
 
     from . import presets
+    from .road_presets import RoadPreset
 
+    if spec in ROAD_POLICY_NAMES or isinstance(preset, RoadPreset):
+        from baselines.abs import make_road_policy
+
+        return make_road_policy(spec, preset if isinstance(preset, RoadPreset) else "vehicle", dt)
     params = presets.get_params(preset)
     if spec == "pid":
         from baselines.pid import PaperPID

@@ -156,3 +156,57 @@ def brake_bound(scenario, preset, t_max: float = 120.0) -> StopBound:
                                        np.arange(len(tf), k_end, 10), [k_end - 1]))):
         best = max(best, ideal_from(float(v_lb[k]), float(x_lb[k]), segs, veh, preset.v_stop)[0])
     return StopBound(best, ideal_stop(scenario, preset).time)
+
+
+def segment_coefficients(scenarios, vehicle: VehicleParams, n_seg: int) -> tuple:
+    """Arrays (n_seg, n) of segment starts (m) and the ideal-deceleration coefficients A (m/s²),
+    B (1/m) of each scenario's surfaces, padded with the last surface (``stop_position``'s input).
+    ``vehicle`` fields may be arrays of shape (n,), one row per scenario."""
+    n = len(scenarios)
+    start = np.full((n_seg, n), np.inf)
+    a, b = np.zeros((n_seg, n)), np.zeros((n_seg, n))
+    for j, sc in enumerate(scenarios):
+        segs = sc.segments()
+        if len(segs) > n_seg:
+            raise ValueError(f"road scenario {sc.name!r} has {len(segs)} surfaces; at most {n_seg} supported")
+        vj = VehicleParams(**{f: (getattr(vehicle, f)[j] if isinstance(getattr(vehicle, f), np.ndarray)
+                                  else getattr(vehicle, f)) for f in vehicle.__dataclass_fields__})
+        for k in range(n_seg):
+            s0, name = segs[min(k, len(segs) - 1)]
+            if k < len(segs):
+                start[k, j] = s0
+            a[k, j], b[k, j] = _coeffs(surface(name).peak()[1], vj)
+    start[0] = 0.0
+    return start, a, b
+
+
+def stop_position(v, x, start, a, b, v_stop: float):
+    """m, ideal stop position from speeds ``v`` (n,) m/s at positions ``x`` (n,) m: the vectorized
+    ``ideal_from`` over ``segment_coefficients``' arrays."""
+    v = np.asarray(v, dtype=float)
+    e = 0.5 * v * v
+    es = 0.5 * v_stop * v_stop
+    pos = np.asarray(x, dtype=float).copy()
+    out = np.where(v <= v_stop, pos, np.nan)
+    n_seg = start.shape[0]
+    for k in range(n_seg):
+        end = start[k + 1] if k + 1 < n_seg else np.full_like(pos, np.inf)
+        live = np.isnan(out) & (end > pos)
+        if not live.any():
+            continue
+        ak, bk = a[k], b[k]
+        lin = bk < 1e-12
+        kk = np.where(lin, 0.0, ak / (2.0 * np.where(lin, 1.0, bk)))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d_stop = np.where(lin, (e - es) / ak, np.log((e + kk) / (es + kk)) / (2.0 * np.where(lin, 1.0, bk)))
+        p0 = np.maximum(pos, start[k])
+        with np.errstate(invalid="ignore"):
+            length = end - p0
+        stops = live & (d_stop <= length)
+        out = np.where(stops, p0 + d_stop, out)
+        go = live & ~stops
+        with np.errstate(invalid="ignore", over="ignore"):
+            e_end = np.where(lin, e - ak * length, (e + kk) * np.exp(-2.0 * bk * np.where(go, length, 0.0)) - kk)
+        e = np.where(go, e_end, e)
+        pos = np.where(go, end, pos)
+    return out

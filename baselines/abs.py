@@ -1,0 +1,309 @@
+"""Classical road-braking controllers behind the Policy protocol (observation of ``MRBrakeRoad-v0``).
+
+* ``no-abs``   full current all the way (locks the wheel wherever the brake can)
+* ``abs-rule`` a classic phase-based ABS on wheel-deceleration and slip thresholds
+* ``slip-pi``  a slip PI designed with python-control on the linearised slip dynamics at dry
+  asphalt's peak slip, gain-scheduled with the speed estimate
+* ``abs-pid``  the paper's PID with its shifting rule, tracking the wheel-speed reference
+  ω_ref = (1 − λ_ref) v̂ / r
+
+All see only the observation (the speed *estimate*, never the surface) and are told the
+preset's wheel radius and current limit, as an ECU is.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from baselines.pid import PaperPID, batch_observation, shape_action
+from mrb_gym.envs import observation as ob
+from mrb_gym.envs.road import OBS_DIM, signals_from_observation
+from mrb_gym.plant import dynamics as D
+from mrb_gym.plant.params import GRAVITY
+from mrb_gym.plant.road import SURFACES, normal_load
+from mrb_gym.policy import ROAD_POLICY_NAMES
+from mrb_gym.road_presets import RoadPreset, get_road_preset
+
+REFERENCE_SURFACE = "dry-asphalt"  # what the fixed-slip designs are tuned for
+
+
+def _rows(obs: NDArray, who: str) -> tuple[NDArray, bool]:
+    o2, single = batch_observation(obs, who)
+    if o2.shape[1] != OBS_DIM:
+        raise ValueError(f"{who}: road observation must have shape ({OBS_DIM},) or (n, {OBS_DIM}), got {o2.shape}")
+    return o2, single
+
+
+class NoABS:
+    """Full current from the first period to the stop."""
+
+    name = "no-abs"
+
+    def __init__(self, i_max: float = 8.0) -> None:
+        self.i_max = float(i_max)
+
+    def reset(self) -> None:
+        """Stateless."""
+
+    def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
+                deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
+        o2, single = _rows(obs, "no-abs")
+        return shape_action(np.full(len(o2), self.i_max), single), state
+
+
+APPLY, HOLD, RELEASE, HOLD_LOW, REAPPLY = range(5)
+
+
+class ABSRule:
+    """Phase-based ABS (after the classic Bosch cycle, on a current-commanded brake).
+
+    Phases and their transitions, on the filtered wheel deceleration a_w (m/s², of ω r) and
+    the slip estimate λ̂::
+
+        APPLY    (ramp up at i_max/t_apply)  → HOLD      when a_w < −a_th
+        HOLD     (hold)                      → RELEASE   when λ̂ > λ_th;  → REAPPLY when a_w > −a_th
+        RELEASE  (ramp down at i_max/t_rel)  → HOLD_LOW  when a_w > −a_th
+        HOLD_LOW (hold)                      → REAPPLY   when a_w < +a_th (the re-acceleration peak is past)
+        REAPPLY  (ramp up at i_max/t_reap)   → HOLD      when a_w < −a_th;  → RELEASE when λ̂ > λ_th
+
+    Parameters
+    ----------
+    i_max : float
+        A, current limit.
+    a_th : float
+        m/s², wheel-deceleration threshold (±).
+    slip_th : float
+        -, slip threshold.
+    t_apply, t_release, t_reapply : float
+        s, time for a full-range ramp in each phase.
+    accel_tau : float
+        s, low-pass time constant on the wheel deceleration (the difference of a noisy speed).
+    dt : float
+        s, control period.
+    """
+
+    name = "abs-rule"
+
+    def __init__(self, i_max: float = 8.0, a_th: float = 15.0, slip_th: float = 0.2, t_apply: float = 0.05,
+                 t_release: float = 0.03, t_reapply: float = 0.4, accel_tau: float = 0.02, dt: float = 0.01) -> None:
+        for nm, v in (("i_max", i_max), ("a_th", a_th), ("slip_th", slip_th), ("t_apply", t_apply),
+                      ("t_release", t_release), ("t_reapply", t_reapply), ("accel_tau", accel_tau), ("dt", dt)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"ABSRule.{nm} must be > 0, got {v!r}")
+        self.i_max, self.a_th, self.slip_th, self.dt = float(i_max), a_th, slip_th, dt
+        self.steps = tuple(i_max * dt / t for t in (t_apply, t_release, t_reapply))
+        self._a = accel_tau / (accel_tau + dt)
+        self.reset()
+
+    @classmethod
+    def for_preset(cls, preset: "str | RoadPreset", dt: float | None = None) -> "ABSRule":
+        """Thresholds for the preset: a_th at 1.3 × the deceleration of dry asphalt's peak (what no
+        stable wheel exceeds), ramps scaled by the actuator's lag."""
+        p = get_road_preset(preset)
+        _, mu = SURFACES[REFERENCE_SURFACE].peak()
+        lag = float(p.brake.dead_time + p.brake.tau_coil + p.brake.tau_mag)
+        return cls(i_max=float(np.max(p.brake.i_max)), a_th=1.3 * mu * GRAVITY, t_apply=max(0.05, lag),
+                   t_release=max(0.03, 0.5 * lag), t_reapply=max(0.4, 8 * lag), dt=dt or p.dt)
+
+    def reset(self) -> None:
+        self._phase: NDArray | None = None
+
+    def _ensure(self, n: int) -> None:
+        if self._phase is None or len(self._phase) != n:
+            self._phase = np.full(n, APPLY)
+            self._u = np.zeros(n)
+            self._aw = np.zeros(n)
+
+    def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
+                deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
+        o2, single = _rows(obs, "abs-rule")
+        n = len(o2)
+        self._ensure(n)
+        if episode_start is not None:
+            es = np.asarray(episode_start, dtype=bool).reshape(n)
+            self._phase[es], self._u[es], self._aw[es] = APPLY, 0.0, 0.0
+        s = signals_from_observation(o2)
+        self._aw = self._a * self._aw + (1.0 - self._a) * s.wheel_accel
+        aw, lam, ph = self._aw, s.slip_estimate, self._phase
+        dec, acc, slip = aw < -self.a_th, aw > self.a_th, lam > self.slip_th
+        new = ph.copy()
+        new[(ph == APPLY) & dec] = HOLD
+        new[(ph == HOLD) & slip] = RELEASE
+        new[(ph == HOLD) & ~slip & ~dec] = REAPPLY
+        new[(ph == RELEASE) & ~dec] = HOLD_LOW
+        new[(ph == HOLD_LOW) & ~acc] = REAPPLY
+        new[(ph == REAPPLY) & dec] = HOLD
+        new[(ph == REAPPLY) & slip] = RELEASE
+        up, down, slow = self.steps
+        u = self._u + np.select([new == APPLY, new == RELEASE, new == REAPPLY], [up, -down, slow], 0.0)
+        self._u = np.clip(u, 0.0, self.i_max)
+        self._phase = new
+        return shape_action(self._u, single), state
+
+
+def linear_slip_plant(preset: "str | RoadPreset", slip: float, v: float, surface: str = REFERENCE_SURFACE):
+    """python-control model from the coil command (A) to the kinematic slip (-), linearised at
+    ``slip`` on ``surface`` at speed ``v`` m/s (v frozen: it changes slowly against the slip).
+
+    States δω (rad/s), δλ_t; J δω' = μ'(λ) F_z r δλ_t − k_T δm, σ δλ_t' = −r δω − v δλ_t,
+    δλ = −(r/v) δω; actuator e^(−τ_d s)/((τ_i s + 1)(τ_m s + 1)) (dead time as a 2nd-order Padé);
+    k_T = ∂T_H/∂m at the magnetic state that holds the operating point.
+    """
+    import control
+
+    p = get_road_preset(preset)
+    veh, b = p.vehicle, p.brake
+    srf = SURFACES[surface]
+    mu = float(srf.mu(slip))
+    fz = float(normal_load(mu, v, veh))
+    r, J, sig = float(veh.wheel_radius), float(veh.wheel_inertia), float(veh.relaxation_length)
+    t_need = mu * fz * r
+    m0 = operating_current(b, t_need)
+    dm = 1e-4
+    k_t = (D.field_torque(m0 + dm, float(b.theta_ref), v / r, b) - D.field_torque(m0 - dm, float(b.theta_ref), v / r, b)) / (2 * dm)
+    slope = float(srf.slope(slip))
+    A = [[-float(b.viscous_gain) / J, slope * fz * r / J], [-r / sig, -v / sig]]
+    B = [[-k_t / J], [0.0]]
+    C = [[-r / v, 0.0]]
+    wheel = control.ss(A, B, C, [[0.0]])
+    act = control.tf([1.0], [float(b.tau_coil), 1.0]) * control.tf([1.0], [float(b.tau_mag), 1.0])
+    if float(b.dead_time) > 0:
+        num, den = control.pade(float(b.dead_time), 2)
+        act = act * control.tf(num, den)
+    return control.series(act, wheel), m0
+
+
+def operating_current(brake, torque: float) -> float:
+    """A, the magnetic state (steady current) whose field torque is ``torque`` N·m (at θ_ref)."""
+    gain = float(brake.field_gain * brake.tau_sat)
+    x = min(torque / gain, 0.999)
+    return float(math.atanh(x) / float(brake.k_field * brake.alpha_i))
+
+
+def design_slip_pi(preset: "str | RoadPreset", phase_margin: float = 45.0, ti_factor: float = 4.0):
+    """(kp A per unit slip, ki A/s per unit slip, crossover rad/s, design speed m/s, λ_ref, i0 A):
+    a PI on the linearised slip plant at dry asphalt's peak slip and the preset's middle speed,
+    crossover where the loop's phase margin is ``phase_margin`` degrees with T_i = ti_factor/ω_c."""
+    import control
+
+    p = get_road_preset(preset)
+    lam_ref, _ = SURFACES[REFERENCE_SURFACE].peak()
+    v_d = p.speeds[len(p.speeds) // 2]
+    G, m0 = linear_slip_plant(p, lam_ref, v_d)
+    w = np.logspace(-1, 3.5, 4000)
+    resp = control.frequency_response(G, w)
+    mag, ph = np.abs(resp.complex).ravel(), np.unwrap(np.angle(resp.complex).ravel())
+    pi_lag = np.arctan(1.0 / ti_factor)
+    ok = np.flatnonzero(ph - pi_lag >= np.deg2rad(-180.0 + phase_margin))
+    k = ok[-1] if len(ok) else 0
+    wc = float(w[k])
+    ti = ti_factor / wc
+    kp = 1.0 / (mag[k] * math.hypot(1.0, 1.0 / (wc * ti)))
+    return kp, kp / ti, wc, v_d, float(lam_ref), m0
+
+
+class SlipPI:
+    """PI on the slip estimate: u = (v̂/v_d)(kp e + ki ∫e), e = λ_ref − λ̂, clipped to [0, i_max].
+
+    The v̂/v_d factor undoes the plant's 1/v gain (δλ = −(r/v) δω); the integrator starts at the
+    design operating current ``i0`` (dry asphalt's) and integrates only while unsaturated.
+    """
+
+    name = "slip-pi"
+
+    def __init__(self, kp: float, ki: float, lam_ref: float, v_design: float, i0: float, i_max: float = 8.0,
+                 dt: float = 0.01, v_min: float = 1.0) -> None:
+        self.kp, self.ki, self.lam_ref, self.v_d, self.i0 = kp, ki, lam_ref, v_design, i0
+        self.i_max, self.dt, self.v_min = float(i_max), dt, v_min
+        self.reset()
+
+    @classmethod
+    def for_preset(cls, preset: "str | RoadPreset", dt: float | None = None) -> "SlipPI":
+        p = get_road_preset(preset)
+        kp, ki, _, v_d, lam, m0 = design_slip_pi(p)
+        return cls(kp, ki, lam, v_d, m0, float(np.max(p.brake.i_max)), dt or p.dt)
+
+    def reset(self) -> None:
+        self._z: NDArray | None = None
+
+    def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
+                deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
+        o2, single = _rows(obs, "slip-pi")
+        n = len(o2)
+        if self._z is None or len(self._z) != n:
+            self._z = np.full(n, self.i0)
+        if episode_start is not None:
+            self._z[np.asarray(episode_start, dtype=bool).reshape(n)] = self.i0
+        s = signals_from_observation(o2)
+        sched = np.maximum(s.speed_estimate, self.v_min) / self.v_d
+        e = self.lam_ref - s.slip_estimate
+        u_raw = self._z + sched * self.kp * e
+        u = np.clip(u_raw, 0.0, self.i_max)
+        live = (u_raw > 0.0) & (u_raw < self.i_max)
+        self._z = np.where(live, self._z + sched * self.ki * e * self.dt, self._z)
+        return shape_action(u, single), state
+
+
+class WheelSpeedPID:
+    """The paper's PID + shifting rule (``baselines.pid.PaperPID``, its gains) on the wheel speed,
+    tracking ω_ref = (1 − λ_ref) v̂ / r with λ_ref = dry asphalt's peak slip."""
+
+    name = "abs-pid"
+
+    def __init__(self, wheel_radius: float, i_max: float = 8.0, dt: float = 0.01, lam_ref: float | None = None) -> None:
+        self.r, self.i_max, self.dt = float(wheel_radius), float(i_max), dt
+        self.lam_ref = SURFACES[REFERENCE_SURFACE].peak()[0] if lam_ref is None else lam_ref
+        self.pid = PaperPID(dt=dt, i_max=i_max)
+        self.reset()
+
+    @classmethod
+    def for_preset(cls, preset: "str | RoadPreset", dt: float | None = None) -> "WheelSpeedPID":
+        p = get_road_preset(preset)
+        return cls(float(p.vehicle.wheel_radius), float(np.max(p.brake.i_max)), dt or p.dt)
+
+    def reset(self) -> None:
+        self.pid.reset()
+        self._prev: NDArray | None = None
+
+    def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
+                deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
+        o2, single = _rows(obs, "abs-pid")
+        s = signals_from_observation(o2)
+        w = s.wheel_speed / self.r
+        prev = w - s.wheel_accel * self.dt / self.r
+        target = (1.0 - self.lam_ref) * s.speed_estimate / self.r
+        rig_obs = ob.build_observation(w, prev, target, s.last_cmd * self.i_max, s.current * self.i_max,
+                                       np.zeros_like(w), np.zeros_like(w), self.dt, self.i_max)
+        u, _ = self.pid.predict(rig_obs, episode_start=episode_start)
+        return shape_action(np.asarray(u).reshape(-1), single), state
+
+
+def make_road_policy(spec: str, preset: "str | RoadPreset" = "vehicle", dt: float | None = None):
+    """(label, Policy) for a road controller name, ``pretrained`` or an exported ``.npz``."""
+    p = get_road_preset(preset)
+    if spec == "no-abs":
+        return spec, NoABS(float(np.max(p.brake.i_max)))
+    if spec == "abs-rule":
+        return spec, ABSRule.for_preset(p, dt)
+    if spec == "slip-pi":
+        return spec, SlipPI.for_preset(p, dt)
+    if spec == "abs-pid":
+        return spec, WheelSpeedPID.for_preset(p, dt)
+    from pathlib import Path
+
+    from agents import exported
+
+    path = exported.PRETRAINED_DIR / f"road_{p.name}.npz" if spec == "pretrained" else Path(spec)
+    if spec != "pretrained" and not path.exists():
+        if not path.suffix:
+            raise ValueError(f"unknown road policy {spec!r}; expected one of {', '.join(ROAD_POLICY_NAMES)}, "
+                             "pretrained or a policy file path")
+        raise ValueError(f"unreadable policy file {spec}: no such file")
+    try:
+        pol = exported.load_policy(path)
+    except (OSError, KeyError, ValueError) as e:
+        raise ValueError(f"unreadable policy file: {str(e).splitlines()[0]}") from None
+    return ("pretrained" if spec == "pretrained" else path.stem), pol
