@@ -74,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--policy", action="append", metavar="NAME|PATH",
                     help="pid, pid-tuned, lead-pi, pretrained (the shipped policy for the preset's actuator), or "
                          "an exported policy .npz (repeatable); default: pid, pid-tuned and pretrained")
-    ap.add_argument("--suite", default="paper", help="paper (the six tests), random, or a scenario JSON file")
+    ap.add_argument("--suite", default="paper", help="paper (the six tests), random, road (docs/road.md), or a scenario JSON file")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random suite and of the sensor noise")
     ap.add_argument("--episodes", type=int, default=10, help="scenarios in the random suite")
     ap.add_argument("--preset", default="paper", help="paper, rig, or a plant parameter .json file")
@@ -260,6 +260,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(format_analysis(analysis_rows(a.preset, dt=DT), a.preset))
             except ValueError as e:
                 raise EvalError(str(e)) from None
+            return 0
+        if a.suite == "road":  # the brake on a vehicle's wheel (docs/road.md): mrb_gym.road_eval
+            from mrb_gym import road_eval
+            if road_eval.main(a.policy, a.preset, a.seed, a.json, None if a.no_plots else a.plots):
+                raise SystemExit(2)
             return 0
         scenarios = resolve_suite(a.suite, a.seed, a.episodes)
         label = a.suite if a.suite in ("paper", "random") else str(a.suite)

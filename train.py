@@ -406,6 +406,11 @@ def check(args: Args) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
+    from agents.road_train import is_road_config, run_from_cli
+
+    if is_road_config(args.config):  # the road task (configs/ppo_road.toml): agents.road_train
+        run_from_cli(args, versions)
+        return
     try:
         check(args)
     except ValueError as e:

@@ -56,18 +56,29 @@ class NoABS:
 
 APPLY, HOLD, RELEASE, HOLD_LOW, REAPPLY = range(5)
 
+#: ABSRule parameters per road preset, from ``scripts/tune_road_abs.py`` (a (1+1) random search on
+#: the road suite: mean stop distance / bound + longest lock-up), started from a_th = 1.3 μ*_dry g,
+#: ramps scaled by the actuator lag.
+ABS_GAINS = {
+    "vehicle": {"a_th": 15.0, "slip_th": 0.2, "t_apply": 0.05, "t_reapply": 0.4, "release_frac": 0.5,
+                "reapply_frac": 0.8},
+    "rig": {"a_th": 15.0, "slip_th": 0.2, "t_apply": 0.24, "t_reapply": 1.9, "release_frac": 0.5,
+            "reapply_frac": 0.8},
+}
+
 
 class ABSRule:
-    """Phase-based ABS (after the classic Bosch cycle, on a current-commanded brake).
+    """Phase-based ABS (after the classic Bosch cycle with its pressure memory, on a current-commanded brake).
 
     Phases and their transitions, on the filtered wheel deceleration a_w (m/s², of ω r) and
-    the slip estimate λ̂::
+    the slip estimate λ̂; u_peak is the command when the last release began::
 
-        APPLY    (ramp up at i_max/t_apply)  → HOLD      when a_w < −a_th
-        HOLD     (hold)                      → RELEASE   when λ̂ > λ_th;  → REAPPLY when a_w > −a_th
-        RELEASE  (ramp down at i_max/t_rel)  → HOLD_LOW  when a_w > −a_th
-        HOLD_LOW (hold)                      → REAPPLY   when a_w < +a_th (the re-acceleration peak is past)
-        REAPPLY  (ramp up at i_max/t_reap)   → HOLD      when a_w < −a_th;  → RELEASE when λ̂ > λ_th
+        APPLY    (ramp up at i_max/t_apply)        → HOLD      when a_w < −a_th
+        HOLD     (hold)                            → RELEASE   when λ̂ > λ_th;  → REAPPLY when a_w > −a_th
+        RELEASE  (step to release_frac · u_peak)   → HOLD_LOW  when a_w > −a_th
+        HOLD_LOW (hold)                            → REAPPLY   when a_w < +a_th (the re-acceleration peak is past)
+        REAPPLY  (step to reapply_frac · u_peak, then ramp up at i_max/t_reapply)
+                                                   → HOLD      when a_w < −a_th;  → RELEASE when λ̂ > λ_th
 
     Parameters
     ----------
@@ -77,8 +88,10 @@ class ABSRule:
         m/s², wheel-deceleration threshold (±).
     slip_th : float
         -, slip threshold.
-    t_apply, t_release, t_reapply : float
-        s, time for a full-range ramp in each phase.
+    t_apply, t_reapply : float
+        s, time for a full-range ramp in the first apply and in reapply.
+    release_frac, reapply_frac : float
+        -, share of u_peak that a release drops to and that a reapply starts from.
     accel_tau : float
         s, low-pass time constant on the wheel deceleration (the difference of a noisy speed).
     dt : float
@@ -88,25 +101,24 @@ class ABSRule:
     name = "abs-rule"
 
     def __init__(self, i_max: float = 8.0, a_th: float = 15.0, slip_th: float = 0.2, t_apply: float = 0.05,
-                 t_release: float = 0.03, t_reapply: float = 0.4, accel_tau: float = 0.02, dt: float = 0.01) -> None:
+                 t_reapply: float = 0.4, release_frac: float = 0.5, reapply_frac: float = 0.8,
+                 accel_tau: float = 0.02, dt: float = 0.01) -> None:
         for nm, v in (("i_max", i_max), ("a_th", a_th), ("slip_th", slip_th), ("t_apply", t_apply),
-                      ("t_release", t_release), ("t_reapply", t_reapply), ("accel_tau", accel_tau), ("dt", dt)):
+                      ("t_reapply", t_reapply), ("release_frac", release_frac), ("reapply_frac", reapply_frac),
+                      ("accel_tau", accel_tau), ("dt", dt)):
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"ABSRule.{nm} must be > 0, got {v!r}")
         self.i_max, self.a_th, self.slip_th, self.dt = float(i_max), a_th, slip_th, dt
-        self.steps = tuple(i_max * dt / t for t in (t_apply, t_release, t_reapply))
+        self.up, self.slow = i_max * dt / t_apply, i_max * dt / t_reapply
+        self.release_frac, self.reapply_frac = min(release_frac, 1.0), min(reapply_frac, 1.0)
         self._a = accel_tau / (accel_tau + dt)
         self.reset()
 
     @classmethod
     def for_preset(cls, preset: "str | RoadPreset", dt: float | None = None) -> "ABSRule":
-        """Thresholds for the preset: a_th at 1.3 × the deceleration of dry asphalt's peak (what no
-        stable wheel exceeds), ramps scaled by the actuator's lag."""
+        """The searched thresholds and ramps of ``ABS_GAINS`` for a built-in preset (else the vehicle's)."""
         p = get_road_preset(preset)
-        _, mu = SURFACES[REFERENCE_SURFACE].peak()
-        lag = float(p.brake.dead_time + p.brake.tau_coil + p.brake.tau_mag)
-        return cls(i_max=float(np.max(p.brake.i_max)), a_th=1.3 * mu * GRAVITY, t_apply=max(0.05, lag),
-                   t_release=max(0.03, 0.5 * lag), t_reapply=max(0.4, 8 * lag), dt=dt or p.dt)
+        return cls(i_max=float(np.max(p.brake.i_max)), dt=dt or p.dt, **ABS_GAINS.get(p.name, ABS_GAINS["vehicle"]))
 
     def reset(self) -> None:
         self._phase: NDArray | None = None
@@ -114,8 +126,7 @@ class ABSRule:
     def _ensure(self, n: int) -> None:
         if self._phase is None or len(self._phase) != n:
             self._phase = np.full(n, APPLY)
-            self._u = np.zeros(n)
-            self._aw = np.zeros(n)
+            self._u, self._aw, self._peak = np.zeros(n), np.zeros(n), np.full(n, self.i_max)
 
     def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
                 deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
@@ -124,7 +135,7 @@ class ABSRule:
         self._ensure(n)
         if episode_start is not None:
             es = np.asarray(episode_start, dtype=bool).reshape(n)
-            self._phase[es], self._u[es], self._aw[es] = APPLY, 0.0, 0.0
+            self._phase[es], self._u[es], self._aw[es], self._peak[es] = APPLY, 0.0, 0.0, self.i_max
         s = signals_from_observation(o2)
         self._aw = self._a * self._aw + (1.0 - self._a) * s.wheel_accel
         aw, lam, ph = self._aw, s.slip_estimate, self._phase
@@ -137,8 +148,13 @@ class ABSRule:
         new[(ph == HOLD_LOW) & ~acc] = REAPPLY
         new[(ph == REAPPLY) & dec] = HOLD
         new[(ph == REAPPLY) & slip] = RELEASE
-        up, down, slow = self.steps
-        u = self._u + np.select([new == APPLY, new == RELEASE, new == REAPPLY], [up, -down, slow], 0.0)
+        u = self._u.copy()
+        start_rel = (new == RELEASE) & (ph != RELEASE)
+        self._peak = np.where(start_rel, u, self._peak)
+        u = np.where(start_rel, self.release_frac * self._peak, u)
+        start_reap = (new == REAPPLY) & (ph == HOLD_LOW)
+        u = np.where(start_reap, np.maximum(u, self.reapply_frac * self._peak), u)
+        u = u + np.where(new == APPLY, self.up, 0.0) + np.where((new == REAPPLY) & ~start_reap, self.slow, 0.0)
         self._u = np.clip(u, 0.0, self.i_max)
         self._phase = new
         return shape_action(self._u, single), state

@@ -170,7 +170,13 @@ def run_suite(policy_specs: Sequence[str] | None = None, preset: str = "vehicle"
     scs = list(scenarios) if scenarios is not None else road_suite(p)
     pols: dict[str, Any] = {}
     for spec in (policy_specs or DEFAULT_POLICIES):
-        label, pol = make_policy(spec, p, dt=p.dt)
+        try:
+            label, pol = make_policy(spec, p, dt=p.dt)
+        except ValueError as e:
+            if policy_specs:
+                raise
+            print(f"evaluate.py: skipping {spec}: {e}", file=sys.stderr)  # a default, not one asked for
+            continue
         pols.setdefault(label, pol)
     ev = RoadEvaluation(p.name, scs, list(pols))
     for sc in scs:

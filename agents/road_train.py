@@ -1,0 +1,166 @@
+"""PPO from scratch on ``MRBrakeRoad-v0`` with domain randomization (``python train.py --config configs/ppo_road.toml``).
+
+The run keeps the policy with the shortest stops on the road suite (every surface × 3 speeds
++ the surface changes, ``mrb_gym.road_eval``), judged as the exported numpy policy that ships:
+score = mean over the suite of stop distance / bound + the longest lock-up in s.  A wall-clock
+budget stops the run (the issue's 15 minutes on a 2-core machine).
+"""
+from __future__ import annotations
+
+import json
+import time
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROAD_SECTIONS = {"task", "env", "reward", "ppo", "policy", "normalize", "train"}
+
+
+def is_road_config(path: "str | Path") -> bool:
+    """Whether ``path`` is a road-training config (``task = "road"`` at its top)."""
+    try:
+        return tomllib.loads(Path(path).read_text()).get("task") == "road"
+    except (OSError, tomllib.TOMLDecodeError):
+        return False  # train.py's own loader reports the problem
+
+
+def load_road_config(path: "str | Path") -> dict[str, Any]:
+    p = Path(path)
+    try:
+        cfg = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"config file not found: {p}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{p}: not valid TOML ({e})") from None
+    if set(cfg) != ROAD_SECTIONS:
+        raise ValueError(f"{p}: a road config needs exactly {sorted(ROAD_SECTIONS)}, got {sorted(cfg)}")
+    from mrb_gym.road_presets import get_road_preset
+
+    get_road_preset(cfg["env"]["preset"])
+    return cfg
+
+
+def make_road_env(cfg: dict, seed: int):
+    """Batched road sims → [-1, 1] action rescale → VecNormalize."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from agents.scaling import NormalizedActionVecEnv
+    from mrb_gym.envs.road import RoadRandomization, RoadReward, make_road_sb3_vec_env
+
+    e = cfg["env"]
+    rnd = e["randomize"]
+    rnd = RoadRandomization(**rnd) if isinstance(rnd, dict) else bool(rnd)
+    venv = make_road_sb3_vec_env(int(e["n_envs"]), seed=seed, max_episode_steps=int(e["max_episode_steps"]),
+                                 preset=e["preset"], surface="random", randomize=rnd, noise=bool(e["noise"]),
+                                 reward=RoadReward(**cfg["reward"]))
+    venv = NormalizedActionVecEnv(venv)
+    nz = cfg["normalize"]
+    return VecNormalize(venv, norm_obs=nz["norm_obs"], norm_reward=nz["norm_reward"], clip_obs=nz["clip_obs"],
+                        clip_reward=nz["clip_reward"], gamma=cfg["ppo"]["gamma"])
+
+
+def suite_score(policy, preset: str, seed: int = 0) -> dict[str, float]:
+    """Mean and worst stop distance / bound over the road suite, the longest lock-up (s), the score."""
+    from mrb_gym import road_bound, road_eval
+    from mrb_gym.road_presets import get_road_preset, road_suite
+
+    p = get_road_preset(preset)
+    scs = road_suite(p)
+    ratios, locks = [], []
+    for sc, tr in zip(scs, road_eval.run_batch(policy, scs, p, seed=seed)):
+        m = road_eval.road_metrics(tr, road_bound.brake_bound(sc, p), road_bound.ideal_stop(sc, p), sc.v0, p.dt)
+        ratios.append(m["distance_ratio"] if m["stopped"] else 10.0)
+        locks.append(m["longest_lock"])
+    return {"mean_ratio": float(np.mean(ratios)), "worst_ratio": float(np.max(ratios)),
+            "longest_lock": float(np.max(locks)), "score": float(np.mean(ratios) + np.max(locks))}
+
+
+def train_road(cfg: dict, seed: int, out: str, run_name: str | None, versions: dict, progress_bar: bool = False,
+               total_timesteps: int | None = None) -> Path:
+    """Run one road training; returns the run directory (``road_<preset>.npz`` is the best export)."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.utils import set_random_seed
+
+    from agents.exported import from_sb3
+
+    torch.set_num_threads(1)
+    set_random_seed(seed)
+    preset = cfg["env"]["preset"]
+    if total_timesteps is not None:
+        cfg["train"]["total_timesteps"] = int(total_timesteps)
+    run_name = run_name or f"ppo_road-{preset}_s{seed}"
+    run_dir = Path(out) / run_name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(json.dumps({"seed": seed, "config": cfg}, indent=1))
+    (run_dir / "versions.json").write_text(json.dumps(versions, indent=1))
+    metadata = {"name": "ppo-road", "run_name": run_name, "config": cfg, "versions": versions}
+    env = make_road_env(cfg, seed)
+    pol = cfg["policy"]
+    act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[pol["activation"]]
+    model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0,
+                policy_kwargs=dict(net_arch=dict(pi=list(pol["net_arch"]), vf=list(pol["net_arch"])),
+                                   activation_fn=act, log_std_init=float(pol["log_std_init"])), **cfg["ppo"])
+    tr = cfg["train"]
+    budget = float(tr["wall_budget_s"])
+    t0 = time.perf_counter()
+
+    class SuiteEval(BaseCallback):
+        """Every ``eval_freq`` steps: export, score on the road suite, keep the best; stop at the budget."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.best, self.history, self._next = np.inf, [], int(tr["eval_freq"])
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self._next:
+                self._next += int(tr["eval_freq"])
+                self.evaluate()
+            return time.perf_counter() - t0 < budget
+
+        def evaluate(self) -> None:
+            exp = from_sb3(self.model, env, env.venv.scaling, metadata)
+            res = suite_score(exp, preset)
+            res.update(timesteps=int(self.num_timesteps), wall_s=time.perf_counter() - t0)
+            self.history.append(res)
+            print(f"[road] {res}", flush=True)
+            if res["score"] < self.best:
+                self.best = res["score"]
+                exp.save(run_dir / f"road_{preset}.npz")
+                self.model.save(run_dir / "best_model.zip")
+                env.save(str(run_dir / "best_vecnormalize.pkl"))
+            (run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
+
+    cb = SuiteEval()
+    model.learn(int(tr["total_timesteps"]), callback=cb, progress_bar=progress_bar)
+    wall = time.perf_counter() - t0
+    cb.evaluate()  # the final model competes for "best" too
+    model.save(run_dir / "model.zip")
+    env.save(str(run_dir / "vecnormalize.pkl"))
+    summary = {"wall_time_s": wall, "total_timesteps": int(model.num_timesteps),
+               "steps_per_s": model.num_timesteps / wall, "best_score": float(cb.best)}
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(f"trained {model.num_timesteps} steps in {wall:.1f} s; run dir {run_dir}; best road score {cb.best:.4f}")
+    return run_dir
+
+
+def run_from_cli(args: Any, versions) -> Path:
+    """train.py's road path: config + ``--preset``/``--total-timesteps`` overrides; a bad config or
+    preset is one line on stderr and exit 2, checked before anything is built."""
+    import sys
+
+    from mrb_gym.road_presets import get_road_preset
+
+    try:
+        cfg = load_road_config(args.config)
+        if args.preset:
+            cfg["env"]["preset"] = get_road_preset(args.preset).name
+        if args.n_envs:
+            cfg["env"]["n_envs"] = int(args.n_envs)
+    except ValueError as e:
+        print(f"train.py: error: {str(e).splitlines()[0]}", file=sys.stderr)
+        raise SystemExit(2) from None
+    return train_road(cfg, args.seed, args.out, args.run_name, versions(), args.progress_bar, args.total_timesteps)

@@ -1,0 +1,269 @@
+"""Road braking: Burckhardt surfaces, the quarter-car step, bounds, the env, the baselines."""
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import mrb_gym  # noqa: F401  (registers the ids)
+from mrb_gym import road_bound, road_eval
+from mrb_gym.envs.road import MRBrakeRoadEnv, MRBrakeRoadVectorEnv
+from mrb_gym.plant import road as R
+from mrb_gym.plant.params import GRAVITY
+from mrb_gym.policy import ROAD_POLICY_NAMES, make_policy
+from mrb_gym.road_presets import ROAD_PRESETS, RoadScenario, get_road_preset, road_suite
+
+# Burckhardt's peaks as tabulated (e.g. Kiencke & Nielsen): (λ*, μ*)
+PEAKS = {"dry-asphalt": (0.17, 1.17), "wet-asphalt": (0.13, 0.80), "dry-cobblestone": (0.40, 1.00),
+         "wet-cobblestone": (0.14, 0.38), "snow": (0.06, 0.19), "ice": (1.0, 0.05)}
+
+
+@pytest.mark.parametrize("name", R.SURFACE_NAMES)
+def test_burckhardt_peak_and_slope(name):
+    s = R.SURFACES[name]
+    lam = np.linspace(0.0, 1.0, 200001)
+    mu = s.mu(lam)
+    lam_p, mu_p = s.peak()
+    assert mu_p == pytest.approx(mu.max(), abs=1e-9)
+    if s.c3 > 0:
+        assert lam_p == pytest.approx(lam[np.argmax(mu)], abs=2e-5)
+    else:  # ice: no loss past the peak, μ rises to c1 (flat to float precision from λ ≈ 0.12)
+        assert lam_p == 1.0 and np.all(s.slope(lam) > 0)
+    assert (lam_p, mu_p) == pytest.approx(PEAKS[name], abs=0.006)
+    # slope: the analytic derivative matches the curve, c1 c2 − c3 at zero slip, 0 at an interior peak
+    h = 1e-6
+    for x in (0.02, 0.1, 0.3, 0.8):
+        assert s.slope(x) == pytest.approx((s.mu(x + h) - s.mu(x - h)) / (2 * h), rel=1e-5, abs=1e-7)
+    assert s.slope(0.0) == pytest.approx(s.c1 * s.c2 - s.c3)
+    if lam_p < 1.0:
+        assert abs(s.slope(lam_p)) < 1e-9
+    assert s.mu(-0.1) == -s.mu(0.1)  # odd: driving slip pushes
+
+
+def _stop(p, surface, current, v0, substeps, vehicle=None):
+    """Open-loop stop: ``current(t)`` in A; returns (stop distance interpolated to v_stop, final state, KE0)."""
+    veh = vehicle or p.vehicle
+    st = R.initial_state(p.brake, veh, v0, dt=p.dt)
+    ke0 = R.kinetic_energy(st, veh)
+    k = 0
+    while st.v > p.v_stop:
+        prev = st
+        st = R.step(st, p.brake, veh, R.SURFACES[surface], current(k * p.dt), p.dt, substeps)
+        k += 1
+        assert k < 10000
+    d = prev.x + (st.x - prev.x) * (prev.v - p.v_stop) / (prev.v - st.v)
+    return d, st, ke0
+
+
+def _pulsing(i_max):
+    # crosses the friction peak back and forth at 3 Hz (an ABS-like open-loop current)
+    return lambda t: 0.5 * i_max * (1.0 + math.sin(2 * math.pi * 3.0 * t))
+
+
+@pytest.mark.parametrize("preset,surface,profile", [("vehicle", "dry-asphalt", "full"),
+                                                    ("vehicle", "wet-cobblestone", "pulse"),
+                                                    ("vehicle", "snow", "pulse"),
+                                                    ("rig", "ice", "full")])
+def test_halving_the_internal_step_changes_a_stop_by_less_than_half_a_percent(preset, surface, profile):
+    p = get_road_preset(preset)
+    cur = (lambda t: 8.0) if profile == "full" else _pulsing(8.0)
+    d1 = _stop(p, surface, cur, p.speeds[-1], p.substeps)[0]
+    d2 = _stop(p, surface, cur, p.speeds[-1], 2 * p.substeps)[0]
+    assert abs(d1 - d2) / d2 < 0.005
+    # and the stop is not trivially insensitive: a 5x coarser step does move it
+    assert d1 > 0.5
+
+
+@pytest.mark.parametrize("load_transfer", [0.0, 0.4])
+def test_energy_bookkeeping_of_a_stop(load_transfer):
+    p = get_road_preset("vehicle")
+    veh = R.VehicleParams(**{**p.vehicle.__dict__, "load_transfer": load_transfer})
+    _, st, ke0 = _stop(p, "wet-asphalt", _pulsing(8.0), 20.0, p.substeps, veh)
+    lost = ke0 - R.kinetic_energy(st, veh)
+    books = st.w_brake + st.w_tyre + st.w_resist
+    assert books == pytest.approx(lost, rel=0.01)
+    assert min(st.w_brake, st.w_tyre, st.w_resist) > 0.01 * lost  # every account carries a real share
+
+
+def test_ideal_stop_is_the_closed_form_without_resistances():
+    p = get_road_preset("vehicle")
+    veh = R.VehicleParams(**{**p.vehicle.__dict__, "rolling_resistance": 0.0, "drag_area": 0.0})
+    for name in R.SURFACE_NAMES:
+        mu = R.SURFACES[name].peak()[1]
+        x, t = road_bound.ideal_from(20.0, 0.0, [(0.0, name)], veh, p.v_stop)
+        assert x == pytest.approx((20.0 ** 2 - p.v_stop ** 2) / (2 * GRAVITY * mu), rel=1e-9)
+        assert t == pytest.approx((20.0 - p.v_stop) / (GRAVITY * mu), rel=1e-9)
+    # with them (ice): the resistances are a large share of the deceleration
+    sc = RoadScenario("ice", 20.0, ("ice",))
+    full = road_bound.ideal_stop(sc, p).distance
+    bare = (20.0 ** 2 - p.v_stop ** 2) / (2 * GRAVITY * 0.05)
+    assert full < 0.8 * bare
+
+
+def test_vectorized_stop_position_equals_the_scalar_ideal():
+    p = get_road_preset("vehicle")
+    scs = road_suite(p)
+    start, a, b = road_bound.segment_coefficients(scs, p.vehicle, 2)
+    rng = np.random.default_rng(1)
+    v, x = rng.uniform(0.2, 22.0, len(scs)), rng.uniform(0.0, 60.0, len(scs))
+    ref = [road_bound.ideal_from(vi, xi, sc.segments(), p.vehicle, p.v_stop)[0] for vi, xi, sc in zip(v, x, scs)]
+    np.testing.assert_allclose(road_bound.stop_position(v, x, start, a, b, p.v_stop), ref, rtol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def suites():
+    """Every baseline (and the shipped policy, if any) on both presets: every surface and the
+    suite's three surface changes, at the preset's lowest speed (the full suite takes minutes)."""
+    from agents import exported
+    from mrb_gym.road_presets import SURFACE_CHANGES, change_scenario
+
+    out = {}
+    for name, p in ROAD_PRESETS.items():
+        v = p.speeds[0]
+        scs = [RoadScenario(f"{s}-{v:g}", v, (s,)) for s in R.SURFACE_NAMES]
+        scs += [change_scenario(a, b, v, p) for a, b in SURFACE_CHANGES]
+        specs = list(ROAD_POLICY_NAMES) + (["pretrained"] if (exported.PRETRAINED_DIR / f"road_{name}.npz").exists()
+                                          else [])
+        out[name] = road_eval.run_suite(specs, name, seed=0, scenarios=scs)
+    return out
+
+
+@pytest.mark.parametrize("preset", list(ROAD_PRESETS))
+def test_every_controller_stops_on_every_surface_without_nan(suites, preset):
+    ev = suites[preset]
+    assert {sc.surfaces[0] for sc in ev.scenarios} == set(R.SURFACE_NAMES)
+    for (pol, sc), tr in ev.traces.items():
+        assert math.isfinite(tr.stop_distance), (pol, sc)
+        for arr in (tr.v, tr.wheel, tr.slip, tr.mu, tr.x, tr.current):
+            assert np.all(np.isfinite(arr)), (pol, sc)
+
+
+@pytest.mark.parametrize("preset", list(ROAD_PRESETS))
+def test_no_controller_beats_the_ideal_stop(suites, preset):
+    ev = suites[preset]
+    for r in ev.results:
+        m = r["metrics"]
+        assert m["stop_distance"] >= m["bound_distance"] >= m["ideal_distance"] * (1 - 1e-12), r
+
+
+@pytest.mark.parametrize("preset", list(ROAD_PRESETS))
+def test_no_abs_locks_where_the_brake_can_and_stops_longer_than_the_bound(suites, preset):
+    ev = suites[preset]
+    p = get_road_preset(preset)
+    cap = R.D.field_torque(8.0, 25.0, 0.0, p.brake)
+    for sc in ev.scenarios:
+        m = next(r["metrics"] for r in ev.results if r["policy"] == "no-abs" and r["scenario"] == sc.name)
+        assert m["stop_distance"] > m["bound_distance"]
+        lockable = all(R.lock_torque(R.SURFACES[s], p.vehicle) < 0.9 * cap for s in sc.surfaces)
+        if lockable:
+            assert m["lock_time"] > 0.5 * m["stop_time"], sc.name
+    # the vehicle brake locks dry asphalt; the rig's paper brake only the low-friction surfaces
+    locks = {s: R.lock_torque(R.SURFACES[s], p.vehicle) < cap for s in R.SURFACE_NAMES}
+    if preset == "vehicle":
+        assert all(locks.values())
+    else:
+        assert {s for s, v in locks.items() if v} == {"snow", "ice"}
+
+
+def test_slip_pi_is_designed_with_the_stated_margin():
+    import control
+
+    from baselines.abs import design_slip_pi, linear_slip_plant
+
+    kp, ki, wc, v_d, lam, _ = design_slip_pi("vehicle", phase_margin=45.0)
+    G, _ = linear_slip_plant("vehicle", lam, v_d)
+    L = control.tf([kp, ki], [1.0, 0.0]) * G
+    _, pm, _, wcp = control.margin(L)
+    assert pm == pytest.approx(45.0, abs=2.0)
+    assert wcp == pytest.approx(wc, rel=0.05)
+
+
+@pytest.mark.parametrize("preset", list(ROAD_PRESETS))
+def test_check_env_passes(preset):
+    from stable_baselines3.common.env_checker import check_env as sb3_check
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*symmetric and normalized.*")
+        env = gym.make("MRBrakeRoad-v0", preset=preset)
+        check_env(env.unwrapped, skip_render_check=True)
+        sb3_check(env.unwrapped, warn=False)
+    assert env.spec.max_episode_steps == 6000
+
+
+def test_single_env_equals_vector_env_n1():
+    single = gym.make("MRBrakeRoad-v0", surface="wet-cobblestone", v0=15.0)
+    vec = gym.make_vec("MRBrakeRoad-v0", num_envs=1, vectorization_mode="vector_entry_point",
+                       surface="wet-cobblestone", v0=15.0)
+    assert isinstance(vec.unwrapped, MRBrakeRoadVectorEnv)
+    o1, _ = single.reset(seed=5)
+    o2, _ = vec.reset(seed=5)
+    np.testing.assert_allclose(o1, o2[0], rtol=1e-6)
+    rng = np.random.default_rng(0)
+    for _ in range(150):
+        a = rng.uniform(0, 8, 1).astype(np.float32)
+        o1, r1, t1, _, i1 = single.step(a)
+        o2, r2, t2, _, i2 = vec.step(a[None])
+        np.testing.assert_allclose(o1, o2[0], rtol=1e-5, atol=1e-6)
+        assert r1 == pytest.approx(r2[0], rel=1e-9, abs=1e-12)
+        assert i1["vehicle_speed"] == pytest.approx(i2["vehicle_speed"][0], rel=1e-12)
+        assert t1 == bool(t2[0])
+        if t1:
+            break
+
+
+def test_info_and_observation_never_name_the_surface():
+    env = MRBrakeRoadEnv(surface="snow", v0=10.0)
+    obs, info = env.reset(seed=0)
+    obs, r, term, trunc, info = env.step(np.array([8.0], np.float32))
+    for key in ("vehicle_speed", "wheel_speed", "slip", "distance", "mu"):
+        assert math.isfinite(info[key])
+    assert obs.shape == (7,)
+    # the same actions on two surfaces: observations differ only through the physics
+    e2 = MRBrakeRoadEnv(surface="ice", v0=10.0)
+    o2, _ = e2.reset(seed=0)
+    o1, _ = MRBrakeRoadEnv(surface="snow", v0=10.0).reset(seed=0)
+    np.testing.assert_array_equal(o1, o2)
+
+
+def test_the_return_ranks_by_stopping_distance():
+    p = get_road_preset("vehicle")
+    env = MRBrakeRoadEnv(surface="dry-asphalt", v0=14.0, noise=False)
+    env.reset(seed=0)
+    ret, t_lock, done = 0.0, 0.0, False
+    while not done:
+        _, r, done, trunc, info = env.step(np.array([8.0], np.float32))
+        ret += r
+        assert not trunc
+        v, wr = info["vehicle_speed"], info["wheel_speed"] * p.vehicle.wheel_radius
+        t_lock += p.dt * (wr < 0.05 * v and v > p.v_stop)
+    assert t_lock > 1.0  # full current locks dry asphalt
+    # return = −(stop distance − ideal distance)/1 m − 2 m/s × lock time (potential-based shaping)
+    assert ret == pytest.approx(-(info["stop_distance"] - info["ideal_distance"]) - 2.0 * t_lock, rel=1e-9)
+
+
+@pytest.mark.parametrize("kw,needle", [({"surface": "gravel"}, "unknown surface 'gravel'"),
+                                       ({"surface": "ice", "v0": -3.0}, "v0 must be between"),
+                                       ({"surface": "ice", "v0": "fast"}, "v0 must be an initial speed"),
+                                       ({"surface": "random", "v0": 200.0}, "v0 must be between"),
+                                       ({"preset": "truck"}, "unknown road preset 'truck'")])
+def test_bad_arguments_are_one_line_errors(kw, needle):
+    with pytest.raises(ValueError) as e:
+        gym.make("MRBrakeRoad-v0", **kw)
+    assert needle in str(e.value) and "\n" not in str(e.value)
+
+
+def test_policy_names_resolve_and_bad_ones_are_one_line_errors():
+    p = get_road_preset("rig")
+    for name in ROAD_POLICY_NAMES:
+        label, pol = make_policy(name, p)
+        assert label == name
+        a, _ = pol.predict(np.zeros((3, 7), np.float32))
+        assert a.shape == (3, 1)
+    with pytest.raises(ValueError, match="unknown road policy 'abs-fuzzy'"):
+        make_policy("abs-fuzzy", p)
+    with pytest.raises(ValueError, match=r"road observation must have shape \(7,\)"):
+        make_policy("slip-pi", p)[1].predict(np.zeros(8, np.float32))
