@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from . import presets
-from .plant.params import PlantParams, _positive, inertia_for_load
+from .plant.params import PlantParams, _positive
 from .plant.road import SURFACE_NAMES, VehicleParams, surface
 
 ROAD_PRESET_NAMES = ("vehicle", "rig")
@@ -80,13 +80,15 @@ VEHICLE = RoadPreset(
                           rolling_resistance=0.015, drag_area=0.30, air_density=1.2),
     speeds=(8.0, 14.0, 20.0), speed_range=(6.0, 22.0), mass_range=(80.0, 120.0))
 
-# Rig scale: the paper's brake (7.1 N·m at 8 A) with the rig's actuator and current sensor; the
-# wheel is the rig's shaft and rotor without the steel load (J from the paper's two inertias
-# extrapolated to 0 kg) at r_L = 0.09 m; 10 m/s is 111 rad/s, below the rig's 127.5 rad/s.
+# Rig scale: the paper's brake (7.1 N·m at 8 A) with the rig's actuator and current sensor on a
+# small wheel of r_L = 0.09 m (the paper's load radius): a 3 kg solid wheel (½ m r² = 0.012 kg·m²)
+# plus the brake rotor and shaft (0.003 kg·m²).  Not the rig's 0.142 kg·m² shaft: with it the
+# wheel's own deceleration would take 2.9 N·m and the brake could not reach peak slip even on
+# snow.  10 m/s is 111 rad/s, below the rig's 127.5 rad/s.
 _RIG_BRAKE = presets.get_params("rig")
 RIG = RoadPreset(
     name="rig", brake=_RIG_BRAKE,
-    vehicle=VehicleParams(mass=30.0, wheel_radius=0.09, wheel_inertia=float(inertia_for_load(0.0)),
+    vehicle=VehicleParams(mass=30.0, wheel_radius=0.09, wheel_inertia=0.015,
                           relaxation_length=0.05, rolling_resistance=0.015, drag_area=0.0),
     speeds=(4.0, 7.0, 10.0), speed_range=(3.0, 11.0), mass_range=(20.0, 40.0))
 

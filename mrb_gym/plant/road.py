@@ -208,15 +208,23 @@ def step(state: RoadState, brake: PlantParams, vehicle: VehicleParams, road: Bur
         V.drag_coefficient, V.load_transfer, V.slip_eps, GRAVITY
     inv_m = 1.0 / m_
 
+    g_rr, fz0 = crr * grav, m_ * grav
+    transfer = isinstance(chi, np.ndarray) or chi != 0.0
+
     def rates(v, w, lam, t_field):
         mu = _mu(lam, road, xp)
         drag = kd * v * v
-        acc = ((mu + crr) * grav + drag * inv_m) / (1.0 - (mu + crr) * chi)  # m/s², deceleration
-        fz = m_ * (grav + chi * acc)
+        if transfer:
+            acc = ((mu + crr) * grav + drag * inv_m) / (1.0 - (mu + crr) * chi)  # m/s², deceleration
+            fz = m_ * (grav + chi * acc)
+        else:
+            acc = mu * grav + (g_rr + drag * inv_m)
+            fz = fz0
         fx = mu * fz
         tb = t_field + vg * w
-        slip_v = v - w * r
-        dlam = (slip_v - xp.maximum(xp.maximum(v, w * r), eps) * lam) * inv_sig
+        wr = w * r
+        slip_v = v - wr
+        dlam = (slip_v - xp.maximum(xp.maximum(v, wr), eps) * lam) * inv_sig
         return -acc, (fx * r - tb) * inv_j, dlam, tb * w, fx * slip_v, (crr * fz + drag) * v
 
     h = dt / substeps
