@@ -22,7 +22,6 @@ from baselines.pid import PaperPID, batch_observation, shape_action
 from mrb_gym.envs import observation as ob
 from mrb_gym.envs.road import OBS_DIM, signals_from_observation
 from mrb_gym.plant import dynamics as D
-from mrb_gym.plant.params import GRAVITY
 from mrb_gym.plant.road import SURFACES, normal_load
 from mrb_gym.policy import ROAD_POLICY_NAMES
 from mrb_gym.road_presets import RoadPreset, get_road_preset
@@ -60,8 +59,8 @@ APPLY, HOLD, RELEASE, HOLD_LOW, REAPPLY = range(5)
 #: the road suite: mean stop distance / bound + longest lock-up), started from a_th = 1.3 μ*_dry g,
 #: ramps scaled by the actuator lag.
 ABS_GAINS = {
-    "vehicle": {"a_th": 15.0, "slip_th": 0.2, "t_apply": 0.05, "t_reapply": 0.4, "release_frac": 0.5,
-                "reapply_frac": 0.8},
+    "vehicle": {"a_th": 4.16, "slip_th": 0.541, "t_apply": 0.0485, "t_reapply": 0.185, "release_frac": 0.195,
+                "reapply_frac": 0.36},  # 41 samples: score 1.95 -> 1.57 (mean stop/bound 1.232 -> 1.236, lock 0.72 -> 0.33 s)
     "rig": {"a_th": 15.0, "slip_th": 0.2, "t_apply": 0.24, "t_reapply": 1.9, "release_frac": 0.5,
             "reapply_frac": 0.8},
 }
@@ -240,7 +239,9 @@ class SlipPI:
     def for_preset(cls, preset: "str | RoadPreset", dt: float | None = None) -> "SlipPI":
         p = get_road_preset(preset)
         kp, ki, _, v_d, lam, m0 = design_slip_pi(p)
-        return cls(kp, ki, lam, v_d, m0, float(np.max(p.brake.i_max)), dt or p.dt)
+        i_max = float(np.max(p.brake.i_max))
+        # the rig's brake cannot hold dry asphalt's peak (31 N·m > 7.1): start saturated, at i_max
+        return cls(kp, ki, lam, v_d, min(m0, i_max), i_max, dt or p.dt)
 
     def reset(self) -> None:
         self._z: NDArray | None = None

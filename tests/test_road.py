@@ -218,7 +218,7 @@ def test_single_env_equals_vector_env_n1():
 def test_info_and_observation_never_name_the_surface():
     env = MRBrakeRoadEnv(surface="snow", v0=10.0)
     obs, info = env.reset(seed=0)
-    obs, r, term, trunc, info = env.step(np.array([8.0], np.float32))
+    obs, *_, info = env.step(np.array([8.0], np.float32))
     for key in ("vehicle_speed", "wheel_speed", "slip", "distance", "mu"):
         assert math.isfinite(info[key])
     assert obs.shape == (7,)
@@ -267,3 +267,17 @@ def test_policy_names_resolve_and_bad_ones_are_one_line_errors():
         make_policy("abs-fuzzy", p)
     with pytest.raises(ValueError, match=r"road observation must have shape \(7,\)"):
         make_policy("slip-pi", p)[1].predict(np.zeros(8, np.float32))
+
+
+@pytest.mark.parametrize("preset", list(ROAD_PRESETS))
+def test_pretrained_resolves_to_the_shipped_road_policy(preset):
+    from agents import exported
+
+    label, pol = make_policy("pretrained", get_road_preset(preset))
+    assert label == "pretrained"
+    assert pol.obs_mean.shape == (7,)
+    ref = exported.load_policy(exported.PRETRAINED_DIR / f"road_{preset}.npz")
+    obs = np.random.default_rng(0).uniform(-1, 1, (5, 7)).astype(np.float32)
+    np.testing.assert_array_equal(pol.predict(obs)[0], ref.predict(obs)[0])
+    with pytest.raises(ValueError, match=r"shape \(7,\)"):
+        pol.predict(np.zeros(8, np.float32))

@@ -24,7 +24,6 @@ work, the tyre slip losses and the resistance work, so a stop's energy can be au
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 from typing import NamedTuple
 
