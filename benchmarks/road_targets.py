@@ -51,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
         share = road_eval.gap_share(ev)
         print(f"preset {preset}: policy {pol}; gap share per controller: "
               + ", ".join(f"{k} {v:+.3f}" for k, v in share.items()))
+        print("  gap share of summed distances: "
+              + ", ".join(f"{k} {v:+.3f}" for k, v in road_eval.gap_share_total(ev).items()))
         for name, fig, ok in targets(ev, pol):
             print(f"  {name:46s} {fig:8.3f}  {'met' if ok else 'NOT met'}")
         ratios = {p: np.mean([r["metrics"]["distance_ratio"] for r in ev.results if r["policy"] == p])

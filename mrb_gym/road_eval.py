@@ -141,7 +141,8 @@ class RoadEvaluation:
 
     def to_json(self) -> dict:
         return {"preset": self.preset, "suite": "road", "units": UNITS, "results": self.results,
-                "bounds": [{"scenario": k, **v} for k, v in self.bounds.items()], "gap_share": gap_share(self)}
+                "bounds": [{"scenario": k, **v} for k, v in self.bounds.items()], "gap_share": gap_share(self),
+                "gap_share_total": gap_share_total(self)}
 
 
 def gap_share(ev: RoadEvaluation, classical: Sequence[str] = CLASSICAL) -> dict[str, float | None]:
@@ -159,6 +160,20 @@ def gap_share(ev: RoadEvaluation, classical: Sequence[str] = CLASSICAL) -> dict[
             shares.append((best - ev.distance(pol, sc.name)) / gap if gap > 1e-9 else 0.0)
         out[pol] = float(np.mean(shares))
     return out
+
+
+def gap_share_total(ev: RoadEvaluation, classical: Sequence[str] = CLASSICAL) -> dict[str, float | None]:
+    """Per policy: (Σ d_classical_best − Σ d_policy)/(Σ d_classical_best − Σ d_bound) over the suite.
+
+    The distance-weighted reading of ``gap_share``: on ice the best classical stop is within
+    centimetres of the bound, so one scenario's ratio there can swing the mean by whole units."""
+    cl = [c for c in classical if c in ev.policies]
+    if not cl:
+        return {}
+    best = sum(min(ev.distance(c, sc.name) for c in cl) for sc in ev.scenarios)
+    bound = sum(ev.bounds[sc.name]["bound_distance"] for sc in ev.scenarios)
+    return {pol: float((best - sum(ev.distance(pol, sc.name) for sc in ev.scenarios)) / (best - bound))
+            for pol in ev.policies}
 
 
 def run_suite(policy_specs: Sequence[str] | None = None, preset: str = "vehicle", seed: int = 0,
@@ -209,15 +224,17 @@ def format_tables(ev: RoadEvaluation) -> str:
         m = r["metrics"]
         out.append(f"{r['scenario'][:28]:28s} {r['policy'][:12]:12s} " + " ".join(
             f"{'—':>9s}" if m[c] is None else f"{m[c]:9.3f}" for c in cols))
-    share = gap_share(ev)
+    share, total = gap_share(ev), gap_share_total(ev)
     out += ["", f"{'policy':12s} {'mean d/bound':>12s} {'worst d/bound':>13s} {'max lock s':>10s} "
-                f"{'gap share':>9s}   (gap share: mean of (d_best_classical − d)/(d_best_classical − d_bound))"]
+                f"{'gap share':>9s} {'of sums':>8s}   (gap share: mean over the suite of "
+                "(d_best_classical − d)/(d_best_classical − d_bound); of sums: the same ratio of summed distances)"]
     for pol in ev.policies:
         rows = [r["metrics"] for r in ev.results if r["policy"] == pol]
         ratios = [m["distance_ratio"] for m in rows if m["distance_ratio"] is not None]
         s = share.get(pol)
         out.append(f"{pol[:12]:12s} {np.mean(ratios):12.4f} {np.max(ratios):13.4f} "
-                   f"{max(m['longest_lock'] for m in rows):10.2f} {'—' if s is None else format(s, '9.3f'):>9s}")
+                   f"{max(m['longest_lock'] for m in rows):10.2f} {'—' if s is None else format(s, '9.3f'):>9s} "
+                   f"{'—' if total.get(pol) is None else format(total[pol], '8.3f'):>8s}")
     return "\n".join(out)
 
 

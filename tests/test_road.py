@@ -281,3 +281,22 @@ def test_pretrained_resolves_to_the_shipped_road_policy(preset):
     np.testing.assert_array_equal(pol.predict(obs)[0], ref.predict(obs)[0])
     with pytest.raises(ValueError, match=r"shape \(7,\)"):
         pol.predict(np.zeros(8, np.float32))
+
+
+def test_evaluate_suite_road_writes_json_and_bad_preset_is_one_line(tmp_path, capsys):
+    import json
+
+    import evaluate
+
+    out = tmp_path / "road.json"
+    assert evaluate.main(["--suite", "road", "--preset", "rig", "--policy", "no-abs", "--policy", "slip-pi",
+                          "--no-plots", "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["suite"] == "road" and d["preset"] == "rig"
+    assert len(d["results"]) == 2 * 21 and set(d["gap_share"]) == {"no-abs", "slip-pi"}
+    assert "gap share" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:
+        evaluate.main(["--suite", "road", "--preset", "truck", "--no-plots"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("evaluate.py: error: unknown road preset 'truck'") and "\n" not in err
