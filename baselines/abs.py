@@ -55,14 +55,14 @@ class NoABS:
 
 APPLY, HOLD, RELEASE, HOLD_LOW, REAPPLY = range(5)
 
-#: ABSRule parameters per road preset, from ``scripts/tune_road_abs.py`` (a (1+1) random search on
-#: the road suite: mean stop distance / bound + longest lock-up), started from a_th = 1.3 μ*_dry g,
-#: ramps scaled by the actuator lag.
+#: ABSRule parameters per road preset, from ``scripts/tune_road_abs.py --preset NAME`` (a (1+1)
+#: random search on the road suite: mean stop distance / bound + longest lock-up in s), started
+#: from a_th = 15 m/s² (1.3 μ*_dry g), λ_th = 0.2, ramps scaled by the actuator lag.
 ABS_GAINS = {
     "vehicle": {"a_th": 4.16, "slip_th": 0.541, "t_apply": 0.0485, "t_reapply": 0.185, "release_frac": 0.195,
                 "reapply_frac": 0.36},  # 41 samples: score 1.95 -> 1.57 (mean stop/bound 1.232 -> 1.236, lock 0.72 -> 0.33 s)
-    "rig": {"a_th": 15.0, "slip_th": 0.2, "t_apply": 0.24, "t_reapply": 1.9, "release_frac": 0.5,
-            "reapply_frac": 0.8},
+    "rig": {"a_th": 9.22, "slip_th": 0.293, "t_apply": 0.0719, "t_reapply": 0.284, "release_frac": 0.0942,
+            "reapply_frac": 0.212},  # 30 samples: score 1.89 -> 1.49
 }
 
 
