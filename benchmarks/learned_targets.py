@@ -5,7 +5,7 @@
 
 Uses the shared metrics (``mrb_gym.metrics.trace_metrics``: IAE over the 20 s, settling in the
 2 % band, excursion below the target after first reaching it) and the time-optimal bound
-(``baselines.time_optimal``).  Checked: (1) IAE below the paper PID's on every paper test under
+(``mrb_gym.bounds``).  Checked: (1) IAE below the paper PID's on every paper test under
 both presets, and mean IAE not worse than the tuned PI's; (2) mean IAE on a seeded random
 suite (rig preset, randomized plant, noise) >= 20 % below the paper PID's, no stall, every
 episode reaching the target; (3) settling within 1.15x of the bound; (4) undershoot <= 1 %.
@@ -23,7 +23,7 @@ import numpy as np
 
 from mrb_gym.metrics import charged_iae, trace_metrics
 from mrb_gym.policy import make_policy
-from mrb_gym.rollout import run
+from mrb_gym.rollout import run_suite
 from mrb_gym.scenarios import suite
 from mrb_gym.targets import bound_iae, paper_test_rows
 
@@ -36,15 +36,14 @@ def _random_suite(a) -> bool:
     res = {n: [] for n in ("policy", *others)}
     stalls = unreached = 0
     scenarios = suite(a.suite_seed, a.episodes)
-    for k, sc in enumerate(scenarios):
-        tr = run(pol, sc, preset="rig", seed=k, randomize=True)
+    for sc, tr in zip(scenarios, run_suite(pol, scenarios, preset="rig", randomize=True)):  # episode k: seed k
         m = trace_metrics(tr)
         res["policy"].append(charged_iae(tr, sc.duration))
         stalls += int(tr.terminated)
         unreached += int(m["t_reach"] is None)
-        for n, p in others.items():
-            r = run(p, sc, preset="rig", seed=k, randomize=True)
-            res[n].append(charged_iae(r, sc.duration))
+    for n, p in others.items():
+        res[n] = [charged_iae(r, sc.duration)
+                  for sc, r in zip(scenarios, run_suite(p, scenarios, preset="rig", randomize=True))]
     mean = {n: float(np.mean(v)) for n, v in res.items()}
     gain = 1.0 - mean["policy"] / mean["pid"]
     good = gain >= 0.20 and stalls == 0 and unreached == 0

@@ -15,8 +15,12 @@ COLUMNS = (
     ("missed", "-"), ("sent", "-"), ("seq", "-"), ("rig_time_us", "µs"), ("speed", "rad/s"),
     ("force", "N"), ("torque", "N·m"), ("current", "A"), ("temperature", "°C"), ("applied", "A"),
     ("status", "-"), ("target", "rad/s"), ("action", "A"), ("command", "A"), ("event", "-"),
+    # appended in round 4 (older logs lack them; read_log gives NaN / ""):
+    ("write_ms", "ms"),  # time the command write took to be acknowledged
+    ("late_by", "-"),  # on a missed deadline: "loop" (woke up or computed late) or "rig" (answered late)
 )
 NAMES = tuple(c for c, _ in COLUMNS)
+TEXT_COLUMNS = ("event", "late_by")
 
 
 class TickLog:
@@ -26,16 +30,19 @@ class TickLog:
     ----------
     path : str or Path
         CSV file; its parent directory is created.
+    overwrite : bool
+        False: refuse an existing file (FileExistsError), atomically (``open(..., "x")``).
     """
 
-    def __init__(self, path: "str | Path") -> None:
+    def __init__(self, path: "str | Path", overwrite: bool = True) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "w", newline="", buffering=1 << 16)
+        self._f = open(self.path, "w" if overwrite else "x", newline="", buffering=1 << 16)
         self._f.write(",".join(NAMES) + "\n")
         self._f.flush()
 
-    def row(self, tick, t, wake_late, read, latency, missed, sent, r, target, action, command, event="") -> None:
+    def row(self, tick, t, wake_late, read, latency, missed, sent, r, target, action, command, event="",
+            write=math.nan, late_by="") -> None:
         """One tick; times in s (written in ms), ``r`` a Reading or None."""
         if r is None:
             meas = ","  * 8  # the nine Reading columns, empty
@@ -43,7 +50,8 @@ class TickLog:
             meas = (f"{r.seq},{r.time_us},{r.speed:.6g},{r.force:.6g},{r.torque:.6g},{r.current:.6g},"
                     f"{r.temperature:.6g},{r.applied:.6g},{r.status}")
         self._f.write(f"{tick},{t:.6f},{wake_late * 1e3:.4f},{read * 1e3:.4f},{latency * 1e3:.4f},"
-                      f"{int(missed)},{int(sent)},{meas},{target:.6g},{action:.6g},{command:.6g},{event}\n")
+                      f"{int(missed)},{int(sent)},{meas},{target:.6g},{action:.6g},{command:.6g},{event},"
+                      f"{write * 1e3:.4f},{late_by}\n")
         self._f.flush()
 
     def close(self) -> None:
@@ -51,16 +59,65 @@ class TickLog:
             self._f.close()
 
 
-def read_log(path: "str | Path") -> dict[str, np.ndarray]:
-    """Columns of a tick log as float arrays (``event`` as str); empty cells are NaN."""
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    out: dict[str, np.ndarray] = {}
-    for name in NAMES:
-        vals = [r.get(name, "") or "" for r in rows]
-        out[name] = np.array(vals, dtype=object) if name == "event" else np.array(
-            [float(v) if v not in ("",) else math.nan for v in vals])
+def read_log(path: "str | Path", required: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Columns of a tick log: float arrays (``TEXT_COLUMNS`` as str), empty cells NaN, blank lines skipped.
+
+    Every column of ``NAMES`` is present (NaN where the file lacks it); columns the file adds
+    are kept, as floats where they are numbers.  ``line`` holds each row's line number in the
+    file (1 = the header), for messages that name it.
+
+    Raises
+    ------
+    ValueError
+        One line naming the file and line: a missing ``required`` column, a row of the wrong
+        length, a cell of a numeric column that is not a number.  (An unreadable file raises
+        OSError.)
+    """
+    p = Path(path)
+    with open(p, newline="") as f:
+        rd = csv.reader(f)
+        header = [h.strip() for h in next(rd, [])]
+        if not header:
+            raise ValueError(f"{p}: empty file (line 1: expected a CSV header)")
+        missing = [c for c in required if c not in header]
+        if missing:
+            raise ValueError(f"{p}: line 1: missing column(s) {missing} (a log of `python -m hw_adapter run`?)")
+        rows, lines = [], []
+        for lineno, row in enumerate(rd, start=2):
+            if not any(c.strip() for c in row):
+                continue
+            if len(row) != len(header):
+                raise ValueError(f"{p}: line {lineno}: {len(row)} cells, the header has {len(header)}")
+            rows.append([c.strip() for c in row])
+            lines.append(lineno)
+    out: dict[str, np.ndarray] = {"line": np.array(lines, dtype=np.int64)}
+    for name in dict.fromkeys(NAMES + tuple(header)):
+        if name not in header:
+            text = name in TEXT_COLUMNS
+            out[name] = np.full(len(rows), "" if text else math.nan, dtype=object if text else float)
+            continue
+        k = header.index(name)
+        cells = [r[k] for r in rows]
+        if name in TEXT_COLUMNS:
+            out[name] = np.array(cells, dtype=object)
+            continue
+        try:
+            out[name] = np.array([float(v) if v else math.nan for v in cells])
+        except ValueError:
+            bad = next(j for j, v in enumerate(cells) if v and not _is_number(v))
+            if name not in NAMES:  # a column this version does not know: kept as text
+                out[name] = np.array(cells, dtype=object)
+                continue
+            raise ValueError(f"{p}: line {lines[bad]}: column {name!r}: not a number: {cells[bad]!r}") from None
     return out
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
 
 
 def control_rows(cols: dict[str, np.ndarray]) -> np.ndarray:
@@ -76,7 +133,9 @@ def timing_stats(cols: dict[str, np.ndarray], rate: float) -> dict[str, float]:
     n = int(np.sum(ctl))
     miss = int(np.nansum(cols["missed"][ctl]))
     pct = (lambda q: float(np.percentile(lat, q)) if lat.size else math.nan)
+    by = cols["late_by"][ctl]
     return {"rate_hz": rate, "ticks": n, "missed": miss, "missed_pct": 100.0 * miss / max(n, 1),
+            "missed_loop": int(np.sum(by == "loop")), "missed_rig": int(np.sum(by == "rig")),
             "latency_p50_ms": pct(50), "latency_p99_ms": pct(99), "latency_max_ms": float(np.max(lat)) if lat.size else math.nan,
             "withheld": int(np.sum(ctl & (cols["sent"] == 0)))}
 
