@@ -131,6 +131,17 @@ def reset_options(options: dict | None) -> dict:
     return options
 
 
+def _from_dict(cls, value: Any, what: str):
+    """``cls(**value)`` for a dict (an unknown field is a ValueError naming it), else ``value``."""
+    if not isinstance(value, dict):
+        return value
+    names = {f.name for f in fields(cls)}
+    bad = sorted(set(value) - names)
+    if bad:
+        raise ValueError(f"{what}: unknown field(s) {bad}; valid: {sorted(names)}")
+    return cls(**value)
+
+
 def _numeric(a: Any) -> np.ndarray:
     """``a`` as float64, refusing text and objects (numpy would turn the string "3" into 3 A)."""
     arr = np.asarray(a)
@@ -178,8 +189,16 @@ class BatchSim:
         if not (isinstance(substeps, int) and substeps >= 1):
             raise ValueError(f"substeps must be an int >= 1, got {substeps!r}")
         # plain dicts too, so config files (rl-baselines3-zoo's env_kwargs, TOML) can set them
-        reward = RewardConfig(**reward) if isinstance(reward, dict) else reward
-        randomize = Randomization(**randomize) if isinstance(randomize, dict) else randomize
+        reward = _from_dict(RewardConfig, reward, "reward")
+        randomize = _from_dict(Randomization, randomize, "randomize")
+        if not isinstance(randomize, (bool, Randomization)):
+            raise ValueError(f"randomize must be True, False, a Randomization or a dict of its fields, got {randomize!r}")
+        if noise is not None and not isinstance(noise, bool):
+            raise ValueError(f"noise must be True, False or None (the preset's sensors), got {noise!r}")
+        if reward is not None and not isinstance(reward, RewardConfig):
+            raise ValueError(f"reward must be a RewardConfig, a dict of its fields or None, got {reward!r}")
+        if sampler is not None and not isinstance(sampler, RandomScenarioSampler):
+            raise ValueError(f"sampler must be a RandomScenarioSampler or None, got {sampler!r}")
         self.n, self.dt, self.substeps, self.scalar = n, float(dt), substeps, scalar
         # ``params`` (a parameter file or PlantParams, e.g. an identified rig) overrides ``preset``
         self.nominal = presets.get_params(preset if params is None else params)
