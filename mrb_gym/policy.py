@@ -83,6 +83,10 @@ register_policy("excite", "mrb_gym.excitation:ExcitationPolicy.for_plant",
 
 #: Controller names every front end (evaluate.py, the rig loop) understands.
 POLICY_NAMES = tuple(registry)
+#: The road task's controllers (``baselines.abs``, for a ``RoadPreset``: they read the road's
+#: observation, so they are not in the rig's ``registry``); with a RoadPreset, ``pretrained`` is
+#: the shipped road policy.
+ROAD_POLICY_NAMES = ("no-abs", "abs-rule", "slip-pi", "abs-pid")
 
 
 def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str, Policy]:
@@ -111,7 +115,12 @@ def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str
         One line naming the problem: an unknown name, a missing or unreadable file.
     """
     from . import presets
+    from .road_presets import RoadPreset
 
+    if spec in ROAD_POLICY_NAMES or isinstance(preset, RoadPreset):
+        from baselines.abs import make_road_policy
+
+        return make_road_policy(spec, preset if isinstance(preset, RoadPreset) else "vehicle", dt)
     params = presets.get_params(preset)
     if spec in registry:
         s = registry[spec]
