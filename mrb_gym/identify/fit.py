@@ -356,13 +356,18 @@ def fit_holding(log: RigLog, base: PlantParams, *, hold: Sequence[str] = (), max
             break
         for k, why in soft.items():
             v = values_of(base)[k]
-            say(f"holding {k} at the base's {v:.4g} {BY_NAME[k].unit}: the log leaves it open ({why.split(' ', 1)[1]})")
+            say(f"holding {k} at the base's {v:.4g} {BY_NAME[k].unit}: the log leaves it open {_reason(why)}")
         hold = hold + list(soft)
-        auto.update({k: f"left open by the log: {why.split(' ', 1)[1]}" for k, why in soft.items()})
+        auto.update({k: f"left open by the log {_reason(why)}" for k, why in soft.items()})
         res = fit(log, base, hold=hold, max_rel_ci=math.inf, **kw)
         res.held.update(auto)
     check_identified(res, max_rel_ci)
     return res
+
+
+def _reason(why: str) -> str:
+    """``"(95 % CI ...)"`` of an ``unidentified`` entry ``"name (95 % CI ...)"``."""
+    return why.split(" ", 1)[1]
 
 
 def unidentified(res: FitResult, max_rel_ci: float = MAX_REL_CI) -> dict[str, str]:
