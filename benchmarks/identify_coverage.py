@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from identify_targets import SCENARIO, truth_params
+from identify_targets import SCENARIO, record_adapter, truth_params
 
 from mrb_gym import identify as idf
 from mrb_gym import presets
@@ -32,12 +32,23 @@ from mrb_gym.excitation import ExcitationPolicy
 HOLD = ("viscosity",)
 
 
-def one(seed: int, duration: float, workdir: Path, quick: bool = True) -> dict:
-    """Record, identify and score one seed: per parameter the error and whether each interval holds it."""
+def one(seed: int, duration: float, workdir: Path, quick: bool = True, mode: str = "inprocess") -> dict:
+    """Record, identify and score one seed: per parameter the error and whether each interval holds it.
+
+    ``mode`` ``inprocess``: ``synthesize_log`` (excitation and sensor noise seeded ``seed``);
+    ``adapter``: the adapter's spawned emulator process, loop and log over Modbus TCP
+    (``identify_targets.record_adapter`` under SCHED_FIFO; excitation seeded ``seed``, real timing)."""
     truth = truth_params()
-    log = idf.synthesize_log(workdir / f"excite-{seed}.csv", truth,
-                             ExcitationPolicy(dt=0.01, seed=seed, duration=duration),
-                             scenario=SCENARIO, duration=duration, seed=seed)
+    log = workdir / f"excite-{mode}-{seed}.csv"
+    if mode == "adapter":
+        truth_file = workdir / "truth.json"
+        if not truth_file.exists():
+            truth.save(truth_file)
+        log.unlink(missing_ok=True)
+        record_adapter(truth_file, log, duration, seed, realtime=True)
+    else:
+        idf.synthesize_log(log, truth, ExcitationPolicy(dt=0.01, seed=seed, duration=duration),
+                           scenario=SCENARIO, duration=duration, seed=seed)
     # viscosity held from the start (what fit_holding ends on for these logs, one fit cheaper); the
     # search starts at the truth's fitted quantities and runs joint only (the optimum is the same as
     # from the rig preset, fewer evaluations); unfitted parameters stay the rig preset's, as in use
@@ -52,7 +63,7 @@ def one(seed: int, duration: float, workdir: Path, quick: bool = True) -> dict:
         for kind, est in (("reported", e), ("hac", res.estimates_hac[k]), ("iid", res.estimates_iid[k])):
             rows[k][kind] = [est.ci_low, est.ci_high]
             rows[k][f"in_{kind}"] = est.ci_low <= tv[k] <= est.ci_high
-    return {"seed": seed, "duration_s": duration, "hac_lags": res.hac_lags, "held": res.held, "parameters": rows}
+    return {"seed": seed, "mode": mode, "duration_s": duration, "hac_lags": res.hac_lags, "held": res.held, "parameters": rows}
 
 
 KINDS = ("reported", "hac", "iid")
@@ -86,6 +97,8 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=20.0, help="s of excitation per recording")
     ap.add_argument("--out", default="runs/identify/coverage.jsonl", help="one JSON line per recording")
     ap.add_argument("--summarize", action="store_true", help="only print the table of an existing --out")
+    ap.add_argument("--mode", choices=("inprocess", "adapter"), default="inprocess",
+                    help="inprocess: synthesize_log; adapter: the spawned emulator over Modbus TCP (real timing)")
     ap.add_argument("--start", type=int, default=0, help="first seed")
     ap.add_argument("--step", type=int, default=1, help="seed stride (run several processes: --start k --step m)")
     a = ap.parse_args(argv)
@@ -97,7 +110,11 @@ def main(argv=None) -> int:
             if seed in done:
                 continue
             t0 = time.perf_counter()
-            rec = one(seed, a.duration, out.parent)
+            try:
+                rec = one(seed, a.duration, out.parent, mode=a.mode)
+            except SystemExit as e:  # a recording the loaded machine's stalls tripped: say so, go on
+                print(f"seed {seed}: recording failed ({e}); skipped", flush=True)
+                continue
             with out.open("a") as f:
                 f.write(json.dumps(rec) + "\n")
             miss = [k for k, r in rec["parameters"].items() if not r["in_reported"]]

@@ -23,6 +23,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -62,8 +63,9 @@ def record_cli(truth: Path, log: Path, duration: float, seed: int, realtime: boo
     return True
 
 
-def record_adapter(truth: Path, log_path: Path, duration: float, seed: int) -> None:
-    """The adapter's spawned emulator, loop, supervisor and log, with the excitation policy."""
+def record_adapter(truth: Path, log_path: Path, duration: float, seed: int, realtime: bool = False) -> None:
+    """The adapter's spawned emulator, loop, supervisor and log, with the excitation policy
+    (``realtime``: this process and the emulator under SCHED_FIFO, as ``--realtime`` does)."""
     from hw_adapter.__main__ import spawn_emulator, stop_emulator
     from hw_adapter.log import TickLog
     from hw_adapter.loop import LoopConfig, run_loop
@@ -75,7 +77,11 @@ def record_adapter(truth: Path, log_path: Path, duration: float, seed: int) -> N
     rate = 100.0
     T = 1.0 / rate
     i_max = float(params.i_max)
-    emu, url = spawn_emulator(str(truth), SCENARIO)
+    if realtime:
+        from hw_adapter.realtime import set_realtime
+
+        set_realtime(50)
+    emu, url = spawn_emulator(str(truth), SCENARIO, ("--realtime", "50") if realtime else ())
     try:
         rig = open_rig(url, torque_arm=float(params.sensors.torque_arm), timeout=0.05)  # s; a shared machine answers late at times
         rig.connect()
@@ -90,6 +96,8 @@ def record_adapter(truth: Path, log_path: Path, duration: float, seed: int) -> N
             rig.close()
     finally:
         stop_emulator(emu)
+        if realtime:  # back to ordinary scheduling: the fit that follows must not hog a core
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     print(f"adapter: {res.reason} (outcome {res.outcome})")
     if res.outcome != "ok":
         raise SystemExit(f"the excitation run did not complete: {res.reason}")
@@ -139,7 +147,7 @@ def main(argv=None) -> int:
         else:
             mode = "adapter"
     if mode == "adapter":
-        record_adapter(truth_file, log, a.duration, a.seed)
+        record_adapter(truth_file, log, a.duration, a.seed, a.realtime)
     elif mode == "inprocess":
         idf.synthesize_log(log, truth, ExcitationPolicy(dt=0.01, seed=a.seed, duration=a.duration),
                            scenario=SCENARIO, duration=a.duration, seed=a.seed)
