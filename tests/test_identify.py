@@ -268,3 +268,15 @@ def test_cli_holds_what_the_log_leaves_open_and_keeps_the_result_when_the_plot_f
     meta = json.loads(out.read_text())["_meta"]
     assert "viscosity" in meta["held"] and "viscosity" not in meta["ci95"]
     assert presets.get_params(str(out)).viscosity == BASE.viscosity
+
+
+def test_the_write_window_comes_from_the_logged_timing(fitted):
+    """The in-process recorder starts each write after a 0.05 ms wake-up and a 0.2 ms read and has
+    it acknowledged 0.4 ms after the tick: the rig took it within ±0.075 ms of the window's middle."""
+    _, res, d = fitted
+    assert res.replay.timed
+    assert res.replay.write_halfwidth == pytest.approx(0.5 * (0.4e-3 - 0.05e-3 - 0.2e-3), rel=0.02)
+    log = idf.read_log(d / "excite.csv")
+    shifted = idf.build_replay(log, idf.PLANT_DT, BASE, write_shift=2 * idf.PLANT_DT)
+    # moving every write by two plant steps moves the commands with it
+    assert np.count_nonzero(shifted.u != res.replay.u) > 100

@@ -65,7 +65,7 @@ class FitResult:
                 "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                 "base": base_name, "log_duration_s": round(self.log.duration, 3),
                 "held": dict(self.held), "ci_method": f"HAC (Newey-West, Bartlett kernel, {self.hac_lags} lags) + held parameters "
-                              f"considered at ±{100 * HELD_REL_CI:g} % (95 %)",
+                              f"considered at ±{100 * HELD_REL_CI:g} % (95 %) + command timing",
                 "ci95": {k: [e.ci_low, e.ci_high] for k, e in self.estimates.items()},
                 "units": {k: e.unit for k, e in self.estimates.items()},
                 "residual_rms": {f"{k} [{UNITS[k]}]": v for k, v in self.rms.items()},
@@ -199,6 +199,28 @@ def consider_covariance(rep: Replay, base: PlantParams, sig: dict, vals: dict, n
     return out
 
 
+def timing_covariance(log: RigLog, base: PlantParams, dt: float, sig: dict, vals: dict, J: NDArray,
+                      rep: Replay) -> NDArray:
+    """Covariance from when the rig took each command, which the log bounds but does not fix.
+
+    A write reached the rig between its start and its acknowledgement (``Replay.write_halfwidth``
+    either side of the middle the replay uses).  Where that window straddles a plant step's
+    start, the command's first step is unknown, and the dead time and lags absorb the
+    difference.  The window's offset is a consider parameter, uniform over ±half-width: a secant
+    of the residuals between the replays with every write moved to either edge,
+    ``S = −(JᵀJ)⁺ Jᵀ Δr / (2h)``, enters as ``(h²/3) S Sᵀ``.
+    """
+    h = rep.write_halfwidth
+    if not rep.timed or h <= 0.0:
+        return np.zeros((J.shape[1], J.shape[1]))
+    r = [_scaled(rp, sig, simulate(rp, base, [vals]), OUTPUTS)[0]
+         for rp in (build_replay(log, dt, base, write_shift=sh) for sh in (h, -h))]
+    if r[0].shape != r[1].shape:
+        return np.zeros((J.shape[1], J.shape[1]))
+    s = -np.linalg.pinv(J) @ ((r[0] - r[1]) / (2.0 * h))
+    return (h * h / 3.0) * np.outer(s, s)
+
+
 def fit(log: RigLog, base: PlantParams, *, dt: float = PLANT_DT, hold: Sequence[str] = (),
         staged: bool = True, max_rel_ci: float = MAX_REL_CI, max_nfev: int = 40,
         progress: Callable[[str], None] | None = None) -> FitResult:
@@ -258,6 +280,7 @@ def fit(log: RigLog, base: PlantParams, *, dt: float = PLANT_DT, hold: Sequence[
     cov_hac, lags = hac_covariance(J, r, len(OUTPUTS))
     held = [k for k in BY_NAME if k not in free] + list(CONSIDER)
     cov = cov_hac + consider_covariance(rep, base, sig, vals, names, J, held)
+    cov += timing_covariance(log, base, dt, sig, vals, J, rep)
     est = _estimates(names, vals, cov)
     est_iid, est_hac = _estimates(names, vals, cov_iid), _estimates(names, vals, cov_hac)
     sim = simulate(rep, base, [vals])

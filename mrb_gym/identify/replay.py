@@ -98,6 +98,7 @@ class Replay:
     omega0: float  # rad/s, initial speed
     theta0: float  # °C, initial temperature
     timed: bool  # True when the rig's sample counter and clock placed the samples
+    write_halfwidth: float = 0.0  # s, median half-width of the window in which the rig took a command
 
 
 def _unwrap(x: NDArray, period: float) -> NDArray:
@@ -105,8 +106,12 @@ def _unwrap(x: NDArray, period: float) -> NDArray:
     return x[0] + np.concatenate([[0.0], np.cumsum(d + period * (d < -period / 2))])
 
 
-def build_replay(log: RigLog, dt: float = PLANT_DT, base: PlantParams | None = None) -> Replay:
-    """Place samples and commands of ``log`` on a grid of plant steps of ``dt`` s."""
+def build_replay(log: RigLog, dt: float = PLANT_DT, base: PlantParams | None = None,
+                 write_shift: float = 0.0) -> Replay:
+    """Place samples and commands of ``log`` on a grid of plant steps of ``dt`` s.
+
+    ``write_shift`` (s) moves every command's estimated arrival at the rig (timed logs only).
+    """
     c = log.columns
     ok = np.isfinite(log.speed) & np.isfinite(log.torque) & np.isfinite(log.current)
     if np.sum(ok) < 2:
@@ -130,7 +135,12 @@ def build_replay(log: RigLog, dt: float = PLANT_DT, base: PlantParams | None = N
         js = (j - j0).astype(np.int64)
         lat = c["latency_ms"] * 1e-3
         lat = np.where(np.isfinite(lat), lat, np.nan_to_num(c["wake_late_ms"]) * 1e-3)
-        w = c0 + log.t + lat  # rig clock of each write
+        # the rig took the command between the write's start (after the wake-up and the read) and
+        # its acknowledgement: the middle of that window, moved by ``write_shift`` (the fit's
+        # timing consider term); the window's half-width is what the log cannot pin
+        sent_at = np.minimum(np.nan_to_num(c["wake_late_ms"]) * 1e-3 + np.nan_to_num(c["read_ms"]) * 1e-3, lat)
+        w = c0 + log.t + 0.5 * (sent_at + lat) + write_shift  # rig clock of each write
+        half = float(np.median(0.5 * (lat - sent_at)[log.sent])) if np.any(log.sent) else 0.0
         n_steps = int(js[-1])
         step_t = np.interp(np.arange(n_steps + 1), js, s)  # rig clock of each step
         # a command acts from the first step after its write, never before the sample it answers
@@ -138,6 +148,7 @@ def build_replay(log: RigLog, dt: float = PLANT_DT, base: PlantParams | None = N
         jt = np.interp(log.t, log.t[ok], js.astype(float))
         a = np.maximum(a, np.floor(jt).astype(np.int64) + 1)
     else:
+        half = 0.0
         sub = max(1, int(round(T / dt)))
         dt = T / sub
         jt = np.round((log.t - log.t[k_ok[0]]) / dt).astype(np.int64)
@@ -156,7 +167,7 @@ def build_replay(log: RigLog, dt: float = PLANT_DT, base: PlantParams | None = N
     theta0 = float(th[0]) if np.isfinite(th[0]) else float((base or PlantParams()).theta_ambient)
     keep = js > 0
     meas = {"speed": log.speed[ok][keep], "torque": log.torque[ok][keep], "current": log.current[ok][keep]}
-    return Replay(dt, u[1:], js[keep], log.t[ok][keep], meas, omega0, theta0, timed)
+    return Replay(dt, u[1:], js[keep], log.t[ok][keep], meas, omega0, theta0, timed, half)
 
 
 def simulate(rep: Replay, base: PlantParams, batch: Sequence[dict]) -> dict[str, NDArray]:
