@@ -8,6 +8,12 @@
    (read the input block, write the command block) against the same kind of emulator, on the same
    schedule, with no policy, supervisor or log; the loop's latency is printed as a ratio to it.
 
+5. ``--map2 FILE`` (default ``configs/regmaps/two-reads.toml``): the main run again with a register
+   map that needs two reads per tick, its p99 beside the default map's (same run, same machine).
+
+``--soak``: only the main run (e.g. ``--soak --duration 3600 --realtime``): ticks, missed (loop's
+and rig's), p99, max, trips.
+
 Every run is the real CLI (``python -m hw_adapter run``) with its own spawned emulator process.
 """
 from __future__ import annotations
@@ -19,7 +25,6 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
-
 
 RT: list[str] = []  # ["--realtime"] when the benchmark runs under SCHED_FIFO
 
@@ -75,24 +80,45 @@ def main(argv=None) -> int:
     ap.add_argument("--sweep-duration", type=float, default=10.0, help="s per sweep rate")
     ap.add_argument("--scenario", default="paper-10kg-300rpm", help="tracking scenario")
     ap.add_argument("--out", default=None, help="write the figures as JSON here")
-    ap.add_argument("--realtime", action="store_true",
-                    help="loop, emulators and the peer under SCHED_FIFO (hw_adapter run --realtime; needs root)")
+    ap.add_argument("--map2", default=str(Path(__file__).resolve().parents[1] / "configs/regmaps/two-reads.toml"),
+                    help="register map needing two reads per tick, measured beside the default ('' to skip)")
+    ap.add_argument("--soak", action="store_true", help="only the main run (a long soak): no peer, sweep, maps, tracking")
+    ap.add_argument("--realtime", type=int, nargs="?", const=50, default=None, metavar="PRIO",
+                    help="loop, emulators and the peer under SCHED_FIFO, default priority 50 (hw_adapter run "
+                         "--realtime; needs root); a soak beside other real-time tests wants a higher one")
     a = ap.parse_args(argv)
-    if a.realtime:
-        RT.append("--realtime")
+    if a.realtime is not None:
+        RT.extend(["--realtime", str(a.realtime)])
         from hw_adapter.realtime import set_realtime
 
-        set_realtime()  # the peer client runs in this process
-    print(f"scheduling: {'SCHED_FIFO (--realtime)' if a.realtime else 'normal (SCHED_OTHER)'}", flush=True)
+        set_realtime(a.realtime, reset_on_fork=True)  # the peer client runs in this process; children raise themselves
+    print(f"scheduling: {f'SCHED_FIFO priority {a.realtime} (--realtime)' if a.realtime is not None else 'normal (SCHED_OTHER)'}",
+          flush=True)
     tmp = Path(tempfile.mkdtemp(prefix="rig_loop_"))
     res: dict = {}
     s = cli(tmp / "main.csv", "--rate", str(a.rate), "--duration", str(a.duration), "--no-compare")
     tm = s.get("timing", {})
     res["main"] = tm
+    res["main_outcome"], res["main_reason"] = s.get("outcome"), s.get("reason")
     print(f"{a.rate:g} Hz for {a.duration:g} s: ticks {tm.get('ticks')}  missed {tm.get('missed')} "
-          f"({tm.get('missed_pct', math.nan):.3f} %)  p50 {tm.get('latency_p50_ms', math.nan):.3f} ms  "
+          f"({tm.get('missed_pct', math.nan):.3f} %; loop {tm.get('missed_loop')}, rig {tm.get('missed_rig')})  "
+          f"p50 {tm.get('latency_p50_ms', math.nan):.3f} ms  "
           f"p99 {tm.get('latency_p99_ms', math.nan):.3f} ms  max {tm.get('latency_max_ms', math.nan):.3f} ms  "
-          f"[{s.get('outcome')}]", flush=True)
+          f"trips {int(s.get('outcome') == 'trip')}  [{s.get('outcome')}: {s.get('reason')}]", flush=True)
+    if a.soak:
+        if a.out:
+            Path(a.out).write_text(json.dumps(res, indent=2) + "\n")
+        return 0 if s.get("outcome") == "ok" else 1
+    if a.map2:
+        s2 = cli(tmp / "map2.csv", "--rate", str(a.rate), "--duration", str(a.duration), "--no-compare",
+                 "--map", a.map2)
+        t2 = s2.get("timing", {})
+        res["map2"] = {"map": a.map2, **t2, "outcome": s2.get("outcome")}
+        print(f"two-read map ({Path(a.map2).name}), same rate and duration: missed {t2.get('missed_pct', math.nan):.3f} %"
+              f"  p50 {t2.get('latency_p50_ms', math.nan):.3f} ms  p99 {t2.get('latency_p99_ms', math.nan):.3f} ms"
+              f"  (default map p99 {tm.get('latency_p99_ms', math.nan):.3f} ms; ratio "
+              f"{t2.get('latency_p99_ms', math.nan) / tm.get('latency_p99_ms', math.nan):.2f})  [{s2.get('outcome')}]",
+              flush=True)
     peer = peer_pymodbus(a.rate, min(a.duration, 20.0))
     res["peer_pymodbus"] = peer
     print(f"peer (bare pymodbus exchange, same schedule): p50 {peer['latency_p50_ms']:.3f} ms  p99 "
@@ -101,7 +127,7 @@ def main(argv=None) -> int:
           f"{tm.get('latency_p99_ms', math.nan) / peer['latency_p99_ms']:.2f}", flush=True)
     best = a.rate if tm.get("missed_pct", 100) <= 0.5 and s.get("outcome") == "ok" else None
     res["sweep"] = []
-    for r in (float(x) for x in a.sweep.split(",")):
+    for r in (float(x) for x in a.sweep.split(",") if x.strip()):
         # the emulator publishes a new sample every 2 ms: allow that many repeated sequence numbers
         stale = max(2, math.ceil(r * 0.002) + 2)
         s = cli(tmp / f"r{r:g}.csv", "--rate", str(r), "--duration", str(a.sweep_duration), "--no-compare",
