@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -19,21 +18,3 @@ def read_json(path: "str | Path", kind: str) -> Any:
     except json.JSONDecodeError as e:
         raise ValueError(f"{p}: not valid JSON (line {e.lineno}: {e.msg})") from None
 
-
-def check_writable(path: "str | Path", what: str, force: bool = True) -> Path:
-    """``path`` if a file can be written there; ValueError naming ``what`` otherwise.
-
-    Checked before the long work that produces the file: the parent directory exists and is
-    writable, ``path`` is not a directory, and (unless ``force``) no file is there already.
-    """
-    p = Path(path)
-    parent = p.parent if str(p.parent) else Path(".")
-    if p.is_dir():
-        raise ValueError(f"{what} {p} is a directory")
-    if not parent.is_dir():
-        raise ValueError(f"{what} {p}: no such directory {parent}")
-    if not os.access(parent, os.W_OK):
-        raise ValueError(f"{what} {p}: directory {parent} is not writable")
-    if p.exists() and not force:
-        raise ValueError(f"{what} {p} exists; choose another path or pass --force to overwrite it")
-    return p

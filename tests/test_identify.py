@@ -223,12 +223,13 @@ def test_cli_checks_out_before_the_fit_and_never_overwrites(tmp_path, capsys, mo
 
     log = idf.synthesize_log(tmp_path / "ok.csv", "rig", ExcitationPolicy(seed=0, duration=1.0), duration=1.0)
     monkeypatch.setattr(cli, "fit_holding", lambda *a, **k: pytest.fail("the fit ran before the inputs were checked"))
+    (tmp_path / "d").mkdir()
     existing = tmp_path / "p.json"
     existing.write_text("{}")
-    for argv, msg in (([str(log), "--out", str(tmp_path / "missing" / "x.json")], "no such directory"),
+    (tmp_path / "afile").write_text("")
+    for argv, msg in (([str(log), "--out", str(tmp_path / "afile" / "x.json")], "is not a directory"),
                       ([str(log), "--out", str(existing)], "exists; choose another path or pass --force"),
-                      ([str(log), "--out", str(tmp_path / "y.json"), "--plot", str(tmp_path / "nope" / "f.png")],
-                       "no such directory"),
+                      ([str(log), "--out", str(tmp_path / "y.json"), "--plot", str(tmp_path / "d")], "it is a directory"),
                       ([str(log), "--out", str(tmp_path / "y.json"), "--hold", "viscosty"], "unknown parameter")):
         assert identify_cli(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()

@@ -1,7 +1,8 @@
 """``python -m mrb_gym.identify``: identify a rig's parameters from a tick log (see the package docstring).
 
 Every input is checked before the fit (which takes tens of seconds): the base parameters, the
-plant step, the parameters to hold, the log, and that ``--out`` and ``--plot`` can be written.
+plant step, the parameters to hold, the log, and that ``--out`` and ``--plot`` can be written
+(``mrb_gym.validation``; a missing directory is created).
 A parameter the log leaves open is kept from ``--base`` and said so in one line when a log
 cannot be expected to pin it (``Param.holdable``: viscosity, the load cell's offset and dead
 band); any other is refused (exit 2) with what to do.  The parameter file is written before the
@@ -12,9 +13,10 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 
 from .. import presets
-from ..fileio import check_writable
+from ..validation import check_output_file
 from . import __doc__ as PACKAGE_DOC
 from .fit import MAX_REL_CI, fit_holding
 from .quantities import BY_NAME
@@ -55,9 +57,10 @@ def check_inputs(a: argparse.Namespace) -> list[str]:
     unknown = sorted(set(hold) - set(BY_NAME))
     if unknown:
         raise ValueError(f"--hold: unknown parameter(s) {unknown}; expected some of {sorted(BY_NAME)}")
-    check_writable(a.out, "--out", force=a.force)
+    if check_output_file(a.out, "--out").exists() and not a.force:
+        raise ValueError(f"--out {a.out} exists; choose another path or pass --force to overwrite it")
     if a.plot:
-        check_writable(a.plot, "--plot")
+        check_output_file(a.plot, "--plot")
     return hold
 
 
@@ -77,6 +80,7 @@ def main(argv=None) -> int:
         return 2
     print(format_report(res))
     try:
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
         res.params.save(a.out, meta=res.meta(a.base))
     except OSError as e:
         print(f"{PROG}: error: cannot write --out {a.out}: {e.strerror}", file=sys.stderr)
@@ -84,6 +88,7 @@ def main(argv=None) -> int:
     print(f"parameters {a.out}")
     if a.plot:
         try:
+            Path(a.plot).parent.mkdir(parents=True, exist_ok=True)
             plot_fit(res, a.plot)
         except (OSError, ValueError) as e:
             print(f"{PROG}: error: cannot write --plot {a.plot}: {e}; the parameters are in {a.out}", file=sys.stderr)
