@@ -46,6 +46,8 @@ class Args:
     tensorboard: bool = field(default=True, metadata={"help": "write TensorBoard logs to RUN/tb"})
     eval_freq: int | None = field(default=None, metadata={"help": "env steps between evaluations (config: train.eval_freq; 0: off)"})
     checkpoint_freq: int | None = field(default=None, metadata={"help": "env steps between checkpoints (config: train.checkpoint_freq; 0: off)"})
+    sweep: str | None = field(default=None, metadata={"help": "run a Ray Tune study of this sweep file instead (sweep.py, docs/sweep.md)"})
+    address: str | None = field(default=None, metadata={"help": "with --sweep: join this Ray cluster ('auto', ray://HOST:10001); default: Ray on this machine"})
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -279,8 +281,11 @@ def warm_start(model, env, cfg: dict, seed: int) -> dict[str, float]:
     return {"bc_samples": float(len(X)), "bc_final_mse": float(loss.detach()), "bc_rounds": float(rounds)}
 
 
-def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict):
-    """Every ``eval_freq`` env steps: export the actor, run the paper tests, keep the best (lowest mean IAE)."""
+def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict, on_eval=None):
+    """Every ``eval_freq`` env steps: export the actor, run the paper tests, keep the best (lowest mean IAE).
+
+    ``on_eval(result, improved)``, if given, is called after each evaluation's files are written
+    (the sweep reports to Ray Tune through it)."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     from agents.exported import from_sb3
@@ -307,18 +312,21 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict)
             self.history.append(res)
             self.logger.record("eval/mean_iae", res["mean_iae"])
             self.logger.record("eval/stalls", res["stalls"])
-            if score < self.best:
+            improved = score < self.best
+            if improved:
                 self.best = score
                 self.model.save(run_dir / "best_model.zip")
                 train_env.save(str(run_dir / "best_vecnormalize.pkl"))
                 pol.save(run_dir / "ppo_mrbrake.npz")
             (run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
+            if on_eval is not None:
+                on_eval(res, improved)
 
     return PaperTestEval()
 
 
-def train(args: Args) -> Path:
-    """Run one training; returns the run directory."""
+def train(args: Args, on_eval=None) -> Path:
+    """Run one training; returns the run directory (``on_eval``: see ``make_eval_callback``)."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
@@ -357,7 +365,7 @@ def train(args: Args) -> Path:
     callbacks = []
     evalcb = None
     if int(cfg["train"]["eval_freq"]) > 0:
-        evalcb = make_eval_callback(run_dir, env, int(cfg["train"]["eval_freq"]), metadata)
+        evalcb = make_eval_callback(run_dir, env, int(cfg["train"]["eval_freq"]), metadata, on_eval)
         callbacks.append(evalcb)
     if int(cfg["train"]["checkpoint_freq"]) > 0:
         callbacks.append(CheckpointCallback(max(int(cfg["train"]["checkpoint_freq"]) // n_envs, 1),
@@ -406,6 +414,10 @@ def check(args: Args) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
+    if args.sweep or args.address:
+        from sweep import main as sweep_main
+
+        raise SystemExit(sweep_main(args))
     try:
         check(args)
     except ValueError as e:

@@ -1,0 +1,543 @@
+"""Seed and hyperparameter sweeps of train.py on Ray Tune: ``python train.py --sweep FILE``.
+
+    python train.py --sweep configs/sweep.toml                    # local: Ray on this machine, one trial per core
+    python train.py --sweep configs/sweep_seeds.toml              # the default config over 5 seeds
+    python train.py --sweep configs/sweep.toml --address auto     # on the head node of a running cluster
+    python train.py --sweep configs/sweep.toml --address ray://HOST:10001   # through Ray Client
+
+Each trial is one ordinary ``train.train`` run (``python train.py --config TRIAL/config.toml --seed S``)
+whose run directory is ``TRIAL/run``; it reports the paper-test IAE (rad) at each evaluation, so ASHA
+can stop poor trials early.  Seeds are a grid; continuous hyperparameters are sampled by Optuna
+(``ray.tune.search.optuna.OptunaSearch``), each proposal run once per seed (``ray.tune.search.Repeater``).
+The sweep file's format is documented in configs/sweep.toml and docs/sweep.md.
+
+Results go to ``STORAGE/NAME``: Ray Tune's experiment (one directory per trial), ``results.json``
+and ``best_config.toml`` (a config ``python train.py --config`` accepts).  Running the same command
+again resumes a killed study (``Tuner.restore``) or, if it finished, prints its results again.
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+import os
+import sys
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+import train
+
+ROOT = Path(__file__).resolve().parent
+#: the objective every trial reports: mean paper-test IAE (rad) of its best evaluation so far, i.e.
+#: of the policy its run ships as ppo_mrbrake.npz (train.py picks "best" with stalls counted first)
+METRIC = "best_iae"
+KINDS = ("uniform", "loguniform", "randint", "choice", "grid")
+SEED = ("train", "seed")  # passed to train.py as --seed, not written into the trial's config file
+_SWEEP_KEYS = {"name", "base", "storage", "samples", "cpus_per_trial", "max_concurrent", "train_args",
+               "sampler_seed"}
+_SCHED_KEYS = {"kind", "grace_period", "reduction_factor"}
+
+
+class SweepError(ValueError):
+    """A bad sweep file or study directory (one line, naming the file and key)."""
+
+
+@dataclass(frozen=True)
+class Study:
+    """A parsed sweep file (see configs/sweep.toml for what each field means)."""
+
+    path: Path                      # the sweep file
+    name: str                       # study name: results go to storage / name
+    base: Path                      # the train.py config every trial starts from
+    storage: Path                   # absolute directory of Ray Tune's experiments
+    fixed: dict[tuple[str, ...], Any]          # config key path → value, for every trial
+    space: dict[tuple[str, ...], tuple[str, Any]]  # config key path → (kind, arguments)
+    samples: int = 1                # Optuna proposals (each run once per seed)
+    cpus_per_trial: float = 1.0     # Ray CPUs reserved per trial (torch runs 1 thread)
+    max_concurrent: int = 0         # 0: as many as the cluster's CPUs allow
+    train_args: tuple[str, ...] = ()  # extra train.py flags for every trial
+    sampler_seed: int = 0           # seed of Optuna's TPE sampler
+    scheduler: dict[str, Any] = field(default_factory=lambda: {"kind": "fifo"})
+
+    @property
+    def dir(self) -> Path:
+        """The study's directory (Ray Tune's experiment plus results.json and best_config.toml)."""
+        return self.storage / self.name
+
+    @property
+    def seeds(self) -> list[int]:
+        """The seed grid (one run of every configuration per seed)."""
+        if SEED in self.space:
+            return [int(s) for s in self.space[SEED][1]]
+        return [int(self.fixed.get(SEED, 0))]
+
+    @property
+    def sampled(self) -> dict[tuple[str, ...], tuple[str, Any]]:
+        """The searched keys other than the seed."""
+        return {k: v for k, v in self.space.items() if k != SEED}
+
+    @property
+    def uses_optuna(self) -> bool:
+        return any(kind != "grid" for kind, _ in self.sampled.values())
+
+    def base_config(self) -> dict[str, dict[str, Any]]:
+        """The base config with the fixed values applied (what every trial starts from)."""
+        cfg = train.load_config(self.base)
+        for k, v in self.fixed.items():
+            if k != SEED:
+                _set(cfg, k, v)
+        return cfg
+
+    def n_trials(self) -> int:
+        n = self.samples if self.uses_optuna else 1
+        for kind, vals in self.space.values():
+            if kind == "grid":
+                n *= len(vals)
+        return n
+
+
+def _dotted(key: tuple[str, ...]) -> str:
+    return ".".join(key)
+
+
+def _set(cfg: dict, key: tuple[str, ...], value: Any) -> None:
+    for k in key[:-1]:
+        cfg = cfg.setdefault(k, {})
+    cfg[key[-1]] = value
+
+
+def _get(cfg: dict, key: tuple[str, ...]) -> Any:
+    for k in key:
+        cfg = cfg[k]
+    return cfg
+
+
+def _is_dist(v: Any) -> bool:
+    return isinstance(v, dict) and len(v) == 1 and next(iter(v)) in KINDS
+
+
+def _leaves(table: dict, base: dict, where: str, prefix: tuple[str, ...] = (), dists: bool = False):
+    """(key path, value) of a [fixed] or [space] table, each key checked against the base config.
+
+    A section and its keys must exist in the base config (a typo is an error, not a silent no-op);
+    below that (e.g. ``bc.teacher_params``) new keys are allowed.
+    """
+    for k, v in table.items():
+        key = prefix + (k,)
+        if key == SEED:
+            yield key, v
+            continue
+        if k not in base and len(prefix) < 2:
+            raise SweepError(f"{where}: {_dotted(key)} is not a key of the base config")
+        sub = base.get(k, {})
+        if isinstance(v, dict) and isinstance(sub, dict) and not (dists and _is_dist(v)):
+            yield from _leaves(v, sub, where, key, dists)
+        else:
+            yield key, v
+
+
+def _check_dist(where: str, key: tuple[str, ...], kind: str, arg: Any) -> None:
+    name = f"{where}: space.{_dotted(key)}"
+    if kind in ("choice", "grid"):
+        if not isinstance(arg, list) or not arg:
+            raise SweepError(f"{name}: {kind} takes a non-empty list of values, got {arg!r}")
+        if key == SEED and (kind != "grid" or not all(isinstance(s, int) for s in arg)):
+            raise SweepError(f"{name}: seeds are a grid of integers, e.g. {{ grid = [0, 1, 2] }}")
+        return
+    if not (isinstance(arg, list) and len(arg) == 2 and all(isinstance(x, int | float) for x in arg)
+            and arg[0] < arg[1]):
+        raise SweepError(f"{name}: {kind} takes [low, high] with low < high, got {arg!r}")
+    if kind == "loguniform" and arg[0] <= 0:
+        raise SweepError(f"{name}: loguniform needs low > 0, got {arg[0]}")
+    if kind == "randint" and not all(isinstance(x, int) for x in arg):
+        raise SweepError(f"{name}: randint takes integers [low, high] (high excluded), got {arg!r}")
+
+
+def load_study(path: str | Path) -> Study:
+    """Parse and check a sweep file; every error is one line naming the file and the key."""
+    p = Path(path)
+    try:
+        raw = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise SweepError(f"sweep file not found: {p}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SweepError(f"{p}: not valid TOML ({e})") from None
+    unknown = set(raw) - {"sweep", "scheduler", "fixed", "space"}
+    if unknown or "sweep" not in raw:
+        raise SweepError(f"{p}: sections must be [sweep], [scheduler], [fixed], [space]; got {sorted(raw)}")
+    sw, sched = raw["sweep"], raw.get("scheduler", {"kind": "fifo"})
+    for where, tab, keys in (("sweep", sw, _SWEEP_KEYS), ("scheduler", sched, _SCHED_KEYS)):
+        if set(tab) - keys:
+            raise SweepError(f"{p}: unknown key(s) {sorted(set(tab) - keys)} in [{where}] (known: {sorted(keys)})")
+    if sched.get("kind", "fifo") not in ("fifo", "asha"):
+        raise SweepError(f"{p}: scheduler.kind must be 'fifo' or 'asha', got {sched.get('kind')!r}")
+    if "name" not in sw or "base" not in sw:
+        raise SweepError(f"{p}: [sweep] needs name and base")
+    base = (p.parent / sw["base"]).resolve()
+    try:
+        base_cfg = train.load_config(base)
+    except ValueError as e:
+        raise SweepError(f"{p}: sweep.base: {e}") from None
+    fixed = dict(_leaves(raw.get("fixed", {}), base_cfg, str(p)))
+    space: dict[tuple[str, ...], tuple[str, Any]] = {}
+    for key, v in _leaves(raw.get("space", {}), base_cfg, str(p), dists=True):
+        if not _is_dist(v):
+            raise SweepError(f"{p}: space.{_dotted(key)} must be one of {{ {' | '.join(KINDS)} = ... }}, got {v!r}")
+        kind, arg = next(iter(v.items()))
+        _check_dist(str(p), key, kind, arg)
+        space[key] = (kind, arg)
+    storage = Path(sw.get("storage", "runs/sweeps"))
+    if "://" in str(sw.get("storage", "")):
+        raise SweepError(f"{p}: sweep.storage must be a directory (on a cluster, one every node mounts)")
+    study = Study(path=p.resolve(), name=str(sw["name"]), base=base, storage=storage.resolve(), fixed=fixed,
+                  space=space, samples=int(sw.get("samples", 1)), cpus_per_trial=float(sw.get("cpus_per_trial", 1)),
+                  max_concurrent=int(sw.get("max_concurrent", 0)), train_args=tuple(sw.get("train_args", ())),
+                  sampler_seed=int(sw.get("sampler_seed", 0)), scheduler={"kind": "fifo", **sched})
+    if study.uses_optuna:
+        grids = [_dotted(k) for k, (kind, _) in study.sampled.items() if kind == "grid"]
+        if grids:
+            raise SweepError(f"{p}: space.{grids[0]}: a grid other than the seeds cannot be combined with Optuna's "
+                             "sampler; use {{ choice = [...] }}")
+    elif study.samples != 1:
+        raise SweepError(f"{p}: sweep.samples = {study.samples} needs a sampled key in [space] (a grid runs once)")
+    if study.samples < 1 or study.cpus_per_trial <= 0:
+        raise SweepError(f"{p}: sweep.samples must be >= 1 and sweep.cpus_per_trial > 0")
+    cfg = study.base_config()
+    if int(cfg["train"]["eval_freq"]) <= 0:
+        raise SweepError(f"{p}: train.eval_freq must be > 0: trials report at the paper-test evaluations")
+    if study.scheduler["kind"] == "asha" and any(k[-1] == "total_timesteps" for k in study.sampled):
+        raise SweepError(f"{p}: space.train.total_timesteps cannot be swept with ASHA (it is ASHA's max_t)")
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):
+            train.parse_args(list(study.train_args))
+    except SystemExit:
+        raise SweepError(f"{p}: sweep.train_args: not valid train.py flags: {list(study.train_args)}") from None
+    return study
+
+
+# --------------------------------------------------------------------------- trial configs
+
+
+def _plain(v: Any) -> Any:
+    """numpy scalars (from the samplers) as Python values, for TOML and JSON."""
+    return v.item() if isinstance(v, np.generic) else v
+
+
+def config_text(study: Study, params: dict[tuple[str, ...], Any], note: str | None = None) -> str:
+    """The base config file's text (its comments kept) with the fixed values and ``params`` set.
+
+    With ``note``, each swept value gets it as its comment (the base value stays readable there).
+    """
+    import tomlkit
+
+    doc = tomlkit.parse(study.base.read_text())
+    for key, val in [*study.fixed.items(), *params.items()]:
+        if key == SEED:
+            continue
+        tab = doc
+        for k in key[:-1]:
+            tab = tab.setdefault(k, tomlkit.table())
+        old = tab.get(key[-1])
+        item = tomlkit.item(_plain(val))
+        if note is not None:
+            was = "unset" if old is None else tomlkit.item(_plain(old.unwrap() if hasattr(old, "unwrap") else old)).as_string()
+            item.comment(f"{note if key in params else 'the sweep file [fixed]'} (base: {was})")
+        tab[key[-1]] = item
+    return tomlkit.dumps(doc)
+
+
+def trial_params(study: Study, config: dict[str, Any]) -> tuple[dict[tuple[str, ...], Any], int]:
+    """A Ray trial config → (config key path → value without the seed, the seed)."""
+    from ray.tune.search.repeater import TRIAL_INDEX
+
+    params = {k: config[_dotted(k)] for k in study.sampled}
+    if SEED in study.space and TRIAL_INDEX in config:
+        seed = study.seeds[int(config[TRIAL_INDEX])]
+    else:
+        seed = int(config.get(_dotted(SEED), study.seeds[0]))
+    return params, seed
+
+
+def _report_hook(report: Callable[[dict], None]) -> Callable[[dict, bool], None]:
+    """train.train's per-evaluation hook: report the evaluation and the run's best so far to Ray Tune."""
+    best = {"iae": math.inf, "stalls": math.nan}
+
+    def on_eval(res: dict, improved: bool) -> None:
+        if improved:
+            best.update(iae=res["mean_iae"], stalls=res["stalls"])
+        report({"timesteps": int(res["timesteps"]), "iae": float(res["mean_iae"]), "stalls": float(res["stalls"]),
+                METRIC: float(best["iae"]), "best_stalls": float(best["stalls"])})
+
+    return on_eval
+
+
+def run_trial(config: dict[str, Any], study: Study) -> None:
+    """One Ray Tune trial: write TRIAL/config.toml and run train.py's training into TRIAL/run."""
+    from ray import tune
+
+    params, seed = trial_params(study, config)
+    here = Path.cwd()  # Ray Tune's trial working directory (synced to the study directory)
+    cfg_path = here / "config.toml"
+    cfg_path.write_text(config_text(study, params))
+    argv = ["--config", str(cfg_path), "--seed", str(seed), "--out", str(here), "--run-name", "run",
+            "--no-progress-bar", *study.train_args]
+    args = train.parse_args(argv)
+    train.check(args)
+    train.train(args, on_eval=_report_hook(tune.report))
+
+
+# --------------------------------------------------------------------------- the study
+
+
+def param_space(study: Study) -> dict[str, Any]:
+    """Ray Tune's search space: tune.uniform/loguniform/randint/choice, grid_search for a pure grid."""
+    from ray import tune
+
+    make = {"uniform": lambda a: tune.uniform(*a), "loguniform": lambda a: tune.loguniform(*a),
+            "randint": lambda a: tune.randint(*a), "choice": tune.choice, "grid": tune.grid_search}
+    space = {_dotted(k): make[kind](arg) for k, (kind, arg) in study.space.items()}
+    if study.uses_optuna:
+        space.pop(_dotted(SEED), None)  # the seeds come from the Repeater's trial index
+    return space
+
+
+def tune_config(study: Study):
+    from ray import tune
+    from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
+
+    sc = study.scheduler
+    if sc["kind"] == "asha":
+        total = int(study.base_config()["train"]["total_timesteps"])
+        scheduler = ASHAScheduler(time_attr="timesteps", max_t=total,
+                                  grace_period=int(sc.get("grace_period", max(1, total // 4))),
+                                  reduction_factor=float(sc.get("reduction_factor", 2)))
+    else:
+        scheduler = FIFOScheduler()
+    search_alg, n = None, 1
+    if study.uses_optuna:
+        import optuna
+        from ray.tune.search import Repeater
+        from ray.tune.search.optuna import OptunaSearch
+
+        optuna.logging.set_verbosity(optuna.logging.WARNING)
+        search_alg = OptunaSearch(sampler=optuna.samplers.TPESampler(seed=study.sampler_seed))
+        n = study.samples
+        if len(study.seeds) > 1:
+            # each proposal runs once per seed; Optuna is told the mean over the seeds
+            search_alg = Repeater(search_alg, repeat=len(study.seeds), set_index=True)
+            n *= len(study.seeds)
+    return tune.TuneConfig(metric=METRIC, mode="min", search_alg=search_alg, scheduler=scheduler, num_samples=n,
+                           max_concurrent_trials=study.max_concurrent or None)
+
+
+def make_tuner(study: Study):
+    """A fresh ``Tuner``, or the killed/finished study restored from ``study.dir`` (``Tuner.restore``)."""
+    from ray import tune
+
+    trainable = tune.with_resources(tune.with_parameters(run_trial, study=study), {"cpu": study.cpus_per_trial})
+    stamp = study.dir / "sweep.toml"
+    if tune.Tuner.can_restore(str(study.dir)):
+        if stamp.is_file() and stamp.read_text() != study.path.read_text():
+            raise SweepError(f"{study.dir} holds a study started from a different {study.path.name}; "
+                             "change [sweep].name to start a new one, or restore the file")
+        print(f"sweep: resuming the study in {study.dir}")
+        # unfinished trials start again from scratch; errored ones stay errored (rerun them as a new study)
+        return tune.Tuner.restore(str(study.dir), trainable, resume_unfinished=True, resume_errored=False,
+                                  restart_errored=False)
+    study.dir.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(study.path.read_text())
+    run = tune.RunConfig(name=study.name, storage_path=str(study.storage),
+                         failure_config=tune.FailureConfig(max_failures=0, fail_fast=False),
+                         sync_config=tune.SyncConfig(sync_artifacts=True), verbose=1)
+    return tune.Tuner(trainable, param_space=param_space(study), tune_config=tune_config(study), run_config=run)
+
+
+@dataclass
+class TrialRow:
+    """One trial's outcome (``results.json`` and the table)."""
+
+    trial: str
+    status: str                     # done | stopped (early, by ASHA) | error
+    seed: int
+    params: dict[str, Any]          # swept keys (dotted) → values, without the seed
+    best_iae: float | None          # rad, mean paper-test IAE of the run's best evaluation
+    best_stalls: float | None
+    timesteps: int | None           # env steps trained when last reported
+    evaluations: int
+    run_dir: str
+    error: str | None = None
+
+
+def collect(study: Study, results) -> list[TrialRow]:
+    """Rows from a ResultGrid, sorted by the objective (errors last)."""
+    total = int(study.base_config()["train"]["total_timesteps"])
+    rows = []
+    for r in results:
+        params, seed = trial_params(study, r.config)
+        m = r.metrics or {}
+        err = None
+        if r.error is not None:
+            lines = [ln for ln in str(r.error).splitlines() if ln.strip()]
+            err = lines[-1] if lines else type(r.error).__name__
+        ts = m.get("timesteps")
+        status = "error" if err else ("stopped" if ts is not None and ts < total else "done")
+        best = m.get(METRIC)
+        rows.append(TrialRow(trial=str(m.get("trial_id") or Path(r.path or "?").name), status=status, seed=seed,
+                             params={_dotted(k): _plain(v) for k, v in params.items()},
+                             best_iae=None if best is None or not np.isfinite(best) else float(best),
+                             best_stalls=m.get("best_stalls"), timesteps=ts,
+                             evaluations=int(m.get("training_iteration", 0)),
+                             run_dir=str(Path(r.path) / "run") if r.path else "", error=err))
+    return sorted(rows, key=lambda t: (t.best_iae is None, t.best_iae if t.best_iae is not None else 0.0, t.trial))
+
+
+def config_stats(rows: list[TrialRow]) -> list[dict[str, Any]]:
+    """Per configuration (the swept values without the seed), the objective over its seeds, best first.
+
+    ``std`` is the sample standard deviation (ddof = 1; 0 for one seed); ``worst`` the largest IAE.
+    """
+    groups: dict[str, list[TrialRow]] = {}
+    for t in rows:
+        if t.best_iae is not None:
+            groups.setdefault(json.dumps(t.params, sort_keys=True), []).append(t)
+    out = []
+    for key, ts in groups.items():
+        v = np.array([t.best_iae for t in ts])
+        out.append({"params": json.loads(key), "n_seeds": len(v), "mean": float(v.mean()),
+                    "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0, "worst": float(v.max()),
+                    "per_seed": {t.seed: t.best_iae for t in sorted(ts, key=lambda t: t.seed)},
+                    "stopped": sum(t.status == "stopped" for t in ts)})
+    return sorted(out, key=lambda c: c["mean"])
+
+
+def pid_reference(study: Study) -> float:
+    """Mean paper-test IAE (rad) of the paper PID under the study's presets (same tests, same metric)."""
+    from baselines.pid import PaperPID
+
+    return train.evaluate_paper_tests(PaperPID(), train.train_presets(study.base_config()))["mean_iae"]
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def render(study: Study, rows: list[TrialRow], configs: list[dict], pid: float) -> None:
+    """The rich tables: trials sorted by the objective, then the best configuration's per-seed statistics."""
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    con = Console(width=max(120, Console().width))
+    keys = [_dotted(k) for k in study.sampled]
+    tab = Table(title=escape(f"study {study.name}: {len(rows)} trials, objective = mean paper-test IAE of each run's "
+                             f"best evaluation [rad] (paper PID: {pid:.1f})"))
+    for col in ("#", "trial", "status", "seed", *keys, "IAE [rad]", "stalls", "env steps", "evals"):
+        tab.add_column(escape(col), justify="left" if col in ("trial", "status") else "right")
+    for i, t in enumerate(rows, 1):
+        tab.add_row(str(i), t.trial, t.status if not t.error else escape(f"error: {t.error[:60]}"), str(t.seed),
+                    *[_fmt(t.params[k]) for k in keys], "-" if t.best_iae is None else f"{t.best_iae:.2f}",
+                    "-" if t.best_stalls is None else f"{t.best_stalls:.0f}",
+                    "-" if t.timesteps is None else str(t.timesteps), str(t.evaluations))
+    con.print(tab)
+    if not configs:
+        return
+    best = configs[0]
+    st = Table(title=escape("configurations over their seeds, best first (IAE [rad]; std with ddof = 1)"))
+    for col in ("config", "seeds", "mean", "std", "worst", "per seed", "vs paper PID"):
+        st.add_column(col, justify="left" if col in ("config", "per seed") else "right")
+    for c in configs[:5]:
+        st.add_row(escape(", ".join(f"{k}={_fmt(v)}" for k, v in c["params"].items()) or "(base config)"),
+                   str(c["n_seeds"]) + (f" ({c['stopped']} stopped)" if c["stopped"] else ""),
+                   f"{c['mean']:.2f}", f"{c['std']:.2f}", f"{c['worst']:.2f}",
+                   " ".join(f"s{s}:{v:.1f}" for s, v in c["per_seed"].items()), f"{c['mean'] / pid - 1:+.1%}")
+    con.print(st)
+    con.print(f"best: mean {best['mean']:.2f} ± {best['std']:.2f} rad, worst {best['worst']:.2f} rad over "
+              f"{best['n_seeds']} seed(s); paper PID {pid:.2f} rad")
+
+
+def write_results(study: Study, rows: list[TrialRow], configs: list[dict], pid: float) -> Path | None:
+    """results.json and (if any trial reported) best_config.toml in the study directory."""
+    out = None
+    if configs:
+        best = configs[0]
+        params = {tuple(k.split(".")): v for k, v in best["params"].items()}
+        note = f"sweep {study.name}: best of {len(configs)} configuration(s) (IAE {best['mean']:.2f} ± {best['std']:.2f} rad)"
+        out = study.dir / "best_config.toml"
+        out.write_text(f"# Best configuration of the sweep {study.path.name} (study {study.dir}):\n"
+                       f"# mean paper-test IAE {best['mean']:.3f} rad ± {best['std']:.3f} (worst {best['worst']:.3f}) "
+                       f"over seeds {list(best['per_seed'])}; paper PID {pid:.3f} rad.\n"
+                       f"# Train it: python train.py --config {out} --seed S"
+                       + "".join(f" {a}" for a in study.train_args) + "\n\n"
+                       + config_text(study, params, note=note))
+    study.dir.mkdir(parents=True, exist_ok=True)
+    (study.dir / "results.json").write_text(json.dumps(
+        {"study": study.name, "sweep_file": str(study.path), "metric": METRIC, "paper_pid_iae": pid,
+         "trials": [t.__dict__ for t in rows], "configs": configs,
+         "best_config": None if out is None else str(out)}, indent=1))
+    return out
+
+
+def connect(address: str | None, study: Study) -> None:
+    """Start Ray on this machine (no address: one CPU per core) or join the cluster at ``address``."""
+    import ray
+
+    env = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
+    if address is None:
+        ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False, runtime_env=env,
+                 logging_level="WARNING")
+    else:
+        # ship this checkout so the cluster runs the driver's code (dependencies: installed on every node)
+        env |= {"working_dir": str(ROOT), "excludes": [".git", "runs", ".venv", "*.zip", "*.pkl", "tb"]}
+        ray.init(address=address, runtime_env=env, logging_level="WARNING")
+    cpus = ray.cluster_resources().get("CPU", 0)
+    if cpus < study.cpus_per_trial:
+        raise SweepError(f"the cluster has {cpus:g} CPUs, fewer than sweep.cpus_per_trial = {study.cpus_per_trial:g}")
+    print(f"sweep: Ray {ray.__version__} with {cpus:g} CPUs: up to {int(cpus // study.cpus_per_trial)} concurrent "
+          f"trials of {study.cpus_per_trial:g} CPU; {study.n_trials()} trials; results in {study.dir}")
+
+
+def run(study: Study, address: str | None = None) -> int:
+    """Run (or resume) the study, print the tables and write the results; 0 if any trial reported."""
+    import ray
+
+    connect(address, study)
+    try:
+        results = make_tuner(study).fit()
+        rows = collect(study, results)
+    finally:
+        ray.shutdown()
+    configs = config_stats(rows)
+    pid = pid_reference(study)
+    render(study, rows, configs, pid)
+    best = write_results(study, rows, configs, pid)
+    print(f"sweep: results {study.dir / 'results.json'}" + (f"; best config {best}" if best else ""))
+    if best is None:
+        print(f"train.py: error: no trial of {len(rows)} reported a result "
+              f"(first error: {next((t.error for t in rows if t.error), 'none')})", file=sys.stderr)
+        return 1
+    return 0
+
+
+def main(args: train.Args) -> int:
+    """``train.py --sweep FILE [--address A]``; other train.py flags belong in the sweep file."""
+    defaults = train.Args()
+    extra = [f.replace("_", "-") for f in train.Args.__dataclass_fields__
+             if f not in ("sweep", "address") and getattr(args, f) != getattr(defaults, f)]
+    try:
+        if not args.sweep:
+            raise SweepError("--address needs --sweep FILE")
+        if extra:
+            raise SweepError(f"--sweep takes everything from the sweep file: drop --{extra[0]} "
+                             "(set it in [fixed] or sweep.train_args)")
+        study = load_study(args.sweep)
+        return run(study, args.address)
+    except SweepError as e:
+        print(f"train.py: error: {str(e).splitlines()[0]}", file=sys.stderr)
+        return 2
