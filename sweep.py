@@ -24,9 +24,10 @@ import math
 import os
 import sys
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -263,17 +264,32 @@ def trial_params(study: Study, config: dict[str, Any]) -> tuple[dict[tuple[str, 
     return params, seed
 
 
-def _report_hook(report: Callable[[dict], None]) -> Callable[[dict, bool], None]:
-    """train.train's per-evaluation hook: report the evaluation and the run's best so far to Ray Tune."""
-    best = {"iae": math.inf, "stalls": math.nan}
+class _Reporter:
+    """train.train's per-evaluation hook: reports each evaluation and the run's best so far to Ray Tune.
 
-    def on_eval(res: dict, improved: bool) -> None:
+    The evaluations at the end of training (``timesteps >= total``) are held back and the last one is
+    reported by ``finish`` once ``train.train`` has returned: a scheduler's stop decision on that report
+    (ASHA stops every trial at its ``max_t``) must not cut off the run's final files.
+    """
+
+    def __init__(self, report: Callable[[dict], None], total: int) -> None:
+        self.report, self.total = report, total
+        self.best_iae, self.best_stalls = math.inf, math.nan
+        self.pending: dict | None = None
+
+    def __call__(self, res: dict, improved: bool) -> None:
         if improved:
-            best.update(iae=res["mean_iae"], stalls=res["stalls"])
-        report({"timesteps": int(res["timesteps"]), "iae": float(res["mean_iae"]), "stalls": float(res["stalls"]),
-                METRIC: float(best["iae"]), "best_stalls": float(best["stalls"])})
+            self.best_iae, self.best_stalls = float(res["mean_iae"]), float(res["stalls"])
+        m = {"timesteps": int(res["timesteps"]), "iae": float(res["mean_iae"]), "stalls": float(res["stalls"]),
+             METRIC: self.best_iae, "best_stalls": self.best_stalls, "finished": False}
+        if m["timesteps"] >= self.total:
+            self.pending = m
+        else:
+            self.report(m)
 
-    return on_eval
+    def finish(self) -> None:
+        if self.pending is not None:
+            self.report(self.pending | {"finished": True})
 
 
 def run_trial(config: dict[str, Any], study: Study) -> None:
@@ -288,7 +304,9 @@ def run_trial(config: dict[str, Any], study: Study) -> None:
             "--no-progress-bar", *study.train_args]
     args = train.parse_args(argv)
     train.check(args)
-    train.train(args, on_eval=_report_hook(tune.report))
+    reporter = _Reporter(tune.report, int(train.resolve_config(args)["train"]["total_timesteps"]))
+    train.train(args, on_eval=reporter)
+    reporter.finish()
 
 
 # --------------------------------------------------------------------------- the study
@@ -375,7 +393,6 @@ class TrialRow:
 
 def collect(study: Study, results) -> list[TrialRow]:
     """Rows from a ResultGrid, sorted by the objective (errors last)."""
-    total = int(study.base_config()["train"]["total_timesteps"])
     rows = []
     for r in results:
         params, seed = trial_params(study, r.config)
@@ -385,7 +402,7 @@ def collect(study: Study, results) -> list[TrialRow]:
             lines = [ln for ln in str(r.error).splitlines() if ln.strip()]
             err = lines[-1] if lines else type(r.error).__name__
         ts = m.get("timesteps")
-        status = "error" if err else ("stopped" if ts is not None and ts < total else "done")
+        status = "error" if err else ("done" if m.get("finished") else "stopped")
         best = m.get(METRIC)
         rows.append(TrialRow(trial=str(m.get("trial_id") or Path(r.path or "?").name), status=status, seed=seed,
                              params={_dotted(k): _plain(v) for k, v in params.items()},
@@ -490,6 +507,8 @@ def connect(address: str | None, study: Study) -> None:
 
     env = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
     if address is None:
+        # Ray's "local only" mode: it listens on the loopback address, not on the machine's network
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
         ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False, runtime_env=env,
                  logging_level="WARNING")
     else:

@@ -1,0 +1,223 @@
+"""sweep.py: the sweep file's checks, the trial/best config files, and real studies on local Ray
+(a 2-trial Optuna × seeds study killed mid-way and resumed; a study where one trial crashes)."""
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import sweep
+import train
+
+ROOT = Path(train.__file__).resolve().parent
+NO_RAY = importlib.util.find_spec("ray") is None or importlib.util.find_spec("optuna") is None
+needs_ray = pytest.mark.skipif(NO_RAY, reason='ray[tune] and optuna not installed (pip install -e ".[sweep]")')
+
+
+def tiny(tmp_path: Path, name: str, space: str, sweep_extra: str = "", scheduler: str = 'kind = "fifo"') -> Path:
+    """A sweep file of few-thousand-step trials on the default config (PPO only: no warm start)."""
+    bc = "[fixed.bc]\nenabled = false\n" if train.load_config(train.DEFAULT_CONFIG).get("bc", {}).get("enabled") else ""
+    p = tmp_path / f"{name}.toml"
+    p.write_text(f"""
+[sweep]
+name = "{name}"
+base = "{train.DEFAULT_CONFIG.as_posix()}"
+storage = "{(tmp_path / 'store').as_posix()}"
+{sweep_extra}
+
+[scheduler]
+{scheduler}
+
+[fixed.train]
+total_timesteps = 2048
+eval_freq = 1024
+checkpoint_freq = 0
+[fixed.env]
+n_envs = 4
+{bc}
+{space}
+""")
+    return p
+
+
+def test_sweep_file_is_checked(tmp_path):
+    good = tiny(tmp_path, "ok", "[space.ppo]\nlearning_rate = { loguniform = [1e-5, 1e-3] }\n"
+                                "[space.train]\nseed = { grid = [0, 1, 2] }\n", "samples = 4")
+    s = sweep.load_study(good)
+    assert s.uses_optuna and s.seeds == [0, 1, 2] and s.n_trials() == 12
+    assert s.base_config()["train"]["total_timesteps"] == 2048
+    for space, extra, msg in [
+        ("[space.ppo]\nlernin_rate = { uniform = [0, 1] }", "", "ppo.lernin_rate is not a key"),
+        ("[space.nope]\nx = { uniform = [0, 1] }", "", "nope is not a key"),
+        ("[space.ppo]\nlearning_rate = { loguniform = [0, 1] }", "", "loguniform needs low > 0"),
+        ("[space.ppo]\nlearning_rate = { uniform = [1, 0] }", "", "low < high"),
+        ("[space.ppo]\nlearning_rate = 3e-4", "", "must be one of"),
+        ("[space.ppo]\nn_epochs = { randint = [2.5, 9] }", "", "randint takes integers"),
+        ("[space.train]\nseed = { choice = [0, 1] }", "", "seeds are a grid"),
+        ("[space.ppo]\nlearning_rate = { uniform = [1e-5, 1e-3] }\nn_epochs = { grid = [5, 10] }", "",
+         "cannot be combined with Optuna"),
+        ("[space.train]\nseed = { grid = [0, 1] }", "samples = 3", "needs a sampled key"),
+        ("", "sampels = 3", "unknown key(s) ['sampels']"),
+    ]:
+        with pytest.raises(sweep.SweepError, match=msg.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[")):
+            sweep.load_study(tiny(tmp_path, "bad", space, extra))
+    with pytest.raises(sweep.SweepError, match="not found"):
+        sweep.load_study(tmp_path / "nope.toml")
+
+
+@pytest.mark.parametrize("argv,msg", [(["--sweep", "no-such.toml"], "sweep file not found"),
+                                      (["--address", "auto"], "--address needs --sweep"),
+                                      (["--sweep", "configs/sweep.toml", "--seed", "3"], "drop --seed")])
+def test_cli_errors_are_one_line_exit_2(argv, msg, capsys):
+    with pytest.raises(SystemExit) as e:
+        train.main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and msg in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_shipped_sweep_files_parse():
+    s = sweep.load_study(ROOT / "configs" / "sweep.toml")
+    assert s.uses_optuna and s.scheduler["kind"] == "asha" and len(s.seeds) >= 2
+    seeds = sweep.load_study(ROOT / "configs" / "sweep_seeds.toml")
+    assert not seeds.uses_optuna and seeds.seeds == [0, 1, 2, 3, 4] and seeds.n_trials() == 5
+    assert seeds.base_config() == train.load_config(train.DEFAULT_CONFIG)  # the default config, untouched
+
+
+def test_trial_config_is_the_base_file_with_the_values_set(tmp_path):
+    pytest.importorskip("tomlkit")
+    s = sweep.load_study(tiny(tmp_path, "cfg", "[space.ppo]\nlearning_rate = { loguniform = [1e-5, 1e-3] }\n"
+                                               "[space.policy]\nnet_arch = { choice = [[32], [64, 64]] }\n"))
+    f = tmp_path / "c.toml"
+    f.write_text(sweep.config_text(s, {("ppo", "learning_rate"): 1.5e-4, ("policy", "net_arch"): [32]}, note="x"))
+    cfg = train.load_config(f)
+    want = s.base_config()
+    want["ppo"]["learning_rate"], want["policy"]["net_arch"] = 1.5e-4, [32]
+    assert cfg == want
+    text = f.read_text()
+    lines = {}
+    for ln in text.splitlines():  # the first line of each key: [ppo] comes before [bc]
+        lines.setdefault(ln.split("=")[0].strip(), ln)
+    assert lines["learning_rate"].startswith("learning_rate = 0.00015 # x (base: ")
+    assert lines["net_arch"] == f"net_arch = [32] # x (base: {s.base_config()['policy']['net_arch']})"
+    # the base file's own comments survive (it is meant to be read and edited)
+    assert "[reward]" in text and text.count("#") > 20
+
+
+def _trial_states(study_dir: Path) -> dict[str, str]:
+    """Trial id → status from Ray Tune's experiment state file (what Tuner.restore reads)."""
+    states: dict[str, str] = {}
+    for f in study_dir.glob("experiment_state-*.json"):
+        try:
+            data = json.loads(f.read_text())
+        except (OSError, json.JSONDecodeError):  # being rewritten
+            continue
+        for t in data["trial_data"]:
+            d = json.loads(t[0])
+            states[d["trial_id"]] = d["status"]
+    return states
+
+
+# Ray on loopback only (its "local" mode; by default it listens on the machine's network address)
+LOCAL_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
+             "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+
+
+@pytest.fixture(scope="module")
+def ray_head():
+    """A one-node Ray cluster on this machine (``ray start --head``), as a cluster's head runs it."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    head = subprocess.Popen(["ray", "start", "--head", "--block", f"--port={port}", "--num-cpus=2",
+                             "--include-dashboard=false", "--disable-usage-stats"], env=os.environ | LOCAL_ENV,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
+    yield f"127.0.0.1:{port}"
+    # its own process group: the head and the Ray processes it started (SIGTERM would drain for 30 s)
+    os.killpg(head.pid, signal.SIGKILL)
+    head.wait(30)
+
+
+def _driver(sweep_file: Path, *flags: str, state_every_s: float | None = None) -> dict:
+    """subprocess keyword arguments of ``python train.py --sweep FILE FLAGS``."""
+    env = os.environ | LOCAL_ENV
+    if state_every_s is not None:
+        env["TUNE_GLOBAL_CHECKPOINT_S"] = str(state_every_s)  # how often Ray Tune saves the experiment state
+    return {"args": [sys.executable, str(ROOT / "train.py"), "--sweep", str(sweep_file), *flags], "cwd": ROOT,
+            "env": env, "text": True}
+
+
+@needs_ray
+@pytest.mark.timeout(400)
+def test_study_is_killed_resumed_and_reports(tmp_path, ray_head):
+    f = tiny(tmp_path, "resume", "[space.ppo]\nlearning_rate = { loguniform = [1e-5, 1e-3] }\n"
+                                 "[space.train]\nseed = { grid = [0, 1] }\n",
+             "samples = 1\nmax_concurrent = 1", 'kind = "asha"\ngrace_period = 2048')
+    study = sweep.load_study(f)
+    # the driver joins the running cluster (--address) and is killed once one trial is done and one runs
+    proc = subprocess.Popen(**_driver(f, "--address", ray_head, state_every_s=1), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT)
+    t0, states = time.monotonic(), {}
+    try:
+        while time.monotonic() - t0 < 300 and proc.poll() is None:
+            states = _trial_states(study.dir)
+            if sorted(states.values()) == ["RUNNING", "TERMINATED"]:
+                break
+            time.sleep(0.1)
+    finally:
+        proc.kill()
+        out1 = proc.communicate()[0]
+    t_kill = time.time()
+    assert sorted(states.values()) == ["RUNNING", "TERMINATED"], out1[-3000:]
+    finished = next(t for t, s in states.items() if s == "TERMINATED")
+
+    res = subprocess.run(**_driver(f, "--address", ray_head), capture_output=True, check=False, timeout=300)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "resuming the study" in res.stdout
+    assert "study resume: 2 trials" in res.stdout and "ppo.learning_rate" in res.stdout  # the table
+    assert "paper PID" in res.stdout and "best: mean" in res.stdout
+    r = json.loads((study.dir / "results.json").read_text())
+    assert [t["status"] for t in r["trials"]] == ["done", "done"]
+    assert {t["trial"] for t in r["trials"]} == set(states)  # the same two trials, none started anew
+    assert sorted(t["seed"] for t in r["trials"]) == [0, 1]
+    iae = [t["best_iae"] for t in r["trials"]]
+    assert iae == sorted(iae) and all(v > 0 for v in iae)  # sorted by the objective
+    # the trial that had finished before the kill was not run again
+    done = next(t for t in r["trials"] if t["trial"] == finished)
+    assert (Path(done["run_dir"]) / "summary.json").stat().st_mtime < t_kill
+    # each trial is an ordinary train.py run: the same artefacts
+    for t in r["trials"]:
+        for name in ("model.zip", "vecnormalize.pkl", "ppo_mrbrake.npz", "evaluations.json", "summary.json"):
+            assert (Path(t["run_dir"]) / name).is_file(), name
+        cfg = json.loads((Path(t["run_dir"]) / "config.json").read_text())
+        assert cfg["args"]["seed"] == t["seed"]
+        assert cfg["config"]["ppo"]["learning_rate"] == t["params"]["ppo.learning_rate"]
+    # per-seed statistics of the one configuration
+    (c,) = r["configs"]
+    assert c["n_seeds"] == 2 and c["worst"] == max(iae) and abs(c["mean"] - sum(iae) / 2) < 1e-9
+    # the best config is a train.py config with the sampled value in it
+    best = train.load_config(r["best_config"])
+    assert best["ppo"]["learning_rate"] == r["trials"][0]["params"]["ppo.learning_rate"]
+    assert best["train"]["total_timesteps"] == 2048
+    train.check(train.parse_args(["--config", r["best_config"]]))
+
+
+@needs_ray
+@pytest.mark.timeout(300)
+def test_a_crashing_trial_is_reported_and_the_study_goes_on(tmp_path):
+    # "sigmoid" is not an activation train.py knows: that trial raises; the "tanh" one trains
+    f = tiny(tmp_path, "crash", '[space.policy]\nactivation = { grid = ["sigmoid", "tanh"] }\n', "max_concurrent = 2")
+    res = subprocess.run(**_driver(f), capture_output=True, check=False, timeout=280)  # local Ray, the default
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    r = json.loads((sweep.load_study(f).dir / "results.json").read_text())
+    ok, bad = r["trials"]
+    assert ok["status"] == "done" and ok["params"] == {"policy.activation": "tanh"} and ok["best_iae"] > 0
+    assert bad["status"] == "error" and bad["params"] == {"policy.activation": "sigmoid"} and "sigmoid" in bad["error"]
+    assert "error: " in res.stdout and train.load_config(r["best_config"])["policy"]["activation"] == "tanh"
