@@ -349,8 +349,10 @@ def tune_config(study: Study):
             # each proposal runs once per seed; Optuna is told the mean over the seeds
             search_alg = Repeater(search_alg, repeat=len(study.seeds), set_index=True)
             n *= len(study.seeds)
+    # reuse_actors: a trial's worker process runs the next trial, so each trial does not pay Python's start
+    # and the torch/SB3 imports again (train.train seeds everything it uses, so runs stay reproducible)
     return tune.TuneConfig(metric=METRIC, mode="min", search_alg=search_alg, scheduler=scheduler, num_samples=n,
-                           max_concurrent_trials=study.max_concurrent or None)
+                           max_concurrent_trials=study.max_concurrent or None, reuse_actors=True)
 
 
 def make_tuner(study: Study):
