@@ -22,7 +22,9 @@ import io
 import json
 import math
 import os
+import socket
 import sys
+import tempfile
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -218,6 +220,14 @@ def load_study(path: str | Path) -> Study:
             train.parse_args(list(study.train_args))
     except SystemExit:
         raise SweepError(f"{p}: sweep.train_args: not valid train.py flags: {list(study.train_args)}") from None
+    # what train.py itself rejects (a preset file that is not there, a teacher it does not know), before Ray starts
+    with tempfile.TemporaryDirectory() as td:
+        f = Path(td) / "config.toml"
+        f.write_text(config_text(study, {}))
+        try:
+            train.check(train.parse_args(["--config", str(f), *study.train_args]))
+        except ValueError as e:
+            raise SweepError(f"{p}: {str(e).splitlines()[0]}") from None
     return study
 
 
@@ -508,15 +518,28 @@ def connect(address: str | None, study: Study) -> None:
     import ray
 
     env = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
-    if address is None:
-        # Ray's "local only" mode: it listens on the loopback address, not on the machine's network
-        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
-        ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False, runtime_env=env,
-                 logging_level="WARNING")
-    else:
-        # ship this checkout so the cluster runs the driver's code (dependencies: installed on every node)
-        env |= {"working_dir": str(ROOT), "excludes": [".git", "runs", ".venv", "*.zip", "*.pkl", "tb"]}
-        ray.init(address=address, runtime_env=env, logging_level="WARNING")
+    if address not in (None, "auto"):
+        # Ray retries an unreachable address for minutes, printing warnings: look first
+        host, _, port = address.removeprefix("ray://").rpartition(":")
+        if not host or not port.isdigit():
+            raise SweepError(f"--address {address}: expected auto, HOST:PORT or ray://HOST:PORT")
+        try:
+            socket.create_connection((host, int(port)), timeout=10).close()
+        except OSError as e:
+            raise SweepError(f"cannot reach the Ray cluster at {address} ({e})") from None
+    try:
+        if address is None:
+            # Ray's "local only" mode: it listens on the loopback address, not on the machine's network
+            os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+            ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False, runtime_env=env,
+                     logging_level="WARNING")
+        else:
+            # ship this checkout so the cluster runs the driver's code (dependencies: installed on every node)
+            env |= {"working_dir": str(ROOT), "excludes": [".git", "runs", ".venv", "*.zip", "*.pkl", "tb"]}
+            ray.init(address=address, runtime_env=env, logging_level="WARNING")
+    except (ConnectionError, RuntimeError, ValueError) as e:
+        raise SweepError(f"cannot {'start Ray' if address is None else f'join the Ray cluster at {address}'}: "
+                         f"{str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
     cpus = ray.cluster_resources().get("CPU", 0)
     if cpus < study.cpus_per_trial:
         raise SweepError(f"the cluster has {cpus:g} CPUs, fewer than sweep.cpus_per_trial = {study.cpus_per_trial:g}")

@@ -66,6 +66,8 @@ def test_sweep_file_is_checked(tmp_path):
          "cannot be combined with Optuna"),
         ("[space.train]\nseed = { grid = [0, 1] }", "samples = 3", "needs a sampled key"),
         ("", "sampels = 3", "unknown key(s) ['sampels']"),
+        ("", 'train_args = ["--preset", "no-such-rig.json"]', "parameter file not found"),
+        ("", 'train_args = ["--no-such-flag"]', "not valid train.py flags"),
     ]:
         with pytest.raises(sweep.SweepError, match=msg.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[")):
             sweep.load_study(tiny(tmp_path, "bad", space, extra))
@@ -75,7 +77,9 @@ def test_sweep_file_is_checked(tmp_path):
 
 @pytest.mark.parametrize("argv,msg", [(["--sweep", "no-such.toml"], "sweep file not found"),
                                       (["--address", "auto"], "--address needs --sweep"),
-                                      (["--sweep", "configs/sweep.toml", "--seed", "3"], "drop --seed")])
+                                      (["--sweep", "configs/sweep.toml", "--seed", "3"], "drop --seed"),
+                                      (["--sweep", "configs/sweep.toml", "--address", "ray://nohost"], "expected auto"),
+                                      (["--sweep", "configs/sweep.toml", "--address", "127.0.0.1:1"], "cannot reach")])
 def test_cli_errors_are_one_line_exit_2(argv, msg, capsys):
     with pytest.raises(SystemExit) as e:
         train.main(argv)
