@@ -18,6 +18,7 @@ again resumes a killed study (``Tuner.restore``) or, if it finished, prints its 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import json
 import math
@@ -114,12 +115,6 @@ def _set(cfg: dict, key: tuple[str, ...], value: Any) -> None:
     cfg[key[-1]] = value
 
 
-def _get(cfg: dict, key: tuple[str, ...]) -> Any:
-    for k in key:
-        cfg = cfg[k]
-    return cfg
-
-
 def _is_dist(v: Any) -> bool:
     return isinstance(v, dict) and len(v) == 1 and next(iter(v)) in KINDS
 
@@ -197,10 +192,16 @@ def load_study(path: str | Path) -> Study:
     storage = Path(sw.get("storage", "runs/sweeps"))
     if "://" in str(sw.get("storage", "")):
         raise SweepError(f"{p}: sweep.storage must be a directory (on a cluster, one every node mounts)")
-    study = Study(path=p.resolve(), name=str(sw["name"]), base=base, storage=storage.resolve(), fixed=fixed,
-                  space=space, samples=int(sw.get("samples", 1)), cpus_per_trial=float(sw.get("cpus_per_trial", 1)),
-                  max_concurrent=int(sw.get("max_concurrent", 0)), train_args=tuple(sw.get("train_args", ())),
-                  sampler_seed=int(sw.get("sampler_seed", 0)), scheduler={"kind": "fifo", **sched})
+    try:
+        study = Study(path=p.resolve(), name=str(sw["name"]), base=base, storage=storage.resolve(), fixed=fixed,
+                      space=space, samples=int(sw.get("samples", 1)),
+                      cpus_per_trial=float(sw.get("cpus_per_trial", 1)), max_concurrent=int(sw.get("max_concurrent", 0)),
+                      train_args=tuple(str(a) for a in sw.get("train_args", ())),
+                      sampler_seed=int(sw.get("sampler_seed", 0)),
+                      scheduler={"kind": "fifo", **sched, "grace_period": int(sched.get("grace_period", 0)),
+                                 "reduction_factor": float(sched.get("reduction_factor", 2))})
+    except (TypeError, ValueError) as e:
+        raise SweepError(f"{p}: a [sweep] or [scheduler] value has the wrong type ({e})") from None
     if study.uses_optuna:
         grids = [_dotted(k) for k, (kind, _) in study.sampled.items() if kind == "grid"]
         if grids:
@@ -208,8 +209,10 @@ def load_study(path: str | Path) -> Study:
                              "sampler; use {{ choice = [...] }}")
     elif study.samples != 1:
         raise SweepError(f"{p}: sweep.samples = {study.samples} needs a sampled key in [space] (a grid runs once)")
-    if study.samples < 1 or study.cpus_per_trial <= 0:
-        raise SweepError(f"{p}: sweep.samples must be >= 1 and sweep.cpus_per_trial > 0")
+    if study.samples < 1 or study.cpus_per_trial <= 0 or study.max_concurrent < 0:
+        raise SweepError(f"{p}: sweep.samples must be >= 1, sweep.cpus_per_trial > 0 and sweep.max_concurrent >= 0")
+    if study.scheduler["grace_period"] < 0 or study.scheduler["reduction_factor"] <= 1:
+        raise SweepError(f"{p}: scheduler.grace_period must be >= 0 env steps and scheduler.reduction_factor > 1")
     cfg = study.base_config()
     if int(cfg["train"]["eval_freq"]) <= 0:
         raise SweepError(f"{p}: train.eval_freq must be > 0: trials report at the paper-test evaluations")
@@ -342,8 +345,8 @@ def tune_config(study: Study):
     if sc["kind"] == "asha":
         total = int(study.base_config()["train"]["total_timesteps"])
         scheduler = ASHAScheduler(time_attr="timesteps", max_t=total,
-                                  grace_period=int(sc.get("grace_period", max(1, total // 4))),
-                                  reduction_factor=float(sc.get("reduction_factor", 2)))
+                                  grace_period=sc["grace_period"] or max(1, total // 4),
+                                  reduction_factor=sc["reduction_factor"])
     else:
         scheduler = FIFOScheduler()
     search_alg, n = None, 1
@@ -572,8 +575,8 @@ def run(study: Study, address: str | None = None) -> int:
 def main(args: train.Args) -> int:
     """``train.py --sweep FILE [--address A]``; other train.py flags belong in the sweep file."""
     defaults = train.Args()
-    extra = [f.replace("_", "-") for f in train.Args.__dataclass_fields__
-             if f not in ("sweep", "address") and getattr(args, f) != getattr(defaults, f)]
+    extra = [f.name.replace("_", "-") for f in dataclasses.fields(train.Args)
+             if f.name not in ("sweep", "address") and getattr(args, f.name) != getattr(defaults, f.name)]
     try:
         if not args.sweep:
             raise SweepError("--address needs --sweep FILE")

@@ -68,6 +68,7 @@ def test_sweep_file_is_checked(tmp_path):
         ("", "sampels = 3", "unknown key(s) ['sampels']"),
         ("", 'train_args = ["--preset", "no-such-rig.json"]', "parameter file not found"),
         ("", 'train_args = ["--no-such-flag"]', "not valid train.py flags"),
+        ("", 'samples = "many"', "wrong type"),
     ]:
         with pytest.raises(sweep.SweepError, match=msg.replace("(", r"\(").replace(")", r"\)").replace("[", r"\[")):
             sweep.load_study(tiny(tmp_path, "bad", space, extra))
