@@ -226,3 +226,16 @@ def test_a_crashing_trial_is_reported_and_the_study_goes_on(tmp_path):
     assert ok["status"] == "done" and ok["params"] == {"policy.activation": "tanh"} and ok["best_iae"] > 0
     assert bad["status"] == "error" and bad["params"] == {"policy.activation": "sigmoid"} and "sigmoid" in bad["error"]
     assert "error: " in res.stdout and train.load_config(r["best_config"])["policy"]["activation"] == "tanh"
+
+
+def test_reporter_sends_the_best_so_far_and_holds_the_end_of_training_back():
+    sent = []
+    rep = sweep._Reporter(sent.append, total=3000)
+    for ts, iae, stalls, improved in [(1000, 50.0, 0.0, True), (2000, 60.0, 0.0, False), (3000, 40.0, 1.0, True),
+                                      (3072, 45.0, 0.0, False)]:  # periodic at 3000, then train.py's final one
+        rep({"timesteps": ts, "mean_iae": iae, "stalls": stalls}, improved)
+    assert [(m["timesteps"], m["iae"], m[sweep.METRIC]) for m in sent] == [(1000, 50.0, 50.0), (2000, 60.0, 50.0)]
+    rep.finish()  # after train.train returned: only the last evaluation, marked finished
+    assert len(sent) == 3 and sent[-1]["timesteps"] == 3072 and sent[-1]["finished"]
+    assert sent[-1][sweep.METRIC] == 40.0 and sent[-1]["best_stalls"] == 1.0
+    assert not any(m["finished"] for m in sent[:2])
