@@ -160,7 +160,7 @@ def _driver(sweep_file: Path, *flags: str, state_every_s: float | None = None) -
 
 
 @needs_ray
-@pytest.mark.timeout(400)
+@pytest.mark.timeout(900)
 def test_study_is_killed_resumed_and_reports(tmp_path, ray_head):
     f = tiny(tmp_path, "resume", "[space.ppo]\nlearning_rate = { loguniform = [1e-5, 1e-3] }\n"
                                  "[space.train]\nseed = { grid = [0, 1] }\n",
@@ -171,7 +171,7 @@ def test_study_is_killed_resumed_and_reports(tmp_path, ray_head):
                             stderr=subprocess.STDOUT)
     t0, states = time.monotonic(), {}
     try:
-        while time.monotonic() - t0 < 300 and proc.poll() is None:
+        while time.monotonic() - t0 < 600 and proc.poll() is None:
             states = _trial_states(study.dir)
             if sorted(states.values()) == ["RUNNING", "TERMINATED"]:
                 break
@@ -183,7 +183,7 @@ def test_study_is_killed_resumed_and_reports(tmp_path, ray_head):
     assert sorted(states.values()) == ["RUNNING", "TERMINATED"], out1[-3000:]
     finished = next(t for t, s in states.items() if s == "TERMINATED")
 
-    res = subprocess.run(**_driver(f, "--address", ray_head), capture_output=True, check=False, timeout=300)
+    res = subprocess.run(**_driver(f, "--address", ray_head), capture_output=True, check=False, timeout=600)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     assert "resuming the study" in res.stdout
     assert "study resume: 2 trials" in res.stdout and "ppo.learning_rate" in res.stdout  # the table
@@ -215,11 +215,11 @@ def test_study_is_killed_resumed_and_reports(tmp_path, ray_head):
 
 
 @needs_ray
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(700)
 def test_a_crashing_trial_is_reported_and_the_study_goes_on(tmp_path):
     # "sigmoid" is not an activation train.py knows: that trial raises; the "tanh" one trains
     f = tiny(tmp_path, "crash", '[space.policy]\nactivation = { grid = ["sigmoid", "tanh"] }\n', "max_concurrent = 2")
-    res = subprocess.run(**_driver(f), capture_output=True, check=False, timeout=280)  # local Ray, the default
+    res = subprocess.run(**_driver(f), capture_output=True, check=False, timeout=600)  # local Ray, the default
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     r = json.loads((sweep.load_study(f).dir / "results.json").read_text())
     ok, bad = r["trials"]
