@@ -156,65 +156,54 @@ def _check_dist(where: str, key: tuple[str, ...], kind: str, arg: Any) -> None:
         raise SweepError(f"{name}: randint takes integers [low, high] (high excluded), got {arg!r}")
 
 
-def load_study(path: str | Path) -> Study:
-    """Parse and check a sweep file; every error is one line naming the file and the key."""
-    p = Path(path)
+def _read(p: Path) -> dict[str, Any]:
+    """The sweep file's tables, with its sections and the keys of [sweep] and [scheduler] checked."""
     try:
         raw = tomllib.loads(p.read_text())
     except FileNotFoundError:
         raise SweepError(f"sweep file not found: {p}") from None
     except tomllib.TOMLDecodeError as e:
         raise SweepError(f"{p}: not valid TOML ({e})") from None
-    unknown = set(raw) - {"sweep", "scheduler", "fixed", "space"}
-    if unknown or "sweep" not in raw:
+    if set(raw) - {"sweep", "scheduler", "fixed", "space"} or "sweep" not in raw:
         raise SweepError(f"{p}: sections must be [sweep], [scheduler], [fixed], [space]; got {sorted(raw)}")
-    sw, sched = raw["sweep"], raw.get("scheduler", {"kind": "fifo"})
-    for where, tab, keys in (("sweep", sw, _SWEEP_KEYS), ("scheduler", sched, _SCHED_KEYS)):
-        if set(tab) - keys:
-            raise SweepError(f"{p}: unknown key(s) {sorted(set(tab) - keys)} in [{where}] (known: {sorted(keys)})")
-    if sched.get("kind", "fifo") not in ("fifo", "asha"):
-        raise SweepError(f"{p}: scheduler.kind must be 'fifo' or 'asha', got {sched.get('kind')!r}")
-    if "name" not in sw or "base" not in sw:
+    raw.setdefault("scheduler", {"kind": "fifo"})
+    for where, keys in (("sweep", _SWEEP_KEYS), ("scheduler", _SCHED_KEYS)):
+        if set(raw[where]) - keys:
+            raise SweepError(f"{p}: unknown key(s) {sorted(set(raw[where]) - keys)} in [{where}] "
+                             f"(known: {sorted(keys)})")
+    if raw["scheduler"].get("kind", "fifo") not in ("fifo", "asha"):
+        raise SweepError(f"{p}: scheduler.kind must be 'fifo' or 'asha', got {raw['scheduler'].get('kind')!r}")
+    if "name" not in raw["sweep"] or "base" not in raw["sweep"]:
         raise SweepError(f"{p}: [sweep] needs name and base")
-    base = (p.parent / sw["base"]).resolve()
-    try:
-        base_cfg = train.load_config(base)
-    except ValueError as e:
-        raise SweepError(f"{p}: sweep.base: {e}") from None
-    fixed = dict(_leaves(raw.get("fixed", {}), base_cfg, str(p)))
-    space: dict[tuple[str, ...], tuple[str, Any]] = {}
-    for key, v in _leaves(raw.get("space", {}), base_cfg, str(p), dists=True):
+    if "://" in str(raw["sweep"].get("storage", "")):
+        raise SweepError(f"{p}: sweep.storage must be a directory (on a cluster, one every node mounts)")
+    return raw
+
+
+def _space(table: dict, base_cfg: dict, p: Path) -> dict[tuple[str, ...], tuple[str, Any]]:
+    space = {}
+    for key, v in _leaves(table, base_cfg, str(p), dists=True):
         if not _is_dist(v):
             raise SweepError(f"{p}: space.{_dotted(key)} must be one of {{ {' | '.join(KINDS)} = ... }}, got {v!r}")
         kind, arg = next(iter(v.items()))
         _check_dist(str(p), key, kind, arg)
         space[key] = (kind, arg)
-    storage = Path(sw.get("storage", "runs/sweeps"))
-    if "://" in str(sw.get("storage", "")):
-        raise SweepError(f"{p}: sweep.storage must be a directory (on a cluster, one every node mounts)")
-    try:
-        study = Study(path=p.resolve(), name=str(sw["name"]), base=base, storage=storage.resolve(), fixed=fixed,
-                      space=space, samples=int(sw.get("samples", 1)),
-                      cpus_per_trial=float(sw.get("cpus_per_trial", 1)), max_concurrent=int(sw.get("max_concurrent", 0)),
-                      train_args=tuple(str(a) for a in sw.get("train_args", ())),
-                      sampler_seed=int(sw.get("sampler_seed", 0)),
-                      scheduler={"kind": "fifo", **sched, "grace_period": int(sched.get("grace_period", 0)),
-                                 "reduction_factor": float(sched.get("reduction_factor", 2))})
-    except (TypeError, ValueError) as e:
-        raise SweepError(f"{p}: a [sweep] or [scheduler] value has the wrong type ({e})") from None
-    if study.uses_optuna:
-        grids = [_dotted(k) for k, (kind, _) in study.sampled.items() if kind == "grid"]
-        if grids:
-            raise SweepError(f"{p}: space.{grids[0]}: a grid other than the seeds cannot be combined with Optuna's "
-                             "sampler; use {{ choice = [...] }}")
-    elif study.samples != 1:
+    return space
+
+
+def _check(study: Study, p: Path) -> None:
+    """What the parts of a study must agree on, and what train.py itself rejects, before Ray starts."""
+    grids = [_dotted(k) for k, (kind, _) in study.sampled.items() if kind == "grid"]
+    if study.uses_optuna and grids:
+        raise SweepError(f"{p}: space.{grids[0]}: a grid other than the seeds cannot be combined with Optuna's "
+                         "sampler; use {{ choice = [...] }}")
+    if not study.uses_optuna and study.samples != 1:
         raise SweepError(f"{p}: sweep.samples = {study.samples} needs a sampled key in [space] (a grid runs once)")
     if study.samples < 1 or study.cpus_per_trial <= 0 or study.max_concurrent < 0:
         raise SweepError(f"{p}: sweep.samples must be >= 1, sweep.cpus_per_trial > 0 and sweep.max_concurrent >= 0")
     if study.scheduler["grace_period"] < 0 or study.scheduler["reduction_factor"] <= 1:
         raise SweepError(f"{p}: scheduler.grace_period must be >= 0 env steps and scheduler.reduction_factor > 1")
-    cfg = study.base_config()
-    if int(cfg["train"]["eval_freq"]) <= 0:
+    if int(study.base_config()["train"]["eval_freq"]) <= 0:
         raise SweepError(f"{p}: train.eval_freq must be > 0: trials report at the paper-test evaluations")
     if study.scheduler["kind"] == "asha" and any(k[-1] == "total_timesteps" for k in study.sampled):
         raise SweepError(f"{p}: space.train.total_timesteps cannot be swept with ASHA (it is ASHA's max_t)")
@@ -223,7 +212,7 @@ def load_study(path: str | Path) -> Study:
             train.parse_args(list(study.train_args))
     except SystemExit:
         raise SweepError(f"{p}: sweep.train_args: not valid train.py flags: {list(study.train_args)}") from None
-    # what train.py itself rejects (a preset file that is not there, a teacher it does not know), before Ray starts
+    # a preset file that is not there, a teacher train.py does not know, ...
     with tempfile.TemporaryDirectory() as td:
         f = Path(td) / "config.toml"
         f.write_text(config_text(study, {}))
@@ -231,6 +220,33 @@ def load_study(path: str | Path) -> Study:
             train.check(train.parse_args(["--config", str(f), *study.train_args]))
         except ValueError as e:
             raise SweepError(f"{p}: {str(e).splitlines()[0]}") from None
+
+
+def load_study(path: str | Path) -> Study:
+    """Parse and check a sweep file; every error is one line naming the file and the key."""
+    p = Path(path)
+    raw = _read(p)
+    sw, sched = raw["sweep"], raw["scheduler"]
+    base = (p.parent / sw["base"]).resolve()
+    try:
+        base_cfg = train.load_config(base)
+    except ValueError as e:
+        raise SweepError(f"{p}: sweep.base: {e}") from None
+    try:
+        study = Study(path=p.resolve(), name=str(sw["name"]), base=base,
+                      storage=Path(sw.get("storage", "runs/sweeps")).resolve(),
+                      fixed=dict(_leaves(raw.get("fixed", {}), base_cfg, str(p))),
+                      space=_space(raw.get("space", {}), base_cfg, p), samples=int(sw.get("samples", 1)),
+                      cpus_per_trial=float(sw.get("cpus_per_trial", 1)), max_concurrent=int(sw.get("max_concurrent", 0)),
+                      train_args=tuple(str(a) for a in sw.get("train_args", ())),
+                      sampler_seed=int(sw.get("sampler_seed", 0)),
+                      scheduler={"kind": "fifo", **sched, "grace_period": int(sched.get("grace_period", 0)),
+                                 "reduction_factor": float(sched.get("reduction_factor", 2))})
+    except (TypeError, ValueError) as e:
+        if isinstance(e, SweepError):
+            raise
+        raise SweepError(f"{p}: a [sweep] or [scheduler] value has the wrong type ({e})") from None
+    _check(study, p)
     return study
 
 

@@ -7,8 +7,8 @@ Each repeat measures, one after the other (so the machine's load drifts over all
   bare x2   the same runs two at a time (what the machine allows without Ray)
   ray  x1   a study of ``--trials`` trials (a grid over seeds), at most 1 concurrent trial
   ray  x2   the same study with 2 concurrent trials (one per core on a 2-core machine)
-plus Ray's start-up (``ray.init``, once per study).  A run/trial is PPO from scratch (no warm start),
-``--steps`` env steps, 16 sims, an evaluation on the paper's six tests every steps/2 and at the end.
+plus Ray's start-up (``ray.init``, once per study).  A run/trial is the default config (PPO from scratch)
+with ``--steps`` env steps, an evaluation on the paper's six tests every steps/2 and at the end.
 
 Prints medians over the repeats: trials per hour of each, the 2-vs-1 ratios, and Ray's overhead per
 trial, (ray x1 wall time per trial) / (bare x1 wall time per run) - 1; target <= 10 %.
@@ -39,8 +39,6 @@ def write_files(tmp: Path, steps: int, trials: int) -> tuple[Path, Path]:
     doc["train"]["total_timesteps"] = steps
     doc["train"]["eval_freq"] = steps // 2
     doc["train"]["checkpoint_freq"] = 0
-    if "bc" in doc and "enabled" in doc["bc"]:
-        doc["bc"]["enabled"] = False  # PPO from scratch: the cost of a run is PPO's
     cfg = tmp / "run.toml"
     cfg.write_text(tomlkit.dumps(doc))
     sw = tmp / "sweep.toml"

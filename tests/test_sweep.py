@@ -23,8 +23,7 @@ needs_ray = pytest.mark.skipif(NO_RAY, reason='ray[tune] and optuna not installe
 
 
 def tiny(tmp_path: Path, name: str, space: str, sweep_extra: str = "", scheduler: str = 'kind = "fifo"') -> Path:
-    """A sweep file of few-thousand-step trials on the default config (PPO only: no warm start)."""
-    bc = "[fixed.bc]\nenabled = false\n" if train.load_config(train.DEFAULT_CONFIG).get("bc", {}).get("enabled") else ""
+    """A sweep file of few-thousand-step trials on the default config (PPO from scratch)."""
     p = tmp_path / f"{name}.toml"
     p.write_text(f"""
 [sweep]
@@ -42,7 +41,7 @@ eval_freq = 1024
 checkpoint_freq = 0
 [fixed.env]
 n_envs = 4
-{bc}
+
 {space}
 """)
     return p
