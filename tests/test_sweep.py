@@ -143,6 +143,14 @@ def ray_head():
     head = subprocess.Popen(["ray", "start", "--head", "--block", f"--port={port}", "--num-cpus=2",
                              "--include-dashboard=false", "--disable-usage-stats"], env=os.environ | LOCAL_ENV,
                             stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
+    t0 = time.monotonic()
+    while head.poll() is None and time.monotonic() - t0 < 300:  # until its GCS accepts connections
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            break
+        except OSError:
+            time.sleep(0.5)
+    assert head.poll() is None, f"ray start --head exited with {head.returncode}"
     yield f"127.0.0.1:{port}"
     # its own process group: the head and the Ray processes it started (SIGTERM would drain for 30 s)
     os.killpg(head.pid, signal.SIGKILL)
