@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 import train
+from mrb_gym.validation import check_keys
 
 ROOT = Path(__file__).resolve().parent
 #: the objective every trial reports: mean paper-test IAE (rad) of its best evaluation so far, i.e.
@@ -168,9 +169,10 @@ def _read(p: Path) -> dict[str, Any]:
         raise SweepError(f"{p}: sections must be [sweep], [scheduler], [fixed], [space]; got {sorted(raw)}")
     raw.setdefault("scheduler", {"kind": "fifo"})
     for where, keys in (("sweep", _SWEEP_KEYS), ("scheduler", _SCHED_KEYS)):
-        if set(raw[where]) - keys:
-            raise SweepError(f"{p}: unknown key(s) {sorted(set(raw[where]) - keys)} in [{where}] "
-                             f"(known: {sorted(keys)})")
+        try:
+            check_keys(f"{p}: [{where}]", raw[where], keys)
+        except ValueError as e:
+            raise SweepError(str(e)) from None
     if raw["scheduler"].get("kind", "fifo") not in ("fifo", "asha"):
         raise SweepError(f"{p}: scheduler.kind must be 'fifo' or 'asha', got {raw['scheduler'].get('kind')!r}")
     if "name" not in raw["sweep"] or "base" not in raw["sweep"]:
@@ -217,7 +219,7 @@ def _check(study: Study, p: Path) -> None:
         f = Path(td) / "config.toml"
         f.write_text(config_text(study, {}))
         try:
-            train.check(train.parse_args(["--config", str(f), *study.train_args]))
+            train.check(train.parse_args(["--config", str(f), "--out", td, *study.train_args]))
         except ValueError as e:
             raise SweepError(f"{p}: {str(e).splitlines()[0]}") from None
 
@@ -329,8 +331,9 @@ def run_trial(config: dict[str, Any], study: Study) -> None:
     here = Path.cwd()  # Ray Tune's trial working directory (synced to the study directory)
     cfg_path = here / "config.toml"
     cfg_path.write_text(config_text(study, params))
+    # --force: a trial restarted after a crash or a resumed study replaces its own unfinished run
     argv = ["--config", str(cfg_path), "--seed", str(seed), "--out", str(here), "--run-name", "run",
-            "--no-progress-bar", *study.train_args]
+            "--no-progress-bar", "--force", *study.train_args]
     args = train.parse_args(argv)
     train.check(args)
     reporter = _Reporter(tune.report, int(train.resolve_config(args)["train"]["total_timesteps"]))

@@ -64,7 +64,7 @@ def test_sweep_file_is_checked(tmp_path):
         ("[space.ppo]\nlearning_rate = { uniform = [1e-5, 1e-3] }\nn_epochs = { grid = [5, 10] }", "",
          "cannot be combined with Optuna"),
         ("[space.train]\nseed = { grid = [0, 1] }", "samples = 3", "needs a sampled key"),
-        ("", "sampels = 3", "unknown key(s) ['sampels']"),
+        ("", "sampels = 3", "unknown key 'sampels'; did you mean 'samples'?"),
         ("", 'train_args = ["--preset", "no-such-rig.json"]', "parameter file not found"),
         ("", 'train_args = ["--no-such-flag"]', "not valid train.py flags"),
         ("", 'samples = "many"', "wrong type"),
