@@ -6,8 +6,8 @@
     python evaluate.py --suite my_tests.json            # scenarios from a JSON file (see README)
     python evaluate.py --analysis                       # the tuned PI's crossover, phase and gain margins
 
-Every policy is driven through ``mrb_gym.rollout.run`` (the same env core the training
-uses) and sees only the observation.  The time-optimal reference (``baselines.time_optimal``)
+Every policy is driven through ``mrb_gym.rollout.run_suite`` (the same env core and seeding rule
+the training's evaluation uses) and sees only the observation.  The time-optimal reference (``mrb_gym.bounds``)
 is reported beside the policies as a bound, not run as a policy.  Errors (unknown policy,
 unreadable model file, malformed scenario or parameter file) print one line and exit with 2.
 """
@@ -21,19 +21,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from baselines import time_optimal
 from baselines.tuned import analysis_rows, format_analysis
 from mrb_gym import metrics, presets, rollout
 from mrb_gym import policy as policy_mod
+from mrb_gym import scenarios as scenario_lookup
+from mrb_gym.bounds import time_optimal
 from mrb_gym.plant.params import PlantParams
-from mrb_gym.scenarios import PAPER_TABLES, PAPER_TESTS, Scenario, load_scenarios, suite
+from mrb_gym.scenarios import PAPER_TABLES, Scenario
 from mrb_gym.validation import OneLineParser, check_inside, check_int, check_output_file, check_writable
 
 ROOT = Path(__file__).resolve().parent
 PRETRAINED_GLOB = "agents/pretrained/*.npz"
 BUILTIN = ("pid", "pid-tuned")
 DT = 0.01  # s, control period of every roll-out (the env's default)
-MAX_EPISODES = 10_000  # scenarios in one random suite
 
 
 class EvalError(Exception):
@@ -89,23 +89,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def resolve_suite(spec: str, seed: int, episodes: int) -> list[Scenario]:
-    """The scenarios of ``--suite``."""
-    if spec == "paper":
-        return list(PAPER_TESTS.values())
-    if spec == "random":
-        try:
-            check_int("--episodes", episodes, 1, MAX_EPISODES)
-        except ValueError as e:
-            raise EvalError(str(e)) from None
-        return suite(seed, episodes)
-    if spec in PAPER_TESTS:
-        return [PAPER_TESTS[spec]]
-    if not spec.endswith(".json") and not Path(spec).exists():
-        raise EvalError(f"unknown suite {spec!r}; expected paper, random, a paper test name or a .json file")
+    """The scenarios of ``--suite`` (``mrb_gym.scenarios.resolve_suite``)."""
     try:
-        return load_scenarios(spec)
-    except (ValueError, OSError) as e:
-        raise EvalError(f"malformed scenario file: {e}") from None
+        return scenario_lookup.resolve_suite(spec, seed, episodes)
+    except ValueError as e:
+        raise EvalError(str(e)) from None
 
 
 def check_inputs(a: argparse.Namespace) -> None:
@@ -152,14 +140,6 @@ def resolve_preset(spec: str) -> PlantParams:
         raise EvalError(f"bad --preset: {e}") from None
 
 
-def make_policy(spec: str, params: PlantParams) -> tuple[str, Any]:
-    """(label, Policy) for a built-in name or a policy file path (``mrb_gym.policy.make_policy``)."""
-    try:
-        return policy_mod.make_policy(spec, params, dt=DT)
-    except ValueError as e:
-        raise EvalError(str(e).splitlines()[0]) from None
-
-
 def default_policies() -> list[str]:
     """pid, pid-tuned, and ``pretrained`` if the exported-policy loader and policy files exist."""
     specs = list(BUILTIN)
@@ -180,10 +160,11 @@ def evaluate(policy_specs: Sequence[str] | None, scenarios: list[Scenario], pres
     made: list[tuple[str, str, Any]] = []
     for spec in (policy_specs if explicit else default_policies()):
         try:
-            label, pol = make_policy(spec, params)
-        except EvalError as e:
+            label, pol = policy_mod.make_policy(spec, params, dt=DT)
+        except ValueError as err:
+            e = EvalError(str(err).splitlines()[0])
             if explicit:
-                raise
+                raise e from None
             print(f"evaluate.py: skipping {spec}: {e}", file=sys.stderr)  # a found file, not one asked for
             continue
         made.append((spec, label, pol))
@@ -192,13 +173,13 @@ def evaluate(policy_specs: Sequence[str] | None, scenarios: list[Scenario], pres
         pols.setdefault(lbl, pol)  # the same name or file given twice is evaluated once
     column = "exp" if preset == "rig" else "sim"
     ev = Evaluation(preset, suite_label, column, scenarios, list(pols))
-    jobs = [(lbl, sc) for lbl in pols for sc in scenarios]
     from tqdm import tqdm
-    for lbl, sc in tqdm(jobs, desc="roll-outs", unit="ep", disable=not progress, file=sys.stderr):
-        tr = rollout.run(pols[lbl], sc, params, seed=seed, dt=DT)
-        ref = PAPER_TABLES[sc.name][column] if sc.name in PAPER_TABLES else None
-        ev.traces[(lbl, sc.name)] = tr
-        ev.results.append({"policy": lbl, "scenario": sc.name, "metrics": metrics.trace_metrics(tr, ref)})
+    for lbl in tqdm(pols, desc="policies", unit="policy", disable=not progress, file=sys.stderr):
+        # the one suite runner: scenario k runs with seed + k
+        for sc, tr in zip(scenarios, rollout.run_suite(pols[lbl], scenarios, params, seed=seed, dt=DT)):
+            ref = PAPER_TABLES[sc.name][column] if sc.name in PAPER_TABLES else None
+            ev.traces[(lbl, sc.name)] = tr
+            ev.results.append({"policy": lbl, "scenario": sc.name, "metrics": metrics.trace_metrics(tr, ref)})
     if bound:
         for sc in tqdm(scenarios, desc="bounds", unit="sc", disable=not progress, file=sys.stderr):
             try:

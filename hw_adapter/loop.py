@@ -4,6 +4,10 @@ Scheduling sleeps to ``spin`` s before each deadline and then spins (plain sleep
 to ms late).  Tick k starts at ``t0 + k·T``; its command must reach the rig before ``t0 + (k+1)·T``,
 otherwise the tick is a missed deadline.  A command computed too late is withheld (logged as
 ``withheld``), never sent stale; ticks the loop slept through are logged as ``skipped``.
+
+Every missed deadline is put down to the loop or to the rig (log column ``late_by``): the loop's
+part is its wake-up lateness plus its own compute time, the rig's part the read and the write
+round trips; the larger part is to blame.  The supervisor's trip message says which.
 """
 from __future__ import annotations
 
@@ -12,7 +16,7 @@ import math
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -72,6 +76,9 @@ def _enable(rig: RigIO, sup: Supervisor, timeout: float) -> None:
         r = rig.read()
         sup.check_reading(r)
         if r.status & ST_ENABLED:
+            # the enable starts a run: a rig (or emulator) may reset its state on it, so the
+            # samples before it say nothing about the speed jump the first tick may show
+            sup.restart()
             return
         if r.status & ST_ENABLE_REFUSED or time.perf_counter() > t_end:
             raise Trip(f"rig refused to enable (status bits 0x{r.status:04x})")
@@ -110,19 +117,26 @@ def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log
         last_cmd = 0.0
         start = np.array([True])
         next_status = 0.0
+        prev_end, prev_by = -math.inf, "loop"  # when the previous tick ended, and whose part was larger
         t0 = time.perf_counter() + T
         while k < n_ticks:
             d = t0 + k * T
             wait_until(d, cfg.spin)
             wake = time.perf_counter() - d
+            # lateness carried over from the previous tick (it ended after this deadline) is that
+            # tick's: a rig that answered late delays the next wake-up too
+            carried = min(max(prev_end - d, 0.0), wake)
+            carry_loop, carry_rig = (carried, 0.0) if prev_by == "loop" else (0.0, carried)
+            own_wake = wake - carried + carry_loop
             t = k * T
             last_t = t
             if wake > T:  # slept through whole periods: those ticks never ran
                 skip = int(wake // T)
+                by = "loop" if own_wake >= carry_rig else "rig"
                 for j in range(skip):
                     log.row(k + j, (k + j) * T, wake, 0.0, math.nan, True, False, None,
-                            scenario.target_at((k + j) * T), math.nan, last_cmd, "skipped")
-                    sup.missed(True)
+                            scenario.target_at((k + j) * T), math.nan, last_cmd, "skipped", late_by=by)
+                    sup.missed(True, by, own_wake, carry_rig)
                 k += skip
                 continue
             target = scenario.target_at(t)
@@ -134,7 +148,8 @@ def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log
             except Trip:
                 log.row(k, t, wake, t_r1 - t_r0, math.nan, False, False, r, target, math.nan, last_cmd, "trip")
                 raise
-            obs = observe(r.speed, target, last_cmd, r.current, r.torque)
+            # a map without a current signal: the driver follows the command, the best stand-in
+            obs = observe(r.speed, target, last_cmd, last_cmd if math.isnan(r.current) else r.current, r.torque)
             a, _ = policy.predict(obs, episode_start=start, deterministic=True)
             start = np.array([False])
             try:
@@ -143,18 +158,27 @@ def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log
                 log.row(k, t, wake, t_r1 - t_r0, math.nan, False, False, r, target, math.nan, last_cmd, "trip")
                 raise
             action = float(np.asarray(a, dtype=np.float64).reshape(-1)[0])
-            if time.perf_counter() > d + T:
+            t_c = time.perf_counter()
+            read = t_r1 - t_r0
+            loop_part = own_wake + (t_c - t_r1)  # woke late + own compute (policy, supervisor)
+            if t_c > d + T:
                 # the reading is a period old: do not send a stale command; the next tick reads afresh
-                log.row(k, t, wake, t_r1 - t_r0, math.nan, True, False, r, target, action, u, "withheld")
+                by = "loop" if loop_part >= read + carry_rig else "rig"
+                log.row(k, t, wake, read, math.nan, True, False, r, target, action, u, "withheld", late_by=by)
                 sup.last_cmd = last_cmd  # the rig never got u
-                sup.missed(True)
+                prev_end, prev_by = t_c, by
+                sup.missed(True, by, loop_part, read + carry_rig)
             else:
                 rig.write(u, True)
                 t_w = time.perf_counter()
                 miss = t_w > d + T
-                log.row(k, t, wake, t_r1 - t_r0, t_w - d, miss, True, r, target, action, u, "late" if miss else "")
+                rig_part = read + (t_w - t_c) + carry_rig
+                by = ("loop" if loop_part >= rig_part else "rig") if miss else ""
+                log.row(k, t, wake, read, t_w - d, miss, True, r, target, action, u, "late" if miss else "",
+                        write=t_w - t_c, late_by=by)
                 last_cmd = u
-                sup.missed(miss)
+                prev_end, prev_by = t_w, by or ("loop" if loop_part >= rig_part else "rig")
+                sup.missed(miss, by or "rig", loop_part, rig_part)
             k += 1
             if cfg.status and t >= next_status:
                 next_status = t + cfg.status_every

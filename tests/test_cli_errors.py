@@ -208,10 +208,12 @@ def test_same_stem_policies_get_distinct_labels(tmp_path, capsys):
 
 # -- the library: env keyword arguments, actions, scenarios ------------------------
 @pytest.mark.parametrize("kwargs, msg", [
-    ({"randomize": "yes"}, "randomize must be True, False or a Randomization, got 'yes'"),
+    ({"randomize": "yes"}, "randomize must be True, False, a Randomization or a dict of its fields, got 'yes'"),
     ({"randomize": 1}, "randomize must be"),
     ({"noise": "off"}, "noise must be True, False or None"),
-    ({"reward": {"error_scale": 5}}, "reward must be a RewardConfig"),
+    ({"reward": 5.0}, "reward must be a RewardConfig"),
+    ({"reward": {"iae_scal": 2.0}}, "reward: unknown key 'iae_scal'; did you mean 'iae_scale'?"),
+    ({"randomize": {"viscosty": 0.2}}, "randomize: unknown key 'viscosty'; did you mean 'viscosity'?"),
     ({"dt": 0.0}, "dt must be a control period in (0, 0.1] s"),
     ({"substeps": 0}, "substeps must be an int >= 1"),
     ({"scenario": "nope"}, "unknown scenario 'nope'"),

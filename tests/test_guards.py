@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from baselines import PaperPID, time_optimal
+from baselines import PaperPID
 from mrb_gym import metrics, presets, rollout
+from mrb_gym.bounds import LOOKAHEAD, time_optimal
 from mrb_gym.envs import observation as ob
 from mrb_gym.plant import dynamics as D
 from mrb_gym.scenarios import PAPER_TESTS
@@ -175,8 +176,6 @@ def test_bound_switch_is_the_latest_that_does_not_undershoot(preset):
     b = time_optimal(sc, preset)
     # within the bound's 2 s look-ahead after the switch: switching 20 ms later than t_switch goes
     # below the target (the bisection's invariant), 20 ms earlier stays above but costs IAE
-    from baselines.time_optimal import LOOKAHEAD
-
     p = presets.for_scenario(presets.get_params(preset), sc)
     h = float(b.t[1] - b.t[0])
     k_s = round(b.t_switch / h)
@@ -208,7 +207,8 @@ def test_every_env_detects_a_stall_at_the_same_step_and_charges_it_alike():
     """8 A stalls the wheel (ω < 1 rad/s with a 31.42 rad/s target); 0 A beside it does not.
     The single env, the gymnasium vector env and the SB3 adapter terminate the stalled episode
     at the same step with the same charged reward (its final error for the rest of the test)."""
-    from mrb_gym.envs import MRBrakeEnv, MRBrakeVectorEnv, make_sb3_vec_env
+    from agents.vec_env import make_sb3_vec_env
+    from mrb_gym.envs import MRBrakeEnv, MRBrakeVectorEnv
 
     sc = PAPER_TESTS["paper-10kg-300rpm"]
     single = MRBrakeEnv(scenario=sc, noise=False)
@@ -305,7 +305,7 @@ def _sb3(activation: str, normalize: bool):
     from stable_baselines3.common.vec_env import VecNormalize
 
     from agents.scaling import NormalizedActionVecEnv
-    from mrb_gym.envs.vector import make_sb3_vec_env
+    from agents.vec_env import make_sb3_vec_env
 
     torch.set_num_threads(1)
     env = NormalizedActionVecEnv(make_sb3_vec_env(2, seed=1, scenario="random"))
