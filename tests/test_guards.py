@@ -394,10 +394,11 @@ def test_supervisor_speed_jump_uses_the_rig_clock():
         s.check_reading(_reading(2, (t0 + 50_000) & 0xFFFFFFFF, 80.0))  # 20 rad/s in 50 ms: fine
         with pytest.raises(Trip, match="jumped"):
             s.check_reading(_reading(3, (t0 + 60_000) & 0xFFFFFFFF, 60.0))  # 20 rad/s in 10 ms
-    s = Supervisor(Limits(), 0.01)
-    s.check_reading(_reading(1, 0, 100.0))
-    with pytest.raises(Trip, match="jumped"):
-        s.check_reading(_reading(2, 2_000_000, 80.0))  # 2 s on the rig clock: judged over 10 ms
+    for gap_us in (1_000_000, 1_500_000):  # 1 s or more on the rig clock: judged over one 10 ms period
+        s = Supervisor(Limits(), 0.01)
+        s.check_reading(_reading(1, 0, 100.0))
+        with pytest.raises(Trip, match="jumped"):
+            s.check_reading(_reading(2, gap_us, 80.0))
 
 
 def test_supervisor_limits_are_validated():
