@@ -132,6 +132,14 @@ def reset_options(options: dict | None) -> dict:
     return options
 
 
+def _from_dict(cls, value: Any, what: str):
+    """``cls(**value)`` for a dict (an unknown field is a ValueError naming it), else ``value``."""
+    if not isinstance(value, dict):
+        return value
+    check_keys(what, value, {f.name for f in fields(cls)})  # names the nearest valid field too
+    return cls(**value)
+
+
 def _numeric(a: Any) -> np.ndarray:
     """``a`` as float64, refusing text and objects (numpy would turn the string "3" into 3 A)."""
     arr = np.asarray(a)
@@ -179,11 +187,8 @@ class BatchSim:
         if not (isinstance(substeps, int) and substeps >= 1):
             raise ValueError(f"substeps must be an int >= 1, got {substeps!r}")
         # plain dicts too, so config files (rl-baselines3-zoo's env_kwargs, TOML) can set them
-        for name, cls, given in (("reward", RewardConfig, reward), ("randomize", Randomization, randomize)):
-            if isinstance(given, dict):
-                check_keys(name, given, {f.name for f in fields(cls)})
-        reward = RewardConfig(**reward) if isinstance(reward, dict) else reward
-        randomize = Randomization(**randomize) if isinstance(randomize, dict) else randomize
+        reward = _from_dict(RewardConfig, reward, "reward")
+        randomize = _from_dict(Randomization, randomize, "randomize")
         if not isinstance(randomize, (bool, Randomization)):
             raise ValueError(f"randomize must be True, False, a Randomization or a dict of its fields, got {randomize!r}")
         if noise is not None and not isinstance(noise, bool):
