@@ -37,7 +37,6 @@ ROOT = Path(__file__).resolve().parent
 PRETRAINED_GLOB = "agents/pretrained/*.npz"
 BUILTIN = ("pid", "pid-tuned")
 DT = 0.01  # s, control period of every roll-out (the env's default)
-MAX_EPISODES = 10_000  # scenarios in one random suite
 
 
 class EvalError(Exception):
@@ -97,11 +96,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def resolve_suite(spec: str, seed: int, episodes: int) -> list[Scenario]:
     """The scenarios of ``--suite`` (``mrb_gym.scenarios.resolve_suite``)."""
-    if spec == "random":
-        try:
-            check_int("--episodes", episodes, 1, MAX_EPISODES)
-        except ValueError as e:
-            raise EvalError(str(e)) from None
     try:
         return scenario_lookup.resolve_suite(spec, seed, episodes)
     except ValueError as e:

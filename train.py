@@ -160,13 +160,43 @@ def _check_value(name: str, value: Any, like: Any) -> None:
         raise ValueError(f"{name} must be {kinds.get(want, want.__name__)}, got {value!r}")
 
 
-def check_config(cfg: dict, source: str = "config") -> None:
-    """Keys (unknown ones named, with the nearest valid key), types (those of the default
-    config) and ranges (``RANGES``) of a resolved config; ValueError with one line."""
+def _check_entry(sec: str, k: str, v: Any, like: Any, source: str) -> None:
+    """One config value: the special keys by their own rule, the rest by the default's type."""
     from dataclasses import fields
 
     from agents.teacher import LeadPI
     from mrb_gym.envs.core import Randomization
+    from mrb_gym.validation import check_keys, check_number
+
+    name = f"{sec}.{k}"
+    if (sec, k) == ("env", "preset"):
+        if not (isinstance(v, str) or isinstance(v, list) and v and all(isinstance(x, str) for x in v)):
+            raise ValueError(f"{name} must be a preset name or file, or a non-empty list of them, got {v!r}")
+    elif (sec, k) == ("env", "randomize"):
+        if isinstance(v, dict):
+            check_keys(f"{source} [env.randomize]", v, {f.name for f in fields(Randomization)})
+            Randomization(**v)
+        elif not isinstance(v, bool):
+            raise ValueError(f"{name} must be true, false or a table of Randomization fields, got {v!r}")
+    elif (sec, k) == ("bc", "teacher_params"):
+        check_keys(f"{source} [bc.teacher_params]", v, {f.name for f in fields(LeadPI)} - {"name", "i_max"})
+    elif (sec, k) == ("policy", "net_arch"):
+        if not (isinstance(v, list) and v and all(isinstance(x, int) and not isinstance(x, bool) and x >= 1
+                                                  for x in v)):
+            raise ValueError(f"{name} must be a non-empty list of layer widths >= 1, got {v!r}")
+    elif (sec, k) in _SCHEDULES:
+        if not isinstance(v, str):
+            check_number(name, v, 0.0, lo_open=True)
+        schedule(v)
+    elif like is not None:
+        _check_value(name, v, like)
+    elif sec == "reward":
+        check_number(name, v, 0.0)
+
+
+def check_config(cfg: dict, source: str = "config") -> None:
+    """Keys (unknown ones named, with the nearest valid key), types (those of the default
+    config) and ranges (``RANGES``) of a resolved config; ValueError with one line."""
     from mrb_gym.validation import check_int, check_keys, check_number
 
     default = load_config(DEFAULT_CONFIG)
@@ -178,34 +208,10 @@ def check_config(cfg: dict, source: str = "config") -> None:
             if missing:
                 raise ValueError(f"{source} [{sec}]: missing key {missing[0]!r}")
         for k, v in body.items():
-            name = f"{sec}.{k}"
-            like = default.get(sec, {}).get(k)
-            if (sec, k) == ("env", "preset"):
-                if not (isinstance(v, str) or isinstance(v, list) and v and all(isinstance(x, str) for x in v)):
-                    raise ValueError(f"{name} must be a preset name or file, or a non-empty list of them, got {v!r}")
-            elif (sec, k) == ("env", "randomize"):
-                if isinstance(v, dict):
-                    check_keys(f"{source} [env.randomize]", v, {f.name for f in fields(Randomization)})
-                    Randomization(**v)
-                elif not isinstance(v, bool):
-                    raise ValueError(f"{name} must be true, false or a table of Randomization fields, got {v!r}")
-            elif (sec, k) == ("bc", "teacher_params"):
-                check_keys(f"{source} [bc.teacher_params]", v, {f.name for f in fields(LeadPI)} - {"name", "i_max"})
-            elif (sec, k) == ("policy", "net_arch"):
-                if not (isinstance(v, list) and v and all(isinstance(x, int) and not isinstance(x, bool) and x >= 1
-                                                          for x in v)):
-                    raise ValueError(f"{name} must be a non-empty list of layer widths >= 1, got {v!r}")
-            elif (sec, k) in _SCHEDULES:
-                if not isinstance(v, str):
-                    check_number(name, v, 0.0, lo_open=True)
-                schedule(v)
-            elif like is not None:
-                _check_value(name, v, like)
-            elif sec == "reward":
-                check_number(name, v, 0.0)
+            _check_entry(sec, k, v, default.get(sec, {}).get(k), source)
             if (sec, k) in RANGES:
                 flag, lo, hi = RANGES[(sec, k)]
-                label = f"{flag} ({name})" if flag else name
+                label = f"{flag} ({sec}.{k})" if flag else f"{sec}.{k}"
                 (check_int if isinstance(lo, int) else check_number)(label, v, lo, hi)
     if cfg["policy"]["activation"] not in ("tanh", "relu"):
         raise ValueError(f"policy.activation must be 'tanh' or 'relu', got {cfg['policy']['activation']!r}")
@@ -459,7 +465,6 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict,
     from stable_baselines3.common.callbacks import BaseCallback
 
     from agents.exported import from_sb3
-
     from baselines.pid import PaperPID
 
     class PaperTestEval(BaseCallback):

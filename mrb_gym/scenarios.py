@@ -10,19 +10,21 @@ numeric ``PlantParams`` fields with valid values; a scenario file must state ``l
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .fileio import read_json
-from .validation import check_file_name, check_keys, nearest
+from .validation import check_file_name, check_int, check_keys, nearest
 
 RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
 #: s, longest scenario: the rig's 1-hour soak; 360 000 steps at 100 Hz (traces are preallocated:
 #: 29 MB), where 1e9 s would ask for 745 GiB.
 MAX_DURATION = 3600.0
+#: scenarios in one random suite
+MAX_EPISODES = 10_000
 #: PlantParams fields a scenario may not override: set from the scenario itself (load_mass,
 #: drive_speed from omega0) or not numbers.
 _NOT_OVERRIDABLE = ("load_mass", "drive_speed", "sensors", "field_model", "table_current", "table_torque")
@@ -230,8 +232,8 @@ def resolve_suite(spec: str, seed: int = 0, episodes: int = 10, what: str = "sui
     if spec == "paper":
         return list(PAPER_TESTS.values())
     if spec == "random":
-        if episodes < 1:
-            raise ValueError(f"--episodes must be >= 1, got {episodes}")
+        check_int("--episodes", episodes, 1, MAX_EPISODES)
+        check_int("--seed", seed, 0)  # numpy's seeding refuses negative seeds
         return suite(seed, episodes)
     if spec in PAPER_TESTS:
         return [PAPER_TESTS[spec]]

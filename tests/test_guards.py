@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from baselines import PaperPID, time_optimal
+from baselines import PaperPID
 from mrb_gym import metrics, presets, rollout
+from mrb_gym.bounds import LOOKAHEAD, time_optimal
 from mrb_gym.envs import observation as ob
 from mrb_gym.plant import dynamics as D
 from mrb_gym.scenarios import PAPER_TESTS
@@ -175,8 +176,6 @@ def test_bound_switch_is_the_latest_that_does_not_undershoot(preset):
     b = time_optimal(sc, preset)
     # within the bound's 2 s look-ahead after the switch: switching 20 ms later than t_switch goes
     # below the target (the bisection's invariant), 20 ms earlier stays above but costs IAE
-    from mrb_gym.bounds import LOOKAHEAD
-
     p = presets.for_scenario(presets.get_params(preset), sc)
     h = float(b.t[1] - b.t[0])
     k_s = round(b.t_switch / h)
@@ -395,10 +394,11 @@ def test_supervisor_speed_jump_uses_the_rig_clock():
         s.check_reading(_reading(2, (t0 + 50_000) & 0xFFFFFFFF, 80.0))  # 20 rad/s in 50 ms: fine
         with pytest.raises(Trip, match="jumped"):
             s.check_reading(_reading(3, (t0 + 60_000) & 0xFFFFFFFF, 60.0))  # 20 rad/s in 10 ms
-    s = Supervisor(Limits(), 0.01)
-    s.check_reading(_reading(1, 0, 100.0))
-    with pytest.raises(Trip, match="jumped"):
-        s.check_reading(_reading(2, 2_000_000, 80.0))  # 2 s on the rig clock: judged over 10 ms
+    for gap_us in (1_000_000, 1_500_000):  # 1 s or more on the rig clock: judged over one 10 ms period
+        s = Supervisor(Limits(), 0.01)
+        s.check_reading(_reading(1, 0, 100.0))
+        with pytest.raises(Trip, match="jumped"):
+            s.check_reading(_reading(2, gap_us, 80.0))
 
 
 def test_supervisor_limits_are_validated():

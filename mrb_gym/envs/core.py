@@ -15,9 +15,10 @@ import numpy as np
 
 from .. import presets
 from ..plant import dynamics
-from ..plant.params import PlantParams, SensorParams, inertia_for_load
+from ..plant.params import PlantParams, inertia_for_load
 from ..plant.sensors import measure
 from ..scenarios import PAPER_TESTS, RandomScenarioSampler, Scenario, resolve
+from ..validation import check_keys
 from . import observation as ob
 
 
@@ -135,10 +136,7 @@ def _from_dict(cls, value: Any, what: str):
     """``cls(**value)`` for a dict (an unknown field is a ValueError naming it), else ``value``."""
     if not isinstance(value, dict):
         return value
-    names = {f.name for f in fields(cls)}
-    bad = sorted(set(value) - names)
-    if bad:
-        raise ValueError(f"{what}: unknown field(s) {bad}; valid: {sorted(names)}")
+    check_keys(what, value, {f.name for f in fields(cls)})  # names the nearest valid field too
     return cls(**value)
 
 
