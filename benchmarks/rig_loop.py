@@ -11,8 +11,9 @@
 5. ``--map2 FILE`` (default ``configs/regmaps/two-reads.toml``): the main run again with a register
    map that needs two reads per tick, its p99 beside the default map's (same run, same machine).
 
-``--soak``: only the main run (e.g. ``--soak --duration 3600 --realtime``): ticks, missed (loop's
-and rig's), p99, max, trips.
+``--soak``: only the main run (e.g. ``--soak --duration 3600 --realtime 70``): ticks, missed
+(loop's and rig's), p99, max, trips; a run that trips is counted and a fresh run continues with
+the remaining time.
 
 Every run is the real CLI (``python -m hw_adapter run``) with its own spawned emulator process.
 """
@@ -72,6 +73,47 @@ def peer_pymodbus(rate: float, duration: float) -> dict:
             "missed_pct": float(100.0 * np.mean(lat > 1e3 * T))}
 
 
+def soak(tmp: Path, a) -> int:
+    """``--duration`` s of control ticks at ``--rate``; a run that trips is counted and a fresh one
+    (new emulator) continues with the remaining time, so the figure is trips per soak, not the
+    time to the first trip."""
+    import numpy as np
+
+    from hw_adapter.log import control_rows, read_log
+
+    done, k, runs, lat, fails = 0.0, 0, [], [], 0
+    tot = {"ticks": 0, "missed": 0, "missed_loop": 0, "missed_rig": 0, "withheld": 0}
+    while a.duration - done > 0.5 / a.rate and fails < 5:
+        log = tmp / f"soak{k}.csv"
+        s = cli(log, "--rate", str(a.rate), "--duration", f"{a.duration - done:.6f}", "--no-compare")
+        tm = s.get("timing", {})
+        n = int(tm.get("ticks") or 0)
+        fails = fails + 1 if n == 0 else 0
+        done += n / a.rate
+        for key in tot:
+            tot[key] += int(tm.get(key) or 0)
+        if log.exists():
+            c = read_log(log)
+            v = c["latency_ms"][control_rows(c) & (c["sent"] == 1)]
+            lat.append(v[np.isfinite(v)])
+        runs.append({"outcome": s.get("outcome"), "reason": s.get("reason"), "ticks": n, "t_s": n / a.rate})
+        print(f"  run {k}: {n} ticks ({n / a.rate:.1f} s) [{s.get('outcome')}: {s.get('reason')}]", flush=True)
+        k += 1
+    v = np.concatenate(lat) if lat else np.array([])
+    trips = sum(r["outcome"] != "ok" for r in runs)
+    res = {**tot, "missed_pct": 100.0 * tot["missed"] / max(tot["ticks"], 1), "trips": trips, "runs": runs,
+           "latency_p50_ms": float(np.percentile(v, 50)) if v.size else math.nan,
+           "latency_p99_ms": float(np.percentile(v, 99)) if v.size else math.nan,
+           "latency_max_ms": float(v.max()) if v.size else math.nan, "rate_hz": a.rate, "duration_s": done}
+    print(f"soak {a.rate:g} Hz, {done:.0f} s of ticks: ticks {tot['ticks']}  missed {tot['missed']} "
+          f"({res['missed_pct']:.3f} %; loop {tot['missed_loop']}, rig {tot['missed_rig']})  p50 "
+          f"{res['latency_p50_ms']:.3f} ms  p99 {res['latency_p99_ms']:.3f} ms  max {res['latency_max_ms']:.3f} ms  "
+          f"trips {trips} (runs {len(runs)})", flush=True)
+    if a.out:
+        Path(a.out).write_text(json.dumps(res, indent=2) + "\n")
+    return 0 if trips == 0 else 1
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rate", type=float, default=100.0, help="Hz")
@@ -95,6 +137,8 @@ def main(argv=None) -> int:
     print(f"scheduling: {f'SCHED_FIFO priority {a.realtime} (--realtime)' if a.realtime is not None else 'normal (SCHED_OTHER)'}",
           flush=True)
     tmp = Path(tempfile.mkdtemp(prefix="rig_loop_"))
+    if a.soak:
+        return soak(tmp, a)
     res: dict = {}
     s = cli(tmp / "main.csv", "--rate", str(a.rate), "--duration", str(a.duration), "--no-compare")
     tm = s.get("timing", {})
@@ -105,10 +149,6 @@ def main(argv=None) -> int:
           f"p50 {tm.get('latency_p50_ms', math.nan):.3f} ms  "
           f"p99 {tm.get('latency_p99_ms', math.nan):.3f} ms  max {tm.get('latency_max_ms', math.nan):.3f} ms  "
           f"trips {int(s.get('outcome') == 'trip')}  [{s.get('outcome')}: {s.get('reason')}]", flush=True)
-    if a.soak:
-        if a.out:
-            Path(a.out).write_text(json.dumps(res, indent=2) + "\n")
-        return 0 if s.get("outcome") == "ok" else 1
     if a.map2:
         s2 = cli(tmp / "map2.csv", "--rate", str(a.rate), "--duration", str(a.duration), "--no-compare",
                  "--map", a.map2)
