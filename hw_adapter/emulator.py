@@ -66,12 +66,15 @@ class RigEmulator:
         Exit when this process id is no longer the parent (the spawning runner died).
     noise : bool
         Sensor noise on (the preset's); off makes runs comparable tick for tick (quantization stays).
+    ideal_sensors : bool
+        No sensor noise and no speed quantization (the 1 rpm steps make the PID's hold a limit
+        cycle whose RMS torque varies by ~1 % with the loop's timing: measured).
     """
 
     def __init__(self, preset: str = "rig", scenario: str = "paper-10kg-300rpm", dt: float = 0.002,
                  seed: int = 0, watchdog: float = rm.DEFAULT_WATCHDOG, faults=(), fault_at: float = 0.0,
                  late: float = 0.05, regmap: "rm.RegisterMap | None" = None, parent: int | None = None,
-                 noise: bool = True) -> None:
+                 noise: bool = True, ideal_sensors: bool = False) -> None:
         from mrb_gym.envs.core import BatchSim
 
         bad = [f for f in faults if f not in FAULTS]
@@ -79,6 +82,14 @@ class RigEmulator:
             raise ValueError(f"unknown fault(s) {bad}; expected {list(FAULTS)}")
         if not (0.0 < watchdog <= 65.535):
             raise ValueError(f"watchdog must be in (0, 65.535] s, got {watchdog!r}")
+        if ideal_sensors:  # no noise, no speed quantization: runs then differ only by their timing
+            import dataclasses
+
+            from mrb_gym.presets import get_params
+
+            p = get_params(preset)
+            preset = dataclasses.replace(p, sensors=dataclasses.replace(
+                p.sensors, speed_quant=0.0, speed_noise=0.0, torque_noise=0.0, current_noise=0.0))
         self.sim = BatchSim(1, preset=preset, scenario=scenario, scalar=True, dt=dt, noise=noise)
         self.rng = np.random.default_rng(seed)
         self.sim.reset(self.rng)
@@ -91,6 +102,7 @@ class RigEmulator:
         self.first_enable: float | None = None
         self.seq, self.applied = 0, 0.0
         self.dirty, self._reset_req = False, False  # ran enabled since the last reset; reset pending
+        self._disable_seen = False  # a disable was written since the plant's last step
         self._parent = parent
         self.map = regmap or rm.default_map()
         self.map.check_command_range(self.i_max)
@@ -161,6 +173,10 @@ class RigEmulator:
             self._reset_req = False
             self.sim.reset(self.rng)  # a new run starts from the scenario's initial state
             self.dirty = False
+        if self._disable_seen:
+            # a written disable clears the latch even if an enable follows before this step
+            self._disable_seen = False
+            self.enabled, self.wd_latched, self.refused = False, False, False
         if self.enable_req and not self.enabled:
             if "refuse-enable" in self.faults:
                 self.refused = True
@@ -237,6 +253,8 @@ class RigEmulator:
                 req = bool(v)
                 if req and not self.enable_req and self.dirty:
                     self._reset_req = True  # set before the enable, so the plant resets first
+                if not req:
+                    self._disable_seen = True
                 self.enable_req = req
                 if req and self.first_enable is None:
                     self.first_enable = now
@@ -350,6 +368,7 @@ def main(argv=None) -> int:
     ap.add_argument("--dt", type=float, default=0.002, help="plant step, s")
     ap.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     ap.add_argument("--no-noise", action="store_true", help="sensor noise off (quantization stays)")
+    ap.add_argument("--ideal-sensors", action="store_true", help="no sensor noise and no speed quantization")
     ap.add_argument("--watchdog", type=float, default=rm.DEFAULT_WATCHDOG,
                     help="watchdog timeout, s (default 0.1)")
     ap.add_argument("--fault", action="append", default=[], choices=FAULTS, help="inject a fault (repeatable)")
@@ -378,7 +397,7 @@ def main(argv=None) -> int:
     sys.setswitchinterval(0.0002)
     try:
         emu = RigEmulator(a.preset, a.scenario, a.dt, a.seed, a.watchdog, a.fault, a.fault_at, a.late_ms / 1000.0,
-                          regmap=regmap, parent=a.parent_pid, noise=not a.no_noise)
+                          regmap=regmap, parent=a.parent_pid, noise=not a.no_noise, ideal_sensors=a.ideal_sensors)
     except (ValueError, OSError) as e:
         return _fail(str(e).splitlines()[0])
     if a.realtime is not None:

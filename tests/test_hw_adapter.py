@@ -264,10 +264,10 @@ OMEGA0 = 127.5  # rad/s, initial speed of the paper tests (the drive's set speed
 def test_pid_on_a_non_default_map_matches_the_default_map(emulator, tmp_path):
     """Other addresses, int16 with scale factors, CDAB words, enable on a coil, no temperature.
 
-    Both emulators run without sensor noise: the plant steps in wall-clock time, so with noise two
-    runs draw different noise sequences and their RMS torque differs by ~0.5-0.8 % whatever the
-    map (measured); without it the runs differ only by the loop's timing: over 12 s (a long hold in
-    the RMS window) by <= 0.3 % in six runs on a loaded machine, over 6 s by up to 0.7 %.
+    Both emulators run with ideal sensors (no noise, no 1 rpm speed quantization): the plant steps
+    in wall-clock time, so noise differs between runs, and the quantization makes the PID's hold a
+    limit cycle whose RMS torque moves by ~1 % with the loop's timing (measured: 0.7 % between two
+    noise-free default-map runs).  With ideal sensors four runs agreed within 0.04 % (measured).
     """
     plc = rm.load_map(PLC_MAP)
     assert plc["speed"].type == "int16" and plc["command"].order == "CDAB" and plc["enable"].table == "coil"
@@ -276,9 +276,9 @@ def test_pid_on_a_non_default_map_matches_the_default_map(emulator, tmp_path):
     rms = {}
     for name, extra in (("default", ()), ("plc", ("--map", PLC_MAP))):
         log = tmp_path / f"{name}.csv"
-        _, url = emulator("--no-noise", *extra)  # each run starts from the initial state (reset on enable)
+        _, url = emulator("--ideal-sensors", *extra, *rt)
         p, _ = run_undisturbed(lambda u=url: u, "--policy", "pid", "--scenario", "paper-10kg-700rpm", "--duration", "12",
-                               "--log", str(log), *extra, *rt)
+                               "--log", str(log), *extra, *rt, attempts=5)
         assert p.returncode == 0, p.stderr
         cmp = json.loads(log.with_suffix(".json").read_text())["sim_vs_rig"]
         rms[name] = (cmp["rms_speed_rig"], cmp["rms_torque_rig"])
@@ -487,11 +487,38 @@ def test_emulator_reset_register(tmp_path):
 
 
 def test_late_rig_is_blamed_on_the_rig(emulator, tmp_path):
-    # answers 8 ms late (twice per tick, under the 50 ms timeout): every tick misses its 10 ms deadline
+    # answers 30 ms late (twice per tick, each under the 50 ms timeout): every tick misses its 10 ms
+    # deadline by far more than a loaded machine delays the loop's wake-up (a stall that does is rerun)
     log = tmp_path / "late.csv"
-    _, url = emulator("--fault", "late", "--fault-at", "0.3", "--late-ms", "8")
-    p = run_cli("--rig", url, "--scenario", "paper-10kg-700rpm", "--duration", "3", "--no-compare", "--log", str(log))
+    rt = ("--realtime",) if os.geteuid() == 0 else ()
+    for _ in range(3):
+        _, url = emulator("--fault", "late", "--fault-at", "0.3", "--late-ms", "30")
+        p = run_cli("--rig", url, "--scenario", "paper-10kg-700rpm", "--duration", "3", "--no-compare",
+                    "--log", str(log), "--force", *rt)
+        if "loop late" not in p.stderr:
+            break
     assert p.returncode == 3 and "rig answers late" in one_line_error(p.stderr), p.stderr
     cols = read_log(log)
     by = cols["late_by"][cols["missed"] == 1]
     assert (by == "rig").sum() >= 3, by
+
+
+def test_emulator_clears_its_watchdog_latch_on_a_quick_disable_enable(emulator):
+    # the loop writes disable and enable back to back (well within one 2 ms plant step)
+    _, url = emulator("--watchdog", "0.05")
+    r = open_rig(url, timeout=0.5)
+    r.connect()
+    try:
+        r.write(1.0, True)
+        time.sleep(0.2)  # no writes: the watchdog expires and latches
+        assert r.read().status & rm.ST_WATCHDOG
+        r.write(0.0, False)
+        r.write(0.0, True)
+        t_end = time.monotonic() + 2.0
+        while not r.read().status & rm.ST_ENABLED:
+            r.write(0.0, True)
+            assert time.monotonic() < t_end, "latch not cleared"
+            time.sleep(0.005)
+    finally:
+        r.safe_stop()
+        r.close()
