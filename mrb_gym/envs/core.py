@@ -131,6 +131,17 @@ def reset_options(options: dict | None) -> dict:
     return options
 
 
+def _from_dict(cls, value: Any, what: str):
+    """``cls(**value)`` for a dict (an unknown field is a ValueError naming it), else ``value``."""
+    if not isinstance(value, dict):
+        return value
+    names = {f.name for f in fields(cls)}
+    bad = sorted(set(value) - names)
+    if bad:
+        raise ValueError(f"{what}: unknown field(s) {bad}; valid: {sorted(names)}")
+    return cls(**value)
+
+
 def _numeric(a: Any) -> np.ndarray:
     """``a`` as float64, refusing text and objects (numpy would turn the string "3" into 3 A)."""
     arr = np.asarray(a)
@@ -177,6 +188,17 @@ class BatchSim:
             raise ValueError(f"n must be a positive int (1 when scalar), got {n!r}")
         if not (isinstance(substeps, int) and substeps >= 1):
             raise ValueError(f"substeps must be an int >= 1, got {substeps!r}")
+        # plain dicts too, so config files (rl-baselines3-zoo's env_kwargs, TOML) can set them
+        reward = _from_dict(RewardConfig, reward, "reward")
+        randomize = _from_dict(Randomization, randomize, "randomize")
+        if not isinstance(randomize, (bool, Randomization)):
+            raise ValueError(f"randomize must be True, False, a Randomization or a dict of its fields, got {randomize!r}")
+        if noise is not None and not isinstance(noise, bool):
+            raise ValueError(f"noise must be True, False or None (the preset's sensors), got {noise!r}")
+        if reward is not None and not isinstance(reward, RewardConfig):
+            raise ValueError(f"reward must be a RewardConfig, a dict of its fields or None, got {reward!r}")
+        if sampler is not None and not isinstance(sampler, RandomScenarioSampler):
+            raise ValueError(f"sampler must be a RandomScenarioSampler or None, got {sampler!r}")
         self.n, self.dt, self.substeps, self.scalar = n, float(dt), substeps, scalar
         # ``params`` (a parameter file or PlantParams, e.g. an identified rig) overrides ``preset``
         self.nominal = presets.get_params(preset if params is None else params)
@@ -393,26 +415,27 @@ class BatchSim:
                 self.next_switch[k] = self._switch_after(sc, self.t[k] + 1e-9)
         w = self.state.omega
         err = w - self.target
-        iae = cfg.kind == "iae"
+        iae, k_iae = cfg.kind == "iae", self.dt / cfg.iae_scale
         if self.scalar:
             ae = abs(err)
-            r = -ae * (self.dt / cfg.iae_scale) if iae else -min(ae / cfg.error_scale, 1.0)
-            du = abs(u - self.last_cmd)
+            r = -ae * k_iae if iae else -min(ae / cfg.error_scale, 1.0)
             stalled = w < cfg.stall_speed and self.target > 5.0
+            if cfg.slew_weight:
+                r -= cfg.slew_weight / self.i_max * abs(u - self.last_cmd)
+            if cfg.current_weight:
+                r -= cfg.current_weight * (u / self.i_max) ** 2
+            if stalled:  # the episode ends: charge the final error for the rest of the test (charged_iae)
+                r -= ae * k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty
         else:
             ae = np.abs(err)
-            r = -ae * (self.dt / cfg.iae_scale) if iae else -np.minimum(ae * (1.0 / cfg.error_scale), 1.0)
-            du = np.abs(u - self.last_cmd)
+            r = -ae * k_iae if iae else -np.minimum(ae * (1.0 / cfg.error_scale), 1.0)
             stalled = (w < cfg.stall_speed) & (self.target > 5.0)
-        if cfg.slew_weight:
-            r = r - cfg.slew_weight / self.i_max * du
-        if cfg.current_weight:
-            r = r - cfg.current_weight * (u / self.i_max) ** 2
-        if iae:
-            # a stall ends the episode: charge its final error for the rest of the test (charged_iae)
-            r = r - stalled * ae * (self.dt / cfg.iae_scale) * (self.horizon - self.steps)
-        else:
-            r = r - cfg.stall_penalty * stalled
+            if cfg.slew_weight:
+                r -= cfg.slew_weight / self.i_max * np.abs(u - self.last_cmd)
+            if cfg.current_weight:
+                r -= cfg.current_weight * (u / self.i_max) ** 2
+            if stalled.any():
+                r -= stalled * (ae * k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty)
         if cfg.shaping_decel:
             r = r + cfg.shaping_gamma * cfg.potential(err) * (1 - stalled) - phi0
         self.last_cmd = u
