@@ -130,7 +130,7 @@ def cmd_probe(a) -> int:
         print(f"{'signal':17s} {'where':24s} {'type':12s} {'value':>14s} {'unit':6s} {'raw':19s} {'changes/s':>9s}")
         for n, xs in hist.items():
             sig = m[n]
-            changes = sum(1 for p, q in zip(xs, xs[1:]) if p != q) / span
+            changes = sum(1 for p, q in zip(xs, xs[1:], strict=False) if p != q) / span
             raw = " ".join(f"{w:04x}" if not isinstance(w, bool) else str(int(w)) for w in raws[n])
             bad = _plausible(n, xs, changes, lim, rig.torque_arm)
             if bad:
@@ -172,7 +172,7 @@ def _plausible(name: str, xs: list[float], changes: float, lim, arm: float) -> s
             return f"{bad[0]:.6g} {rm.UNITS[name]} outside the plausible {lo:g}..{hi:g} {rm.UNITS[name]}"
     if name in ("seq", "rig_time") and changes == 0:
         return "does not advance (a hung DAQ, or not the counter)"
-    if name == "rig_time" and any((b - a) < 0 for a, b in zip(xs, xs[1:]) if b - a > -1e3):
+    if name == "rig_time" and any((b - a) < 0 for a, b in zip(xs, xs[1:], strict=False) if b - a > -1e3):
         return "runs backwards"
     return ""
 

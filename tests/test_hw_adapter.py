@@ -371,7 +371,7 @@ def test_existing_log_is_refused_unless_forced(tmp_path):
 
 
 def test_default_log_takes_a_fresh_suffix(tmp_path):
-    for k in range(2):
+    for _ in range(2):
         p = subprocess.run([PY, "-m", "hw_adapter", "run", "--quiet", "--duration", "0.3", "--no-compare",
                             "--scenario", "paper-10kg-700rpm"], capture_output=True, text=True, timeout=60,
                            cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
