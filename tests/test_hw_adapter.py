@@ -21,8 +21,15 @@ PY = sys.executable
 RATE = 100.0
 
 
+#: Where the loop and the emulator may run under SCHED_FIFO (root), they do, as the rig docs
+#: advise: busy processes of normal priority then cannot stall them (measured: with two busy loops
+#: on both cores and the other sessions' jobs, runs without it tripped on late answers in 3 of 3
+#: attempts).  The loop drops SCHED_FIFO before its reference run and plot.
+RT = ("--realtime",) if os.geteuid() == 0 else ()
+
+
 def run_cli(*args, timeout=60):
-    return subprocess.run([PY, "-m", "hw_adapter", "run", "--quiet", *args], capture_output=True, text=True,
+    return subprocess.run([PY, "-m", "hw_adapter", "run", "--quiet", *RT, *args], capture_output=True, text=True,
                           timeout=timeout)
 
 
@@ -56,7 +63,7 @@ def emulator():
     procs = []
 
     def start(*extra, scenario="paper-10kg-700rpm"):
-        p, url = spawn_emulator("rig", scenario, list(extra))
+        p, url = spawn_emulator("rig", scenario, [*extra, *RT])
         procs.append(p)
         return p, url
 
