@@ -88,7 +88,6 @@ def frozen_running_mean_std(rms: Any):
     After behaviour cloning the actor is fitted to these exact statistics; letting PPO's
     roll-outs keep moving them would shift every input of the clone under it.
     """
-    from stable_baselines3.common.running_mean_std import RunningMeanStd
 
     out = FrozenRunningMeanStd(shape=rms.mean.shape)
     out.mean, out.var, out.count = rms.mean.copy(), rms.var.copy(), rms.count

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .plant.params import PlantParams, SensorParams, inertia_for_load
 from .plant.dynamics import bearing_torque
+from .plant.params import PlantParams, SensorParams, inertia_for_load
 from .scenarios import Scenario
 
 DATA = Path(__file__).parent / "data"

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from agents.exported import PRETRAINED, ExportedPolicy, from_sb3, load_policy
-from agents.scaling import ActionScaling, NormalizedActionVecEnv
 from agents.sb3_policy import SB3Policy
+from agents.scaling import ActionScaling, NormalizedActionVecEnv
 from mrb_gym.envs import observation as ob
 from mrb_gym.policy import Policy
 

@@ -2,16 +2,14 @@
 the tuned PI's margins against python-control, and the time-optimal bound."""
 from __future__ import annotations
 
-import math
-
 import control
 import numpy as np
 import pytest
 
 from baselines import PaperPID, TunedPI
-from mrb_gym.bounds import time_optimal
 from baselines.tuned import design_pi, nominal_params, operating_point, pi_controller
 from mrb_gym import metrics, presets, rollout
+from mrb_gym.bounds import time_optimal
 from mrb_gym.envs import observation as ob
 from mrb_gym.scenarios import PAPER_TABLES, PAPER_TESTS, Scenario
 

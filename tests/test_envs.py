@@ -12,7 +12,7 @@ import mrb_gym
 from agents.vec_env import make_sb3_vec_env
 from mrb_gym.envs import MRBrakeEnv, MRBrakeVectorEnv
 from mrb_gym.envs import observation as ob
-from mrb_gym.scenarios import PAPER_TESTS, Scenario
+from mrb_gym.scenarios import Scenario
 
 
 @pytest.mark.parametrize("env_id", mrb_gym.ENV_IDS)

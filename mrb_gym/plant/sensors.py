@@ -7,10 +7,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numpy as np
-
 from .dynamics import PlantState, _ops
-from .params import GRAVITY, SensorParams, Scalar
+from .params import GRAVITY, Scalar, SensorParams
 
 
 class Measurement(NamedTuple):
