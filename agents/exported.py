@@ -212,6 +212,19 @@ def from_sb3(model: Any, obs_norm: Any = None, scaling: ActionScaling | None = N
                           name=meta.get("name", "ppo"), output_map=output_map)
 
 
+def _check_layers(p: Path, weights: list, obs_dim: int) -> None:
+    """The layers chain from ``obs_dim`` inputs to one output, with finite weights (else ValueError)."""
+    width = obs_dim
+    for k, (W, b) in enumerate(weights):
+        if W.ndim != 2 or W.shape[1] != width or b.shape != (W.shape[0],):
+            raise ValueError(f"{p}: layer {k} has shapes W{W.shape}, b{b.shape}; expected W(out, {width}), b(out,)")
+        if not (np.all(np.isfinite(W)) and np.all(np.isfinite(b))):
+            raise ValueError(f"{p}: layer {k} holds NaN or inf weights")
+        width = W.shape[0]
+    if width != 1:
+        raise ValueError(f"{p}: the output layer has {width} outputs; expected 1 (coil current)")
+
+
 def load_policy(path: str | Path) -> ExportedPolicy:
     """Load an exported policy file; a missing, truncated or malformed file raises ValueError naming it."""
     p = Path(path)
@@ -243,15 +256,7 @@ def load_policy(path: str | Path) -> ExportedPolicy:
     obs_dim = int(d["obs_mean"].size)  # the rig's observation (8) or the road's (7)
     if obs_dim not in (ob.OBS_DIM, ROAD_OBS_DIM):
         raise ValueError(f"{p}: obs_mean has {obs_dim} entries; expected {ob.OBS_DIM} (rig) or {ROAD_OBS_DIM} (road)")
-    width = obs_dim
-    for k, (W, b) in enumerate(weights):
-        if W.ndim != 2 or W.shape[1] != width or b.shape != (W.shape[0],):
-            raise ValueError(f"{p}: layer {k} has shapes W{W.shape}, b{b.shape}; expected W(out, {width}), b(out,)")
-        if not (np.all(np.isfinite(W)) and np.all(np.isfinite(b))):
-            raise ValueError(f"{p}: layer {k} holds NaN or inf weights")
-        width = W.shape[0]
-    if width != 1:
-        raise ValueError(f"{p}: the output layer has {width} outputs; expected 1 (coil current)")
+    _check_layers(p, weights, obs_dim)
     for k in ("obs_mean", "obs_var"):
         if d[k].shape != (obs_dim,) or not np.all(np.isfinite(d[k])):
             raise ValueError(f"{p}: {k} must be {obs_dim} finite numbers, got shape {d[k].shape}")

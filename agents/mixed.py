@@ -10,76 +10,72 @@ from typing import Any, Sequence
 import numpy as np
 
 
-def ConcatVecEnv(envs: Sequence[Any]):
+class _ConcatVecEnv:  # the methods; the SB3 base is mixed in below (SB3 is a training dependency)
     """One SB3 ``VecEnv`` over ``envs`` (same spaces); env indices run through them in order."""
-    from stable_baselines3.common.vec_env import VecEnv
 
-    class _Concat(VecEnv):
-        def __init__(self) -> None:
-            self.envs = list(envs)
-            if not self.envs:
-                raise ValueError("ConcatVecEnv: no envs")
-            e0 = self.envs[0]
-            for e in self.envs[1:]:
-                if e.observation_space != e0.observation_space or e.action_space != e0.action_space:
-                    raise ValueError("ConcatVecEnv: sub-envs must share observation and action spaces")
-            self._sizes = [e.num_envs for e in self.envs]
-            self._cuts = np.cumsum(self._sizes)[:-1]
-            self.render_mode = None
-            super().__init__(int(sum(self._sizes)), e0.observation_space, e0.action_space)
+    def __init__(self, envs: Sequence[Any]) -> None:
+        self.envs = list(envs)
+        if not self.envs:
+            raise ValueError("ConcatVecEnv: no envs")
+        e0 = self.envs[0]
+        for e in self.envs[1:]:
+            if e.observation_space != e0.observation_space or e.action_space != e0.action_space:
+                raise ValueError("ConcatVecEnv: sub-envs must share observation and action spaces")
+        self._sizes = [e.num_envs for e in self.envs]
+        self._cuts = np.cumsum(self._sizes)[:-1]
+        self.render_mode = None
+        super().__init__(int(sum(self._sizes)), e0.observation_space, e0.action_space)
 
-        def seed(self, seed: int | None = None):
-            if seed is None:
-                return [None] * self.num_envs
-            out: list = []
-            for k, e in enumerate(self.envs):
-                out += list(e.seed(seed + 1000 * k) or [])
-            return out
+    def seed(self, seed: int | None = None):
+        if seed is None:
+            return [None] * self.num_envs
+        out: list = []
+        for k, e in enumerate(self.envs):
+            out += list(e.seed(seed + 1000 * k) or [])
+        return out
 
-        def reset(self):
-            return np.concatenate([e.reset() for e in self.envs])
+    def reset(self):
+        return np.concatenate([e.reset() for e in self.envs])
 
-        def step_async(self, actions) -> None:
-            for e, a in zip(self.envs, np.split(np.asarray(actions), self._cuts)):
-                e.step_async(a)
+    def step_async(self, actions) -> None:
+        for e, a in zip(self.envs, np.split(np.asarray(actions), self._cuts)):
+            e.step_async(a)
 
-        def step_wait(self):
-            res = [e.step_wait() for e in self.envs]
-            obs = np.concatenate([r[0] for r in res])
-            rew = np.concatenate([r[1] for r in res])
-            done = np.concatenate([r[2] for r in res])
-            infos: list[dict] = [i for r in res for i in r[3]]
-            return obs, rew, done, infos
+    def step_wait(self):
+        res = [e.step_wait() for e in self.envs]
+        obs = np.concatenate([r[0] for r in res])
+        rew = np.concatenate([r[1] for r in res])
+        done = np.concatenate([r[2] for r in res])
+        infos: list[dict] = [i for r in res for i in r[3]]
+        return obs, rew, done, infos
 
-        def close(self) -> None:
-            for e in self.envs:
-                e.close()
+    def close(self) -> None:
+        for e in self.envs:
+            e.close()
 
-        def _idx(self, indices):
-            if indices is None:
-                return list(range(self.num_envs))
-            return [indices] if isinstance(indices, int) else list(indices)
+    def _idx(self, indices):
+        if indices is None:
+            return list(range(self.num_envs))
+        return [indices] if isinstance(indices, int) else list(indices)
 
-        def _locate(self, i: int):
-            k = int(np.searchsorted(np.cumsum(self._sizes), i, side="right"))
-            return self.envs[k], i - (int(np.cumsum(self._sizes)[k - 1]) if k else 0)
+    def _locate(self, i: int):
+        k = int(np.searchsorted(np.cumsum(self._sizes), i, side="right"))
+        return self.envs[k], i - (int(np.cumsum(self._sizes)[k - 1]) if k else 0)
 
-        def get_attr(self, attr_name: str, indices=None):
-            return [self._locate(i)[0].get_attr(attr_name, [self._locate(i)[1]])[0] for i in self._idx(indices)]
+    def get_attr(self, attr_name: str, indices=None):
+        return [self._locate(i)[0].get_attr(attr_name, [self._locate(i)[1]])[0] for i in self._idx(indices)]
 
-        def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-            for i in self._idx(indices):
-                e, j = self._locate(i)
-                e.set_attr(attr_name, value, [j])
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        for i in self._idx(indices):
+            e, j = self._locate(i)
+            e.set_attr(attr_name, value, [j])
 
-        def env_method(self, method_name: str, *args, indices=None, **kw):
-            return [self._locate(i)[0].env_method(method_name, *args, indices=[self._locate(i)[1]], **kw)[0]
-                    for i in self._idx(indices)]
+    def env_method(self, method_name: str, *args, indices=None, **kw):
+        return [self._locate(i)[0].env_method(method_name, *args, indices=[self._locate(i)[1]], **kw)[0]
+                for i in self._idx(indices)]
 
-        def env_is_wrapped(self, wrapper_class, indices=None):
-            return [False] * len(self._idx(indices))
-
-    return _Concat()
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False] * len(self._idx(indices))
 
 
 def frozen_running_mean_std(rms: Any):
@@ -96,6 +92,10 @@ def frozen_running_mean_std(rms: Any):
 
 try:
     from stable_baselines3.common.running_mean_std import RunningMeanStd as _RMS
+    from stable_baselines3.common.vec_env import VecEnv as _VecEnv
+
+    class ConcatVecEnv(_ConcatVecEnv, _VecEnv):
+        """Several SB3 VecEnvs as one: ``ConcatVecEnv([venv_a, venv_b])``."""
 
     class FrozenRunningMeanStd(_RMS):
         """``RunningMeanStd`` that ignores updates (module level, so VecNormalize pickles it)."""

@@ -47,7 +47,8 @@ def make_road_env(cfg: dict, seed: int):
     from stable_baselines3.common.vec_env import VecNormalize
 
     from agents.scaling import NormalizedActionVecEnv
-    from mrb_gym.envs.road import RoadRandomization, RoadReward, make_road_sb3_vec_env
+    from agents.vec_env import make_road_sb3_vec_env
+    from mrb_gym.envs.road import RoadRandomization, RoadReward
 
     e = cfg["env"]
     rnd = e["randomize"]

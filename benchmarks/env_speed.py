@@ -39,6 +39,20 @@ def single_rate(env_id: str, seconds: float) -> float:
     return n / (time.perf_counter() - t0)
 
 
+def render_ms(frames: int = 50) -> float:
+    """Median ms per ``render()`` frame of a full 20 s episode's trace (what a video records last)."""
+    env = gym.make("MRBrake-v0", render_mode="rgb_array", scenario="paper-10kg-300rpm")
+    env.reset(seed=0)
+    for _ in range(1999):
+        env.step(np.array([3.0], np.float32))
+    times = []
+    for _ in range(frames):
+        t0 = time.perf_counter()
+        env.render()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
+
+
 def vector_rate(env_id: str, n_envs: int, seconds: float) -> float:
     venv = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point")
     venv.reset(seed=0)
@@ -72,6 +86,8 @@ def main() -> None:
     for i in ids:
         o = float(np.median(rates[i]))
         print(f"single env  {i:22s} {o:10.0f} steps/s   ratio {o / p:.2f} (target >= 1)")
+    frame = render_ms()
+    print(f"render      MRBrake-v0 rgb_array, 2000 samples drawn   {frame:8.2f} ms/frame (target <= 20 ms)")
     for env_id in ("MRBrake-v0", "MRBrakeRandomized-v0"):
         for n in (1, 64, 1024, 4096):
             r = float(np.median([vector_rate(env_id, n, a.seconds) for _ in range(a.repeats if n == 4096 else 1)]))

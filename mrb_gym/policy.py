@@ -118,8 +118,7 @@ def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str
     from .road_presets import RoadPreset
 
     if spec in ROAD_POLICY_NAMES or isinstance(preset, RoadPreset):
-        from baselines.abs import make_road_policy
-
+        make_road_policy = load_entry_point("baselines.abs:make_road_policy")  # by name: no upward import
         return make_road_policy(spec, preset if isinstance(preset, RoadPreset) else "vehicle", dt)
     params = presets.get_params(preset)
     if spec in registry:

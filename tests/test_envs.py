@@ -283,9 +283,7 @@ def test_sb3_vec_env_adapter_trains():
     model.learn(256)
 
 
-def test_render_rgb_array_fast_and_only_after_reset():
-    import time
-
+def test_render_rgb_array_without_matplotlib_and_only_after_reset(monkeypatch):
     from gymnasium.error import ResetNeeded
 
     env = MRBrakeEnv(render_mode="rgb_array", dt=0.005)
@@ -298,12 +296,17 @@ def test_render_rgb_array_fast_and_only_after_reset():
     blank = env.render()
     for _ in range(2000):
         env.step(np.array([3.0], np.float32))
-    t0 = time.perf_counter()
+    # drawn in numpy, never through a matplotlib figure (which took 0.3-0.9 s a frame); the frame
+    # time itself (~2 ms) is a benchmark figure (benchmarks/env_speed.py), not a timed test
+    import mrb_gym.plotting as plotting
+
+    def no_figure():
+        raise AssertionError("render() must not build a matplotlib figure")
+
+    monkeypatch.setattr(plotting, "_plt", no_figure)
     img = env.render()
-    took = time.perf_counter() - t0
     assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
     assert (img != blank).any(axis=2).sum() > 500  # the traces were drawn
-    assert took < 0.2  # loose (a frame takes ~2 ms; the matplotlib version took 0.3-0.9 s)
 
 
 def test_parameter_file_loads_like_a_preset(tmp_path):

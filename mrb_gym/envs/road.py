@@ -422,68 +422,6 @@ class MRBrakeRoadVectorEnv(VectorEnv):
         return self.sim.observe(), r.astype(np.float64), term, trunc, self.sim.info()
 
 
-def make_road_sb3_vec_env(num_envs: int = 16, seed: int | None = None, max_episode_steps: int = MAX_EPISODE_STEPS,
-                          **kwargs: Any):
-    """An SB3 ``VecEnv`` over one RoadSim (same-step autoreset, ``terminal_observation``)."""
-    from stable_baselines3.common.vec_env import VecEnv
-
-    class RoadSB3VecEnv(VecEnv):
-        def __init__(self) -> None:
-            self.sim = RoadSim(num_envs, **kwargs)
-            self.render_mode = None
-            super().__init__(num_envs, spaces.Box(LOW, HIGH, dtype=np.float32),
-                             spaces.Box(0.0, self.sim.i_max, (1,), np.float32))
-            self._rng, _ = seeding.np_random(seed)
-            self._actions = np.zeros(num_envs)
-            self._ep_ret = np.zeros(num_envs)
-
-        def reset(self):
-            self.sim.reset(self._rng)
-            self._ep_ret[:] = 0.0
-            return self.sim.observe()
-
-        def step_async(self, actions) -> None:
-            self._actions = check_action(actions, (self.num_envs, 1))[:, 0]
-
-        def step_wait(self):
-            r, term = self.sim.step(self._actions, self._rng)
-            trunc = (self.sim.steps >= max_episode_steps) & ~term
-            done = term | trunc
-            obs = self.sim.observe()
-            self._ep_ret += r
-            infos: list[dict] = [{} for _ in range(self.num_envs)]
-            if done.any():
-                for k in np.flatnonzero(done):
-                    infos[k] = {"terminal_observation": obs[k].copy(), "TimeLimit.truncated": bool(trunc[k]),
-                                "episode": {"r": float(self._ep_ret[k]), "l": int(self.sim.steps[k]), "t": 0.0}}
-                self._ep_ret[done] = 0.0
-                self.sim.reset(self._rng, done)
-                obs = self.sim.observe()
-            return obs, r.astype(np.float32), done, infos
-
-        def close(self) -> None:
-            pass
-
-        def get_attr(self, attr_name: str, indices=None):
-            return [getattr(self, attr_name)] * len(self._idx(indices))
-
-        def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-            setattr(self, attr_name, value)
-
-        def env_method(self, method_name: str, *args, indices=None, **kw):
-            return [getattr(self, method_name)(*args, **kw) for _ in self._idx(indices)]
-
-        def env_is_wrapped(self, wrapper_class, indices=None):
-            return [False] * len(self._idx(indices))
-
-        def _idx(self, indices):
-            if indices is None:
-                return range(self.num_envs)
-            return [indices] if isinstance(indices, int) else list(indices)
-
-    return RoadSB3VecEnv()
-
-
 class RoadSignals(NamedTuple):
     """The road observation decoded into SI units (arrays of shape (n,))."""
 
