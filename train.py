@@ -55,6 +55,8 @@ class Args:
     force: bool = field(default=False, metadata={
         "help": "replace an existing run directory OUT/<run_name> (its files are deleted first); "
                 "without it an existing, non-empty run directory is an error"})
+    sweep: str | None = field(default=None, metadata={"help": "run a Ray Tune study of this sweep file instead (sweep.py, docs/sweep.md)"})
+    address: str | None = field(default=None, metadata={"help": "with --sweep: join this Ray cluster ('auto', ray://HOST:10001); default: Ray on this machine"})
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -455,8 +457,11 @@ def warm_start(model, env, cfg: dict, seed: int) -> dict[str, float]:
     return {"bc_samples": float(len(X)), "bc_final_mse": float(loss.detach()), "bc_rounds": float(rounds)}
 
 
-def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict):
-    """Every ``eval_freq`` env steps: export the actor, run the paper tests, keep the best (lowest mean IAE)."""
+def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict, on_eval=None):
+    """Every ``eval_freq`` env steps: export the actor, run the paper tests, keep the best (lowest mean IAE).
+
+    ``on_eval(result, improved)``, if given, is called after each evaluation's files are written
+    (the sweep reports to Ray Tune through it)."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     from agents.exported import from_sb3
@@ -489,13 +494,16 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict)
             self.logger.record("eval/pid_mean_iae", self.pid["mean_iae"])
             self.logger.record("eval/tests_below_pid", res["tests_below_pid"])
             self.logger.record("eval/stalls", res["stalls"])
-            if score < self.best:
+            improved = score < self.best
+            if improved:
                 self.best = score
                 self.model.save(run_dir / "best_model.zip")
                 train_env.save(str(run_dir / "best_vecnormalize.pkl"))
                 pol.save(run_dir / "ppo_mrbrake.npz")
             (run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
             plot_learning_curve(self.history, self.pid, run_dir / "learning_curve.png")
+            if on_eval is not None:
+                on_eval(res, improved)
 
     return PaperTestEval()
 
@@ -519,8 +527,8 @@ def plot_learning_curve(history: list[dict], pid: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def train(args: Args) -> Path:
-    """Run one training; returns the run directory."""
+def train(args: Args, on_eval=None) -> Path:
+    """Run one training; returns the run directory (``on_eval``: see ``make_eval_callback``)."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
@@ -569,7 +577,7 @@ def train(args: Args) -> Path:
     callbacks = []
     evalcb = None
     if int(cfg["train"]["eval_freq"]) > 0:
-        evalcb = make_eval_callback(run_dir, env, int(cfg["train"]["eval_freq"]), metadata)
+        evalcb = make_eval_callback(run_dir, env, int(cfg["train"]["eval_freq"]), metadata, on_eval)
         callbacks.append(evalcb)
     if int(cfg["train"]["checkpoint_freq"]) > 0:
         callbacks.append(CheckpointCallback(max(int(cfg["train"]["checkpoint_freq"]) // n_envs, 1),
@@ -633,6 +641,15 @@ def main(argv: list[str] | None = None) -> None:
     from mrb_gym.validation import fail
 
     args = parse_args(argv)
+    if args.sweep or args.address:
+        from sweep import main as sweep_main
+
+        raise SystemExit(sweep_main(args))
+    from agents.road_train import is_road_config, run_from_cli
+
+    if is_road_config(args.config):  # the road task (configs/ppo_road.toml): agents.road_train
+        run_from_cli(args, versions)
+        return
     try:
         check(args)
     except ValueError as e:
