@@ -193,7 +193,7 @@ def choose_log_path(explicit: str | None, default: Path, force: bool) -> Path:
 
 
 
-def cmd_run(a) -> int:
+def cmd_run(a) -> int:  # noqa: C901 - over the limit, still to split (issue 12)
     from mrb_gym import presets
     from mrb_gym.envs.core import BatchSim
 

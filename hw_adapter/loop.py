@@ -85,7 +85,7 @@ def _enable(rig: RigIO, sup: Supervisor, timeout: float) -> None:
         time.sleep(0.005)
 
 
-def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log: TickLog,
+def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log: TickLog,  # noqa: C901 - still to split
              i_scale: float) -> LoopResult:
     """Drive ``policy`` on ``rig`` through ``scenario`` for ``cfg.duration`` s.
 

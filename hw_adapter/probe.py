@@ -63,7 +63,7 @@ def _explain(sig: rm.Signal, err: str) -> str:
     return f"signal {sig.name!r} ({sig.span()}, {sig.type}) does not read{hint or ': ' + short}"
 
 
-def cmd_probe(a) -> int:
+def cmd_probe(a) -> int:  # noqa: C901 - still to split
     from mrb_gym import presets
 
     from .rigio import RigConnectionError, RigError, open_rig

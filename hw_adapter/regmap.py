@@ -251,7 +251,7 @@ def _nearest(word: str, choices) -> str:
     return f" (did you mean {m[0]!r}?)" if m else ""
 
 
-def parse_map(data: dict, source: str = "<dict>") -> RegisterMap:
+def parse_map(data: dict, source: str = "<dict>") -> RegisterMap:  # noqa: C901 - still to split
     """Validate a map given as a dict (the parsed TOML); raise :class:`MapError` naming the signal."""
     def err(msg: str) -> MapError:
         return MapError(f"map {source}: {msg}")
@@ -305,7 +305,7 @@ def parse_map(data: dict, source: str = "<dict>") -> RegisterMap:
                        reads=tuple(reads), writes=tuple(writes))
 
 
-def _parse_signal(name: str, d, err) -> Signal:
+def _parse_signal(name: str, d, err) -> Signal:  # noqa: C901 - still to split
     if not isinstance(d, dict):
         raise err(f"signal {name!r}: expected a table")
     for k in d:
