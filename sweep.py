@@ -26,7 +26,6 @@ import os
 import socket
 import sys
 import tempfile
-import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +34,7 @@ from typing import Any
 import numpy as np
 
 import train
+from mrb_gym.fileio import read_toml
 from mrb_gym.validation import check_keys
 
 ROOT = Path(__file__).resolve().parent
@@ -160,11 +160,9 @@ def _check_dist(where: str, key: tuple[str, ...], kind: str, arg: Any) -> None:
 def _read(p: Path) -> dict[str, Any]:
     """The sweep file's tables, with its sections and the keys of [sweep] and [scheduler] checked."""
     try:
-        raw = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise SweepError(f"sweep file not found: {p}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise SweepError(f"{p}: not valid TOML ({e})") from None
+        raw = read_toml(p, "sweep")
+    except ValueError as e:
+        raise SweepError(str(e)) from None
     if set(raw) - {"sweep", "scheduler", "fixed", "space"} or "sweep" not in raw:
         raise SweepError(f"{p}: sections must be [sweep], [scheduler], [fixed], [space]; got {sorted(raw)}")
     raw.setdefault("scheduler", {"kind": "fifo"})

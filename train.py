@@ -22,12 +22,13 @@ import platform
 import subprocess
 import sys
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from mrb_gym.fileio import read_toml
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "ppo.toml"
 
@@ -80,12 +81,7 @@ _SECTIONS = {"env", "reward", "ppo", "policy", "normalize", "bc", "train"}
 def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
     """The TOML config as nested dicts; unknown or missing sections are an error naming the file."""
     p = Path(path)
-    try:
-        cfg = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"config file not found: {p}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{p}: not valid TOML ({e})") from None
+    cfg = read_toml(p, "config")
     if set(cfg) != _SECTIONS:
         from mrb_gym.validation import nearest
 

@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from mrb_gym.fileio import read_toml
+
 ROAD_SECTIONS = {"task", "env", "reward", "ppo", "policy", "normalize", "train"}
 
 
@@ -28,12 +30,7 @@ def is_road_config(path: "str | Path") -> bool:
 
 def load_road_config(path: "str | Path") -> dict[str, Any]:
     p = Path(path)
-    try:
-        cfg = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"config file not found: {p}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{p}: not valid TOML ({e})") from None
+    cfg = read_toml(p, "config")
     if set(cfg) != ROAD_SECTIONS:
         raise ValueError(f"{p}: a road config needs exactly {sorted(ROAD_SECTIONS)}, got {sorted(cfg)}")
     from mrb_gym.road_presets import get_road_preset

@@ -20,6 +20,31 @@ from mrb_gym.envs.road import RoadSim
 from mrb_gym.envs.vector import _check_cap, seeded_rngs
 
 
+class _OneSimMethods:
+    """The VecEnv methods of a VecEnv whose sub-envs are rows of one batched sim: attributes and
+    methods live on the VecEnv itself, so every sub-env answers alike."""
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices=None):
+        return [getattr(self, attr_name)] * len(self._idx(indices))
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices=None, **kw):
+        return [getattr(self, method_name)(*args, **kw) for _ in self._idx(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False] * len(self._idx(indices))
+
+    def _idx(self, indices):
+        if indices is None:
+            return range(self.num_envs)
+        return [indices] if isinstance(indices, int) else list(indices)
+
+
 def make_sb3_vec_env(num_envs: int = 8, seed: int | None = None, max_episode_steps: int | None = None,
                      **kwargs: Any):
     """An SB3 ``VecEnv`` over one BatchSim, so stable-baselines3 trains on the batched env directly.
@@ -33,7 +58,7 @@ def make_sb3_vec_env(num_envs: int = 8, seed: int | None = None, max_episode_ste
 
     cap = _check_cap(max_episode_steps)
 
-    class MRBrakeSB3VecEnv(VecEnv):
+    class MRBrakeSB3VecEnv(_OneSimMethods, VecEnv):
         """SB3 semantics: same-step autoreset, ``terminal_observation`` and ``TimeLimit.truncated`` in infos."""
 
         def __init__(self) -> None:
@@ -77,26 +102,6 @@ def make_sb3_vec_env(num_envs: int = 8, seed: int | None = None, max_episode_ste
                 obs = self.sim.observe()
             return obs, r.astype(np.float32), done, infos
 
-        def close(self) -> None:
-            pass
-
-        def get_attr(self, attr_name: str, indices=None):
-            return [getattr(self, attr_name)] * len(self._idx(indices))
-
-        def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-            setattr(self, attr_name, value)
-
-        def env_method(self, method_name: str, *args, indices=None, **kw):
-            return [getattr(self, method_name)(*args, **kw) for _ in self._idx(indices)]
-
-        def env_is_wrapped(self, wrapper_class, indices=None):
-            return [False] * len(self._idx(indices))
-
-        def _idx(self, indices):
-            if indices is None:
-                return range(self.num_envs)
-            return [indices] if isinstance(indices, int) else list(indices)
-
     return MRBrakeSB3VecEnv()
 
 
@@ -105,7 +110,7 @@ def make_road_sb3_vec_env(num_envs: int = 16, seed: int | None = None, max_episo
     """An SB3 ``VecEnv`` over one RoadSim (same-step autoreset, ``terminal_observation``)."""
     from stable_baselines3.common.vec_env import VecEnv
 
-    class RoadSB3VecEnv(VecEnv):
+    class RoadSB3VecEnv(_OneSimMethods, VecEnv):
         def __init__(self) -> None:
             self.sim = RoadSim(num_envs, **kwargs)
             self.render_mode = None
@@ -138,25 +143,5 @@ def make_road_sb3_vec_env(num_envs: int = 16, seed: int | None = None, max_episo
                 self.sim.reset(self._rng, done)
                 obs = self.sim.observe()
             return obs, r.astype(np.float32), done, infos
-
-        def close(self) -> None:
-            pass
-
-        def get_attr(self, attr_name: str, indices=None):
-            return [getattr(self, attr_name)] * len(self._idx(indices))
-
-        def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-            setattr(self, attr_name, value)
-
-        def env_method(self, method_name: str, *args, indices=None, **kw):
-            return [getattr(self, method_name)(*args, **kw) for _ in self._idx(indices)]
-
-        def env_is_wrapped(self, wrapper_class, indices=None):
-            return [False] * len(self._idx(indices))
-
-        def _idx(self, indices):
-            if indices is None:
-                return range(self.num_envs)
-            return [indices] if isinstance(indices, int) else list(indices)
 
     return RoadSB3VecEnv()
