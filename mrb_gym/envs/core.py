@@ -268,6 +268,7 @@ class BatchSim:
                 self.scenarios[k] = sc
                 for name in self._per_env:
                     self._arrays[name][k] = getattr(q, name)
+            self.params._cache.clear()  # the period constants of the rewritten fields are stale
             return
         for k, sc in zip(ii, scs):
             self.scenarios[k] = sc
@@ -283,6 +284,7 @@ class BatchSim:
         vals["drive_speed"] = presets.drive_speed_for(np.array([sc.omega0 for sc in scs]), sub)
         for name in self._per_env:
             self._arrays[name][ii] = vals[name]
+        self.params._cache.clear()  # the period constants of the rewritten fields are stale
 
     def horizon_of(self, sc: Scenario) -> int:
         """Control periods in scenario ``sc``: its duration in s over dt (the time limit in seconds)."""

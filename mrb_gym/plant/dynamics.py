@@ -155,10 +155,10 @@ def bearing_torque(omega: Scalar, p: PlantParams) -> Scalar:
 
 
 def _period_constants(p: PlantParams, dt: float, substeps: int, xp) -> tuple:
-    """Discretization and torque constants of one period; cached on parameters whose fields
-    are all Python floats (immutable), recomputed for array parameters (which a vector env
-    may rewrite in place at resets)."""
-    cache = p._cache if p._scalar else None
+    """Discretization and torque constants of one period, cached on the parameters object (its
+    fields are immutable floats, or arrays that only ``BatchSim`` rewrites in place at resets,
+    clearing this cache when it does)."""
+    cache = p._cache  # an owner that rewrites array fields in place clears it (BatchSim's resets)
     key = (dt, substeps)
     if cache is not None and key in cache:
         return cache[key]
