@@ -9,8 +9,9 @@ valid register map (``--map FILE``, default ``hw_adapter/maps/default.toml``: ad
 map answer "illegal address") and implements the rig firmware's duties: the 0..i_max clip,
 enable/disable and a watchdog that drops the coil current to 0 A when writes stop.
 
-Every run starts from the scenario's initial state: an enable request after a disable (what the
-loop sends at the start of every run) resets the plant if it has run enabled since the last reset;
+Every run starts from the scenario's initial state: the disable that ends a run, and an enable
+request after a disable (what the loop sends at the start of every run), reset the plant if it has
+run enabled since the last reset;
 so does writing 1 to the map's ``reset`` signal while disabled.
 
 Fault injection (``--fault KIND``, repeatable, active ``--fault-at`` s after the first enable):
@@ -255,6 +256,10 @@ class RigEmulator:
                     self._reset_req = True  # set before the enable, so the plant resets first
                 if not req:
                     self._disable_seen = True
+                    if self.enable_req and self.dirty:
+                        # the run's closing disable: reset now, so a controller that reads before
+                        # its next enable already sees the initial state (no jump at its tick 0)
+                        self._reset_req = True
                 self.enable_req = req
                 if req and self.first_enable is None:
                     self.first_enable = now
