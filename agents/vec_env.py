@@ -24,6 +24,9 @@ class _OneSimMethods:
     """The VecEnv methods of a VecEnv whose sub-envs are rows of one batched sim: attributes and
     methods live on the VecEnv itself, so every sub-env answers alike."""
 
+    def step_async(self, actions) -> None:
+        self._actions = check_action(actions, (self.num_envs, 1))[:, 0]  # A; NaN, inf and text refused
+
     def close(self) -> None:
         pass
 
@@ -81,9 +84,6 @@ def make_sb3_vec_env(num_envs: int = 8, seed: int | None = None, max_episode_ste
             self._ep_ret[:] = 0.0
             return self.sim.observe()
 
-        def step_async(self, actions) -> None:
-            self._actions = check_action(actions, (self.num_envs, 1))[:, 0]
-
         def step_wait(self):
             r, term = self.sim.step(self._actions, self._rng)
             trunc = (self.sim.truncated() | (self.sim.steps >= self.max_episode_steps)) & ~term
@@ -124,9 +124,6 @@ def make_road_sb3_vec_env(num_envs: int = 16, seed: int | None = None, max_episo
             self.sim.reset(self._rng)
             self._ep_ret[:] = 0.0
             return self.sim.observe()
-
-        def step_async(self, actions) -> None:
-            self._actions = check_action(actions, (self.num_envs, 1))[:, 0]
 
         def step_wait(self):
             r, term = self.sim.step(self._actions, self._rng)
