@@ -106,7 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run a policy through a scenario on the rig")
     r.add_argument("--policy", default="pid", help="pid, pid-tuned, pretrained or an exported policy file")
-    r.add_argument("--rig", default=None, help="rig URL (modbus-tcp://HOST:PORT, modbus-rtu:///dev/X?baud=&unit=);"
+    r.add_argument("--rig", default=None, help="rig URL (modbus-tcp://HOST:PORT, modbus-rtu:///dev/X?baud=&unit=),"
+                   " or 'sim': the simulated rig in process on a virtual clock (no wall clock, no bus);"
                    " default: spawn an emulator on loopback")
     r.add_argument("--scenario", default="paper-10kg-300rpm", help="paper test name or .json file")
     r.add_argument("--rate", type=float, default=100.0, help="control rate, Hz")
@@ -126,8 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--max-speed", type=float, default=None, help="over-speed trip, rad/s (160)")
     r.add_argument("--max-temp", type=float, default=None, help="over-temperature trip, °C (120)")
     r.add_argument("--emulator-fault", action="append", default=[], metavar="KIND",
-                   help="spawned emulator only: inject a fault (drop, freeze, nan, range, late, refuse-enable)")
-    r.add_argument("--emulator-fault-at", type=float, default=1.0, help="spawned emulator: fault onset, s")
+                   help="spawned emulator or --rig sim: inject a fault (drop, freeze, nan, range, late, refuse-enable)")
+    r.add_argument("--emulator-fault-at", type=float, default=1.0, help="spawned emulator or --rig sim: fault onset, s")
     r.add_argument("--realtime", type=int, nargs="?", const=50, default=None, metavar="PRIO",
                    help="run the loop (and a spawned emulator) under SCHED_FIFO, default priority 50; "
                         "needs root or CAP_SYS_NICE")
@@ -193,38 +194,31 @@ def choose_log_path(explicit: str | None, default: Path, force: bool) -> Path:
 
 
 
-def cmd_run(a) -> int:  # noqa: C901 - over the limit, still to split (issue 12)
-    from mrb_gym import presets
-    from mrb_gym.envs.core import BatchSim
+SIM_RIG = "sim"  # --rig value: the in-process simulated rig on a virtual clock (hw_adapter.simrig)
 
-    from . import log as lg
-    from .emulator import FAULTS
-    from .loop import LoopConfig, run_loop
-    from .rigio import RigError, open_rig
-    from .supervisor import Limits, Supervisor
 
-    for name in ("rate", "duration", "timeout", "watchdog", "emulator_fault_at", "seed"):
-        check_range(name, getattr(a, name))
-    bad = [f for f in a.emulator_fault if f not in FAULTS]
-    if bad:
-        raise UsageError(f"--emulator-fault {bad[0]!r}: expected one of {list(FAULTS)}")
-    sc = resolve_scenario(a.scenario)
-    duration = sc.duration if a.duration is None else a.duration
-    check_range("duration", duration)
-    regmap = load_regmap(a.map)
-    try:
-        params = presets.get_params(a.preset)
-    except (ValueError, OSError) as e:
-        raise UsageError(f"preset {a.preset!r}: {e}") from None
-    T = 1.0 / a.rate
-    i_scale = BatchSim(1, preset=a.preset, scenario=sc, scalar=True).i_max  # the env's observation scale
+@dataclasses.dataclass
+class RunSetup:
+    """What ``run`` checked before touching a rig."""
+
+    scenario: object  # mrb_gym.scenarios.Scenario
+    duration: float  # s
+    regmap: object  # RegisterMap
+    params: object  # PlantParams of --preset
+    period: float  # s
+    i_scale: float  # A, the env's observation scale
+    limits: object  # supervisor Limits
+    policy: object
+    log_path: Path
+
+
+def _limits(a, i_scale: float, regmap):
+    from .supervisor import Limits
+
     lim_kw = {k: v for k, v in (("i_max", i_scale), ("slew_rate", a.slew), ("stale_ticks", a.stale_ticks),
                                  ("max_speed", a.max_speed), ("max_temperature", a.max_temp)) if v is not None}
     try:
         limits = Limits(**lim_kw)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
-    try:
         regmap.check_command_range(limits.i_max)
     except ValueError as e:
         raise UsageError(str(e)) from None
@@ -235,63 +229,172 @@ def cmd_run(a) -> int:  # noqa: C901 - over the limit, still to split (issue 12)
         if regmap.rig_watchdog < 2.0 / a.rate:
             raise UsageError(f"map {regmap.source}: the rig's own watchdog ({regmap.rig_watchdog:g} s) is shorter "
                              f"than two control periods at {a.rate:g} Hz; raise --rate")
+    return limits
+
+
+def check_run_args(a) -> RunSetup:
+    """Every check of ``run``'s options and files, before a rig or emulator is touched (UsageError)."""
+    from mrb_gym import presets
+    from mrb_gym.envs.core import BatchSim
+
+    from .emulator import FAULTS
+
+    for name in ("rate", "duration", "timeout", "watchdog", "emulator_fault_at", "seed"):
+        check_range(name, getattr(a, name))
+    bad = [f for f in a.emulator_fault if f not in FAULTS]
+    if bad:
+        raise UsageError(f"--emulator-fault {bad[0]!r}: expected one of {list(FAULTS)}")
+    if a.emulator_fault and a.rig not in (None, SIM_RIG):
+        raise UsageError("--emulator-fault applies only to the spawned emulator or --rig sim (omit --rig)")
+    sc = resolve_scenario(a.scenario)
+    duration = sc.duration if a.duration is None else a.duration
+    check_range("duration", duration)
+    regmap = load_regmap(a.map)
+    try:
+        params = presets.get_params(a.preset)
+    except (ValueError, OSError) as e:
+        raise UsageError(f"preset {a.preset!r}: {e}") from None
+    T = 1.0 / a.rate
+    i_scale = BatchSim(1, preset=a.preset, scenario=sc, scalar=True).i_max  # the env's observation scale
+    limits = _limits(a, i_scale, regmap)
     policy = resolve_policy(a.policy, T, params)
     log_path = choose_log_path(a.log, Path(f"runs/hw/{sc.name}-{Path(a.policy).stem}.csv"), a.force)
+    return RunSetup(sc, duration, regmap, params, T, i_scale, limits, policy, log_path)
+
+
+def _spawn(a) -> tuple:
+    """(emulator process or None, URL) for ``--rig`` (None: spawn the emulator)."""
+    if a.rig is not None:
+        return None, a.rig
+    extra = []
+    for f in a.emulator_fault:
+        extra += ["--fault", f]
+    if extra:
+        extra += ["--fault-at", str(a.emulator_fault_at)]
     if a.realtime is not None:
-        import pymodbus.client  # noqa: F401 - imported now, not under SCHED_FIFO (CPU that starves other loops)
+        extra += ["--realtime", str(a.realtime)]
+    return spawn_emulator(a.preset, a.scenario, extra, regmap=a.map)
 
-        from .realtime import set_realtime
 
-        try:
-            set_realtime(a.realtime, reset_on_fork=True)  # the emulator raises itself after its imports
-        except ValueError as e:
-            raise UsageError(str(e)) from None
-    emu = None
-    url = a.rig
-    if url is None:
-        fault = []
-        for f in a.emulator_fault:
-            fault += ["--fault", f]
-        if fault:
-            fault += ["--fault-at", str(a.emulator_fault_at)]
-        if a.realtime is not None:
-            fault += ["--realtime", str(a.realtime)]
-        emu, url = spawn_emulator(a.preset, a.scenario, fault, regmap=a.map)
-    elif a.emulator_fault:
-        raise UsageError("--emulator-fault applies only to the spawned emulator (omit --rig)")
+def _open(a, s: RunSetup, url: str):
+    """The connected rig, its watchdog set; ``--rig sim`` builds the in-process one."""
+    from .rigio import RigError, open_rig
+
     try:
-        try:
-            rig = open_rig(url, torque_arm=float(params.sensors.torque_arm),
+        if url == SIM_RIG:
+            from .simrig import SimRig
+
+            rig = SimRig(preset=a.preset, scenario=s.scenario, seed=a.seed, regmap=s.regmap,
+                         faults=a.emulator_fault, fault_at=a.emulator_fault_at)
+        else:
+            rig = open_rig(url, torque_arm=float(s.params.sensors.torque_arm),
                            # as long as the supervisor tolerates missed deadlines (a 20-35 ms OS stall
                            # is no lost rig), and shorter than the rig's 100 ms watchdog
-                           timeout=a.timeout if a.timeout is not None else max(3 * T, limits.max_late),
-                           regmap=regmap)
-            rig.connect()
-        except RigError as e:
-            raise UsageError(str(e)) from None
-        try:
-            rig.set_watchdog(a.watchdog if a.watchdog is not None else max(0.1, 3 * T))
-        except (RigError, ValueError) as e:
-            rig.close()
-            raise UsageError(f"cannot set the rig watchdog: {e}") from None
-        try:
-            log = lg.TickLog(log_path, overwrite=a.force or a.log is None)
-        except OSError as e:
-            rig.close()
-            raise UsageError(f"cannot write the log {log_path}: {e.strerror or e}") from None
-        for line in regmap.limitations():
-            print(f"map {regmap.name}: {line}")
-        cfg = LoopConfig(rate=a.rate, duration=duration, status=not a.quiet and sys.stderr.isatty())
-        try:
-            res = run_loop(rig, policy, sc, cfg, Supervisor(limits, T, regmap.absent(), a.realtime is not None),
-                           log, i_scale)
-        finally:
-            log.close()
-            rig.close()
-            if a.realtime is not None:
-                from .realtime import drop_realtime
+                           timeout=a.timeout if a.timeout is not None else max(3 * s.period, s.limits.max_late),
+                           regmap=s.regmap)
+        rig.connect()
+    except RigError as e:
+        raise UsageError(str(e)) from None
+    try:
+        rig.set_watchdog(a.watchdog if a.watchdog is not None else max(0.1, 3 * s.period))
+    except (RigError, ValueError) as e:
+        rig.close()
+        raise UsageError(f"cannot set the rig watchdog: {e}") from None
+    return rig
 
-                drop_realtime()  # the reference run and the plot must not starve other real-time loops
+
+def _drive(a, s: RunSetup, url: str):
+    """Connect, log and run the loop; the rig is closed and real-time priority dropped whatever happens."""
+    from . import log as lg
+    from .loop import WALL, LoopConfig, run_loop
+    from .supervisor import Supervisor
+
+    rig = _open(a, s, url)
+    try:
+        log = lg.TickLog(s.log_path, overwrite=a.force or a.log is None)
+    except OSError as e:
+        rig.close()
+        raise UsageError(f"cannot write the log {s.log_path}: {e.strerror or e}") from None
+    for line in s.regmap.limitations():
+        print(f"map {s.regmap.name}: {line}")
+    cfg = LoopConfig(rate=a.rate, duration=s.duration, status=not a.quiet and sys.stderr.isatty() and url != SIM_RIG)
+    try:
+        return run_loop(rig, s.policy, s.scenario, cfg, Supervisor(s.limits, s.period, s.regmap.absent(),
+                                                                    a.realtime is not None),
+                        log, s.i_scale, clock=getattr(rig, "clock", WALL))
+    finally:
+        log.close()
+        rig.close()
+        if a.realtime is not None:
+            from .realtime import drop_realtime
+
+            drop_realtime()  # the reference run and the plot must not starve other real-time loops
+
+
+def _set_realtime(a) -> None:
+    if a.realtime is None:
+        return
+    import pymodbus.client  # noqa: F401 - imported now, not under SCHED_FIFO (CPU that starves other loops)
+
+    from .realtime import set_realtime
+
+    try:
+        set_realtime(a.realtime, reset_on_fork=True)  # the emulator raises itself after its imports
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
+def _compare(a, s: RunSetup, cols: dict) -> dict:
+    """Paper-table comparison of the run with the simulated run of the same policy, and the overlay plot."""
+    from mrb_gym.metrics import paper_rms
+    from mrb_gym.rollout import run as sim_run
+
+    from . import log as lg
+
+    ref = resolve_policy(a.policy, s.period, s.params)
+    tr = sim_run(ref, dataclasses.replace(s.scenario, duration=s.duration), preset=a.preset, seed=a.seed, dt=s.period)
+    ok = lg.control_rows(cols) & np.isfinite(cols["speed"])
+    rig_rms = paper_rms(cols["t"][ok], cols["speed"][ok], cols["torque"][ok], cols["target"][ok])
+    cmp = lg.compare(rig_rms, paper_rms(tr.t, tr.speed_measured, tr.torque_measured, tr.target))
+    print(lg.format_table(s.scenario.name, cmp))
+    png = s.log_path.with_suffix(".png")
+    lg.overlay_plot(png, cols, tr, f"{a.policy} on {s.scenario.name}: simulation vs rig")
+    print(f"overlay plot {png}")
+    return cmp
+
+
+def _report(a, s: RunSetup, res, url: str) -> int:
+    """Print the outcome and timing, compare with the simulation, write the JSON summary; the exit code."""
+    from mrb_gym.scenarios import PAPER_TABLES
+
+    from . import log as lg
+
+    cols = lg.read_log(s.log_path)
+    timing = lg.timing_stats(cols, a.rate)
+    summary = {"policy": a.policy, "scenario": s.scenario.name, "rig": url, "outcome": res.outcome,
+               "reason": res.reason, "exit_code": res.exit_code, "timing": timing,
+               "safe_stop_acked": res.safe_stop_acked}
+    print(f"{res.reason}; log {s.log_path}")
+    print(f"ticks {timing['ticks']}  missed {timing['missed']} ({timing['missed_pct']:.3f} %; loop "
+          f"{timing['missed_loop']}, rig {timing['missed_rig']})  withheld "
+          f"{timing['withheld']}  latency p50 {timing['latency_p50_ms']:.3f} ms  p99 {timing['latency_p99_ms']:.3f} ms"
+          f"  max {timing['latency_max_ms']:.3f} ms")
+    if res.outcome == "ok":
+        summary["metrics"] = lg.rig_metrics(cols, s.period, PAPER_TABLES.get(s.scenario.name, {}).get("exp"))
+        if not a.no_compare:
+            summary["sim_vs_rig"] = _compare(a, s, cols)
+    lg.write_summary(s.log_path.with_suffix(".json"), summary)
+    if res.exit_code:
+        print(f"hw_adapter: {res.reason}", file=sys.stderr)
+    return res.exit_code
+
+
+def cmd_run(a) -> int:
+    s = check_run_args(a)
+    _set_realtime(a)
+    emu, url = _spawn(a)
+    try:
+        res = _drive(a, s, url)
     finally:
         if emu is not None:
             died = emu.poll()  # a spawned emulator that ended by itself explains a lost rig
@@ -300,39 +403,7 @@ def cmd_run(a) -> int:  # noqa: C901 - over the limit, still to split (issue 12)
         emu.stderr_file.seek(0)
         tail = emu.stderr_file.read().strip().splitlines()
         res.reason += f" (the spawned emulator had exited with status {died}{': ' + tail[-1] if tail else ''})"
-    cols = lg.read_log(log_path)
-    timing = lg.timing_stats(cols, a.rate)
-    summary = {"policy": a.policy, "scenario": sc.name, "rig": url, "outcome": res.outcome, "reason": res.reason,
-               "exit_code": res.exit_code, "timing": timing, "safe_stop_acked": res.safe_stop_acked}
-    print(f"{res.reason}; log {log_path}")
-    print(f"ticks {timing['ticks']}  missed {timing['missed']} ({timing['missed_pct']:.3f} %; loop "
-          f"{timing['missed_loop']}, rig {timing['missed_rig']})  withheld "
-          f"{timing['withheld']}  latency p50 {timing['latency_p50_ms']:.3f} ms  p99 {timing['latency_p99_ms']:.3f} ms"
-          f"  max {timing['latency_max_ms']:.3f} ms")
-    if res.outcome == "ok":
-        from mrb_gym.metrics import paper_rms
-        from mrb_gym.scenarios import PAPER_TABLES
-
-        paper = PAPER_TABLES.get(sc.name, {}).get("exp")
-        summary["metrics"] = lg.rig_metrics(cols, T, paper)
-        if not a.no_compare:
-            from mrb_gym.rollout import run as sim_run
-
-            ref = resolve_policy(a.policy, T, params)
-            tr = sim_run(ref, dataclasses.replace(sc, duration=duration), preset=a.preset, seed=a.seed, dt=T)
-            ok = lg.control_rows(cols) & np.isfinite(cols["speed"])
-            rig_rms = paper_rms(cols["t"][ok], cols["speed"][ok], cols["torque"][ok], cols["target"][ok])
-            sim_rms = paper_rms(tr.t, tr.speed_measured, tr.torque_measured, tr.target)
-            cmp = lg.compare(rig_rms, sim_rms)
-            summary["sim_vs_rig"] = cmp
-            print(lg.format_table(sc.name, cmp))
-            png = log_path.with_suffix(".png")
-            lg.overlay_plot(png, cols, tr, f"{a.policy} on {sc.name}: simulation vs rig")
-            print(f"overlay plot {png}")
-    lg.write_summary(log_path.with_suffix(".json"), summary)
-    if res.exit_code:
-        print(f"hw_adapter: {res.reason}", file=sys.stderr)
-    return res.exit_code
+    return _report(a, s, res, url)
 
 
 def main(argv=None) -> int:

@@ -70,12 +70,15 @@ class RigEmulator:
     ideal_sensors : bool
         No sensor noise and no speed quantization (the 1 rpm steps make the PID's hold a limit
         cycle whose RMS torque varies by ~1 % with the loop's timing: measured).
+    clock : callable
+        Seconds now (default ``time.perf_counter``; ``hw_adapter.simrig`` passes a virtual clock
+        and steps the plant itself with :meth:`step_plant`).
     """
 
     def __init__(self, preset: str = "rig", scenario: str = "paper-10kg-300rpm", dt: float = 0.002,
                  seed: int = 0, watchdog: float = rm.DEFAULT_WATCHDOG, faults=(), fault_at: float = 0.0,
                  late: float = 0.05, regmap: "rm.RegisterMap | None" = None, parent: int | None = None,
-                 noise: bool = True, ideal_sensors: bool = False) -> None:
+                 noise: bool = True, ideal_sensors: bool = False, clock=time.perf_counter) -> None:
         from mrb_gym.envs.core import BatchSim
 
         bad = [f for f in faults if f not in FAULTS]
@@ -118,14 +121,15 @@ class RigEmulator:
         for q in self.map.reads:
             self._valid[q.table].update(range(q.address, q.address + q.count))
         self.held: dict[str, dict[int, int]] = {t: {} for t in rm.TABLES}
-        self.t0 = time.perf_counter()
+        self.clock = clock
+        self.t0 = clock()
         self._stop = threading.Event()
         self._publish(0.0)
 
     # -- plant thread ----------------------------------------------------------------------------
     def _fault(self, kind: str) -> bool:
         return (kind in self.faults and self.first_enable is not None
-                and time.perf_counter() - self.first_enable >= self.fault_at)
+                and self.clock() - self.first_enable >= self.fault_at)
 
     def _publish(self, now: float) -> None:
         if self._fault("freeze"):
@@ -203,10 +207,13 @@ class RigEmulator:
                 time.sleep(delay)
             elif delay < -0.05:  # descheduled for long: resynchronize instead of racing
                 k = int((time.perf_counter() - self.t0) / self.dt)
-            now = time.perf_counter() - self.t0
-            self._update_drive(now)
-            self.sim.step(self.applied, self.rng)
-            self._publish(now)
+            self.step_plant(time.perf_counter() - self.t0)
+
+    def step_plant(self, now: float) -> None:
+        """One plant step ending at ``now`` s after start: firmware duties, the plant, the new sample."""
+        self._update_drive(now)
+        self.sim.step(self.applied, self.rng)
+        self._publish(now)
 
     def stop(self) -> None:
         self._stop.set()
@@ -214,13 +221,17 @@ class RigEmulator:
     # -- Modbus side -------------------------------------------------------------------------------
     async def get(self, fc: int, address: int, count: int):
         """Values of a read request (also the read-back after a write); ExcCodes for a bad address."""
+        if self._fault("late"):
+            await asyncio.sleep(self.late)
+        return self.get_now(fc, address, count)
+
+    def get_now(self, fc: int, address: int, count: int):
+        """:meth:`get` without the ``late`` fault's delay (the in-process rig adds it on its clock)."""
         from pymodbus.constants import ExcCodes
 
         table = _FC_TABLE.get(fc)
         if table is None:
             return ExcCodes.ILLEGAL_FUNCTION
-        if self._fault("late"):
-            await asyncio.sleep(self.late)
         valid, live, held = self._valid[table], self.inputs[table], self.held[table]
         out = []
         for a in range(address, address + count):
@@ -231,20 +242,24 @@ class RigEmulator:
 
     async def set(self, fc: int, address: int, values):
         """Apply a write request (FC 05/06/15/16) to the map's writable signals."""
+        if self._fault("late"):
+            await asyncio.sleep(self.late)
+        return self.set_now(fc, address, values)
+
+    def set_now(self, fc: int, address: int, values):
+        """:meth:`set` without the ``late`` fault's delay."""
         from pymodbus.constants import ExcCodes
 
         table = _FC_TABLE.get(fc)
         if table not in rm.WRITABLE:
             return ExcCodes.ILLEGAL_FUNCTION
-        if self._fault("late"):
-            await asyncio.sleep(self.late)
         addrs = range(address, address + len(values))
         if any(a not in self._writable[table] for a in addrs):
             return ExcCodes.ILLEGAL_ADDRESS
         held = self.held[table]
         for a, v in zip(addrs, values):
             held[a] = int(v)
-        now = time.perf_counter()
+        now = self.clock()
         touched = {self._writable[table][a] for a in addrs}
         m = self.map
         for name in touched:

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .rigio import Reading
+
 #: CSV columns and their units.
 COLUMNS = (
     ("tick", "-"), ("t", "s"), ("wake_late_ms", "ms"), ("read_ms", "ms"), ("latency_ms", "ms"),
@@ -23,8 +25,43 @@ NAMES = tuple(c for c, _ in COLUMNS)
 TEXT_COLUMNS = ("event", "late_by")
 
 
+@dataclasses.dataclass
+class TickRecord:
+    """One row of the tick log: what the loop did in one tick.  Times in s (the CSV has ms).
+
+    The CSV columns are ``COLUMNS``: ``reading``'s nine fields fill ``seq`` .. ``status``.
+    """
+
+    tick: int
+    t: float  # s, the tick's scheduled time since the run's first tick
+    wake_late: float = 0.0  # s, how late the loop woke for this tick
+    read: float = 0.0  # s, the read round trip
+    latency: float = math.nan  # s, from the deadline's start to the acknowledged write
+    missed: bool = False  # the command did not reach the rig within the period
+    sent: bool = False  # a command was written this tick
+    reading: "Reading | None" = None  # the rig's measurement (None: no read this tick)
+    target: float = math.nan  # rad/s
+    action: float = math.nan  # A, the policy's output before the supervisor
+    command: float = 0.0  # A, what the supervisor let through (or held)
+    event: str = ""  # "", "late", "withheld", "skipped", "trip", "safe-stop"
+    write: float = math.nan  # s, the write round trip
+    late_by: str = ""  # on a missed deadline: "loop" or "rig"
+
+    def csv_line(self) -> str:
+        r = self.reading
+        if r is None:
+            meas = "," * 8  # the nine Reading columns, empty
+        else:
+            meas = (f"{r.seq},{r.time_us},{r.speed:.6g},{r.force:.6g},{r.torque:.6g},{r.current:.6g},"
+                    f"{r.temperature:.6g},{r.applied:.6g},{r.status}")
+        return (f"{self.tick},{self.t:.6f},{self.wake_late * 1e3:.4f},{self.read * 1e3:.4f},"
+                f"{self.latency * 1e3:.4f},{int(self.missed)},{int(self.sent)},{meas},{self.target:.6g},"
+                f"{self.action:.6g},{self.command:.6g},{self.event},{self.write * 1e3:.4f},{self.late_by}\n")
+
+
 class TickLog:
-    """CSV writer flushed after every row, so a crash loses at most the tick in progress.
+    """CSV writer of :class:`TickRecord` rows, flushed after every row, so a crash loses at most the
+    tick in progress.  :func:`read_log` reads it back.
 
     Parameters
     ----------
@@ -41,17 +78,8 @@ class TickLog:
         self._f.write(",".join(NAMES) + "\n")
         self._f.flush()
 
-    def row(self, tick, t, wake_late, read, latency, missed, sent, r, target, action, command, event="",
-            write=math.nan, late_by="") -> None:
-        """One tick; times in s (written in ms), ``r`` a Reading or None."""
-        if r is None:
-            meas = ","  * 8  # the nine Reading columns, empty
-        else:
-            meas = (f"{r.seq},{r.time_us},{r.speed:.6g},{r.force:.6g},{r.torque:.6g},{r.current:.6g},"
-                    f"{r.temperature:.6g},{r.applied:.6g},{r.status}")
-        self._f.write(f"{tick},{t:.6f},{wake_late * 1e3:.4f},{read * 1e3:.4f},{latency * 1e3:.4f},"
-                      f"{int(missed)},{int(sent)},{meas},{target:.6g},{action:.6g},{command:.6g},{event},"
-                      f"{write * 1e3:.4f},{late_by}\n")
+    def write(self, rec: TickRecord) -> None:
+        self._f.write(rec.csv_line())
         self._f.flush()
 
     def close(self) -> None:

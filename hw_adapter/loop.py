@@ -15,16 +15,17 @@ import gc
 import math
 import signal
 import sys
-import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from mrb_gym.envs.observation import ObservationTracker
 
-from .log import TickLog
+from .clock import WallClock
+from .log import TickLog, TickRecord
 from .regmap import ST_ENABLE_REFUSED, ST_ENABLED
-from .rigio import RigConnectionError, RigError, RigIO
+from .rigio import Reading, RigConnectionError, RigError, RigIO
 from .supervisor import Supervisor, Trip
 
 
@@ -59,18 +60,17 @@ class LoopConfig:
     status_every: float = 0.5  # s between status-line updates
 
 
+WALL = WallClock()
+
+
 def wait_until(deadline: float, spin: float) -> None:
     """Sleep to ``spin`` s before ``deadline`` (perf_counter seconds), then busy-wait."""
-    d = deadline - time.perf_counter() - spin
-    if d > 0:
-        time.sleep(d)
-    while time.perf_counter() < deadline:
-        pass
+    WALL.wait_until(deadline, spin)
 
 
-def _enable(rig: RigIO, sup: Supervisor, timeout: float) -> None:
+def _enable(rig: RigIO, sup: Supervisor, timeout: float, clock=WALL) -> None:
     rig.write(0.0, False)  # clears a latched watchdog on the rig
-    t_end = time.perf_counter() + timeout
+    t_end = clock.now() + timeout
     while True:
         rig.write(0.0, True)
         r = rig.read()
@@ -80,13 +80,26 @@ def _enable(rig: RigIO, sup: Supervisor, timeout: float) -> None:
             # samples before it say nothing about the speed jump the first tick may show
             sup.restart()
             return
-        if r.status & ST_ENABLE_REFUSED or time.perf_counter() > t_end:
+        if r.status & ST_ENABLE_REFUSED or clock.now() > t_end:
             raise Trip(f"rig refused to enable (status bits 0x{r.status:04x})")
-        time.sleep(0.005)
+        clock.sleep(0.005)
 
 
-def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log: TickLog,  # noqa: C901 - still to split
-             i_scale: float) -> LoopResult:
+def rig_observer(period: float, i_scale: float) -> Callable[[Reading, float, float], np.ndarray]:
+    """The env's observation from rig readings: ``observe(reading, target, last_command)``.
+
+    A map without a current signal (NaN current): the driver follows the command, the best stand-in.
+    """
+    track = ObservationTracker(period, i_scale)
+
+    def observe(r: Reading, target: float, last_cmd: float) -> np.ndarray:
+        return track(r.speed, target, last_cmd, last_cmd if math.isnan(r.current) else r.current, r.torque)
+
+    return observe
+
+
+def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log: TickLog,
+             i_scale: float, clock=WALL, observer=None) -> LoopResult:
     """Drive ``policy`` on ``rig`` through ``scenario`` for ``cfg.duration`` s.
 
     ``rig`` must be connected.  Whatever happens (end, trip, lost link, Ctrl-C, SIGTERM,
@@ -97,124 +110,153 @@ def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log
     ----------
     i_scale : float
         Current scale of the observation, A (the env's i_max).
+    clock : WallClock or VirtualClock
+        Where time comes from (``hw_adapter.clock``); the virtual one with ``hw_adapter.simrig``.
+    observer : callable or None
+        ``observer(period, i_scale)`` returns ``observe(reading, target, last_command) -> obs``
+        (default :func:`rig_observer`, the rig env's observation).
     """
-    T = 1.0 / cfg.rate
-    n_ticks = int(round(cfg.duration * cfg.rate))
-    res = LoopResult("ok", f"completed {cfg.duration:g} s at {cfg.rate:g} Hz")
-    old_term = None
-    if threading_main():
-        old_term = signal.signal(signal.SIGTERM, _raise_terminated)
-    k = 0
-    last_t = 0.0
-    # the start-up objects (torch, numpy, pymodbus modules) need no scanning: freezing them keeps
-    # the cyclic GC's full passes short.  (Disabling the GC instead let per-tick garbage pile up
-    # and, about 27 s into a run, stalled the loop by 20-35 ms: measured, so not done.)
-    gc.freeze()
-    try:
-        _enable(rig, sup, cfg.enable_timeout)
-        policy.reset()
-        observe = ObservationTracker(T, i_scale)
-        last_cmd = 0.0
-        start = np.array([True])
-        next_status = 0.0
-        prev_end, prev_by = -math.inf, "loop"  # when the previous tick ended, and whose part was larger
-        t0 = time.perf_counter() + T
-        while k < n_ticks:
-            d = t0 + k * T
-            wait_until(d, cfg.spin)
-            wake = time.perf_counter() - d
+    return _Run(rig, policy, scenario, cfg, sup, log, clock, (observer or rig_observer)(1.0 / cfg.rate, i_scale)).run()
+
+
+class _Run:
+    """One run of :func:`run_loop`: the tick schedule, the lateness bookkeeping and the safe stop."""
+
+    def __init__(self, rig, policy, scenario, cfg: LoopConfig, sup: Supervisor, log: TickLog, clock, observe):
+        self.rig, self.policy, self.scenario, self.cfg, self.sup, self.log = rig, policy, scenario, cfg, sup, log
+        self.clock, self.observe = clock, observe
+        self.T = 1.0 / cfg.rate
+        self.k, self.last_t, self.last_cmd = 0, 0.0, 0.0
+        self.start = np.array([True])
+        self.next_status = 0.0
+        self.prev_end, self.prev_by = -math.inf, "loop"  # when the previous tick ended, and whose part was larger
+
+    def run(self) -> LoopResult:
+        cfg = self.cfg
+        res = LoopResult("ok", f"completed {cfg.duration:g} s at {cfg.rate:g} Hz")
+        old_term = signal.signal(signal.SIGTERM, _raise_terminated) if threading_main() else None
+        # the start-up objects (torch, numpy, pymodbus modules) need no scanning: freezing them keeps
+        # the cyclic GC's full passes short.  (Disabling the GC instead let per-tick garbage pile up
+        # and, about 27 s into a run, stalled the loop by 20-35 ms: measured, so not done.)
+        gc.freeze()
+        try:
+            _enable(self.rig, self.sup, cfg.enable_timeout, self.clock)
+            self.policy.reset()
+            self._ticks()
+        except BaseException as e:  # every way out of the ticks is reported, the rig stopped below
+            res = self._outcome(e)
+        finally:
+            self._safe_stop(res, old_term)
+        res.ticks = self.k
+        return res
+
+    def _outcome(self, e: BaseException) -> LoopResult:
+        at, k = f"t={self.last_t:.3f} s", self.k
+        if isinstance(e, Trip):
+            return LoopResult("trip", f"safety trip at {at} (tick {k}): {e}", trip_tick=k)
+        if isinstance(e, RigConnectionError):
+            return LoopResult("lost", f"lost the rig at {at} (tick {k}): {e}", trip_tick=k)
+        if isinstance(e, KeyboardInterrupt):
+            return LoopResult("interrupted", f"interrupted (Ctrl-C) at {at}")
+        if isinstance(e, Terminated):
+            return LoopResult("terminated", f"terminated (SIGTERM) at {at}")
+        if isinstance(e, RigError):
+            return LoopResult("lost", str(e), trip_tick=k)
+        if not isinstance(e, Exception):
+            raise e  # SystemExit and the like: not ours to swallow (the finally still stops the rig)
+        # a policy or programming error: still stop the rig first
+        msg = str(e).splitlines()[0] if str(e) else ""
+        return LoopResult("error", f"error at {at}: {type(e).__name__}: {msg}", trip_tick=k)
+
+    def _ticks(self) -> None:
+        n_ticks = int(round(self.cfg.duration * self.cfg.rate))
+        T, clock = self.T, self.clock
+        t0 = clock.now() + T
+        while self.k < n_ticks:
+            d = t0 + self.k * T
+            clock.wait_until(d, self.cfg.spin)
+            wake = clock.now() - d
             # lateness carried over from the previous tick (it ended after this deadline) is that
             # tick's: a rig that answered late delays the next wake-up too
-            carried = min(max(prev_end - d, 0.0), wake)
-            carry_loop, carry_rig = (carried, 0.0) if prev_by == "loop" else (0.0, carried)
+            carried = min(max(self.prev_end - d, 0.0), wake)
+            carry_loop, carry_rig = (carried, 0.0) if self.prev_by == "loop" else (0.0, carried)
             own_wake = wake - carried + carry_loop
-            t = k * T
-            last_t = t
+            self.last_t = self.k * T
             if wake > T:  # slept through whole periods: those ticks never ran
-                skip = int(wake // T)
-                by = "loop" if own_wake >= carry_rig else "rig"
-                for j in range(skip):
-                    log.row(k + j, (k + j) * T, wake, 0.0, math.nan, True, False, None,
-                            scenario.target_at((k + j) * T), math.nan, last_cmd, "skipped", late_by=by)
-                    sup.missed(True, by, own_wake, carry_rig)
-                k += skip
+                self._skip(int(wake // T), wake, "loop" if own_wake >= carry_rig else "rig", own_wake, carry_rig)
                 continue
-            target = scenario.target_at(t)
-            t_r0 = time.perf_counter()
-            r = rig.read()
-            t_r1 = time.perf_counter()
-            try:
-                sup.check_reading(r)
-            except Trip:
-                log.row(k, t, wake, t_r1 - t_r0, math.nan, False, False, r, target, math.nan, last_cmd, "trip")
-                raise
-            # a map without a current signal: the driver follows the command, the best stand-in
-            obs = observe(r.speed, target, last_cmd, last_cmd if math.isnan(r.current) else r.current, r.torque)
-            a, _ = policy.predict(obs, episode_start=start, deterministic=True)
-            start = np.array([False])
-            try:
-                u = sup.command(a)
-            except Trip:
-                log.row(k, t, wake, t_r1 - t_r0, math.nan, False, False, r, target, math.nan, last_cmd, "trip")
-                raise
-            action = float(np.asarray(a, dtype=np.float64).reshape(-1)[0])
-            t_c = time.perf_counter()
-            read = t_r1 - t_r0
-            loop_part = own_wake + (t_c - t_r1)  # woke late + own compute (policy, supervisor)
-            if t_c > d + T:
-                # the reading is a period old: do not send a stale command; the next tick reads afresh
-                by = "loop" if loop_part >= read + carry_rig else "rig"
-                log.row(k, t, wake, read, math.nan, True, False, r, target, action, u, "withheld", late_by=by)
-                sup.last_cmd = last_cmd  # the rig never got u
-                prev_end, prev_by = t_c, by
-                sup.missed(True, by, loop_part, read + carry_rig)
-            else:
-                rig.write(u, True)
-                t_w = time.perf_counter()
-                miss = t_w > d + T
-                rig_part = read + (t_w - t_c) + carry_rig
-                by = ("loop" if loop_part >= rig_part else "rig") if miss else ""
-                log.row(k, t, wake, read, t_w - d, miss, True, r, target, action, u, "late" if miss else "",
-                        write=t_w - t_c, late_by=by)
-                last_cmd = u
-                prev_end, prev_by = t_w, by or ("loop" if loop_part >= rig_part else "rig")
-                sup.missed(miss, by or "rig", loop_part, rig_part)
-            k += 1
-            if cfg.status and t >= next_status:
-                next_status = t + cfg.status_every
-                sys.stderr.write(f"\r t {t:6.2f}/{cfg.duration:g} s  speed {r.speed:7.2f} rad/s  target "
-                                 f"{target:6.2f}  cmd {u:5.2f} A  i {r.current:5.2f} A  T {r.temperature:5.1f} °C ")
-                sys.stderr.flush()
-    except Trip as e:
-        res = LoopResult("trip", f"safety trip at t={last_t:.3f} s (tick {k}): {e}", trip_tick=k)
-    except RigConnectionError as e:
-        res = LoopResult("lost", f"lost the rig at t={last_t:.3f} s (tick {k}): {e}", trip_tick=k)
-    except KeyboardInterrupt:
-        res = LoopResult("interrupted", f"interrupted (Ctrl-C) at t={last_t:.3f} s")
-    except Terminated:
-        res = LoopResult("terminated", f"terminated (SIGTERM) at t={last_t:.3f} s")
-    except RigError as e:
-        res = LoopResult("lost", str(e), trip_tick=k)
-    except Exception as e:  # a policy or programming error: still stop the rig first
-        msg = str(e).splitlines()[0] if str(e) else ""
-        res = LoopResult("error", f"error at t={last_t:.3f} s: {type(e).__name__}: {msg}", trip_tick=k)
-    finally:
+            self._tick(d, wake, own_wake, carry_rig)
+            self.k += 1
+
+    def _skip(self, n: int, wake: float, by: str, own_wake: float, carry_rig: float) -> None:
+        for j in range(n):
+            tick = self.k + j
+            self.log.write(TickRecord(tick, tick * self.T, wake, missed=True, target=self.scenario.target_at(tick * self.T),
+                                      command=self.last_cmd, event="skipped", late_by=by))
+            self.sup.missed(True, by, own_wake, carry_rig)
+        self.k += n
+
+    def _tick(self, d: float, wake: float, own_wake: float, carry_rig: float) -> None:
+        k, t, clock, sup = self.k, self.last_t, self.clock, self.sup
+        target = self.scenario.target_at(t)
+        t_r0 = clock.now()
+        r = self.rig.read()
+        t_r1 = clock.now()
+        read = t_r1 - t_r0
+        trip = TickRecord(k, t, wake, read, reading=r, target=target, command=self.last_cmd, event="trip")
+        try:
+            sup.check_reading(r)
+            a, _ = self.policy.predict(self.observe(r, target, self.last_cmd), episode_start=self.start,
+                                       deterministic=True)
+            self.start = np.array([False])
+            u = sup.command(a)
+        except Trip:
+            self.log.write(trip)
+            raise
+        action = float(np.asarray(a, dtype=np.float64).reshape(-1)[0])
+        t_c = clock.now()
+        loop_part = own_wake + (t_c - t_r1)  # woke late + own compute (policy, supervisor)
+        rec = TickRecord(k, t, wake, read, reading=r, target=target, action=action, command=u)
+        if t_c > d + self.T:
+            # the reading is a period old: do not send a stale command; the next tick reads afresh
+            rec.missed, rec.event = True, "withheld"
+            rec.late_by = "loop" if loop_part >= read + carry_rig else "rig"
+            self.log.write(rec)
+            sup.last_cmd = self.last_cmd  # the rig never got u
+            self.prev_end, self.prev_by = t_c, rec.late_by
+            sup.missed(True, rec.late_by, loop_part, read + carry_rig)
+        else:
+            self.rig.write(u, True)
+            t_w = clock.now()
+            rig_part = read + (t_w - t_c) + carry_rig
+            by = "loop" if loop_part >= rig_part else "rig"
+            rec.missed, rec.sent, rec.latency, rec.write = t_w > d + self.T, True, t_w - d, t_w - t_c
+            if rec.missed:
+                rec.event, rec.late_by = "late", by
+            self.log.write(rec)
+            self.last_cmd = u
+            self.prev_end, self.prev_by = t_w, by
+            sup.missed(rec.missed, by if rec.missed else "rig", loop_part, rig_part)
+        if self.cfg.status and t >= self.next_status:
+            self.next_status = t + self.cfg.status_every
+            sys.stderr.write(f"\r t {t:6.2f}/{self.cfg.duration:g} s  speed {r.speed:7.2f} rad/s  target "
+                             f"{target:6.2f}  cmd {u:5.2f} A  i {r.current:5.2f} A  T {r.temperature:5.1f} °C ")
+            sys.stderr.flush()
+
+    def _safe_stop(self, res: LoopResult, old_term) -> None:
         # ignore a second Ctrl-C/SIGTERM while the rig is being made safe
         old_int = signal.signal(signal.SIGINT, signal.SIG_IGN) if threading_main() else None
         try:
-            res.safe_stop_acked = rig.safe_stop()
-            log.row(k, last_t, 0.0, 0.0, math.nan, False, res.safe_stop_acked, None, math.nan, math.nan, 0.0,
-                    "safe-stop")
+            res.safe_stop_acked = self.rig.safe_stop()
+            self.log.write(TickRecord(self.k, self.last_t, sent=res.safe_stop_acked, event="safe-stop"))
         finally:
             if old_int is not None:
                 signal.signal(signal.SIGINT, old_int)
             if old_term is not None:
                 signal.signal(signal.SIGTERM, old_term)
             gc.unfreeze()
-        if cfg.status:
+        if self.cfg.status:
             sys.stderr.write("\n")
-    res.ticks = k
-    return res
 
 
 def threading_main() -> bool:

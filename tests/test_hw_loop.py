@@ -1,12 +1,13 @@
-"""The control loop with an in-process fake rig: whose lateness a missed deadline is."""
+"""The control loop on a virtual clock: with a fake rig (whose lateness a missed deadline is) and
+with the simulated rig in process (``hw_adapter.simrig``).  No wall clock, so load cannot change
+what these tests see."""
 from __future__ import annotations
-
-import time
 
 import numpy as np
 import pytest
 
 from hw_adapter import regmap as rm
+from hw_adapter.clock import VirtualClock
 from hw_adapter.log import TickLog, read_log
 from hw_adapter.loop import LoopConfig, run_loop
 from hw_adapter.rigio import Reading
@@ -21,12 +22,12 @@ class FakeRig:
 
     url = "fake://"
 
-    def __init__(self, read_delay: float = 0.0) -> None:
-        self.read_delay, self.seq, self.enabled, self.writes = read_delay, 0, False, []
+    def __init__(self, clock: VirtualClock, read_delay: float = 0.0) -> None:
+        self.clock, self.read_delay, self.seq, self.enabled, self.writes = clock, read_delay, 0, False, []
 
     def read(self) -> Reading:
         if self.enabled and self.read_delay:
-            time.sleep(self.read_delay)
+            self.clock.advance(self.read_delay)
         self.seq += 1
         return Reading(self.seq, self.seq * 2000, 100.0, 10.0, 2.38, 1.0, 30.0, 1.0,
                        rm.ST_ENABLED if self.enabled else 0, 100)
@@ -43,30 +44,31 @@ class FakeRig:
 class SlowPolicy:
     """A policy that takes ``delay`` s to answer (the controller PC's own lateness)."""
 
-    def __init__(self, delay: float) -> None:
-        self.delay = delay
+    def __init__(self, clock: VirtualClock, delay: float) -> None:
+        self.clock, self.delay = clock, delay
 
     def reset(self) -> None:
         pass
 
     def predict(self, obs, state=None, episode_start=None, deterministic=True):
-        if self.delay:
-            time.sleep(self.delay)
+        self.clock.advance(self.delay)
         return np.array([1.0]), None
 
 
-def _run(tmp_path, rig, policy):
-    sc = PAPER_TESTS["paper-10kg-700rpm"]
+def _run(tmp_path, rig, policy, clock, duration=2.0, scenario="paper-10kg-700rpm", limits=None):
+    sc = PAPER_TESTS[scenario]
     log = TickLog(tmp_path / "t.csv")
     try:
-        res = run_loop(rig, policy, sc, LoopConfig(rate=RATE, duration=2.0), Supervisor(Limits(), 1 / RATE), log, 8.0)
+        res = run_loop(rig, policy, sc, LoopConfig(rate=RATE, duration=duration), Supervisor(limits or Limits(), 1 / RATE),
+                       log, 8.0, clock=clock)
     finally:
         log.close()
     return res, read_log(tmp_path / "t.csv")
 
 
 def test_slow_policy_is_the_loops_lateness(tmp_path):
-    res, cols = _run(tmp_path, FakeRig(), SlowPolicy(0.025))
+    clock = VirtualClock()
+    res, cols = _run(tmp_path, FakeRig(clock), SlowPolicy(clock, 0.025), clock)
     assert res.outcome == "trip" and "loop late, not the rig" in res.reason and "--realtime" in res.reason
     by = cols["late_by"][cols["missed"] == 1]
     assert by.size >= 2 and (by == "loop").mean() > 0.5
@@ -74,7 +76,8 @@ def test_slow_policy_is_the_loops_lateness(tmp_path):
 
 
 def test_slow_rig_is_the_rigs_lateness(tmp_path):
-    res, cols = _run(tmp_path, FakeRig(read_delay=0.025), SlowPolicy(0.0))
+    clock = VirtualClock()
+    res, cols = _run(tmp_path, FakeRig(clock, read_delay=0.025), SlowPolicy(clock, 0.0), clock)
     assert res.outcome == "trip" and res.reason.split(": ", 2)[1].startswith("rig answers late"), res.reason
     by = cols["late_by"][cols["missed"] == 1]
     assert by.size >= 2 and (by == "rig").mean() > 0.5
@@ -86,3 +89,89 @@ def test_new_log_columns_are_appended(name):
     from hw_adapter.log import NAMES
 
     assert NAMES.index(name) > NAMES.index("event")
+
+
+def _pid():
+    from mrb_gym.policy import make_policy
+
+    return make_policy("pid", "rig", dt=1 / RATE)[1]
+
+
+def test_the_simulated_rig_runs_the_real_loop_like_the_env(tmp_path):
+    """The loop on the in-process rig (emulator plant and firmware, default map, virtual clock):
+    every tick on time, and the PID's speed and torque as the env's roll-out of the same test."""
+    from hw_adapter.log import compare, control_rows
+    from hw_adapter.simrig import SimRig
+    from mrb_gym.metrics import paper_rms
+    from mrb_gym.rollout import run as sim_run
+
+    rig = SimRig(preset="rig", scenario="paper-10kg-300rpm", seed=0, ideal_sensors=True)
+    rig.connect()
+    res, cols = _run(tmp_path, rig, _pid(), rig.clock, duration=20.0, scenario="paper-10kg-300rpm",
+                     limits=Limits(i_max=rig.emu.i_max))
+    assert res.outcome == "ok" and res.ticks == 2000 and res.safe_stop_acked
+    ok = control_rows(cols)
+    assert ok.sum() == 2000 and not cols["missed"][ok].any()
+    # the tick's write was acknowledged a wake-up, a read and a write after the deadline
+    assert np.allclose(cols["latency_ms"][ok], 0.05 + 0.2 + 0.2)
+    tr = sim_run(_pid(), PAPER_TESTS["paper-10kg-300rpm"], preset="rig", seed=0, dt=1 / RATE)
+    c = compare(paper_rms(cols["t"][ok], cols["speed"][ok], cols["torque"][ok], cols["target"][ok]),
+                paper_rms(tr.t, tr.speed_measured, tr.torque_measured, tr.target))
+    assert abs(c["dev_speed_pct"]) < 0.5 and abs(c["dev_torque_pct"]) < 3.0, c
+    rig.clock.advance(0.005)  # the firmware applies a write at its next plant step (2 ms)
+    rig.step_to_now()
+    assert rig.emu.applied == 0.0 and not rig.emu.enabled  # the safe stop reached the firmware
+
+
+def test_the_simulated_rig_is_deterministic(tmp_path):
+    from hw_adapter.simrig import SimRig
+
+    runs = []
+    for k in range(2):
+        rig = SimRig(preset="rig", scenario="paper-10kg-700rpm", seed=5)
+        rig.connect()
+        (tmp_path / str(k)).mkdir()
+        runs.append(_run(tmp_path / str(k), rig, _pid(), rig.clock, limits=Limits(i_max=rig.emu.i_max))[1])
+    for name in ("speed", "torque", "command", "latency_ms"):
+        assert np.array_equal(runs[0][name], runs[1][name], equal_nan=True), name
+
+
+@pytest.mark.parametrize("fault, outcome, words", [
+    ("freeze", "trip", "stale reading"),
+    ("late", "trip", "rig answers late"),
+    ("drop", "lost", "lost the rig"),
+    ("nan", "trip", "speed"),
+])
+def test_the_simulated_rigs_faults_stop_the_coil(tmp_path, fault, outcome, words):
+    """The emulator's injected faults, in process: the loop trips (or loses the rig) with a message
+    naming the fault, and the coil ends at 0 A whenever the firmware can still be reached."""
+    from hw_adapter.simrig import SimRig
+
+    rig = SimRig(preset="rig", scenario="paper-10kg-700rpm", seed=0, faults=[fault], fault_at=0.5, late=0.03)
+    rig.connect()
+    res, cols = _run(tmp_path, rig, _pid(), rig.clock, limits=Limits(i_max=rig.emu.i_max))
+    assert res.outcome == outcome and words in res.reason, res.reason
+    assert 0.4 <= res.trip_tick / RATE <= 1.0, res.trip_tick  # soon after the fault's onset
+    assert cols["event"][-1] == "safe-stop"
+    if fault != "drop":
+        rig.clock.advance(0.005)  # the firmware applies a write at its next plant step (2 ms)
+        rig.step_to_now()
+        assert res.safe_stop_acked and rig.emu.applied == 0.0 and not rig.emu.enabled
+
+
+def test_cli_runs_on_the_simulated_rig(tmp_path, capsys):
+    """``python -m hw_adapter run --rig sim``: the whole run command (log, summary, sim-vs-rig table)
+    without a wall clock or a bus; a fault injected there trips with exit 3 and 0 A."""
+    import json
+
+    from hw_adapter.__main__ import main
+
+    assert main(["run", "--rig", "sim", "--policy", "pid", "--duration", "4", "--log", str(tmp_path / "a.csv")]) == 0
+    summary = json.loads((tmp_path / "a.json").read_text())
+    assert summary["rig"] == "sim" and summary["timing"]["ticks"] == 400 and summary["timing"]["missed"] == 0
+    assert abs(summary["sim_vs_rig"]["dev_speed_pct"]) < 1.0
+    assert main(["run", "--rig", "sim", "--emulator-fault", "nan", "--emulator-fault-at", "1", "--duration", "4",
+                 "--log", str(tmp_path / "b.csv")]) == 3
+    assert "safety trip" in capsys.readouterr().err
+    cols = read_log(tmp_path / "b.csv")
+    assert cols["event"][-1] == "safe-stop" and cols["sent"][-1] == 1

@@ -42,7 +42,7 @@ def fitted(tmp_path_factory):
 def test_recovery_of_known_parameters(fitted):
     """20 s of excitation: the well-excited parameters within the issue's targets (5 %, dead time
     10 %); viscosity, load-cell offset and clearance (tiny effects under 0.08 N·m noise) only
-    inside their 95 % CI; residuals at the sensors' noise levels."""
+    inside their CIs (family-wise 95 %); residuals at the sensors' noise levels."""
     truth, res, _ = fitted
     tv = idf.values_of(truth)
     tv["drive_speed"] = presets.drive_speed_for(127.5, truth)  # what the scenario sets
@@ -50,8 +50,15 @@ def test_recovery_of_known_parameters(fitted):
               "tau_coil", "tau_mag"):
         assert res.estimates[k].value == pytest.approx(tv[k], rel=0.05), k
     assert res.estimates["dead_time"].value == pytest.approx(tv["dead_time"], rel=0.10)
+    # each 95 % interval misses its truth in 1 recording of 20, so with a dozen parameters one
+    # recording in two would fail a per-parameter 95 % check: the intervals are widened to a
+    # family-wise 95 % (Bonferroni over the parameters; they stay centred on the estimate)
+    from scipy.stats import norm
+
+    widen = norm.ppf(1 - 0.025 / len(res.estimates)) / norm.ppf(0.975)
     for k, e in res.estimates.items():
-        assert e.ci_low <= tv[k] <= e.ci_high or abs(e.value / tv[k] - 1) < 0.02, (k, e, tv[k])
+        half = widen * (e.ci_high - e.ci_low) / 2
+        assert abs(e.value - tv[k]) <= half or abs(e.value / tv[k] - 1) < 0.02, (k, e, tv[k])
     for o in idf.OUTPUTS:
         assert res.rms[o] == pytest.approx(res.noise[o], rel=0.1), o
     # the start (rig preset) was clearly off: the fit moved
@@ -272,11 +279,11 @@ def test_cli_holds_what_the_log_leaves_open_and_keeps_the_result_when_the_plot_f
 
 
 def test_the_write_window_comes_from_the_logged_timing(fitted):
-    """The in-process recorder starts each write after a 0.05 ms wake-up and a 0.2 ms read and has
-    it acknowledged 0.4 ms after the tick: the rig took it within ±0.075 ms of the window's middle."""
+    """The in-process recording's loop starts each write after a 0.05 ms wake-up and a 0.2 ms read,
+    and the write's round trip is 0.2 ms: the rig took it within ±0.1 ms of the window's middle."""
     _, res, d = fitted
     assert res.replay.timed
-    assert res.replay.write_halfwidth == pytest.approx(0.5 * (0.4e-3 - 0.05e-3 - 0.2e-3), rel=0.02)
+    assert res.replay.write_halfwidth == pytest.approx(0.5 * 0.2e-3, rel=0.02)
     log = idf.read_log(d / "excite.csv")
     shifted = idf.build_replay(log, idf.PLANT_DT, BASE, write_shift=2 * idf.PLANT_DT)
     # moving every write by two plant steps moves the commands with it
