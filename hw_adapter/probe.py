@@ -63,11 +63,10 @@ def _explain(sig: rm.Signal, err: str) -> str:
     return f"signal {sig.name!r} ({sig.span()}, {sig.type}) does not read{hint or ': ' + short}"
 
 
-def cmd_probe(a) -> int:  # noqa: C901 - still to split
+def _check_args(a):
+    """(register map, preset params, i_max A) of ``probe``'s options; UsageError naming a bad one."""
     from mrb_gym import presets
 
-    from .rigio import RigConnectionError, RigError, open_rig
-    from .supervisor import Limits
     from .usage import UsageError, load_regmap
 
     if not 2 <= a.samples <= 1000:
@@ -88,6 +87,80 @@ def cmd_probe(a) -> int:  # noqa: C901 - still to split
             raise UsageError(f"--pulse current must be in 0..{i_max:g} A (the preset's i_max), got {amp!r}")
         if not (math.isfinite(dur) and 0.01 <= dur <= 5.0):
             raise UsageError(f"--pulse duration must be in 0.01..5 s, got {dur!r}")
+    return m, params, i_max
+
+
+def _unanswered(rig, m: rm.RegisterMap) -> str:
+    """Empty if every planned read and every write signal's address answers (nothing is written), else why."""
+    from .rigio import RigConnectionError
+
+    for q in m.reads:
+        try:
+            rig.read_request(q)
+        except RigConnectionError as e:
+            return _diagnose(rig, q, str(e))
+    for name in rm.WRITE_SIGNALS:
+        if m.has(name):
+            sig = m[name]
+            try:
+                rig.read_request(rm.Request(sig.table, sig.address, sig.nregs, (sig,)))
+            except RigConnectionError as e:
+                return _explain(sig, str(e))
+    return ""
+
+
+def _sample(rig, samples: int, interval: float) -> tuple[dict, dict, float]:
+    """(values per signal, last raw words per signal, s the reads spanned); RigConnectionError names the sample."""
+    from .rigio import RigConnectionError
+
+    hist: dict[str, list[float]] = {}
+    raws: dict[str, list] = {}
+    t0 = time.perf_counter()
+    for k in range(samples):
+        if k:
+            time.sleep(interval)
+        try:
+            v, r = rig.read_values()
+        except RigConnectionError as e:
+            raise RigConnectionError(f"sample {k + 1}: {e}") from None
+        for n, x in v.items():
+            hist.setdefault(n, []).append(x)
+            raws[n] = r[n]
+    return hist, raws, time.perf_counter() - t0
+
+
+def _report(m: rm.RegisterMap, hist: dict, raws: dict, span: float, lim, arm: float) -> list[str]:
+    """Print the signal table and the watchdog and map notes; the implausible signals, one line each."""
+    problems = []
+    print(f"{'signal':17s} {'where':24s} {'type':12s} {'value':>14s} {'unit':6s} {'raw':19s} {'changes/s':>9s}")
+    for n, xs in hist.items():
+        sig = m[n]
+        changes = sum(1 for p, q in zip(xs, xs[1:], strict=False) if p != q) / span
+        raw = " ".join(f"{w:04x}" if not isinstance(w, bool) else str(int(w)) for w in raws[n])
+        bad = _plausible(n, xs, changes, lim, arm)
+        if bad:
+            problems.append(f"signal {n!r} ({sig.span()}): {bad}")
+        print(f"{n:17s} {sig.span():24s} {sig.type + ' ' + (sig.order if sig.nregs > 1 else ''):12s} "
+              f"{xs[-1]:14.6g} {rm.UNITS[n]:6s} {raw:19s} {changes:9.1f}  {'ok' if not bad else 'FAIL: ' + bad}")
+    for n in ("command", "enable", "heartbeat", "watchdog", "reset"):
+        if m.has(n):
+            print(f"{n:17s} {m[n].span():24s} {m[n].type:12s} {'(written)':>14s} {rm.UNITS[n]:6s}")
+    if m.has("watchdog"):
+        print(f"watchdog: register {m['watchdog'].span()}"
+              + (f" (reads back {hist['watchdog_echo'][-1]:g} s)" if "watchdog_echo" in hist else ""))
+    elif m.rig_watchdog is not None:
+        print(f"watchdog: the rig's own, {m.rig_watchdog:g} s (stated in the map; not checkable from here)")
+    for line in m.limitations():
+        print(f"note: {line}")
+    return problems
+
+
+def cmd_probe(a) -> int:
+    from .rigio import RigConnectionError, RigError, open_rig
+    from .supervisor import Limits
+    from .usage import UsageError
+
+    m, params, i_max = _check_args(a)
     try:
         rig = open_rig(a.url, torque_arm=float(params.sensors.torque_arm), timeout=a.timeout, regmap=m)
         rig.connect(check=False)
@@ -97,56 +170,14 @@ def cmd_probe(a) -> int:  # noqa: C901 - still to split
     try:
         print(f"probe {a.url}  map {m.name} ({m.source})  unit {rig.unit}  "
               f"{len(m.reads)} read(s) + {len(m.writes)} write(s) per tick")
-        # 1. every planned request answers; if not, find the signal that does not
-        for q in m.reads:
-            try:
-                rig.read_request(q)
-            except RigConnectionError as e:
-                return _fail(f"probe {a.url}: {_diagnose(rig, q, str(e))}")
-        # the write signals must be addressable too (read back, nothing written)
-        for name in rm.WRITE_SIGNALS:
-            if m.has(name):
-                sig = m[name]
-                try:
-                    rig.read_request(rm.Request(sig.table, sig.address, sig.nregs, (sig,)))
-                except RigConnectionError as e:
-                    return _fail(f"probe {a.url}: {_explain(sig, str(e))}")
-        # 2. samples
-        hist: dict[str, list[float]] = {}
-        raws: dict[str, list] = {}
-        t0 = time.perf_counter()
-        for k in range(a.samples):
-            if k:
-                time.sleep(a.interval)
-            try:
-                v, r = rig.read_values()
-            except RigConnectionError as e:
-                return _fail(f"probe {a.url}: sample {k + 1}: {e}")
-            for n, x in v.items():
-                hist.setdefault(n, []).append(x)
-                raws[n] = r[n]
-        span = time.perf_counter() - t0
-        problems = []
-        print(f"{'signal':17s} {'where':24s} {'type':12s} {'value':>14s} {'unit':6s} {'raw':19s} {'changes/s':>9s}")
-        for n, xs in hist.items():
-            sig = m[n]
-            changes = sum(1 for p, q in zip(xs, xs[1:], strict=False) if p != q) / span
-            raw = " ".join(f"{w:04x}" if not isinstance(w, bool) else str(int(w)) for w in raws[n])
-            bad = _plausible(n, xs, changes, lim, rig.torque_arm)
-            if bad:
-                problems.append(f"signal {n!r} ({sig.span()}): {bad}")
-            print(f"{n:17s} {sig.span():24s} {sig.type + ' ' + (sig.order if sig.nregs > 1 else ''):12s} "
-                  f"{xs[-1]:14.6g} {rm.UNITS[n]:6s} {raw:19s} {changes:9.1f}  {'ok' if not bad else 'FAIL: ' + bad}")
-        for n in ("command", "enable", "heartbeat", "watchdog", "reset"):
-            if m.has(n):
-                print(f"{n:17s} {m[n].span():24s} {m[n].type:12s} {'(written)':>14s} {rm.UNITS[n]:6s}")
-        if m.has("watchdog"):
-            print(f"watchdog: register {m['watchdog'].span()}"
-                  + (f" (reads back {hist['watchdog_echo'][-1]:g} s)" if "watchdog_echo" in hist else ""))
-        elif m.rig_watchdog is not None:
-            print(f"watchdog: the rig's own, {m.rig_watchdog:g} s (stated in the map; not checkable from here)")
-        for line in m.limitations():
-            print(f"note: {line}")
+        why = _unanswered(rig, m)  # 1. every address answers; if not, the signal that does not
+        if why:
+            return _fail(f"probe {a.url}: {why}")
+        try:
+            hist, raws, span = _sample(rig, a.samples, a.interval)  # 2. samples
+        except RigConnectionError as e:
+            return _fail(f"probe {a.url}: {e}")
+        problems = _report(m, hist, raws, span, lim, rig.torque_arm)
         if problems:
             return _fail(f"probe {a.url}: {problems[0]}" + (f" (and {len(problems) - 1} more above)"
                                                              if len(problems) > 1 else ""))

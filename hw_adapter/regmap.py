@@ -251,34 +251,51 @@ def _nearest(word: str, choices) -> str:
     return f" (did you mean {m[0]!r}?)" if m else ""
 
 
-def parse_map(data: dict, source: str = "<dict>") -> RegisterMap:  # noqa: C901 - still to split
-    """Validate a map given as a dict (the parsed TOML); raise :class:`MapError` naming the signal."""
-    def err(msg: str) -> MapError:
-        return MapError(f"map {source}: {msg}")
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
 
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_keys(d, keys, where: str, err) -> None:
+    """``where`` must be a table whose keys are all in ``keys`` (an unknown one is named, with a suggestion)."""
+    if not isinstance(d, dict):
+        raise err(f"{where}: expected a table")
+    for k in d:
+        if k not in keys:
+            raise err(f"{where}: unknown key {k!r}{_nearest(k, keys)}")
+
+
+def _parse_header(data, err) -> tuple[int, float | None, int]:
+    """(unit, the rig's own watchdog s or None, max read gap) of a map's top-level tables."""
     if not isinstance(data, dict):
         raise err("expected a table of keys")
     for k in data:
         if k not in _TOP_KEYS:
             raise err(f"unknown key {k!r}{_nearest(k, _TOP_KEYS)}")
     unit = data.get("unit", 1)
-    if not (isinstance(unit, int) and not isinstance(unit, bool) and 0 <= unit <= 247):
+    if not (_is_int(unit) and 0 <= unit <= 247):
         raise err(f"unit must be an integer device id in 0..247, got {unit!r}")
-    rig = data.get("rig", {})
-    req = data.get("requests", {})
-    for sect, d, keys in (("rig", rig, ("watchdog_s",)), ("requests", req, ("max_read_gap",))):
-        if not isinstance(d, dict):
-            raise err(f"[{sect}] must be a table")
-        for k in d:
-            if k not in keys:
-                raise err(f"[{sect}]: unknown key {k!r}{_nearest(k, keys)}")
+    rig, req = data.get("rig", {}), data.get("requests", {})
+    _check_keys(rig, ("watchdog_s",), "[rig]", err)
+    _check_keys(req, ("max_read_gap",), "[requests]", err)
     wd = rig.get("watchdog_s")
-    if wd is not None and not (isinstance(wd, (int, float)) and not isinstance(wd, bool)
-                               and math.isfinite(wd) and 0 < wd <= 65.535):
+    if wd is not None and not (_is_number(wd) and 0 < wd <= 65.535):
         raise err(f"[rig] watchdog_s must be in (0, 65.535] s, got {wd!r}")
     gap = req.get("max_read_gap", 0)
-    if not (isinstance(gap, int) and not isinstance(gap, bool) and 0 <= gap <= MAX_REGS):
+    if not (_is_int(gap) and 0 <= gap <= MAX_REGS):
         raise err(f"[requests] max_read_gap must be an integer in 0..{MAX_REGS}, got {gap!r}")
+    return unit, wd, gap
+
+
+def parse_map(data: dict, source: str = "<dict>") -> RegisterMap:
+    """Validate a map given as a dict (the parsed TOML); raise :class:`MapError` naming the signal."""
+    def err(msg: str) -> MapError:
+        return MapError(f"map {source}: {msg}")
+
+    unit, wd, gap = _parse_header(data, err)
     raw = data.get("signals")
     if not isinstance(raw, dict) or not raw:
         raise err("no [signals.*] tables")
@@ -294,23 +311,16 @@ def parse_map(data: dict, source: str = "<dict>") -> RegisterMap:  # noqa: C901 
         raise err("no 'watchdog' signal and no [rig] watchdog_s: state the rig controller's own watchdog "
                   "timeout, or the run cannot rely on one")
     _check_overlaps(list(sigs.values()), err)
-    reads, writes = [], []
+    reads = []
     for t in TABLES:
-        r = [s for s in sigs.values() if s.table == t and s.name in READ_SIGNALS]
-        reads += _plan(r, gap, True)
+        reads += _plan([s for s in sigs.values() if s.table == t and s.name in READ_SIGNALS], gap, True)
     hold = [s for n in ("command", "enable", "heartbeat") if (s := sigs.get(n)) and s.table == "holding"]
-    writes += _plan(hold, 0, False)
     return RegisterMap(signals=sigs, unit=unit, name=str(data.get("name", Path(source).stem)),
                        rig_watchdog=None if wd is None else float(wd), max_read_gap=gap, source=source,
-                       reads=tuple(reads), writes=tuple(writes))
+                       reads=tuple(reads), writes=tuple(_plan(hold, 0, False)))
 
 
-def _parse_signal(name: str, d, err) -> Signal:  # noqa: C901 - still to split
-    if not isinstance(d, dict):
-        raise err(f"signal {name!r}: expected a table")
-    for k in d:
-        if k not in _SIGNAL_KEYS:
-            raise err(f"signal {name!r}: unknown key {k!r}{_nearest(k, _SIGNAL_KEYS)}")
+def _signal_table_type(name: str, d: dict, err) -> tuple[str, str]:
     table = d.get("table")
     if table not in TABLES:
         raise err(f"signal {name!r}: table must be one of {list(TABLES)}, got {table!r}")
@@ -323,8 +333,28 @@ def _parse_signal(name: str, d, err) -> Signal:  # noqa: C901 - still to split
     if (typ == "bool") != (table in BIT_TABLES):
         raise err(f"signal {name!r}: type {typ} does not fit the {table} table "
                   f"({'bool only' if table in BIT_TABLES else 'registers hold int16..float64'})")
+    return table, typ
+
+
+def _signal_bit(name: str, d: dict, table: str, typ: str, err) -> int | None:
+    bit = d.get("bit")
+    if bit is not None:
+        if table in BIT_TABLES or typ not in ("uint16", "int16"):
+            raise err(f"signal {name!r}: bit applies only to a 16-bit input or holding register")
+        if not (_is_int(bit) and 0 <= bit <= 15):
+            raise err(f"signal {name!r}: bit must be 0..15, got {bit!r}")
+    if name in BOOL_SIGNALS and table not in BIT_TABLES and bit is None:
+        raise err(f"signal {name!r} is a flag: give the bit of the register (bit = 0..15) or use a coil/discrete")
+    if name not in BOOL_SIGNALS and (table in BIT_TABLES or bit is not None):
+        raise err(f"signal {name!r} is a value in {UNITS[name]}, not a flag: map it to an input or holding register")
+    return bit
+
+
+def _parse_signal(name: str, d, err) -> Signal:
+    _check_keys(d, _SIGNAL_KEYS, f"signal {name!r}", err)
+    table, typ = _signal_table_type(name, d, err)
     addr = d.get("address")
-    if not (isinstance(addr, int) and not isinstance(addr, bool)):
+    if not _is_int(addr):
         raise err(f"signal {name!r}: address must be an integer, got {addr!r}")
     n = 1 if table in BIT_TABLES else TYPES[typ]
     if not (0 <= addr and addr + n - 1 <= 0xFFFF):
@@ -332,19 +362,10 @@ def _parse_signal(name: str, d, err) -> Signal:  # noqa: C901 - still to split
     order = d.get("order", "ABCD")
     if order not in ORDERS:
         raise err(f"signal {name!r}: order must be one of {list(ORDERS)}, got {order!r}")
-    bit = d.get("bit")
-    if bit is not None:
-        if table in BIT_TABLES or typ not in ("uint16", "int16"):
-            raise err(f"signal {name!r}: bit applies only to a 16-bit input or holding register")
-        if not (isinstance(bit, int) and not isinstance(bit, bool) and 0 <= bit <= 15):
-            raise err(f"signal {name!r}: bit must be 0..15, got {bit!r}")
-    if name in BOOL_SIGNALS and table not in BIT_TABLES and bit is None:
-        raise err(f"signal {name!r} is a flag: give the bit of the register (bit = 0..15) or use a coil/discrete")
-    if name not in BOOL_SIGNALS and (table in BIT_TABLES or bit is not None):
-        raise err(f"signal {name!r} is a value in {UNITS[name]}, not a flag: map it to an input or holding register")
+    bit = _signal_bit(name, d, table, typ, err)
     scale, offset = d.get("scale", 1.0), d.get("offset", 0.0)
     for k, v in (("scale", scale), ("offset", offset)):
-        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)):
+        if not _is_number(v):
             raise err(f"signal {name!r}: {k} must be a finite number, got {v!r}")
     if scale == 0:
         raise err(f"signal {name!r}: scale must not be 0")

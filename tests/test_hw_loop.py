@@ -166,9 +166,9 @@ def test_cli_runs_on_the_simulated_rig(tmp_path, capsys):
 
     from hw_adapter.__main__ import main
 
-    assert main(["run", "--rig", "sim", "--policy", "pid", "--duration", "4", "--log", str(tmp_path / "a.csv")]) == 0
+    assert main(["run", "--rig", "sim", "--policy", "pid", "--log", str(tmp_path / "a.csv")]) == 0
     summary = json.loads((tmp_path / "a.json").read_text())
-    assert summary["rig"] == "sim" and summary["timing"]["ticks"] == 400 and summary["timing"]["missed"] == 0
+    assert summary["rig"] == "sim" and summary["timing"]["ticks"] == 2000 and summary["timing"]["missed"] == 0
     assert abs(summary["sim_vs_rig"]["dev_speed_pct"]) < 1.0
     assert main(["run", "--rig", "sim", "--emulator-fault", "nan", "--emulator-fault-at", "1", "--duration", "4",
                  "--log", str(tmp_path / "b.csv")]) == 3
