@@ -13,12 +13,11 @@ preset's wheel radius and current limit, as an ECU is.
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from baselines.pid import PaperPID, batch_observation, shape_action
+from baselines.pid import BatchedController, PaperPID, batch_observation
 from mrb_gym.envs import observation as ob
 from mrb_gym.envs.road import OBS_DIM, signals_from_observation
 from mrb_gym.plant import dynamics as D
@@ -29,28 +28,27 @@ from mrb_gym.road_presets import RoadPreset, get_road_preset
 REFERENCE_SURFACE = "dry-asphalt"  # what the fixed-slip designs are tuned for
 
 
-def _rows(obs: NDArray, who: str) -> tuple[NDArray, bool]:
-    o2, single = batch_observation(obs, who)
-    if o2.shape[1] != OBS_DIM:
-        raise ValueError(f"{who}: road observation must have shape ({OBS_DIM},) or (n, {OBS_DIM}), got {o2.shape}")
-    return o2, single
+class RoadController(BatchedController):
+    """A :class:`~baselines.pid.BatchedController` on the road env's observation."""
+
+    def rows(self, obs: NDArray) -> tuple[NDArray, bool]:
+        o2, single = batch_observation(obs, self.who)
+        if o2.shape[1] != OBS_DIM:
+            raise ValueError(f"{self.who}: road observation must have shape ({OBS_DIM},) or (n, {OBS_DIM}), "
+                             f"got {o2.shape}")
+        return o2, single
 
 
-class NoABS:
+class NoABS(RoadController):
     """Full current from the first period to the stop."""
 
-    name = "no-abs"
+    name = who = "no-abs"
 
     def __init__(self, i_max: float = 8.0) -> None:
         self.i_max = float(i_max)
 
-    def reset(self) -> None:
-        """Stateless."""
-
-    def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
-                deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
-        o2, single = _rows(obs, "no-abs")
-        return shape_action(np.full(len(o2), self.i_max), single), state
+    def act(self, o2: NDArray, episode_start: NDArray | None) -> NDArray:
+        return np.full(len(o2), self.i_max)
 
 
 APPLY, HOLD, RELEASE, HOLD_LOW, REAPPLY = range(5)
@@ -66,7 +64,7 @@ ABS_GAINS = {
 }
 
 
-class ABSRule:
+class ABSRule(RoadController):
     """Phase-based ABS (after the classic Bosch cycle with its pressure memory, on a current-commanded brake).
 
     Phases and their transitions, on the filtered wheel deceleration a_w (m/s², of ω r) and
@@ -97,7 +95,7 @@ class ABSRule:
         s, control period.
     """
 
-    name = "abs-rule"
+    name = who = "abs-rule"
 
     def __init__(self, i_max: float = 8.0, a_th: float = 15.0, slip_th: float = 0.2, t_apply: float = 0.05,
                  t_reapply: float = 0.4, release_frac: float = 0.5, reapply_frac: float = 0.8,
@@ -119,22 +117,10 @@ class ABSRule:
         p = get_road_preset(preset)
         return cls(i_max=float(np.max(p.brake.i_max)), dt=dt or p.dt, **ABS_GAINS.get(p.name, ABS_GAINS["vehicle"]))
 
-    def reset(self) -> None:
-        self._phase: NDArray | None = None
+    def memory(self) -> dict[str, float]:
+        return {"_phase": APPLY, "_u": 0.0, "_aw": 0.0, "_peak": self.i_max}
 
-    def _ensure(self, n: int) -> None:
-        if self._phase is None or len(self._phase) != n:
-            self._phase = np.full(n, APPLY)
-            self._u, self._aw, self._peak = np.zeros(n), np.zeros(n), np.full(n, self.i_max)
-
-    def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
-                deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
-        o2, single = _rows(obs, "abs-rule")
-        n = len(o2)
-        self._ensure(n)
-        if episode_start is not None:
-            es = np.asarray(episode_start, dtype=bool).reshape(n)
-            self._phase[es], self._u[es], self._aw[es], self._peak[es] = APPLY, 0.0, 0.0, self.i_max
+    def act(self, o2: NDArray, episode_start: NDArray | None) -> NDArray:
         s = signals_from_observation(o2)
         self._aw = self._a * self._aw + (1.0 - self._a) * s.wheel_accel
         aw, lam, ph = self._aw, s.slip_estimate, self._phase
@@ -156,7 +142,7 @@ class ABSRule:
         u = u + np.where(new == APPLY, self.up, 0.0) + np.where((new == REAPPLY) & ~start_reap, self.slow, 0.0)
         self._u = np.clip(u, 0.0, self.i_max)
         self._phase = new
-        return shape_action(self._u, single), state
+        return self._u
 
 
 def linear_slip_plant(preset: "str | RoadPreset", slip: float, v: float, surface: str = REFERENCE_SURFACE):
@@ -220,14 +206,14 @@ def design_slip_pi(preset: "str | RoadPreset", phase_margin: float = 45.0, ti_fa
     return kp, kp / ti, wc, v_d, float(lam_ref), m0
 
 
-class SlipPI:
+class SlipPI(RoadController):
     """PI on the slip estimate: u = (v̂/v_d)(kp e + ki ∫e), e = λ_ref − λ̂, clipped to [0, i_max].
 
     The v̂/v_d factor undoes the plant's 1/v gain (δλ = −(r/v) δω); the integrator starts at the
     design operating current ``i0`` (dry asphalt's) and integrates only while unsaturated.
     """
 
-    name = "slip-pi"
+    name = who = "slip-pi"
 
     def __init__(self, kp: float, ki: float, lam_ref: float, v_design: float, i0: float, i_max: float = 8.0,
                  dt: float = 0.01, v_min: float = 1.0) -> None:
@@ -243,17 +229,10 @@ class SlipPI:
         # the rig's brake cannot hold dry asphalt's peak (31 N·m > 7.1): start saturated, at i_max
         return cls(kp, ki, lam, v_d, min(m0, i_max), i_max, dt or p.dt)
 
-    def reset(self) -> None:
-        self._z: NDArray | None = None
+    def memory(self) -> dict[str, float]:
+        return {"_z": self.i0}
 
-    def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
-                deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
-        o2, single = _rows(obs, "slip-pi")
-        n = len(o2)
-        if self._z is None or len(self._z) != n:
-            self._z = np.full(n, self.i0)
-        if episode_start is not None:
-            self._z[np.asarray(episode_start, dtype=bool).reshape(n)] = self.i0
+    def act(self, o2: NDArray, episode_start: NDArray | None) -> NDArray:
         s = signals_from_observation(o2)
         sched = np.maximum(s.speed_estimate, self.v_min) / self.v_d
         e = self.lam_ref - s.slip_estimate
@@ -261,14 +240,14 @@ class SlipPI:
         u = np.clip(u_raw, 0.0, self.i_max)
         live = (u_raw > 0.0) & (u_raw < self.i_max)
         self._z = np.where(live, self._z + sched * self.ki * e * self.dt, self._z)
-        return shape_action(u, single), state
+        return u
 
 
-class WheelSpeedPID:
+class WheelSpeedPID(RoadController):
     """The paper's PID + shifting rule (``baselines.pid.PaperPID``, its gains) on the wheel speed,
     tracking ω_ref = (1 − λ_ref) v̂ / r with λ_ref = dry asphalt's peak slip."""
 
-    name = "abs-pid"
+    name = who = "abs-pid"
 
     def __init__(self, wheel_radius: float, i_max: float = 8.0, dt: float = 0.01, lam_ref: float | None = None) -> None:
         self.r, self.i_max, self.dt = float(wheel_radius), float(i_max), dt
@@ -283,11 +262,8 @@ class WheelSpeedPID:
 
     def reset(self) -> None:
         self.pid.reset()
-        self._prev: NDArray | None = None
 
-    def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
-                deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
-        o2, single = _rows(obs, "abs-pid")
+    def act(self, o2: NDArray, episode_start: NDArray | None) -> NDArray:
         s = signals_from_observation(o2)
         w = s.wheel_speed / self.r
         prev = w - s.wheel_accel * self.dt / self.r
@@ -295,7 +271,7 @@ class WheelSpeedPID:
         rig_obs = ob.build_observation(w, prev, target, s.last_cmd * self.i_max, s.current * self.i_max,
                                        np.zeros_like(w), np.zeros_like(w), self.dt, self.i_max)
         u, _ = self.pid.predict(rig_obs, episode_start=episode_start)
-        return shape_action(np.asarray(u).reshape(-1), single), state
+        return np.asarray(u).reshape(-1)
 
 
 def make_road_policy(spec: str, preset: "str | RoadPreset" = "vehicle", dt: float | None = None):

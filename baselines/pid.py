@@ -9,6 +9,23 @@ from numpy.typing import NDArray
 from mrb_gym.envs.observation import speeds_from_observation
 
 
+def row_state(owner, n: int, episode_start, **init) -> None:
+    """Keep a batched controller's per-row state at the batch's length ``n``.
+
+    ``init`` maps ``owner``'s attribute names to initial values; the arrays are (re)made when the
+    first is None or of another length (a new batch size), and the rows ``episode_start`` marks
+    are set back to their initial values.
+    """
+    first = getattr(owner, next(iter(init)))
+    if first is None or len(first) != n:
+        for k, v in init.items():
+            setattr(owner, k, np.full(n, v))
+    if episode_start is not None:
+        es = np.asarray(episode_start, dtype=bool).reshape(n)
+        for k, v in init.items():
+            getattr(owner, k)[es] = v
+
+
 def batch_observation(obs: NDArray, who: str) -> tuple[NDArray, bool]:
     """(observations of shape (n, 8) as float64, whether the input was a single (8,) row).
 
@@ -28,7 +45,39 @@ def shape_action(u: NDArray, single: bool) -> NDArray[np.float32]:
     return u.reshape(1) if single else u.reshape(-1, 1)
 
 
-class PaperPID:
+class BatchedController:
+    """The Policy protocol over a batch of observation rows, for the baselines.
+
+    A subclass names itself in messages (``who``), states its per-row memory (:meth:`memory`:
+    attribute name -> initial value; cleared where ``episode_start`` is set, remade for a new
+    batch size) and computes every row's current (:meth:`act`, A); :meth:`predict` does the shapes.
+    """
+
+    who = "controller"
+
+    def memory(self) -> dict[str, float]:
+        return {}
+
+    def rows(self, obs: NDArray) -> tuple[NDArray, bool]:
+        return batch_observation(obs, self.who)
+
+    def act(self, rows: NDArray, episode_start: NDArray | None) -> NDArray:
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        for k in self.memory():
+            setattr(self, k, None)
+
+    def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
+                deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
+        o2, single = self.rows(obs)
+        mem = self.memory()
+        if mem:
+            row_state(self, len(o2), episode_start, **mem)
+        return shape_action(self.act(o2, episode_start), single), state
+
+
+class PaperPID(BatchedController):
     """PID + shifting rule, on the observation alone (as it would run on the rig).
 
     Gains as printed in the paper, read in SI with the output in amperes:
@@ -40,7 +89,7 @@ class PaperPID:
     steps), filtered by a first-order low-pass of ``deriv_tau`` = 0.02 s.
     """
 
-    name = "pid"
+    name, who = "pid", "PaperPID"
 
     def __init__(self, dt: float = 0.01, i_max: float = 8.0, kp: float = 44.0, ki: float = 0.001,
                  kd: float = 0.03, deriv_tau: float = 0.02) -> None:
@@ -59,23 +108,10 @@ class PaperPID:
         """The paper's gains, saturating at ``params.i_max`` A, period ``dt`` s (the registry's factory)."""
         return cls(dt=dt, i_max=float(np.max(params.i_max)))
 
-    def reset(self) -> None:
-        self._integ: NDArray | None = None
-        self._prev: NDArray | None = None
-        self._deriv: NDArray | None = None
+    def memory(self) -> dict[str, float]:
+        return {"_integ": 0.0, "_prev": np.nan, "_deriv": 0.0}
 
-    def _ensure(self, n: int) -> None:
-        if self._integ is None or len(self._integ) != n:
-            self._integ, self._prev, self._deriv = np.zeros(n), np.full(n, np.nan), np.zeros(n)
-
-    def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
-                deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
-        o2, single = batch_observation(obs, "PaperPID")
-        n = len(o2)
-        self._ensure(n)
-        if episode_start is not None:
-            es = np.asarray(episode_start, dtype=bool).reshape(n)
-            self._integ[es], self._prev[es], self._deriv[es] = 0.0, np.nan, 0.0
+    def act(self, o2: NDArray, episode_start: NDArray | None) -> NDArray:
         w, wd, e = speeds_from_observation(o2)
         first = np.isnan(self._prev)
         dw = np.where(first, 0.0, (w - np.where(first, w, self._prev)) / self.dt)
@@ -88,4 +124,4 @@ class PaperPID:
         self._integ = np.where(on & unsat, self._integ + e * self.dt, self._integ)
         if self.ki > 0:
             np.clip(self._integ, 0.0, self.i_max / self.ki, out=self._integ)
-        return shape_action(np.where(on, u, 0.0), single), state
+        return np.where(on, u, 0.0)

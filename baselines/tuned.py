@@ -29,7 +29,7 @@ from __future__ import annotations
 import argparse
 import math
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Sequence
 
 import control
 import numpy as np
@@ -43,7 +43,7 @@ from mrb_gym.plant import dynamics
 from mrb_gym.plant.params import PlantParams
 from mrb_gym.scenarios import PAPER_TESTS, Scenario
 
-from .pid import batch_observation, shape_action
+from .pid import BatchedController
 
 PADE_ORDER = 3
 _DW = 1e-3  # rad/s, step of the central differences for b_eff
@@ -168,7 +168,7 @@ def nominal_params(preset: "str | PlantParams" = "paper", omega0: float = 127.5,
     return presets.for_scenario(presets.get_params(preset), sc)
 
 
-class TunedPI:
+class TunedPI(BatchedController):
     """Gain-scheduled PI with holding-current feedforward, shifting gate and anti-windup.
 
     u = clip(i_hold(ω_d) + k_p(ω_d) e + I, 0, i_max),  e = ω_a − ω_d,  I ← I + k_i(ω_d) e dt.
@@ -195,7 +195,7 @@ class TunedPI:
         Fraction of ω_d below which the gate switches the brake off (-).
     """
 
-    name = "pid-tuned"
+    name, who = "pid-tuned", "TunedPI"
 
     def __init__(self, preset: "str | PlantParams" = "paper", dt: float = 0.01, phase_margin: float = 60.0,
                  pi_phase: float = 15.0, omega0: float = 127.5, load_mass: float = 10.0,
@@ -222,17 +222,10 @@ class TunedPI:
         return (np.interp(target, self._grid, self._kp), np.interp(target, self._grid, self._ki),
                 np.interp(target, self._grid, self._ih))
 
-    def reset(self) -> None:
-        self._integ: NDArray | None = None
+    def memory(self) -> dict[str, float]:
+        return {"_integ": 0.0}
 
-    def predict(self, obs: NDArray, state: Any = None, episode_start: NDArray | None = None,
-                deterministic: bool = True) -> tuple[NDArray[np.float32], Any]:
-        o2, single = batch_observation(obs, "TunedPI")
-        n = len(o2)
-        if self._integ is None or len(self._integ) != n:
-            self._integ = np.zeros(n)
-        if episode_start is not None:
-            self._integ[np.asarray(episode_start, dtype=bool).reshape(n)] = 0.0
+    def act(self, o2: NDArray, episode_start: NDArray | None) -> NDArray:
         w, wd, e = speeds_from_observation(o2)
         kp, ki, ih = self.schedule(wd)
         on = w > (1.0 - self.gate) * wd
@@ -242,7 +235,7 @@ class TunedPI:
         wind = ((u_raw >= self.i_max) & (e > 0)) | ((u_raw <= 0.0) & (e < 0))
         self._integ = np.where(on & ~wind, self._integ + ki * e * self.dt, self._integ)
         np.clip(self._integ, -self.i_max, self.i_max, out=self._integ)
-        return shape_action(np.where(on, u, 0.0), single), state
+        return np.where(on, u, 0.0)
 
 
 def analysis_rows(preset: "str | PlantParams" = "paper", dt: float = 0.01, phase_margin: float = 60.0,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -42,71 +43,38 @@ def _config(tmp: Path, name: str, pattern: str, repl: str) -> str:
     return str(f)
 
 
-TRAIN_PROBES = [
-    # (id, argv built from the tmp dir, text the message must hold)
-    ("n-envs 0", lambda d: ["--n-envs", "0"], "--n-envs (env.n_envs) must be an integer in [1, 4096], got 0"),
-    ("n-envs -3", lambda d: ["--n-envs", "-3"], "in [1, 4096]"),
-    ("n-envs abc", lambda d: ["--n-envs", "abc"], "invalid int value: 'abc'"),
-    ("n-envs odd for 2 presets", lambda d: ["--n-envs", "3", "--preset", "paper,rig"], "multiple of the 2 presets"),
-    ("total-timesteps 0", lambda d: ["--total-timesteps", "0"], "--total-timesteps (train.total_timesteps) must be "
-                                                                 "an integer >= 1, got 0"),
-    ("total-timesteps -5", lambda d: ["--total-timesteps", "-5"], "must be an integer >= 1, got -5"),
-    ("eval-freq -1", lambda d: ["--eval-freq", "-1"], "--eval-freq (train.eval_freq) must be an integer >= 0"),
-    ("checkpoint-freq -1", lambda d: ["--checkpoint-freq", "-1"], "train.checkpoint_freq"),
-    ("seed -1", lambda d: ["--seed", "-1"], "--seed must be an integer >= 0, got -1"),
-    ("run-name escapes", lambda d: ["--run-name", "../../escape"], "--run-name '../../escape' must stay inside"),
-    ("run-name absolute", lambda d: ["--run-name", str(d / "elsewhere")], "must stay inside"),
-    ("out read-only fs", lambda d: ["--out", "/proc/mrb-gym-runs"], "cannot write run directory"),
-    ("out under a file", lambda d: ["--out", str(d / "afile" / "runs")], "is not a directory"),
-    ("existing run dir", lambda d: ["--run-name", "done"], "exists and is not empty; pass --force"),
-    ("preset unknown", lambda d: ["--preset", "nope"], "unknown preset 'nope'"),
-    ("preset file missing", lambda d: ["--preset", "no-such-rig.json"], "parameter file not found"),
-    ("config missing", lambda d: ["--config", "no-such.toml"], "config file not found"),
-    ("config not TOML", lambda d: ["--config", _config(d, "bad.toml", r"^\[env\]", "[env")], "not valid TOML"),
-    ("config misspelt key", lambda d: ["--config", _config(d, "k.toml", r"^n_envs =", "n_env =")],
-     "unknown key 'n_env'; did you mean 'n_envs'?"),
-    ("config misspelt ppo key", lambda d: ["--config", _config(d, "p.toml", r"^clip_range =", "clip_rang =")],
-     "unknown key 'clip_rang'; did you mean 'clip_range'?"),
-    ("config misspelt section", lambda d: ["--config", _config(d, "s.toml", r"^\[normalize\]", "[normalise]")],
-     "unknown [normalise]; did you mean 'normalize'?"),
-    ("config wrong type", lambda d: ["--config", _config(d, "t.toml", r"^total_timesteps = \S+", 'total_timesteps = "lots"')],
-     "train.total_timesteps must be an integer, got 'lots'"),
-    ("config float count", lambda d: ["--config", _config(d, "f.toml", r"^n_steps = \S+", "n_steps = 256.0")],
-     "ppo.n_steps must be an integer, got 256.0"),
-    ("config randomize yes", lambda d: ["--config", _config(d, "r.toml", r"^randomize = \S+", 'randomize = "yes"')],
-     "env.randomize must be true, false or a table"),
-    ("config missing key", lambda d: ["--config", _config(d, "m.toml", r"^n_envs = .*$", "")],
-     "missing key 'n_envs'"),
-    ("config bad schedule", lambda d: ["--config", _config(d, "l.toml", r"^learning_rate = \S+", 'learning_rate = "fast"')],
-     "a schedule must be a number or 'lin_<number>', got 'fast'"),
-    ("config negative rate", lambda d: ["--config", _config(d, "n.toml", r"^learning_rate = \S+", "learning_rate = -1e-3")],
-     "ppo.learning_rate must be a number > 0"),
-    ("config reward kind", lambda d: ["--config", _config(d, "rk.toml", r'^kind = "iae"', 'kind = "dense"')],
-     "RewardConfig.kind must be one of"),
-    ("warm-start unknown", lambda d: ["--warm-start", "dagger"], "warm start must be one of"),
-    ("warm-start two actuators", lambda d: ["--warm-start", "lead-pi", "--preset", "paper,rig", "--n-envs", "4"],
-     "different actuators"),
-    ("config bad activation", lambda d: ["--config", _config(d, "a.toml", r'^activation = "tanh"', 'activation = "gelu"')],
-     "policy.activation must be 'tanh' or 'relu'"),
-    ("config teacher param", lambda d: ["--config", _config(d, "tp.toml", r"^\[bc.teacher_params\]", "[bc.teacher_params]\nkpp = 1.0")],
-     "unknown key 'kpp'; did you mean 'kp'?"),
-    ("unknown flag", lambda d: ["--n-env", "4", "--bogus"], "unrecognized arguments"),
-]
+#: the bad-input table: one row per bad input, by CLI
+BAD_INPUTS = tomllib.loads((Path(__file__).with_name("bad_inputs.toml")).read_text())
 
 
-@pytest.mark.parametrize("argv_of, msg", [p[1:] for p in TRAIN_PROBES], ids=[p[0] for p in TRAIN_PROBES])
-def test_train_probe(tmp_path, capsys, argv_of, msg, monkeypatch):
+def _argv(row: dict, d: Path) -> list[str]:
+    """A table row's argv in the scratch directory ``d`` (its config or scenario file written there)."""
+    argv = [x.replace("{tmp}", str(d)) for x in row.get("argv", [])]
+    if "config" in row:
+        argv = ["--config", _config(d, "edited.toml", *row["config"]), *argv]
+    if "scenario" in row or "drop" in row:
+        argv = ["--suite", _scenario_file(d, **row.get("scenario", {}), **dict.fromkeys(row.get("drop", ()))), *argv]
+    return argv
+
+
+def _rows(tool: str):
+    rows = BAD_INPUTS[tool]
+    return pytest.mark.parametrize("row", rows, ids=[r["id"] for r in rows])
+
+
+@_rows("train")
+def test_train_probe(tmp_path, capsys, row, monkeypatch):
     monkeypatch.chdir(tmp_path)  # a relative --out (the default "runs") lands in the tmp dir
     (tmp_path / "afile").write_text("not a directory")
     done = tmp_path / "runs" / "done"
     done.mkdir(parents=True)
     (done / "best_model.zip").write_bytes(b"an earlier run")
-    argv = argv_of(tmp_path)
+    argv = _argv(row, tmp_path)
     if "--out" not in argv:
         argv += ["--out", str(tmp_path / "runs")]
     before = _tree(tmp_path)
     err = _one_line_exit_2(train.main, argv, capsys, "train.py")
-    assert msg in err
+    assert row["msg"] in err
     assert _tree(tmp_path) == before  # nothing written, nothing overwritten
 
 
@@ -135,55 +103,14 @@ def _scenario_file(d: Path, **fields) -> str:
     return str(f)
 
 
-EVAL_PROBES = [
-    ("seed -1", lambda d: ["--suite", "random", "--seed", "-1"], "--seed must be an integer >= 0, got -1"),
-    ("seed abc", lambda d: ["--seed", "abc"], "invalid int value: 'abc'"),
-    ("episodes 0", lambda d: ["--suite", "random", "--episodes", "0"], "--episodes must be an integer in [1, 10000]"),
-    ("episodes 1e6", lambda d: ["--suite", "random", "--episodes", "1000000"], "in [1, 10000], got 1000000"),
-    ("duration 1e9", lambda d: ["--suite", _scenario_file(d, duration=1e9)],
-     f"duration must be in (0, {MAX_DURATION:g}] s, got 1e+09 s"),
-    ("override bogus", lambda d: ["--suite", _scenario_file(d, overrides={"bogus": 1})], "unknown override 'bogus'"),
-    ("override misspelt", lambda d: ["--suite", _scenario_file(d, overrides={"inertai": 0.4})],
-     "unknown override 'inertai'; did you mean 'inertia'?"),
-    ("override inertia -1", lambda d: ["--suite", _scenario_file(d, overrides={"inertia": -1})],
-     "override parameter inertia must be > 0"),
-    ("override string", lambda d: ["--suite", _scenario_file(d, overrides={"inertia": "big"})],
-     "override 'inertia' must be a finite number"),
-    ("override load_mass", lambda d: ["--suite", _scenario_file(d, overrides={"load_mass": 3})],
-     "override 'load_mass' is not allowed"),
-    ("name with ../", lambda d: ["--suite", _scenario_file(d, name="../../escape")], "must be a plain name"),
-    ("target above omega0", lambda d: ["--suite", _scenario_file(d, target=120.0)],
-     "targets must be below omega0 = 100 rad/s"),
-    ("profile above omega0", lambda d: ["--suite", _scenario_file(d, target=None, profile=[[0, 50], [3, 100]])],
-     "targets must be below omega0"),
-    ("switch after the end", lambda d: ["--suite", _scenario_file(d, target=None, profile=[[0, 50], [7, 30]])],
-     "is not before the end"),
-    ("missing load_mass", lambda d: ["--suite", _scenario_file(d, load_mass=None)], "missing key 'load_mass'"),
-    ("missing duration", lambda d: ["--suite", _scenario_file(d, duration=None)], "missing key 'duration'"),
-    ("misspelt field", lambda d: ["--suite", _scenario_file(d, duraton=5.0)], "did you mean 'duration'?"),
-    ("string omega0", lambda d: ["--suite", _scenario_file(d, omega0="100")], "'omega0' must be a number"),
-    ("json under a file", lambda d: ["--suite", "paper-10kg-700rpm", "--json", str(d / "afile" / "r.json")],
-     "cannot write --json"),
-    ("json is a directory", lambda d: ["--suite", "paper-10kg-700rpm", "--json", str(d)], "it is a directory"),
-    ("json read-only fs", lambda d: ["--suite", "paper-10kg-700rpm", "--json", "/proc/mrb/r.json"], "cannot write --json"),
-    ("plots under a file", lambda d: ["--suite", "paper-10kg-700rpm", "--plots", str(d / "afile" / "p")],
-     "cannot write --plots"),
-    ("policy unknown", lambda d: ["--policy", "bogus"], "unknown policy 'bogus'"),
-    ("policy file missing", lambda d: ["--policy", str(d / "missing.npz")], "unreadable policy file"),
-    ("preset unknown", lambda d: ["--preset", "nope"], "bad --preset"),
-    ("suite unknown", lambda d: ["--suite", "nope"], "unknown suite"),
-    ("unknown flag", lambda d: ["--polcy", "pid"], "unrecognized arguments"),
-]
-
-
-@pytest.mark.parametrize("argv_of, msg", [p[1:] for p in EVAL_PROBES], ids=[p[0] for p in EVAL_PROBES])
-def test_evaluate_probe(tmp_path, capsys, argv_of, msg, monkeypatch):
+@_rows("evaluate")
+def test_evaluate_probe(tmp_path, capsys, row, monkeypatch):
     monkeypatch.chdir(tmp_path)  # the default --plots dir would land here
     (tmp_path / "afile").write_text("not a directory")
-    argv = argv_of(tmp_path)
+    argv = _argv(row, tmp_path)
     before = _tree(tmp_path)
     err = _one_line_exit_2(evaluate.main, argv + ["--no-bound"], capsys, "evaluate.py")
-    assert msg in err
+    assert row["msg"].format(max_duration=f"{MAX_DURATION:g}") in err
     assert _tree(tmp_path) == before
 
 

@@ -6,6 +6,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from _equivalence import assert_vector_n1_follows_single
 from gymnasium.utils.env_checker import check_env
 
 import mrb_gym
@@ -150,18 +151,7 @@ def test_single_env_equals_vector_env_n1(env_id):
     single = gym.make(env_id)
     vec = gym.make_vec(env_id, num_envs=1, vectorization_mode="vector_entry_point")
     assert isinstance(vec.unwrapped, MRBrakeVectorEnv)
-    o1, _ = single.reset(seed=7)
-    o2, _ = vec.reset(seed=7)
-    np.testing.assert_allclose(o1, o2[0], rtol=1e-6)
-    rng = np.random.default_rng(0)
-    for k in range(400):
-        a = rng.uniform(0, 8, 1).astype(np.float32)
-        o1, r1, t1, tr1, i1 = single.step(a)
-        o2, r2, t2, tr2, i2 = vec.step(a[None])
-        np.testing.assert_allclose(o1, o2[0], rtol=1e-5, atol=1e-6)
-        assert r1 == pytest.approx(r2[0], rel=1e-9, abs=1e-12)
-        assert i1["speed"] == pytest.approx(i2["speed"][0], rel=1e-10)
-        assert (t1, tr1) == (bool(t2[0]), bool(tr2[0]))
+    assert_vector_n1_follows_single(single, vec, seed=7, steps=400, info_key="speed", rel=1e-10)
 
 
 def _rollout(env, seed, steps=300):

@@ -7,6 +7,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from _equivalence import assert_vector_n1_follows_single
 from gymnasium.utils.env_checker import check_env
 
 import mrb_gym  # noqa: F401  (registers the ids)
@@ -199,20 +200,8 @@ def test_single_env_equals_vector_env_n1():
     vec = gym.make_vec("MRBrakeRoad-v0", num_envs=1, vectorization_mode="vector_entry_point",
                        surface="wet-cobblestone", v0=15.0)
     assert isinstance(vec.unwrapped, MRBrakeRoadVectorEnv)
-    o1, _ = single.reset(seed=5)
-    o2, _ = vec.reset(seed=5)
-    np.testing.assert_allclose(o1, o2[0], rtol=1e-6)
-    rng = np.random.default_rng(0)
-    for _ in range(150):
-        a = rng.uniform(0, 8, 1).astype(np.float32)
-        o1, r1, t1, _, i1 = single.step(a)
-        o2, r2, t2, _, i2 = vec.step(a[None])
-        np.testing.assert_allclose(o1, o2[0], rtol=1e-5, atol=1e-6)
-        assert r1 == pytest.approx(r2[0], rel=1e-9, abs=1e-12)
-        assert i1["vehicle_speed"] == pytest.approx(i2["vehicle_speed"][0], rel=1e-12)
-        assert t1 == bool(t2[0])
-        if t1:
-            break
+    assert_vector_n1_follows_single(single, vec, seed=5, steps=150, info_key="vehicle_speed", rel=1e-12,
+                                    stop_at_end=True)
 
 
 def test_info_and_observation_never_name_the_surface():
