@@ -246,3 +246,44 @@ def test_reporter_sends_the_best_so_far_and_holds_the_end_of_training_back():
     assert len(sent) == 3 and sent[-1]["timesteps"] == 3072 and sent[-1]["finished"]
     assert sent[-1][sweep.METRIC] == 40.0 and sent[-1]["best_stalls"] == 1.0
     assert not any(m["finished"] for m in sent[:2])
+
+
+@needs_ray
+@pytest.mark.timeout(600)
+def test_asha_stops_the_worse_trial_at_its_rung_and_the_table_says_so(tmp_path, monkeypatch):
+    """The study's own ASHA settings (time attribute, grace period, metric) on a trial that is worse at
+    the first rung: stopped there, labelled ``stopped`` with the steps it reached, and counted.
+
+    The trials stand in for train.py (which this cannot make reliably worse after 1024 steps): each
+    feeds fixed IAEs through the study's ``_Reporter``, exactly as ``run_trial`` does after each evaluation."""
+    import ray
+    from ray import tune
+
+    f = tiny(tmp_path, "asha", "[space.ppo]\nlearning_rate = { grid = [1e-4, 2e-4] }\n", "max_concurrent = 1",
+             'kind = "asha"\ngrace_period = 1024\nreduction_factor = 2')
+    study = sweep.load_study(f)
+
+    def fake_trial(config):
+        from ray import tune as t
+
+        params, _ = sweep.trial_params(study, config)
+        base = 500.0 if params[("ppo", "learning_rate")] == 2e-4 else 300.0  # the second trial is worse
+        rep = sweep._Reporter(t.report, 2048)
+        for ts in (1024, 2048):
+            rep({"timesteps": ts, "mean_iae": base - ts / 1e4, "stalls": 0.0}, True)
+        rep.finish()
+
+    for k, v in LOCAL_ENV.items():
+        monkeypatch.setenv(k, v)  # the workers import sweep from the checkout
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)  # never a stale cluster
+    try:
+        tuner = tune.Tuner(fake_trial, param_space=sweep.param_space(study), tune_config=sweep.tune_config(study),
+                           run_config=tune.RunConfig(name="asha", storage_path=str(tmp_path / "store"), verbose=0))
+        rows = sweep.collect(study, tuner.fit())
+    finally:
+        ray.shutdown()
+    good, bad = rows
+    assert (good.status, good.timesteps, good.params) == ("done", 2048, {"ppo.learning_rate": 1e-4})
+    assert (bad.status, bad.timesteps, bad.params) == ("stopped", 1024, {"ppo.learning_rate": 2e-4})
+    assert bad.best_iae == pytest.approx(500.0 - 0.1024)
+    assert [c["stopped"] for c in sweep.config_stats(rows)] == [0, 1]
