@@ -8,21 +8,29 @@
 # zoo advises for PPO and as train.py does: its mean starts mid-range (4 A).  On the raw ampere box
 # the mean starts at the 0 A edge, half the samples clip there, and in a 200k-step run it never left
 # 0 A (docs/clients.md).  evaluate.py and agents.export read the wrapper from the run's config.yml.
-# Times: dt = 0.01 s, a paper test lasts 20 s = 2000 steps.  First values, to be retuned on the
-# IAE reward of issue 10; measured figures in docs/clients.md.
+# Times: dt = 0.01 s, a paper test lasts 20 s = 2000 steps.  The values mirror configs/ppo.toml (the
+# default from-scratch training, docs/training.md: reward shaping, return clip, rollout size); measured
+# figures in docs/clients.md.
 
 MRBrakeRig-v0: &rig
-  normalize: true              # VecNormalize on observations and returns (the zoo saves the statistics
-                               # to <run>/MRBrakeRig-v0/vecnormalize.pkl; evaluate.py finds them there)
-  n_envs: 8                    # parallel DummyVecEnv copies; 8 x n_steps samples per update
-  n_timesteps: !!float 1e6     # env steps: ~6 min of one core (37 s of CPU per 100k steps, docs/clients.md)
+  # VecNormalize on observations and returns (the zoo saves the statistics to
+  # <run>/MRBrakeRig-v0/vecnormalize.pkl; evaluate.py finds them there); returns clipped at ±100, not
+  # SB3's ±10, so a stall's charge (hundreds of rad of IAE) is not cut off
+  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0, clip_reward: 100.0}
+  # the env's reward (minus the charged IAE) plus potential-based shaping Φ = −e²/(2a), a = 12 rad/s²:
+  # it ranks policies as the IAE does and takes the braking's large predictable returns out of the
+  # advantages, so the hold, where the PID is beaten, is not drowned out (docs/training.md)
+  env_kwargs:
+    reward: {shaping_decel: 12.0, shaping_gamma: 1.0}
+  n_envs: 16                   # parallel DummyVecEnv copies; 16 x n_steps samples per update
+  n_timesteps: !!float 1.2e6   # env steps, as configs/ppo.toml
   policy: MlpPolicy
   env_wrapper:                 # the network acts in [-1, 1]; i = 4 A (a + 1) on the 0-8 A box
     - gymnasium.wrappers.RescaleAction:
         min_action: -1.0
         max_action: 1.0
-  n_steps: 512                 # steps per env per rollout: 8 x 512 = 4096 samples = 2 episodes' worth
-  batch_size: 256              # minibatch (16 minibatches per epoch)
+  n_steps: 256                 # steps per env per rollout: 16 x 256 = 4096 samples = 2 episodes' worth
+  batch_size: 512              # minibatch (8 minibatches per epoch)
   n_epochs: 10                 # passes over each rollout
   gamma: 0.995                 # horizon ~ 1/(1 - gamma) = 200 steps = 2 s: the braking lasts 4-11 s
   gae_lambda: 0.95             # GAE bias/variance trade-off
