@@ -1,6 +1,7 @@
 """Rig emulator: a real Modbus server process running the simulated rig in real time.
 
 ``python -m hw_adapter.emulator [--port 5020 | --rtu /dev/pts/N] [--map FILE] [--preset rig] [--scenario NAME]``
+``python -m hw_adapter.emulator --road [--preset vehicle|rig] [--scenario SURFACE-V0 | FIRST>SECOND-V0]``
 
 The plant is ``mrb_gym.envs.core.BatchSim`` (n = 1, scalar): the env's plant step, sensors and
 noise, stepped every ``--dt`` s of wall-clock time in a thread, with the last commanded current
@@ -8,6 +9,10 @@ held between steps (what a current driver does).  The Modbus server (pymodbus, a
 valid register map (``--map FILE``, default ``hw_adapter/maps/default.toml``: addresses outside the
 map answer "illegal address") and implements the rig firmware's duties: the 0..i_max clip,
 enable/disable and a watchdog that drops the coil current to 0 A when writes stop.
+
+``--road``: a road-load dynamometer instead (``hw_adapter.road.RoadPlant``): the env's quarter car
+(``mrb_gym.envs.road.RoadSim``, stepped by ``mrb_gym.plant.road.step``) on a road scenario, serving
+the road-load signals (vehicle speed, acceleration, distance) of ``hw_adapter/maps/road.toml``.
 
 Every run starts from the scenario's initial state: the disable that ends a run, and an enable
 request after a disable (what the loop sends at the start of every run), reset the plant if it has
@@ -73,28 +78,25 @@ class RigEmulator:
     clock : callable
         Seconds now (default ``time.perf_counter``; ``hw_adapter.simrig`` passes a virtual clock
         and steps the plant itself with :meth:`step_plant`).
+    road : hw_adapter.road.RoadPlant or None
+        Emulate a road-load dynamometer: this quarter car is the plant (``preset``, ``scenario``,
+        ``noise`` and ``ideal_sensors`` are then the RoadPlant's business), and the map must serve
+        ``vehicle_speed``.
     """
 
     def __init__(self, preset: str = "rig", scenario: str = "paper-10kg-300rpm", dt: float = 0.002,
                  seed: int = 0, watchdog: float = rm.DEFAULT_WATCHDOG, faults=(), fault_at: float = 0.0,
                  late: float = 0.05, regmap: "rm.RegisterMap | None" = None, parent: int | None = None,
-                 noise: bool = True, ideal_sensors: bool = False, clock=time.perf_counter) -> None:
-        from mrb_gym.envs.core import BatchSim
-
+                 noise: bool = True, ideal_sensors: bool = False, clock=time.perf_counter, road=None) -> None:
         bad = [f for f in faults if f not in FAULTS]
         if bad:
             raise ValueError(f"unknown fault(s) {bad}; expected {list(FAULTS)}")
         if not (0.0 < watchdog <= 65.535):
             raise ValueError(f"watchdog must be in (0, 65.535] s, got {watchdog!r}")
-        if ideal_sensors:  # no noise, no speed quantization: runs then differ only by their timing
-            import dataclasses
-
-            from mrb_gym.presets import get_params
-
-            p = get_params(preset)
-            preset = dataclasses.replace(p, sensors=dataclasses.replace(
-                p.sensors, speed_quant=0.0, speed_noise=0.0, torque_noise=0.0, current_noise=0.0))
-        self.sim = BatchSim(1, preset=preset, scenario=scenario, scalar=True, dt=dt, noise=noise)
+        self.map = regmap or rm.default_map()
+        self.road = road
+        _check_road_map(self.map, road is not None)
+        self.sim = road if road is not None else _rig_sim(preset, scenario, dt, noise, ideal_sensors)
         self.rng = np.random.default_rng(seed)
         self.sim.reset(self.rng)
         self.dt, self.faults, self.fault_at, self.late = float(dt), frozenset(faults), float(fault_at), float(late)
@@ -108,7 +110,6 @@ class RigEmulator:
         self.dirty, self._reset_req = False, False  # ran enabled since the last reset; reset pending
         self._disable_seen = False  # a disable was written since the plant's last step
         self._parent = parent
-        self.map = regmap or rm.default_map()
         self.map.check_command_range(self.i_max)
         self._read_sigs = [s for s in self.map.signals.values() if s.name in rm.READ_SIGNALS]
         # addresses served: every mapped register, and the gaps a planned read spans
@@ -131,11 +132,19 @@ class RigEmulator:
         return (kind in self.faults and self.first_enable is not None
                 and self.clock() - self.first_enable >= self.fault_at)
 
+    def _plant_signals(self) -> dict[str, float]:
+        """The plant's read signals (SI units, regmap names) as the rig's sensors give them."""
+        if self.road is not None:
+            return self.road.signals()
+        m, st = self.sim.meas, self.sim.state
+        return {"speed": float(m.speed), "force": float(m.force), "current": float(m.current),
+                "temperature": float(st.theta)}
+
     def _publish(self, now: float) -> None:
         if self._fault("freeze"):
             return  # a hung DAQ: neither the counter nor the values move
-        m, st = self.sim.meas, self.sim.state
-        speed = m.speed
+        p = self._plant_signals()
+        speed = p["speed"]
         if self._fault("nan"):
             speed = math.nan
         elif self._fault("range"):
@@ -143,9 +152,10 @@ class RigEmulator:
         status = ((rm.ST_ENABLED if self.enabled else 0) | (rm.ST_WATCHDOG if self.wd_latched else 0)
                   | (rm.ST_ENABLE_REFUSED if self.refused else 0))
         self.seq = (self.seq + 1) & 0xFFFF
-        s = rm.Sample(self.seq, int(now * 1e6), float(speed), float(m.force), float(m.current),
-                      float(st.theta), self.applied, status, int(round(self.wdt * 1000)))
+        s = rm.Sample(self.seq, int(now * 1e6), float(speed), p["force"], p["current"],
+                      p["temperature"], self.applied, status, int(round(self.wdt * 1000)))
         vals = rm.sample_values(s)
+        vals.update({n: p[n] for n in rm.ROAD_SIGNALS if n in p})
         out: dict[str, dict[int, int]] = {t: {} for t in rm.TABLES}
         for sig in self._read_sigs:
             v = vals[sig.name]
@@ -212,7 +222,10 @@ class RigEmulator:
     def step_plant(self, now: float) -> None:
         """One plant step ending at ``now`` s after start: firmware duties, the plant, the new sample."""
         self._update_drive(now)
-        self.sim.step(self.applied, self.rng)
+        if self.road is None or self.dirty:
+            # a road-load dyno holds the wheel and the emulated vehicle at the stop's initial state
+            # (free rolling at v0) until the run's enable starts the road-load model
+            self.sim.step(self.applied, self.rng)
         self._publish(now)
 
     def stop(self) -> None:
@@ -329,6 +342,31 @@ class RigEmulator:
             await server.shutdown()
 
 
+def _rig_sim(preset, scenario, dt: float, noise: bool, ideal_sensors: bool):
+    """The rig's plant: ``BatchSim`` (n = 1, scalar), the env's step, sensors and noise."""
+    from mrb_gym.envs.core import BatchSim
+
+    if ideal_sensors:  # no noise, no speed quantization: runs then differ only by their timing
+        import dataclasses
+
+        from mrb_gym.presets import get_params
+
+        p = get_params(preset)
+        preset = dataclasses.replace(p, sensors=dataclasses.replace(
+            p.sensors, speed_quant=0.0, speed_noise=0.0, torque_noise=0.0, current_noise=0.0))
+    return BatchSim(1, preset=preset, scenario=scenario, scalar=True, dt=dt, noise=noise)
+
+
+def _check_road_map(m: rm.RegisterMap, road: bool) -> None:
+    """ValueError unless the map and the plant agree on road-load signals."""
+    served = [n for n in rm.ROAD_SIGNALS if m.has(n)]
+    if road and not m.has("vehicle_speed"):
+        raise ValueError(f"--road: map {m.source} has no vehicle_speed signal, which a road-load rig must serve "
+                         f"(use hw_adapter/maps/road.toml or add the road-load signals)")
+    if served and not road:
+        raise ValueError(f"map {m.source} has the road-load signal(s) {', '.join(served)}: serve it with --road")
+
+
 _FC_TABLE = {1: "coil", 5: "coil", 15: "coil", 2: "discrete", 3: "holding", 6: "holding", 16: "holding",
              23: "holding", 4: "input"}
 
@@ -383,8 +421,12 @@ def main(argv=None) -> int:
     ap.add_argument("--baud", type=int, default=115200, help="RTU baud rate, bit/s")
     ap.add_argument("--unit", type=int, default=None, help="Modbus device id (default: the map's, 1)")
     ap.add_argument("--map", default=None, metavar="FILE", help="register map TOML (default: the shipped default)")
-    ap.add_argument("--preset", default="rig", help="plant preset: rig, paper or a .json file")
-    ap.add_argument("--scenario", default="paper-10kg-300rpm", help="scenario name or .json file")
+    ap.add_argument("--preset", default=None, help="plant preset: rig (default), paper or a .json file; "
+                    "with --road a road preset: vehicle (default) or rig")
+    ap.add_argument("--scenario", default=None, help="scenario name or .json file (default paper-10kg-300rpm); "
+                    "with --road a road stop SURFACE-V0 or FIRST>SECOND-V0, v0 in m/s (default dry-asphalt-14)")
+    ap.add_argument("--road", action="store_true",
+                    help="emulate a road-load dynamometer: the env's quarter car on a road (map default: road.toml)")
     ap.add_argument("--dt", type=float, default=0.002, help="plant step, s")
     ap.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     ap.add_argument("--no-noise", action="store_true", help="sensor noise off (quantization stays)")
@@ -410,14 +452,21 @@ def main(argv=None) -> int:
     if not (math.isfinite(a.late_ms) and 0 <= a.late_ms <= 10_000) or not (math.isfinite(a.fault_at) and a.fault_at >= 0):
         return _fail("--late-ms must be in 0..10000 ms and --fault-at >= 0 s")
     try:
-        regmap = rm.load_map(a.map)
+        regmap = rm.load_map(a.map if a.map or not a.road else rm.MAPS_DIR / "road.toml")
     except rm.MapError as e:
         return _fail(str(e))
     # the plant thread and the server share the GIL: switch often so a request never waits 5 ms
     sys.setswitchinterval(0.0002)
     try:
-        emu = RigEmulator(a.preset, a.scenario, a.dt, a.seed, a.watchdog, a.fault, a.fault_at, a.late_ms / 1000.0,
-                          regmap=regmap, parent=a.parent_pid, noise=not a.no_noise, ideal_sensors=a.ideal_sensors)
+        road = None
+        if a.road:
+            from .road import RoadPlant
+
+            # no quantization in the road sensor models: --ideal-sensors is --no-noise there
+            road = RoadPlant(a.preset or "vehicle", a.scenario, a.dt, noise=not (a.no_noise or a.ideal_sensors))
+        emu = RigEmulator(a.preset or "rig", a.scenario or "paper-10kg-300rpm", a.dt, a.seed, a.watchdog, a.fault,
+                          a.fault_at, a.late_ms / 1000.0, regmap=regmap, parent=a.parent_pid, noise=not a.no_noise,
+                          ideal_sensors=a.ideal_sensors, road=road)
     except (ValueError, OSError) as e:
         return _fail(str(e).splitlines()[0])
     if a.realtime is not None:

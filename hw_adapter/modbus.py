@@ -194,7 +194,9 @@ class ModbusRig:
         force = v["force"]
         return Reading(seq, time_us, v["speed"], force, force * self.torque_arm, v.get("current", nan),
                        v.get("temperature", nan), v.get("applied", nan), status,
-                       int(round(wd * 1000)) if math.isfinite(wd) else 0)
+                       int(round(wd * 1000)) if math.isfinite(wd) else 0,
+                       vehicle_speed=v.get("vehicle_speed", nan), accel=v.get("accel", nan),
+                       distance=v.get("distance", nan))
 
     def _write_regs(self, address: int, regs: list, what: str) -> None:
         try:

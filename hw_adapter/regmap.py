@@ -64,6 +64,14 @@ READ_SIGNALS = {
     "applied": "A", "enabled": "-", "watchdog_tripped": "-", "enable_refused": "-", "sensor_fault": "-",
     "watchdog_echo": "s",
 }
+#: Road-load signals: what a dynamometer that emulates the vehicle computes (or a car measures);
+#: ``run --road`` reads them (docs/regmap.md "Road-load signals").  Also read signals.
+ROAD_SIGNALS = {
+    "vehicle_speed": "m/s",  # the road-load model's vehicle speed (a car: its vehicle-speed estimate)
+    "accel": "m/s²",  # longitudinal acceleration dv/dt of the emulated vehicle (negative braking)
+    "distance": "m",  # distance the emulated vehicle has travelled since the run's start
+}
+READ_SIGNALS.update(ROAD_SIGNALS)
 #: Signals the controller writes, with their SI unit.
 WRITE_SIGNALS = {"command": "A", "enable": "-", "heartbeat": "-", "watchdog": "s", "reset": "-"}
 UNITS = {**READ_SIGNALS, **WRITE_SIGNALS}
@@ -84,6 +92,9 @@ WITHOUT = {
     "heartbeat": "the rig's watchdog must be fed by the command writes",
     "watchdog": "the rig's own watchdog timeout ([rig] watchdog_s) is used as stated",
     "reset": "the emulator resets on an enable after a disable only",
+    "vehicle_speed": "no road run (run --road needs the vehicle speed)",
+    "accel": "a road run differentiates vehicle_speed over the control period for the acceleration",
+    "distance": "a road run integrates vehicle_speed for the stopping distance",
 }
 FLAG_BITS = {"enabled": ST_ENABLED, "watchdog_tripped": ST_WATCHDOG, "enable_refused": ST_ENABLE_REFUSED,
              "sensor_fault": ST_SENSOR_FAULT}
@@ -210,7 +221,8 @@ class RegisterMap:
 
     def limitations(self) -> list[str]:
         """One line per absent optional signal: what the supervisor or the loop then cannot check."""
-        return [f"no {n}: {WITHOUT[n]}" for n in self.absent() if n != "reset"]
+        road = self.has("vehicle_speed")  # the road-load signals matter only on a road-load rig
+        return [f"no {n}: {WITHOUT[n]}" for n in self.absent() if n != "reset" and (road or n not in ROAD_SIGNALS)]
 
     def write_every_tick(self) -> tuple:
         """Write signals sent every tick (command, heartbeat, and enable if it is a holding register)."""
@@ -457,7 +469,8 @@ def decode_inputs(regs, m: RegisterMap | None = None) -> Sample:
     if len(regs) != IR_COUNT:
         raise ValueError(f"malformed input block: expected {IR_COUNT} registers, got {len(regs)}")
     m = m or default_map()
-    v = {n: m.signals[n].decode(regs[m.signals[n].address:m.signals[n].end]) for n in READ_SIGNALS}
+    v = {n: m.signals[n].decode(regs[m.signals[n].address:m.signals[n].end]) for n in READ_SIGNALS
+         if n not in ROAD_SIGNALS}
     status = sum(b for n, b in FLAG_BITS.items() if v[n])
     return Sample(int(v["seq"]), int(round(v["rig_time"] * 1e6)), v["speed"], v["force"], v["current"],
                   v["temperature"], v["applied"], status, int(round(v["watchdog_echo"] * 1000)))

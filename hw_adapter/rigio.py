@@ -5,6 +5,7 @@ URL.  Errors a user can act on are :class:`RigError` with a one-line message.
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple, Protocol
 
 
@@ -33,6 +34,10 @@ class Reading(NamedTuple):
     applied: float  # A, current set-point the rig applies now (NaN if the register map has none)
     status: int  # status bits (hw_adapter.regmap.ST_*)
     watchdog_ms: int  # ms, watchdog timeout in force on the rig
+    # the road-load signals of a dynamometer that emulates the vehicle (NaN if the map has none)
+    vehicle_speed: float = math.nan  # m/s, the emulated vehicle's speed (a car: its estimate)
+    accel: float = math.nan  # m/s², its longitudinal acceleration dv/dt
+    distance: float = math.nan  # m, the distance it has travelled since the run started
 
 
 class RigIO(Protocol):

@@ -203,3 +203,33 @@ def resolve_road_scenario(surface_spec: Any, v0: Any, preset: RoadPreset) -> "Ro
     surface(surface_spec)
     v = preset.speeds[len(preset.speeds) // 2] if v0 is None else check_v0(v0)
     return RoadScenario(f"{surface_spec}-{v:g}", v, (surface_spec,))
+
+
+def road_scenario(name: str, preset: "str | RoadPreset" = "vehicle") -> RoadScenario:
+    """The road scenario named like the suite's stops: ``SURFACE-V0`` (``snow-14``: snow from 14 m/s)
+    or ``FIRST>SECOND-V0`` (the change at ``CHANGE_AT`` of the first surface's ideal distance).
+
+    Any surface and any v0 in 1..60 m/s, not only the suite's; a bad name is a one-line ValueError.
+    """
+    p = get_road_preset(preset)
+    head, sep, tail = str(name).rpartition("-")
+    if not sep or not head:
+        raise ValueError(f"road scenario {name!r}: expected SURFACE-V0 or FIRST>SECOND-V0 "
+                         f"(e.g. dry-asphalt-{p.speeds[1]:g}, wet-asphalt>snow-{p.speeds[1]:g}), v0 in m/s")
+    try:
+        v0 = float(tail)
+    except ValueError:
+        raise ValueError(f"road scenario {name!r}: the initial speed {tail!r} after the last '-' is not a number "
+                         "(expected SURFACE-V0, v0 in m/s)") from None
+    names = head.split(">")
+    if len(names) > 2:
+        raise ValueError(f"road scenario {name!r}: at most one surface change (FIRST>SECOND-V0)")
+    try:
+        check_v0(v0)
+        for s in names:
+            surface(s)
+    except ValueError as e:
+        raise ValueError(f"road scenario {name!r}: {str(e).split(' (or ')[0]}") from None
+    if len(names) == 2:
+        return change_scenario(names[0], names[1], v0, p)
+    return RoadScenario(f"{head}-{v0:g}", v0, (head,))

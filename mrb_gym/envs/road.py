@@ -31,6 +31,66 @@ MAX_EPISODE_STEPS = 6000  # 60 s at dt = 0.01 s (the longest suite stop, ice fro
 N_SEGMENTS = 2  # surfaces per road (one change)
 
 
+def build_road_observation(wheel_speed, prev_wheel_speed, accel, last_cmd, current, speed_estimate,
+                           wheel_radius, dt: float, i_max: float) -> NDArray[np.float32]:
+    """The road observation from measured signals (the env's and the rig loop's, alike).
+
+    Parameters
+    ----------
+    wheel_speed, prev_wheel_speed : ndarray (n,)
+        Measured wheel speed ω_m now and one control period ago, rad/s.
+    accel : ndarray (n,)
+        Longitudinal acceleration a_m, m/s² (dv/dt: negative while braking).
+    last_cmd : ndarray (n,)
+        Coil-current command of the last period, A.
+    current : ndarray (n,)
+        Measured coil current, A.
+    speed_estimate : ndarray (n,)
+        Vehicle-speed estimate v̂, m/s.
+    wheel_radius : float or ndarray (n,)
+        r, m.
+    dt : float
+        Control period, s.
+    i_max : float
+        Current scale, A.
+
+    Returns
+    -------
+    ndarray, float32, shape (n, 7)
+        ``[ω_m r/30, (Δω_m/dt) r/10, a_m/10, u_prev/i_max, i_m/i_max, v̂/30, λ̂]`` clipped to [LOW, HIGH],
+        λ̂ = (v̂ − ω_m r)/max(v̂, ω_m r, 0.1 m/s).
+    """
+    r = wheel_radius
+    wr = wheel_speed * r
+    vh = speed_estimate
+    slip = (vh - wr) / np.maximum(np.maximum(vh, wr), SLIP_SPEED_FLOOR)
+    o = np.stack([wr / SPEED_SCALE, (wheel_speed - prev_wheel_speed) * r / (dt * ACCEL_SCALE),
+                  accel / ACCEL_SCALE, last_cmd / i_max, current / i_max,
+                  vh / SPEED_SCALE, slip], axis=-1).astype(np.float32)
+    return np.clip(o, LOW, HIGH)
+
+
+class RoadObservationTracker:
+    """The road observation's memory (the previous wheel speed) for a loop that reads one sample
+    at a time (the rig loop): the same observation as ``RoadSim.observe`` for the same readings."""
+
+    def __init__(self, dt: float, i_max: float, wheel_radius: float) -> None:
+        self.dt, self.i_max, self.wheel_radius = float(dt), float(i_max), float(wheel_radius)
+        self.reset()
+
+    def reset(self) -> None:
+        self.prev_wheel_speed: float | None = None
+
+    def __call__(self, wheel_speed: float, accel: float, last_cmd: float, current: float,
+                 speed_estimate: float) -> NDArray[np.float32]:
+        """Observation (7,) from this period's readings (rad/s, m/s², A, A, m/s); call once per period."""
+        # first sample: no difference yet (as at an env reset, where prev_w = meas_w)
+        prev = wheel_speed if self.prev_wheel_speed is None else self.prev_wheel_speed
+        self.prev_wheel_speed = wheel_speed
+        row = [np.array([float(x)]) for x in (wheel_speed, prev, accel, last_cmd, current, speed_estimate)]
+        return build_road_observation(*row, self.wheel_radius, self.dt, self.i_max)[0]
+
+
 @dataclass(frozen=True)
 class RoadReward:
     """r = −ΔX / distance_scale − lock_weight · dt · [ω r < lock_ratio · v] per period.
@@ -233,14 +293,8 @@ class RoadSim:
 
     # -- one control period -----------------------------------------------------------------------
     def observe(self) -> np.ndarray:
-        r = self.vehicle.wheel_radius
-        wr = self.meas_w * r
-        vh = self.meas_v
-        slip = (vh - wr) / np.maximum(np.maximum(vh, wr), SLIP_SPEED_FLOOR)
-        o = np.stack([wr / SPEED_SCALE, (self.meas_w - self.prev_w) * r / (self.dt * ACCEL_SCALE),
-                      self.meas_a / ACCEL_SCALE, self.last_cmd / self.i_max, self.meas_i / self.i_max,
-                      vh / SPEED_SCALE, slip], axis=-1).astype(np.float32)
-        o = np.clip(o, LOW, HIGH)
+        o = build_road_observation(self.meas_w, self.prev_w, self.meas_a, self.last_cmd, self.meas_i, self.meas_v,
+                                   self.vehicle.wheel_radius, self.dt, self.i_max)
         return o[0] if self.scalar else o
 
     def step(self, action, rng: np.random.Generator):
