@@ -1,0 +1,175 @@
+"""Road braking on the rig path: the emulator's road mode, the road-load register map, a road run.
+
+The emulator tests step ``RigEmulator`` in-process (``tick``, no wall clock) and read what it
+serves through the register map, so they assert physics and encoding, never timing.
+"""
+from __future__ import annotations
+
+import asyncio
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import mrb_gym  # noqa: F401 - registers the envs
+from hw_adapter import regmap as rm
+from hw_adapter.emulator import RigEmulator
+from hw_adapter.modbus import ModbusRig, parse_url
+from hw_adapter.road import RoadObserver, RoadPlant, road_preset, road_scenario, stop_figures
+from mrb_gym.policy import make_policy
+
+PY = sys.executable
+ROAD_MAP = rm.MAPS_DIR / "road.toml"
+
+
+def _emulator(preset="vehicle", scenario="wet-cobblestone-14", dt=0.01, noise=False) -> RigEmulator:
+    emu = RigEmulator(watchdog=60.0, regmap=rm.load_map(ROAD_MAP),
+                      road=RoadPlant(preset, scenario, dt, noise=noise))
+    _write(emu, 0.0, True)
+    return emu
+
+
+_LOOP = asyncio.new_event_loop()
+
+
+def _write(emu: RigEmulator, command: float, enable: bool = True) -> None:
+    """The loop's per-tick write (command, enable, heartbeat) through the emulator's Modbus handler."""
+    vals = {"command": command, "enable": float(enable), "heartbeat": 1.0}
+    for q in emu.map.writes:
+        regs = [0] * q.count
+        for sig in q.signals:
+            for j, w in enumerate(sig.encode(vals[sig.name])):
+                regs[sig.address - q.address + j] |= w
+        assert _LOOP.run_until_complete(emu.set(16, q.address, regs)) is None
+
+
+def _served(emu: RigEmulator) -> dict[str, float]:
+    """Every read signal decoded from the registers the emulator serves (what a client reads)."""
+    regs = emu.inputs["input"]
+    return {s.name: s.decode([regs[a] for a in range(s.address, s.end)]) for s in emu._read_sigs}
+
+
+def _reading(emu: RigEmulator):
+    arm = emu.road.torque_arm
+    return ModbusRig(parse_url("modbus-tcp://127.0.0.1:1"), torque_arm=arm, regmap=emu.map).reading(_served(emu))
+
+
+def _pulsing(k: int, dt: float = 0.01) -> float:
+    """A: a 3 Hz square wave between 2 and 8 A: across the friction peak, lock and release."""
+    return 8.0 if int(k * dt * 6.0) % 2 == 0 else 2.0
+
+
+def _env_run(scenario: str, commands, preset="vehicle"):
+    sc = road_scenario(scenario, road_preset(preset))
+    env = gym.make("MRBrakeRoad-v0", surface=sc, preset=preset, noise=False).unwrapped
+    env.reset(seed=0)
+    out = []
+    for u in commands:
+        _, _, term, _, info = env.step(np.array([u], dtype=np.float32))
+        out.append((info["vehicle_speed"], info["wheel_speed"], info["distance"], info["current"], info["torque"]))
+        if term:
+            return np.array(out), info["stop_distance"]
+    raise AssertionError("the env did not stop")
+
+
+def test_road_map_is_valid_and_existing_maps_unchanged():
+    m = rm.load_map(ROAD_MAP)
+    assert [n for n in rm.ROAD_SIGNALS if m.has(n)] == ["vehicle_speed", "accel", "distance"]
+    assert len(m.reads) == 1 and (m.reads[0].address, m.reads[0].count) == (0, 21)
+    assert rm.UNITS["vehicle_speed"] == "m/s" and rm.UNITS["accel"] == "m/s²" and rm.UNITS["distance"] == "m"
+    default = rm.default_map()
+    assert (default.reads[0].address, default.reads[0].count) == (0, rm.IR_COUNT)
+    for name in ("default", "plc-int16"):
+        lim = rm.load_map(rm.MAPS_DIR / f"{name}.toml").limitations()
+        assert not any(n in line for line in lim for n in rm.ROAD_SIGNALS), lim  # no road notes for a rig
+    partial = rm.parse_map({**_toml(ROAD_MAP), "signals": {k: v for k, v in _toml(ROAD_MAP)["signals"].items()
+                                                            if k != "accel"}}, "x.toml")
+    assert any(line.startswith("no accel:") for line in partial.limitations())
+
+
+def _toml(path):
+    import tomllib
+
+    return tomllib.loads(path.read_text())
+
+
+def test_emulator_road_mode_matches_the_env_step_for_step():
+    """Same plant step, same period: the served signals are the env's (float32 registers)."""
+    sc = "wet-cobblestone-14"
+    emu = _emulator(scenario=sc, dt=0.01)
+    env_traj, env_stop = _env_run(sc, [_pulsing(k) for k in range(2000)])
+    for k, (v, w, x, i, trq) in enumerate(env_traj):
+        _write(emu, _pulsing(k))
+        emu.tick(k * 0.01)
+        s = _served(emu)
+        assert s["vehicle_speed"] == pytest.approx(v, rel=1e-6, abs=1e-6), k
+        assert s["speed"] == pytest.approx(w, rel=1e-6, abs=1e-6), k
+        assert s["distance"] == pytest.approx(x, rel=1e-6, abs=1e-5), k
+        assert s["current"] == pytest.approx(i, rel=1e-6, abs=1e-6), k
+        assert s["force"] * emu.road.torque_arm == pytest.approx(trq, rel=1e-5, abs=1e-4), k
+    assert emu.road.sim.stop_distance[0] == pytest.approx(env_stop, rel=1e-12)
+
+
+@pytest.mark.parametrize("preset,scenario", [("vehicle", "wet-cobblestone-14"), ("vehicle", "dry-asphalt>ice-14"),
+                                             ("rig", "snow-7")])
+def test_emulator_road_mode_at_its_2ms_step_stops_where_the_env_does(preset, scenario):
+    """The emulator's own plant step (2 ms, each 10 ms command held): within 0.3 % of the env's stop.
+
+    What differs is the discretisation, not the physics: the env's 10 ms period takes the 5 ms dead
+    time as the period-average of two commands and switches the surface at the end of the period in
+    which the tyre crosses the change (up to 0.14 m late at 14 m/s), the emulator does both per 2 ms
+    step.  Measured: +0.057 % (wet cobblestone), +0.250 % (dry asphalt > ice), +0.000 % (rig, snow).
+    """
+    _, env_stop = _env_run(scenario, [_pulsing(k) for k in range(6000)], preset)
+    emu = _emulator(preset, scenario, dt=0.002)
+    k = 0
+    while np.isnan(emu.road.sim.stop_distance[0]):
+        if k % 5 == 0:
+            _write(emu, _pulsing(k // 5))
+        emu.tick(k * 0.002)
+        k += 1
+        assert k < 30000
+    d = float(emu.road.sim.stop_distance[0])
+    assert abs(d - env_stop) / env_stop < 3e-3, (d, env_stop)
+
+
+def test_the_rig_observation_is_the_envs():
+    """A road policy in closed loop through the served registers (Reading, RoadObserver) sees the
+    observation the env gives, and stops at the same distance."""
+    p = road_preset("vehicle")
+    env = gym.make("MRBrakeRoad-v0", surface="wet-asphalt", v0=14.0, preset="vehicle", noise=False).unwrapped
+    _, pol = make_policy("slip-pi", p, dt=p.dt)
+    obs, _ = env.reset(seed=0)
+    pol.reset()
+    env_obs = []
+    for k in range(3000):
+        env_obs.append(obs)
+        u, _ = pol.predict(obs, episode_start=np.array([k == 0]))
+        obs, _, term, _, info = env.step(u)
+        if term:
+            break
+    env_stop = info["stop_distance"]
+
+    emu = _emulator(scenario="wet-asphalt-14", dt=0.01)  # serves the initial state before any step
+    observer = RoadObserver(p, p.dt, emu.road.i_max)
+    _, pol = make_policy("slip-pi", p, dt=p.dt)
+    pol.reset()
+    last, rig_obs = 0.0, []
+    for k in range(3000):
+        r = _reading(emu)
+        obs = observer(r, k * p.dt, last)  # records the reading, the stopping one too
+        if observer.stopped(r):
+            break
+        rig_obs.append(obs)
+        u = float(np.asarray(pol.predict(obs, episode_start=np.array([k == 0]))[0]).reshape(-1)[0])
+        observer.commanded(u)
+        _write(emu, u)
+        last = u
+        emu.tick((k + 1) * p.dt)
+    n = min(len(env_obs), len(rig_obs))
+    assert abs(len(env_obs) - len(rig_obs)) <= 1 and n > 50
+    np.testing.assert_allclose(np.array(rig_obs[:n]), np.array(env_obs[:n]), rtol=1e-4, atol=1e-4)
+    d, t_stop, _ = stop_figures(observer.record, p.v_stop)
+    assert abs(d - env_stop) / env_stop < 1e-3, (d, env_stop)
+    assert t_stop == pytest.approx(info["time"], abs=0.011)
