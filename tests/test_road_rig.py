@@ -1,6 +1,6 @@
 """Road braking on the rig path: the emulator's road mode, the road-load register map, a road run.
 
-The emulator tests step ``RigEmulator`` in-process (``tick``, no wall clock) and read what it
+The emulator tests step ``RigEmulator`` in-process (``step_plant``, no wall clock) and read what it
 serves through the register map, so they assert physics and encoding, never timing.
 """
 from __future__ import annotations
@@ -101,7 +101,7 @@ def test_emulator_road_mode_matches_the_env_step_for_step():
     env_traj, env_stop = _env_run(sc, [_pulsing(k) for k in range(2000)])
     for k, (v, w, x, i, trq) in enumerate(env_traj):
         _write(emu, _pulsing(k))
-        emu.tick(k * 0.01)
+        emu.step_plant(k * 0.01)
         s = _served(emu)
         assert s["vehicle_speed"] == pytest.approx(v, rel=1e-6, abs=1e-6), k
         assert s["speed"] == pytest.approx(w, rel=1e-6, abs=1e-6), k
@@ -127,7 +127,7 @@ def test_emulator_road_mode_at_its_2ms_step_stops_where_the_env_does(preset, sce
     while np.isnan(emu.road.sim.stop_distance[0]):
         if k % 5 == 0:
             _write(emu, _pulsing(k // 5))
-        emu.tick(k * 0.002)
+        emu.step_plant(k * 0.002)
         k += 1
         assert k < 30000
     d = float(emu.road.sim.stop_distance[0])
@@ -166,7 +166,7 @@ def test_the_rig_observation_is_the_envs():
         observer.commanded(u)
         _write(emu, u)
         last = u
-        emu.tick((k + 1) * p.dt)
+        emu.step_plant((k + 1) * p.dt)
     n = min(len(env_obs), len(rig_obs))
     assert abs(len(env_obs) - len(rig_obs)) <= 1 and n > 50
     np.testing.assert_allclose(np.array(rig_obs[:n]), np.array(env_obs[:n]), rtol=1e-4, atol=1e-4)
