@@ -11,13 +11,14 @@ Two halves (docs/road.md "On the rig", docs/regmap.md "Road-load signals"):
   its longitudinal acceleration and the distance travelled.
 * the controller side, :class:`RoadObserver`: the loop's observer for a road policy.  It builds the
   observation exactly as ``MRBrakeRoad-v0`` does (``mrb_gym.envs.road.RoadObservationTracker``),
-  ends the run at the preset's stop speed, and keeps the readings for the run's road metrics
-  (stopping distance, stop time, lock time: ``mrb_gym.road_eval.road_metrics``, as the suite).
+  and ends the run at the preset's stop speed.  From the tick log, :func:`road_report` gives the
+  run's road metrics (stopping distance, stop time, lock time: ``mrb_gym.road_eval.road_metrics``,
+  as for the suite) beside the simulated run's.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
@@ -122,28 +123,12 @@ def road_limits(preset, scenario, i_max: float, period: float, **override):
     return Limits(**kw)
 
 
-@dataclass
-class RoadRecord:
-    """The readings of a road run, one per control tick observed (SI units)."""
-
-    t: list = field(default_factory=list)  # s, since the first reading
-    wheel_speed: list = field(default_factory=list)  # rad/s
-    vehicle_speed: list = field(default_factory=list)  # m/s
-    distance: list = field(default_factory=list)  # m (NaN where the rig has no distance signal)
-    torque: list = field(default_factory=list)  # N·m
-    current: list = field(default_factory=list)  # A
-    command: list = field(default_factory=list)  # A, the command sent after the reading (0 at the stop)
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.asarray(v, dtype=float) for k, v in self.__dict__.items()}
-
-
 class RoadObserver:
     """The loop's observer for a road policy on a road-load rig.
 
-    Call it once per control tick with the tick's reading; it returns the observation
-    ``MRBrakeRoad-v0`` would give for those measurements (``RoadObservationTracker``), and
-    :meth:`stopped` says when the run is over (the vehicle speed at or below ``v_stop``).
+    Called once per control tick with the tick's reading, it returns the observation
+    ``MRBrakeRoad-v0`` would give for those measurements (``RoadObservationTracker``);
+    :meth:`stopped` says when the run is over (the vehicle speed at or below the preset's ``v_stop``).
 
     Parameters
     ----------
@@ -158,19 +143,17 @@ class RoadObserver:
     def __init__(self, preset, period: float, i_max: float) -> None:
         from mrb_gym.envs.road import RoadObservationTracker
 
-        self.preset, self.period, self.i_max = preset, float(period), float(i_max)
-        self.radius = float(preset.vehicle.wheel_radius)
-        self.v_stop = float(preset.v_stop)
-        self.tracker = RoadObservationTracker(period, i_max, self.radius)
+        self.period, self.v_stop = float(period), float(preset.v_stop)
+        self.tracker = RoadObservationTracker(period, i_max, float(preset.vehicle.wheel_radius))
         self.reset()
 
     def reset(self) -> None:
         self.tracker.reset()
-        self.record = RoadRecord()
         self._prev_v: float | None = None
 
-    def __call__(self, r, t: float, last_cmd: float):
-        """Observation (7,) for reading ``r`` (a ``Reading``) at loop time ``t`` s; ``last_cmd`` A."""
+    def __call__(self, r, target: float, last_cmd: float):
+        """Observation (7,) for reading ``r`` (a ``Reading``); ``target`` is unused (a stop has none);
+        ``last_cmd``: the command of the last period, A."""
         v = r.vehicle_speed
         if math.isfinite(r.accel):
             acc = r.accel
@@ -178,18 +161,7 @@ class RoadObserver:
             acc = 0.0 if self._prev_v is None else (v - self._prev_v) / self.period
         self._prev_v = v
         current = last_cmd if math.isnan(r.current) else r.current  # no current signal: the command
-        rec = self.record
-        rec.t.append(t)
-        rec.wheel_speed.append(r.speed)
-        rec.vehicle_speed.append(v)
-        rec.distance.append(r.distance)
-        rec.torque.append(r.torque)
-        rec.current.append(current)
         return self.tracker(r.speed, acc, last_cmd, current, max(v, 0.0))
-
-    def commanded(self, u: float) -> None:
-        """The command (A) sent for the last observed tick."""
-        self.record.command.append(float(u))
 
     def stopped(self, r) -> str | None:
         """The run's end reason once the vehicle speed is at or below the stop speed, else None."""
@@ -198,75 +170,68 @@ class RoadObserver:
         return f"stopped: vehicle speed {r.vehicle_speed:.3f} m/s <= {self.v_stop:g} m/s"
 
 
-def stop_figures(rec: RoadRecord, v_stop: float) -> tuple[float, float, np.ndarray]:
-    """(stop distance m, stop time s, distance per sample m) of a recorded stop.
+def stop_figures(t, v, x, v_stop: float) -> tuple[float, float, np.ndarray, int]:
+    """(stop distance m, stop time s, distance per sample m, index of the stopping sample) of a stop
+    sampled at times ``t`` s with vehicle speeds ``v`` m/s and distances ``x`` m (NaN: the rig has no
+    distance signal).
 
-    The distance is the rig's (the road-load model's, from the first reading on) where it has one,
-    else the trapezoidal integral of the vehicle speed; both are interpolated to the crossing of
-    ``v_stop`` as the env does (NaN if the vehicle never got there).
+    The distance counts from the first sample, where the env's stop starts (the rig's road-load
+    model ran from the enable, a few ms earlier); without a distance signal it is the trapezoidal
+    integral of the vehicle speed.  Both are interpolated to the crossing of ``v_stop`` as the env
+    does (NaN, and the last index, if the vehicle never got there).
     """
-    a = rec.arrays()
-    t, v, x = a["t"], a["vehicle_speed"], a["distance"]
-    if not np.all(np.isfinite(x)):
-        x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))]) if len(v) else v
-    elif len(x):
-        # from the first control tick, where the env's stop starts: the rig's road-load model ran from
-        # the enable, a few ms earlier (the enable handshake and the loop's first period)
+    t, v, x = (np.asarray(a, dtype=float) for a in (t, v, x))
+    if not len(v):
+        return math.nan, math.nan, x, -1
+    if np.all(np.isfinite(x)):
         x = x - x[0]
+    else:
+        x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
     hit = np.flatnonzero(v <= v_stop)
     if not len(hit) or hit[0] == 0:
-        return math.nan, math.nan, x
-    k = hit[0]
+        return math.nan, math.nan, x, len(v) - 1
+    k = int(hit[0])
     frac = float(np.clip((v[k - 1] - v_stop) / max(v[k - 1] - v[k], 1e-12), 0.0, 1.0))
-    return float(x[k - 1] + frac * (x[k] - x[k - 1])), float(t[k - 1] + frac * (t[k] - t[k - 1])), x
+    return float(x[k - 1] + frac * (x[k] - x[k - 1])), float(t[k - 1] + frac * (t[k] - t[k - 1])), x, k
 
 
-def rig_trace(rec: RoadRecord, scenario, v_stop: float, radius: float):
-    """The recorded stop as a ``road_eval.RoadTrace`` (tyre slip and μ are not measured: NaN)."""
-    from mrb_gym.plant.road import VehicleParams
+#: The columns a recorded road stop needs (the tick log's names): s, rad/s, m/s, m, N·m, A, A.
+STOP_COLUMNS = ("t", "speed", "vehicle_speed", "distance", "torque", "current", "command")
+
+
+def rig_trace(cols: dict, scenario, preset):
+    """The recorded stop (``STOP_COLUMNS`` arrays of the control ticks) as a ``road_eval.RoadTrace``;
+    tyre slip and μ are not measured: NaN."""
+    from mrb_gym.plant.road import kinematic_slip
     from mrb_gym.road_eval import RoadTrace
 
-    a = rec.arrays()
-    d, ts, x = stop_figures(rec, v_stop)
-    n = len(a["t"])
-    keep = np.arange(n) if not math.isfinite(ts) else np.flatnonzero(a["t"] <= ts + 1e-12)
-    keep = keep[keep > 0] if len(keep) > 1 else keep  # the env's trace starts after its first step
-    v, w = a["vehicle_speed"][keep], a["wheel_speed"][keep]
-    slip = np.asarray(_kinematic_slip(v, w, VehicleParams(wheel_radius=radius)))
+    t, w, v = (np.asarray(cols[k], dtype=float) for k in ("t", "speed", "vehicle_speed"))
+    d, ts, x, k = stop_figures(t, v, cols["distance"], preset.v_stop)
+    # the env's trace holds the states after each step up to the stopping one: not the initial sample
+    keep = np.arange(1, k + 1) if k >= 1 else np.arange(len(t))
+    veh = preset.vehicle
+    r = float(veh.wheel_radius)
+    slip = np.asarray(kinematic_slip(np.maximum(v[keep], 0.0), w[keep], veh), dtype=float)
     nan = np.full(len(keep), np.nan)
-    cmd = np.asarray(a["command"], dtype=float)
-    cmd = np.concatenate([cmd, np.zeros(max(n - len(cmd), 0))])[keep]
-    return RoadTrace(scenario.name, a["t"][keep], v, w * radius, slip, nan, nan, x[keep], a["current"][keep], cmd,
-                     [], d, ts, brake_work(rec))
+    cmd, cur = (np.nan_to_num(np.asarray(cols[k], dtype=float)[keep]) for k in ("command", "current"))
+    trq = np.asarray(cols["torque"], dtype=float)
+    work = float(np.trapezoid(trq * w, t)) if len(t) > 1 else 0.0  # J, ∫ T ω dt from the rig's torque and speed
+    return RoadTrace(scenario.name, t[keep], v[keep], w[keep] * r, slip, nan, nan, x[keep], cur, cmd, [], d, ts, work)
 
 
-def _kinematic_slip(v, w, vehicle):
-    from mrb_gym.plant.road import kinematic_slip
-
-    return kinematic_slip(np.maximum(v, 0.0), w, vehicle)
-
-
-def road_report(rec: RoadRecord, scenario, preset, policy, seed: int, noise: bool = True) -> dict:
-    """Road metrics of the rig run and of the simulated reference (the env, same policy, preset and
-    period), with the stop's bound: ``{"scenario", "preset", "rig", "sim", "bound_distance", "units"}``."""
+def road_report(cols: dict, scenario, preset, policy, seed: int = 0, noise: bool = True) -> dict:
+    """Road metrics (``road_eval.road_metrics``) of the rig run and of the simulated reference (the
+    env's batch runner, the same policy, preset and period), with the stop's bound:
+    ``{"scenario", "preset", "rig", "sim", "bound_distance", "ideal_distance", "units"}``."""
     from mrb_gym import road_bound
     from mrb_gym.road_eval import UNITS, road_metrics, run_batch
 
     bound, ideal = road_bound.brake_bound(scenario, preset), road_bound.ideal_stop(scenario, preset)
-    rig = road_metrics(rig_trace(rec, scenario, preset.v_stop, float(preset.vehicle.wheel_radius)), bound, ideal,
+    rig = road_metrics(rig_trace(cols, scenario, preset), bound, ideal, scenario.v0, preset.dt)
+    sim = road_metrics(run_batch(policy, [scenario], preset, seed=seed, noise=noise)[0], bound, ideal,
                        scenario.v0, preset.dt)
-    sim_tr = run_batch(policy, [scenario], preset, seed=seed, noise=noise)[0]
-    sim = road_metrics(sim_tr, bound, ideal, scenario.v0, preset.dt)
     return {"scenario": scenario.name, "preset": preset.name, "rig": rig, "sim": sim,
             "bound_distance": bound.distance, "ideal_distance": ideal.distance, "units": UNITS}
-
-
-def brake_work(rec: RoadRecord) -> float:
-    """J, ∫ T ω dt over the recorded stop (the brake's work from the rig's torque and wheel speed)."""
-    a = rec.arrays()
-    return float(np.trapezoid(a["torque"] * a["wheel_speed"], a["t"])) if len(a["t"]) > 1 else 0.0
-
-
 def format_report(rep: dict) -> str:
     """The rig-versus-simulation road figures as a small text table."""
     rows = (("stop_distance", "stop distance m"), ("stop_time", "stop time s"), ("lock_time", "lock time s"),
@@ -274,12 +239,12 @@ def format_report(rep: dict) -> str:
     out = [f"{'road stop':24s} {'quantity':16s} {'simulation':>10s} {'rig':>10s} {'dev %':>7s}"]
     for k, (key, label) in enumerate(rows):
         s, r = rep["sim"].get(key), rep["rig"].get(key)
-        dev = 100.0 * (r - s) / s if (s and r is not None and s is not None) else math.nan
+        dev = 100.0 * (r - s) / s if (s and r is not None) else math.nan  # none when the sim's is 0
         name = rep["scenario"] if k == 0 else (f"(preset {rep['preset']})" if k == 1 else "")
-        out.append(f"{name:24s} {label:16s} {_num(s):>10s} {_num(r):>10s} {dev:7.2f}")
+        out.append(f"{name:24s} {label:16s} {_num(s):>10s} {_num(r):>10s} {_num(dev, 2):>7s}")
     out.append(f"{'':24s} {'bound m':16s} {rep['bound_distance']:10.3f}")
     return "\n".join(out)
 
 
-def _num(x) -> str:
-    return "—" if x is None or not math.isfinite(x) else f"{x:.3f}"
+def _num(x, digits: int = 3) -> str:
+    return "—" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"

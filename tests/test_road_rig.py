@@ -6,6 +6,7 @@ serves through the register map, so they assert physics and encoding, never timi
 from __future__ import annotations
 
 import asyncio
+import math
 import sys
 
 import gymnasium as gym
@@ -16,7 +17,16 @@ import mrb_gym  # noqa: F401 - registers the envs
 from hw_adapter import regmap as rm
 from hw_adapter.emulator import RigEmulator
 from hw_adapter.modbus import ModbusRig, parse_url
-from hw_adapter.road import RoadObserver, RoadPlant, road_preset, road_scenario, stop_figures
+from hw_adapter.road import (
+    STOP_COLUMNS,
+    RoadObserver,
+    RoadPlant,
+    format_report,
+    road_preset,
+    road_report,
+    road_scenario,
+    stop_figures,
+)
 from mrb_gym.policy import make_policy
 
 PY = sys.executable
@@ -156,20 +166,26 @@ def test_the_rig_observation_is_the_envs():
     _, pol = make_policy("slip-pi", p, dt=p.dt)
     pol.reset()
     last, rig_obs = 0.0, []
+    cols = {k: [] for k in STOP_COLUMNS}
     for k in range(3000):
         r = _reading(emu)
-        obs = observer(r, k * p.dt, last)  # records the reading, the stopping one too
+        for c, x in zip(STOP_COLUMNS, (k * p.dt, r.speed, r.vehicle_speed, r.distance, r.torque, r.current, last)):
+            cols[c].append(x)
         if observer.stopped(r):
             break
+        obs = observer(r, math.nan, last)
         rig_obs.append(obs)
         u = float(np.asarray(pol.predict(obs, episode_start=np.array([k == 0]))[0]).reshape(-1)[0])
-        observer.commanded(u)
         _write(emu, u)
         last = u
         emu.step_plant((k + 1) * p.dt)
     n = min(len(env_obs), len(rig_obs))
     assert abs(len(env_obs) - len(rig_obs)) <= 1 and n > 50
     np.testing.assert_allclose(np.array(rig_obs[:n]), np.array(env_obs[:n]), rtol=1e-4, atol=1e-4)
-    d, t_stop, _ = stop_figures(observer.record, p.v_stop)
+    d, t_stop, _, _ = stop_figures(cols["t"], cols["vehicle_speed"], cols["distance"], p.v_stop)
     assert abs(d - env_stop) / env_stop < 1e-3, (d, env_stop)
     assert t_stop == pytest.approx(info["time"], abs=0.011)
+    rep = road_report(cols, road_scenario("wet-asphalt-14", p), p, make_policy("slip-pi", p, dt=p.dt)[1], noise=False)
+    print(format_report(rep))
+    for key in ("stop_distance", "stop_time", "lock_time", "peak_slip"):
+        assert rep["rig"][key] == pytest.approx(rep["sim"][key], rel=2e-3, abs=0.011), key
