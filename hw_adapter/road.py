@@ -18,7 +18,7 @@ Two halves (docs/road.md "On the rig", docs/regmap.md "Road-load signals"):
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -91,8 +91,9 @@ class RoadPlant:
                 "distance": float(st.x)}  # m
 
 
-def road_limits(preset, scenario, i_max: float, period: float, **override):
-    """The supervisor's limits for a road stop on ``preset``: the rig defaults scaled to the vehicle.
+def road_limit_defaults(preset, scenario, i_max: float, period: float) -> dict:
+    """The supervisor's limits (``Limits`` fields) for a road stop on ``preset``: the rig's defaults
+    scaled to the vehicle.
 
     * ``max_speed``: 1.2 v0/r + 5 rad/s (braking only: the wheel never outruns the vehicle);
     * ``max_accel``: 1.5 (T_max + μ_max F_z r)/J rad/s², the fastest the wheel can lock or spin up
@@ -101,13 +102,9 @@ def road_limits(preset, scenario, i_max: float, period: float, **override):
     * ``max_abs_torque``: 1.5 T_max N·m;
     * ``slew_rate``: i_max per control period, A/s: the road policies are trained (and evaluated)
       without a slew limit, so the supervisor must not add one the env does not have.
-
-    ``override``: the user's ``Limits`` fields (None values ignored).
     """
     from mrb_gym.plant import dynamics as D
     from mrb_gym.plant.road import SURFACES, normal_load
-
-    from .supervisor import Limits
 
     b, veh = preset.brake, preset.vehicle
     if scenario.mass is not None:
@@ -117,10 +114,8 @@ def road_limits(preset, scenario, i_max: float, period: float, **override):
     t_max = float(D.brake_torque(w0, float(np.max(b.i_max)), float(b.theta_ambient), b))  # N·m
     mu_max = max(s.peak()[1] for s in SURFACES.values())
     tyre = float(mu_max * normal_load(mu_max, scenario.v0, veh) * r)  # N·m
-    kw = {"i_max": float(i_max), "max_speed": 1.2 * w0 + 5.0, "max_accel": 1.5 * (t_max + tyre) / inertia,
-          "max_abs_torque": 1.5 * t_max, "slew_rate": float(i_max) / period}
-    kw.update({k: v for k, v in override.items() if v is not None})
-    return Limits(**kw)
+    return {"i_max": float(i_max), "max_speed": 1.2 * w0 + 5.0, "max_accel": 1.5 * (t_max + tyre) / inertia,
+            "max_abs_torque": 1.5 * t_max, "slew_rate": float(i_max) / period}
 
 
 class RoadObserver:
@@ -248,3 +243,43 @@ def format_report(rep: dict) -> str:
 
 def _num(x, digits: int = 3) -> str:
     return "—" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+# -- `python -m hw_adapter run --road` ----------------------------------------------------------
+ROAD_MAP = "road.toml"  # the default map of a road run (in hw_adapter/maps)
+
+
+@dataclass
+class RoadRun:
+    """What ``run --road`` resolved from its options before touching a rig (all checked)."""
+
+    preset: object  # RoadPreset, stepped at the loop's period (the simulated reference runs at it)
+    scenario: object  # RoadScenario
+    i_max: float  # A, the driver's limit and the observation's current scale
+    policy: object  # the road Policy
+    limit_defaults: dict  # supervisor Limits fields for this stop (``road_limits``), the user's options win
+
+    def observer(self, period: float, i_scale: float) -> "RoadObserver":
+        """``run_loop``'s observer factory: the road observation, the run's end at the stop speed."""
+        return RoadObserver(self.preset, period, i_scale)
+
+
+def resolve_road_run(preset_spec: str | None, scenario_spec: str | None, policy_spec: str, period: float) -> RoadRun:
+    """The road run of ``run --road`` (preset default ``vehicle``, scenario default dry asphalt at the
+    preset's middle speed); a bad preset, scenario or policy is a ValueError naming the option."""
+    from mrb_gym.policy import make_policy
+
+    try:
+        p = road_preset(preset_spec or "vehicle", period)
+    except ValueError as e:
+        raise ValueError(f"--road --preset: {e}") from None
+    try:
+        sc = road_scenario(scenario_spec, p)
+    except ValueError as e:
+        raise ValueError(f"--road --scenario: {e}") from None
+    try:
+        _, pol = make_policy(policy_spec, p, dt=period)
+    except ValueError as e:
+        raise ValueError(f"--road --policy: {str(e).splitlines()[0]}") from None
+    i_max = float(np.max(p.brake.i_max))
+    return RoadRun(p, sc, i_max, pol, road_limit_defaults(p, sc, i_max, period))
