@@ -109,7 +109,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--rig", default=None, help="rig URL (modbus-tcp://HOST:PORT, modbus-rtu:///dev/X?baud=&unit=),"
                    " or 'sim': the simulated rig in process on a virtual clock (no wall clock, no bus);"
                    " default: spawn an emulator on loopback")
-    r.add_argument("--scenario", default="paper-10kg-300rpm", help="paper test name or .json file")
+    r.add_argument("--scenario", default=None, help="paper test name or .json file (default paper-10kg-300rpm); "
+                   "with --road a road stop SURFACE-V0 or FIRST>SECOND-V0, v0 in m/s (default dry-asphalt-14)")
+    r.add_argument("--road", action="store_true",
+                   help="a road policy on a road-load rig: the stop of --scenario, ending at the stop speed "
+                        "(docs/road.md#on-the-rig; map default hw_adapter/maps/road.toml, preset default vehicle)")
     r.add_argument("--rate", type=float, default=100.0, help="control rate, Hz")
     r.add_argument("--duration", type=float, default=None, help="s (default: the scenario's duration)")
     r.add_argument("--log", default=None, help="tick log CSV (default runs/hw/<scenario>-<policy>.csv, with a "
@@ -117,7 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--force", action="store_true", help="overwrite an existing --log (and its .json/.png)")
     r.add_argument("--map", default=None, metavar="FILE",
                    help="register map TOML (default: hw_adapter/maps/default.toml); also served by a spawned emulator")
-    r.add_argument("--preset", default="rig", help="preset for i_max, the load-cell arm and the sim comparison")
+    r.add_argument("--preset", default=None, help="preset for i_max, the load-cell arm and the sim comparison "
+                   "(default rig; with --road a road preset, vehicle or rig, default vehicle)")
     r.add_argument("--seed", type=int, default=0, help="seed of the simulated reference run")
     r.add_argument("--timeout", type=float, default=None,
                    help="per-request answer timeout, s (default max(3 periods, 50 ms): the supervisor's max_late)")
@@ -133,6 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the loop (and a spawned emulator) under SCHED_FIFO, default priority 50; "
                         "needs root or CAP_SYS_NICE")
     r.add_argument("--no-compare", action="store_true", help="skip the simulated reference run and plot")
+    r.add_argument("--no-noise", action="store_true",
+                   help="sensor noise off in the spawned emulator (or --rig sim) and in the simulated reference")
     r.add_argument("--quiet", action="store_true", help="no live status line")
     from .probe import add_parser as add_probe  # here: probe imports hw_adapter.usage, not this module
 
@@ -204,19 +211,22 @@ class RunSetup:
     scenario: object  # mrb_gym.scenarios.Scenario
     duration: float  # s
     regmap: object  # RegisterMap
-    params: object  # PlantParams of --preset
+    params: object  # PlantParams of --preset (--road: the road preset's brake)
     period: float  # s
     i_scale: float  # A, the env's observation scale
     limits: object  # supervisor Limits
     policy: object
     log_path: Path
+    road: object = None  # --road: hw_adapter.road.RoadRun (``scenario`` is its stop as a road.LoopStop)
 
 
-def _limits(a, i_scale: float, regmap):
+def _limits(a, i_scale: float, regmap, defaults: dict | None = None):
+    """The supervisor's Limits: ``defaults`` (a road stop's), then the options given, then the map's checks."""
     from .supervisor import Limits
 
-    lim_kw = {k: v for k, v in (("i_max", i_scale), ("slew_rate", a.slew), ("stale_ticks", a.stale_ticks),
-                                 ("max_speed", a.max_speed), ("max_temperature", a.max_temp)) if v is not None}
+    lim_kw = {**(defaults or {}), **{k: v for k, v in (
+        ("i_max", i_scale), ("slew_rate", a.slew), ("stale_ticks", a.stale_ticks), ("max_speed", a.max_speed),
+        ("max_temperature", a.max_temp)) if v is not None}}
     try:
         limits = Limits(**lim_kw)
         regmap.check_command_range(limits.i_max)
@@ -246,6 +256,9 @@ def check_run_args(a) -> RunSetup:
         raise UsageError(f"--emulator-fault {bad[0]!r}: expected one of {list(FAULTS)}")
     if a.emulator_fault and a.rig not in (None, SIM_RIG):
         raise UsageError("--emulator-fault applies only to the spawned emulator or --rig sim (omit --rig)")
+    if a.road:
+        return _check_road_args(a)
+    a.preset, a.scenario = a.preset or "rig", a.scenario or "paper-10kg-300rpm"
     sc = resolve_scenario(a.scenario)
     duration = sc.duration if a.duration is None else a.duration
     check_range("duration", duration)
@@ -262,6 +275,30 @@ def check_run_args(a) -> RunSetup:
     return RunSetup(sc, duration, regmap, params, T, i_scale, limits, policy, log_path)
 
 
+def _check_road_args(a) -> RunSetup:
+    """``check_run_args`` for ``--road``: the road preset, stop, policy, map and the stop's limits."""
+    from . import regmap as rm
+    from .road import LoopStop, resolve_road_run
+
+    T = 1.0 / a.rate
+    try:
+        rr = resolve_road_run(a.preset, a.scenario, a.policy, T)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    a.preset, a.scenario = rr.preset.name, rr.scenario.name  # what a spawned emulator is started with
+    duration = rr.time_limit if a.duration is None else a.duration  # s; the run ends at the stop speed
+    check_range("duration", duration)
+    regmap = load_regmap(a.map or rm.MAPS_DIR / "road.toml")
+    if not regmap.has("vehicle_speed"):
+        raise UsageError(f"--road: map {regmap.source} has no vehicle_speed signal (a road-load rig serves the "
+                         "vehicle speed: see hw_adapter/maps/road.toml)")
+    limits = _limits(a, rr.i_max, regmap, rr.limit_defaults)
+    log_path = choose_log_path(a.log, Path(f"runs/hw/road-{rr.scenario.name.replace('>', '_to_')}-"
+                                           f"{Path(a.policy).stem}.csv"), a.force)
+    return RunSetup(LoopStop(rr.scenario), duration, regmap, rr.preset.brake, T, rr.i_max, limits, rr.policy,
+                    log_path, rr)
+
+
 def _spawn(a) -> tuple:
     """(emulator process or None, URL) for ``--rig`` (None: spawn the emulator)."""
     if a.rig is not None:
@@ -273,6 +310,7 @@ def _spawn(a) -> tuple:
         extra += ["--fault-at", str(a.emulator_fault_at)]
     if a.realtime is not None:
         extra += ["--realtime", str(a.realtime)]
+    extra += ["--road"] * a.road + ["--no-noise"] * a.no_noise
     return spawn_emulator(a.preset, a.scenario, extra, regmap=a.map)
 
 
@@ -284,8 +322,9 @@ def _open(a, s: RunSetup, url: str):
         if url == SIM_RIG:
             from .simrig import SimRig
 
-            rig = SimRig(preset=a.preset, scenario=s.scenario, seed=a.seed, regmap=s.regmap,
-                         faults=a.emulator_fault, fault_at=a.emulator_fault_at)
+            road = {"road": s.road.plant(noise=not a.no_noise)} if s.road else {}
+            rig = SimRig(preset=a.preset, scenario=s.scenario, seed=a.seed, regmap=s.regmap, noise=not a.no_noise,
+                         faults=a.emulator_fault, fault_at=a.emulator_fault_at, **road)
         else:
             rig = open_rig(url, torque_arm=float(s.params.sensors.torque_arm),
                            # as long as the supervisor tolerates missed deadlines (a 20-35 ms OS stall
@@ -321,7 +360,7 @@ def _drive(a, s: RunSetup, url: str):
     try:
         return run_loop(rig, s.policy, s.scenario, cfg, Supervisor(s.limits, s.period, s.regmap.absent(),
                                                                     a.realtime is not None),
-                        log, s.i_scale, clock=getattr(rig, "clock", WALL))
+                        log, s.i_scale, clock=getattr(rig, "clock", WALL), observer=s.road and s.road.observer)
     finally:
         log.close()
         rig.close()
@@ -352,7 +391,8 @@ def _compare(a, s: RunSetup, cols: dict) -> dict:
     from . import log as lg
 
     ref = resolve_policy(a.policy, s.period, s.params)
-    tr = sim_run(ref, dataclasses.replace(s.scenario, duration=s.duration), preset=a.preset, seed=a.seed, dt=s.period)
+    tr = sim_run(ref, dataclasses.replace(s.scenario, duration=s.duration), preset=a.preset, seed=a.seed, dt=s.period,
+                 noise=False if a.no_noise else None)
     ok = lg.control_rows(cols) & np.isfinite(cols["speed"])
     rig_rms = paper_rms(cols["t"][ok], cols["speed"][ok], cols["torque"][ok], cols["target"][ok])
     cmp = lg.compare(rig_rms, paper_rms(tr.t, tr.speed_measured, tr.torque_measured, tr.target))
@@ -379,7 +419,11 @@ def _report(a, s: RunSetup, res, url: str) -> int:
           f"{timing['missed_loop']}, rig {timing['missed_rig']})  withheld "
           f"{timing['withheld']}  latency p50 {timing['latency_p50_ms']:.3f} ms  p99 {timing['latency_p99_ms']:.3f} ms"
           f"  max {timing['latency_max_ms']:.3f} ms")
-    if res.outcome == "ok":
+    if res.outcome == "ok" and s.road:
+        from .road import road_summary
+
+        summary["road"] = road_summary(cols, s.road, a.seed, compare=not a.no_compare, noise=not a.no_noise)
+    elif res.outcome == "ok":
         summary["metrics"] = lg.rig_metrics(cols, s.period, PAPER_TABLES.get(s.scenario.name, {}).get("exp"))
         if not a.no_compare:
             summary["sim_vs_rig"] = _compare(a, s, cols)

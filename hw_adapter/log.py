@@ -20,6 +20,8 @@ COLUMNS = (
     # appended in round 4 (older logs lack them; read_log gives NaN / ""):
     ("write_ms", "ms"),  # time the command write took to be acknowledged
     ("late_by", "-"),  # on a missed deadline: "loop" (woke up or computed late) or "rig" (answered late)
+    # appended for road runs (empty where the map has no road-load signals; older logs lack them):
+    ("vehicle_speed", "m/s"), ("accel", "m/s²"), ("distance", "m"),
 )
 NAMES = tuple(c for c, _ in COLUMNS)
 TEXT_COLUMNS = ("event", "late_by")
@@ -29,7 +31,8 @@ TEXT_COLUMNS = ("event", "late_by")
 class TickRecord:
     """One row of the tick log: what the loop did in one tick.  Times in s (the CSV has ms).
 
-    The CSV columns are ``COLUMNS``: ``reading``'s nine fields fill ``seq`` .. ``status``.
+    The CSV columns are ``COLUMNS``: ``reading``'s nine fields fill ``seq`` .. ``status``, its
+    road-load fields the last three.
     """
 
     tick: int
@@ -43,7 +46,7 @@ class TickRecord:
     target: float = math.nan  # rad/s
     action: float = math.nan  # A, the policy's output before the supervisor
     command: float = 0.0  # A, what the supervisor let through (or held)
-    event: str = ""  # "", "late", "withheld", "skipped", "trip", "safe-stop"
+    event: str = ""  # "", "late", "withheld", "skipped", "trip", "stop" (the observer ended the run), "safe-stop"
     write: float = math.nan  # s, the write round trip
     late_by: str = ""  # on a missed deadline: "loop" or "rig"
 
@@ -56,7 +59,14 @@ class TickRecord:
                     f"{r.temperature:.6g},{r.applied:.6g},{r.status}")
         return (f"{self.tick},{self.t:.6f},{self.wake_late * 1e3:.4f},{self.read * 1e3:.4f},"
                 f"{self.latency * 1e3:.4f},{int(self.missed)},{int(self.sent)},{meas},{self.target:.6g},"
-                f"{self.action:.6g},{self.command:.6g},{self.event},{self.write * 1e3:.4f},{self.late_by}\n")
+                f"{self.action:.6g},{self.command:.6g},{self.event},{self.write * 1e3:.4f},{self.late_by},"
+                f"{_road_cells(r)}\n")
+
+
+def _road_cells(r: "Reading | None") -> str:
+    """The road-load columns of a reading (empty cells where it has none)."""
+    vals = (math.nan,) * 3 if r is None else (r.vehicle_speed, r.accel, r.distance)
+    return ",".join(f"{x:.7g}" if math.isfinite(x) else "" for x in vals)
 
 
 class TickLog:
@@ -165,7 +175,8 @@ def timing_stats(cols: dict[str, np.ndarray], rate: float) -> dict[str, float]:
     return {"rate_hz": rate, "ticks": n, "missed": miss, "missed_pct": 100.0 * miss / max(n, 1),
             "missed_loop": int(np.sum(by == "loop")), "missed_rig": int(np.sum(by == "rig")),
             "latency_p50_ms": pct(50), "latency_p99_ms": pct(99), "latency_max_ms": float(np.max(lat)) if lat.size else math.nan,
-            "withheld": int(np.sum(ctl & (cols["sent"] == 0)))}
+            # the tick that ends a road stop sends nothing, and withholds nothing either
+            "withheld": int(np.sum(ctl & (cols["sent"] == 0) & (cols["event"] != "stop")))}
 
 
 def rig_metrics(cols: dict[str, np.ndarray], period: float, paper=None) -> dict:

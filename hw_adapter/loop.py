@@ -29,6 +29,11 @@ from .rigio import Reading, RigConnectionError, RigError, RigIO
 from .supervisor import Supervisor, Trip
 
 
+class RunComplete(Exception):
+    """Raised by an observer when the run is over before its duration (a road stop at its stop speed);
+    ``str(e)`` is the reason.  The tick is logged with event ``stop`` and the run ends ``ok``."""
+
+
 class Terminated(BaseException):
     """SIGTERM arrived (raised from the signal handler so the loop unwinds through its safe stop)."""
 
@@ -114,7 +119,8 @@ def run_loop(rig: RigIO, policy, scenario, cfg: LoopConfig, sup: Supervisor, log
         Where time comes from (``hw_adapter.clock``); the virtual one with ``hw_adapter.simrig``.
     observer : callable or None
         ``observer(period, i_scale)`` returns ``observe(reading, target, last_command) -> obs``
-        (default :func:`rig_observer`, the rig env's observation).
+        (default :func:`rig_observer`, the rig env's observation); ``observe`` may raise
+        :class:`RunComplete` to end the run there (``hw_adapter.road``: at the stop speed).
     """
     return _Run(rig, policy, scenario, cfg, sup, log, clock, (observer or rig_observer)(1.0 / cfg.rate, i_scale)).run()
 
@@ -152,6 +158,8 @@ class _Run:
 
     def _outcome(self, e: BaseException) -> LoopResult:
         at, k = f"t={self.last_t:.3f} s", self.k
+        if isinstance(e, RunComplete):
+            return LoopResult("ok", f"{e} at {at} (tick {k})")
         if isinstance(e, Trip):
             return LoopResult("trip", f"safety trip at {at} (tick {k}): {e}", trip_tick=k)
         if isinstance(e, RigConnectionError):
@@ -211,6 +219,10 @@ class _Run:
             self.start = np.array([False])
             u = sup.command(a)
         except Trip:
+            self.log.write(trip)
+            raise
+        except RunComplete:
+            trip.event = "stop"
             self.log.write(trip)
             raise
         action = float(np.asarray(a, dtype=np.float64).reshape(-1)[0])

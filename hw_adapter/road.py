@@ -69,7 +69,8 @@ class RoadPlant:
         self.scenario = scenario if isinstance(scenario, RoadScenario) else road_scenario(scenario, self.preset)
         self.sim = RoadSim(1, preset=self.preset, surface=self.scenario, noise=noise, scalar=True)
         self.i_max = self.sim.i_max  # A
-        self.torque_arm = float(self.preset.brake.sensors.torque_arm)  # m
+        self.params = self.preset.brake  # the brake's PlantParams (its sensors' torque arm, i_max)
+        self.torque_arm = float(self.params.sensors.torque_arm)  # m
 
     def reset(self, rng: np.random.Generator) -> None:
         """Back to the scenario's initial state (free rolling at v0, brake cold and off)."""
@@ -148,7 +149,12 @@ class RoadObserver:
 
     def __call__(self, r, target: float, last_cmd: float):
         """Observation (7,) for reading ``r`` (a ``Reading``); ``target`` is unused (a stop has none);
-        ``last_cmd``: the command of the last period, A."""
+        ``last_cmd``: the command of the last period, A.  At the stop speed: ``loop.RunComplete``."""
+        from .loop import RunComplete
+
+        reason = self.stopped(r)
+        if reason:
+            raise RunComplete(reason)
         v = r.vehicle_speed
         if math.isfinite(r.accel):
             acc = r.accel
@@ -214,26 +220,29 @@ def rig_trace(cols: dict, scenario, preset):
     return RoadTrace(scenario.name, t[keep], v[keep], w[keep] * r, slip, nan, nan, x[keep], cur, cmd, [], d, ts, work)
 
 
-def road_report(cols: dict, scenario, preset, policy, seed: int = 0, noise: bool = True) -> dict:
-    """Road metrics (``road_eval.road_metrics``) of the rig run and of the simulated reference (the
-    env's batch runner, the same policy, preset and period), with the stop's bound:
-    ``{"scenario", "preset", "rig", "sim", "bound_distance", "ideal_distance", "units"}``."""
+def road_report(cols: dict, scenario, preset, policy=None, seed: int = 0, noise: bool = True) -> dict:
+    """Road metrics (``road_eval.road_metrics``) of the rig run and, given the ``policy``, of the
+    simulated reference (the env's batch runner, same policy, preset and period), with the stop's
+    bound: ``{"scenario", "preset", "rig", "sim" (None without a policy), "bound_distance",
+    "ideal_distance", "units"}``."""
     from mrb_gym import road_bound
     from mrb_gym.road_eval import UNITS, road_metrics, run_batch
 
     bound, ideal = road_bound.brake_bound(scenario, preset), road_bound.ideal_stop(scenario, preset)
     rig = road_metrics(rig_trace(cols, scenario, preset), bound, ideal, scenario.v0, preset.dt)
-    sim = road_metrics(run_batch(policy, [scenario], preset, seed=seed, noise=noise)[0], bound, ideal,
-                       scenario.v0, preset.dt)
+    sim = None if policy is None else road_metrics(run_batch(policy, [scenario], preset, seed=seed, noise=noise)[0],
+                                                   bound, ideal, scenario.v0, preset.dt)
     return {"scenario": scenario.name, "preset": preset.name, "rig": rig, "sim": sim,
             "bound_distance": bound.distance, "ideal_distance": ideal.distance, "units": UNITS}
+
+
 def format_report(rep: dict) -> str:
     """The rig-versus-simulation road figures as a small text table."""
     rows = (("stop_distance", "stop distance m"), ("stop_time", "stop time s"), ("lock_time", "lock time s"),
             ("longest_lock", "longest lock s"), ("peak_slip", "peak slip -"))
     out = [f"{'road stop':24s} {'quantity':16s} {'simulation':>10s} {'rig':>10s} {'dev %':>7s}"]
     for k, (key, label) in enumerate(rows):
-        s, r = rep["sim"].get(key), rep["rig"].get(key)
+        s, r = (rep["sim"] or {}).get(key), rep["rig"].get(key)
         dev = 100.0 * (r - s) / s if (s and r is not None) else math.nan  # none when the sim's is 0
         name = rep["scenario"] if k == 0 else (f"(preset {rep['preset']})" if k == 1 else "")
         out.append(f"{name:24s} {label:16s} {_num(s):>10s} {_num(r):>10s} {_num(dev, 2):>7s}")
@@ -246,7 +255,21 @@ def _num(x, digits: int = 3) -> str:
 
 
 # -- `python -m hw_adapter run --road` ----------------------------------------------------------
-ROAD_MAP = "road.toml"  # the default map of a road run (in hw_adapter/maps)
+EMULATOR_DT = 0.002  # s, the emulator's plant step (its --dt default)
+
+
+@dataclass(frozen=True)
+class LoopStop:
+    """A road stop as ``run_loop``'s scenario: it has no target speed (the log's target column is NaN)."""
+
+    stop: object  # RoadScenario
+
+    @property
+    def name(self) -> str:
+        return self.stop.name
+
+    def target_at(self, t: float) -> float:
+        return math.nan
 
 
 @dataclass
@@ -262,6 +285,17 @@ class RoadRun:
     def observer(self, period: float, i_scale: float) -> "RoadObserver":
         """``run_loop``'s observer factory: the road observation, the run's end at the stop speed."""
         return RoadObserver(self.preset, period, i_scale)
+
+    def plant(self, noise: bool = True, dt: float = EMULATOR_DT) -> RoadPlant:
+        """The emulated quarter car of this stop (for ``--rig sim``), stepped every ``dt`` s."""
+        return RoadPlant(self.preset.name, self.scenario, dt, noise)
+
+    @property
+    def time_limit(self) -> float:
+        """s, the env's time limit of a stop (its TimeLimit of MAX_EPISODE_STEPS periods of 10 ms)."""
+        from mrb_gym.envs.road import MAX_EPISODE_STEPS
+
+        return MAX_EPISODE_STEPS * road_preset(self.preset.name).dt
 
 
 def resolve_road_run(preset_spec: str | None, scenario_spec: str | None, policy_spec: str, period: float) -> RoadRun:
@@ -283,3 +317,15 @@ def resolve_road_run(preset_spec: str | None, scenario_spec: str | None, policy_
         raise ValueError(f"--road --policy: {str(e).splitlines()[0]}") from None
     i_max = float(np.max(p.brake.i_max))
     return RoadRun(p, sc, i_max, pol, road_limit_defaults(p, sc, i_max, period))
+
+
+def road_summary(cols: dict, rr: RoadRun, seed: int = 0, compare: bool = True, noise: bool = True) -> dict:
+    """The road part of ``run --road``'s summary (``road_report`` of the tick log's control rows),
+    printed; ``compare``: with the simulated reference beside the rig run."""
+    from . import log as lg
+
+    ok = lg.control_rows(cols) & np.isfinite(cols["speed"])
+    stop = {k: np.asarray(cols[k])[ok] for k in STOP_COLUMNS}
+    rep = road_report(stop, rr.scenario, rr.preset, rr.policy if compare else None, seed=seed, noise=noise)
+    print(format_report(rep))
+    return rep
