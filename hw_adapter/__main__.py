@@ -40,7 +40,18 @@ def resolve_scenario(spec: str):
     try:
         return resolve_one(spec, "the rig")
     except ValueError as e:
-        raise UsageError(str(e)) from None
+        raise UsageError(str(e) + _road_hint(spec)) from None
+
+
+def _road_hint(spec: str) -> str:
+    """`` (a road stop: add --road)`` if ``spec`` names a road stop, else empty."""
+    from mrb_gym.road_presets import road_scenario
+
+    try:
+        road_scenario(spec)
+    except ValueError:
+        return ""
+    return " (a road stop: add --road)"
 
 
 def free_port() -> int:
@@ -105,7 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m hw_adapter", description="Run a policy on the MR-brake rig.")
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run a policy through a scenario on the rig")
-    r.add_argument("--policy", default="pid", help="pid, pid-tuned, pretrained or an exported policy file")
+    r.add_argument("--policy", default=None, help="pid (default), pid-tuned, pretrained or an exported policy file; "
+                   "with --road pretrained (default), abs-rule, slip-pi, abs-pid, no-abs or a file")
     r.add_argument("--rig", default=None, help="rig URL (modbus-tcp://HOST:PORT, modbus-rtu:///dev/X?baud=&unit=),"
                    " or 'sim': the simulated rig in process on a virtual clock (no wall clock, no bus);"
                    " default: spawn an emulator on loopback")
@@ -258,7 +270,7 @@ def check_run_args(a) -> RunSetup:
         raise UsageError("--emulator-fault applies only to the spawned emulator or --rig sim (omit --rig)")
     if a.road:
         return _check_road_args(a)
-    a.preset, a.scenario = a.preset or "rig", a.scenario or "paper-10kg-300rpm"
+    a.preset, a.scenario, a.policy = a.preset or "rig", a.scenario or "paper-10kg-300rpm", a.policy or "pid"
     sc = resolve_scenario(a.scenario)
     duration = sc.duration if a.duration is None else a.duration
     check_range("duration", duration)
@@ -281,6 +293,7 @@ def _check_road_args(a) -> RunSetup:
     from .road import LoopStop, resolve_road_run
 
     T = 1.0 / a.rate
+    a.policy = a.policy or "pretrained"
     try:
         rr = resolve_road_run(a.preset, a.scenario, a.policy, T)
     except ValueError as e:

@@ -6,7 +6,9 @@ serves through the register map, so they assert physics and encoding, never timi
 from __future__ import annotations
 
 import asyncio
+import json
 import math
+import subprocess
 import sys
 
 import gymnasium as gym
@@ -15,7 +17,10 @@ import pytest
 
 import mrb_gym  # noqa: F401 - registers the envs
 from hw_adapter import regmap as rm
+from hw_adapter.__main__ import main as hw_main
 from hw_adapter.emulator import RigEmulator
+from hw_adapter.emulator import main as emulator_main
+from hw_adapter.log import control_rows, read_log
 from hw_adapter.modbus import ModbusRig, parse_url
 from hw_adapter.road import (
     STOP_COLUMNS,
@@ -189,3 +194,104 @@ def test_the_rig_observation_is_the_envs():
     print(format_report(rep))
     for key in ("stop_distance", "stop_time", "lock_time", "peak_slip"):
         assert rep["rig"][key] == pytest.approx(rep["sim"][key], rel=2e-3, abs=0.011), key
+
+
+# -- `python -m hw_adapter run --road` ----------------------------------------------------------
+def _summary(log) -> dict:
+    return json.loads(log.with_suffix(".json").read_text())
+
+
+def test_road_run_on_the_in_process_rig_stops_where_the_sim_does(tmp_path):
+    """The real loop (scheduling, supervisor, tick log) on ``--rig sim``: deterministic, no wall clock."""
+    log = tmp_path / "road.csv"
+    rc = hw_main(["run", "--road", "--rig", "sim", "--policy", "pretrained", "--scenario", "wet-cobblestone-14",
+                  "--no-noise", "--log", str(log)])
+    assert rc == 0
+    s = _summary(log)
+    assert s["outcome"] == "ok" and s["reason"].startswith("stopped: vehicle speed") and s["safe_stop_acked"]
+    rig, sim = s["road"]["rig"], s["road"]["sim"]
+    assert rig["stop_distance"] == pytest.approx(sim["stop_distance"], rel=5e-3)
+    assert rig["stop_time"] == pytest.approx(sim["stop_time"], abs=0.02)
+    assert rig["longest_lock"] <= sim["longest_lock"] + 0.02
+    assert s["road"]["bound_distance"] < rig["stop_distance"]
+    cols = read_log(log)
+    ctl = control_rows(cols)
+    assert cols["event"][ctl][-1] == "stop" and cols["vehicle_speed"][ctl][-1] <= 0.5
+    assert np.all(np.isnan(cols["target"][ctl]))
+    assert cols["command"][~ctl][-1] == 0.0  # the safe stop: 0 A, disabled
+
+
+def test_a_road_rig_fault_stops_the_coil(tmp_path):
+    """A NaN wheel speed mid-stop trips the supervisor: exit 3, 0 A and disable acknowledged."""
+    log = tmp_path / "fault.csv"
+    rc = hw_main(["run", "--road", "--rig", "sim", "--policy", "slip-pi", "--scenario", "snow-14",
+                  "--emulator-fault", "nan", "--emulator-fault-at", "0.5", "--log", str(log)])
+    assert rc == 3
+    s = _summary(log)
+    assert s["outcome"] == "trip" and "speed is nan" in s["reason"] and s["safe_stop_acked"]
+    cols = read_log(log)
+    assert cols["event"][-1] == "safe-stop" and cols["command"][-1] == 0.0 and cols["sent"][-1] == 1
+
+
+STALL = ("rig answers late", "loop late", "No response received", "stale reading")
+
+
+def test_road_run_against_a_spawned_emulator(tmp_path):
+    """``run --road`` spawns ``hw_adapter.emulator --road`` and stops within 2 % of the simulated stop
+    (the loop's read/write latency and the emulator's 2 ms step are the difference; measured
+    -0.2 %).  A run cut short by a machine stall is rerun (up to 3 attempts), as the other hw tests do."""
+    for attempt in range(3):
+        log = tmp_path / f"spawned-{attempt}.csv"
+        p = subprocess.run([PY, "-m", "hw_adapter", "run", "--road", "--quiet", "--policy", "pretrained",
+                            "--scenario", "wet-asphalt-14", "--no-noise", "--log", str(log)],
+                           capture_output=True, text=True, timeout=120)
+        if not (p.returncode != 0 and any(w in p.stderr for w in STALL)):
+            break
+    assert p.returncode == 0, p.stderr
+    assert "stop distance m" in p.stdout and "stopped: vehicle speed" in p.stdout
+    road = _summary(log)["road"]
+    assert road["rig"]["stop_distance"] == pytest.approx(road["sim"]["stop_distance"], rel=0.02)
+    assert road["rig"]["longest_lock"] <= 0.1
+
+
+@pytest.mark.parametrize("args,words", [
+    (["--scenario", "moon-14"], "unknown surface 'moon'"),
+    (["--scenario", "dry-asphalt-99"], "v0 must be between 1 and 60 m/s"),
+    (["--scenario", "dry-asphalt"], "is not a number"),
+    (["--preset", "paper"], "unknown road preset 'paper'"),
+    (["--policy", "pid"], "unknown road policy 'pid'"),
+    (["--map", str(rm.MAPS_DIR / "default.toml")], "has no vehicle_speed signal"),
+    (["--duration", "0"], "--duration must be in"),
+])
+def test_bad_road_options_are_one_line_exit_2(tmp_path, capsys, args, words):
+    log = tmp_path / "x.csv"
+    assert hw_main(["run", "--road", "--rig", "sim", "--log", str(log), *args]) == 2
+    out, err = capsys.readouterr()
+    assert err.count("\n") == 1 and err.startswith("hw_adapter: error: ") and words in err, err
+    assert not out and not log.exists()
+
+
+def test_a_road_stop_without_road_says_so(capsys):
+    assert hw_main(["run", "--rig", "sim", "--scenario", "dry-asphalt-14"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "(a road stop: add --road)" in err
+
+
+@pytest.mark.parametrize("args,words", [
+    (["--road", "--scenario", "moon-14"], "unknown surface 'moon'"),
+    (["--road", "--preset", "paper"], "unknown road preset 'paper'"),
+    (["--road", "--map", str(rm.MAPS_DIR / "default.toml")], "has no vehicle_speed signal"),
+    (["--map", str(ROAD_MAP)], "serve it with --road"),
+])
+def test_bad_emulator_road_options_are_one_line_exit_2(capsys, args, words):
+    assert emulator_main(["--port", "0", *args]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("hw_adapter.emulator: error: ") and words in err, err
+
+
+def test_bad_road_flag_exits_2_from_the_shell():
+    """The same through real processes (the exit status the shell sees)."""
+    for cmd in (["hw_adapter", "run", "--road", "--scenario", "ice-0.5"], ["hw_adapter.emulator", "--road",
+                                                                           "--scenario", "snow>moon-4"]):
+        p = subprocess.run([PY, "-m", *cmd], capture_output=True, text=True, timeout=60)
+        assert p.returncode == 2 and p.stderr.count("\n") == 1 and not p.stdout, p.stderr
