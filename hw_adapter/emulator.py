@@ -108,6 +108,7 @@ class RigEmulator:
         self.first_enable: float | None = None
         self.seq, self.applied = 0, 0.0
         self.dirty, self._reset_req = False, False  # ran enabled since the last reset; reset pending
+        self.road_running = False  # --road: the road-load model runs (from the run's first brake command on)
         self._disable_seen = False  # a disable was written since the plant's last step
         self._parent = parent
         self.map.check_command_range(self.i_max)
@@ -187,7 +188,7 @@ class RigEmulator:
         if self._reset_req:
             self._reset_req = False
             self.sim.reset(self.rng)  # a new run starts from the scenario's initial state
-            self.dirty = False
+            self.dirty = self.road_running = False
         if self._disable_seen:
             # a written disable clears the latch even if an enable follows before this step
             self._disable_seen = False
@@ -222,9 +223,10 @@ class RigEmulator:
     def step_plant(self, now: float) -> None:
         """One plant step ending at ``now`` s after start: firmware duties, the plant, the new sample."""
         self._update_drive(now)
-        if self.road is None or self.dirty:
+        if self.road is None or self.road_running:
             # a road-load dyno holds the wheel and the emulated vehicle at the stop's initial state
-            # (free rolling at v0) until the run's enable starts the road-load model
+            # (free rolling at v0) until the run's first brake command (> 0 A, enabled) starts the
+            # stop: the controller's first reading then shows v0, as the env's first observation does
             self.sim.step(self.applied, self.rng)
         self._publish(now)
 
@@ -293,6 +295,8 @@ class RigEmulator:
                     self.first_enable = now
             elif name == "command":
                 self.command = v if math.isfinite(v) else 0.0  # firmware: garbage never drives the coil
+                if self.road is not None and self.enable_req and self.command > 0.0:
+                    self.road_running = True  # a road-load dyno starts the stop at the brake application
             elif name == "watchdog":
                 self.wdt = v if v > 0 else self.wdt_default
             elif name == "reset" and v and not self.enable_req:

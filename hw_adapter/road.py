@@ -146,6 +146,7 @@ class RoadObserver:
     def reset(self) -> None:
         self.tracker.reset()
         self._prev_v: float | None = None
+        self._prev_us: int | None = None  # µs, the previous sample's rig clock
 
     def __call__(self, r, target: float, last_cmd: float):
         """Observation (7,) for reading ``r`` (a ``Reading``); ``target`` is unused (a stop has none);
@@ -156,13 +157,27 @@ class RoadObserver:
         if reason:
             raise RunComplete(reason)
         v = r.vehicle_speed
+        dt = self._interval(r.time_us)
         if math.isfinite(r.accel):
             acc = r.accel
-        else:  # a rig without an acceleration signal: the vehicle speed's change over the period
-            acc = 0.0 if self._prev_v is None else (v - self._prev_v) / self.period
+        else:  # a rig without an acceleration signal: the vehicle speed's change over the interval
+            acc = 0.0 if self._prev_v is None else (v - self._prev_v) / dt
         self._prev_v = v
         current = last_cmd if math.isnan(r.current) else r.current  # no current signal: the command
-        return self.tracker(r.speed, acc, last_cmd, current, max(v, 0.0))
+        return self.tracker(r.speed, acc, last_cmd, current, max(v, 0.0), dt)
+
+    def _interval(self, time_us: int) -> float:
+        """s since the previous sample by the rig's clock (µs, wraps at 2³²), else one period.
+
+        The env's samples are exactly one period apart; a rig's are not (the loop reads the last
+        sample the rig took, its plant step apart from the tick): the difference of two wheel
+        speeds over the nominal period would be off by the jitter (±20 % at a 2 ms rig step).
+        """
+        prev, self._prev_us = self._prev_us, time_us
+        if prev is None or time_us <= 0:
+            return self.period
+        dt = ((time_us - prev) & 0xFFFFFFFF) * 1e-6
+        return dt if 0.25 * self.period <= dt <= 4.0 * self.period else self.period
 
     def stopped(self, r) -> str | None:
         """The run's end reason once the vehicle speed is at or below the stop speed, else None."""
@@ -176,9 +191,10 @@ def stop_figures(t, v, x, v_stop: float) -> tuple[float, float, np.ndarray, int]
     sampled at times ``t`` s with vehicle speeds ``v`` m/s and distances ``x`` m (NaN: the rig has no
     distance signal).
 
-    The distance counts from the first sample, where the env's stop starts (the rig's road-load
-    model ran from the enable, a few ms earlier); without a distance signal it is the trapezoidal
-    integral of the vehicle speed.  Both are interpolated to the crossing of ``v_stop`` as the env
+    The distance counts from the first sample, where the env's stop starts (the emulator holds
+    the vehicle at v0 until the first brake command, but a dyno that starts its model at the
+    enable has moved by then); without a distance signal it is the trapezoidal integral of the
+    vehicle speed.  Both are interpolated to the crossing of ``v_stop`` as the env
     does (NaN, and the last index, if the vehicle never got there).
     """
     t, v, x = (np.asarray(a, dtype=float) for a in (t, v, x))

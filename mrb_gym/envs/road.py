@@ -82,13 +82,17 @@ class RoadObservationTracker:
         self.prev_wheel_speed: float | None = None
 
     def __call__(self, wheel_speed: float, accel: float, last_cmd: float, current: float,
-                 speed_estimate: float) -> NDArray[np.float32]:
-        """Observation (7,) from this period's readings (rad/s, m/s², A, A, m/s); call once per period."""
+                 speed_estimate: float, interval: float | None = None) -> NDArray[np.float32]:
+        """Observation (7,) from this period's readings (rad/s, m/s², A, A, m/s); call once per period.
+
+        ``interval``: s between this wheel-speed sample and the previous one, where a rig's clock
+        says (None: one period, as in the env): the wheel acceleration is their difference over it.
+        """
         # first sample: no difference yet (as at an env reset, where prev_w = meas_w)
         prev = wheel_speed if self.prev_wheel_speed is None else self.prev_wheel_speed
         self.prev_wheel_speed = wheel_speed
         row = [np.array([float(x)]) for x in (wheel_speed, prev, accel, last_cmd, current, speed_estimate)]
-        return build_road_observation(*row, self.wheel_radius, self.dt, self.i_max)[0]
+        return build_road_observation(*row, self.wheel_radius, interval or self.dt, self.i_max)[0]
 
 
 @dataclass(frozen=True)
