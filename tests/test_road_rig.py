@@ -22,6 +22,7 @@ from hw_adapter.emulator import RigEmulator
 from hw_adapter.emulator import main as emulator_main
 from hw_adapter.log import control_rows, read_log
 from hw_adapter.modbus import ModbusRig, parse_url
+from hw_adapter.rigio import Reading
 from hw_adapter.road import (
     STOP_COLUMNS,
     RoadObserver,
@@ -32,6 +33,7 @@ from hw_adapter.road import (
     road_scenario,
     stop_figures,
 )
+from mrb_gym.envs.road import signals_from_observation
 from mrb_gym.policy import make_policy
 
 PY = sys.executable
@@ -295,3 +297,48 @@ def test_bad_road_flag_exits_2_from_the_shell():
                                                                            "--scenario", "snow>moon-4"]):
         p = subprocess.run([PY, "-m", *cmd], capture_output=True, text=True, timeout=60)
         assert p.returncode == 2 and p.stderr.count("\n") == 1 and not p.stdout, p.stderr
+
+
+def test_the_emulator_holds_v0_until_the_first_brake_command():
+    """A road-load dyno starts the stop at the brake application, so the controller's first reading
+    is the env's initial state; the disable that ends the run puts it back there."""
+    emu = _emulator(scenario="dry-asphalt>ice-14", dt=0.002)  # enabled, 0 A
+    for k in range(20):
+        emu.step_plant(k * 0.002)
+    s = _served(emu)
+    assert s["vehicle_speed"] == 14.0 and s["distance"] == 0.0 and s["enabled"] == 1.0
+    _write(emu, 3.0)
+    for k in range(20, 40):
+        emu.step_plant(k * 0.002)
+    s = _served(emu)
+    assert s["vehicle_speed"] < 14.0 and s["distance"] == pytest.approx(14.0 * 0.04, rel=0.02)
+    _write(emu, 0.0, enable=False)
+    emu.step_plant(40 * 0.002)
+    s = _served(emu)
+    assert s["vehicle_speed"] == 14.0 and s["distance"] == 0.0 and s["enabled"] == 0.0
+
+
+def test_a_surface_change_on_the_in_process_rig_is_where_the_sim_has_it(tmp_path):
+    """dry asphalt > ice: the stop is very sensitive to where the tyre meets the ice (a 0.2 m
+    earlier change costs 3 m); the rig's stop is the env's within 1 % (measured +0.33 %)."""
+    log = tmp_path / "change.csv"
+    assert hw_main(["run", "--road", "--rig", "sim", "--policy", "slip-pi", "--scenario", "dry-asphalt>ice-14",
+                    "--no-noise", "--log", str(log)]) == 0
+    road = _summary(log)["road"]
+    assert road["rig"]["stop_distance"] == pytest.approx(road["sim"]["stop_distance"], rel=0.01)
+
+
+def test_the_wheel_acceleration_uses_the_rig_clock():
+    """Samples taken 8 and 12 ms apart (a rig's plant step against the loop's ticks) still give the
+    wheel's deceleration: the observation divides by the rig clock's interval, not the period."""
+    p = road_preset("vehicle")
+    obs = RoadObserver(p, 0.01, 8.0)
+    decel = 50.0  # rad/s², the wheel's
+    t_us = 1_000_000
+    for k in range(12):
+        t_us += 8000 if k % 2 else 12000
+        r = Reading(k, t_us, 50.0 - decel * t_us * 1e-6, 0.0, 0.0, 0.0, 25.0, 0.0, 1, 100,
+                    vehicle_speed=14.0, accel=-1.0, distance=0.0)
+        o = obs(r, math.nan, 0.0)
+    got = signals_from_observation(o).wheel_accel[0] / p.vehicle.wheel_radius  # rad/s²
+    assert got == pytest.approx(-decel, rel=1e-3)
