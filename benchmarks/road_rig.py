@@ -32,11 +32,12 @@ from mrb_gym.road_presets import road_suite  # noqa: E402
 STALL = ("rig answers late", "loop late", "No response received", "stale reading")
 
 
-def run(log: Path, preset: str, scenario: str, policy: str, rig: str, noise: bool, attempts: int) -> dict:
+def run(log: Path, preset: str, scenario: str, policy: str, rig: str, noise: bool, attempts: int,
+        realtime: bool = False) -> dict:
     """The run's JSON summary (``returncode``, ``stderr``, ``stalls``: runs tripped by a machine stall, rerun)."""
     args = [sys.executable, "-m", "hw_adapter", "run", "--road", "--quiet", "--preset", preset, "--scenario", scenario,
             "--policy", policy, "--log", str(log), "--force", *(() if noise else ("--no-noise",)),
-            *(("--rig", "sim") if rig == "sim" else ())]
+            *(("--rig", "sim") if rig == "sim" else ()), *(("--realtime",) if realtime else ())]
     for k in range(attempts):
         p = subprocess.run(args, capture_output=True, text=True)
         if not (p.returncode == 3 and any(w in p.stderr for w in STALL)):
@@ -54,6 +55,7 @@ def main(argv=None) -> int:
     ap.add_argument("--noise", action="store_true", help="the env's sensor noise on (emulator and simulation)")
     ap.add_argument("--scenarios", nargs="*", default=None, help="road stops (default: the road suite)")
     ap.add_argument("--attempts", type=int, default=3, help="runs per stop while a machine stall trips it")
+    ap.add_argument("--realtime", action="store_true", help="loop and spawned emulator under SCHED_FIFO (root)")
     a = ap.parse_args(argv)
     names = a.scenarios or [sc.name for sc in road_suite(a.preset)]
     print(f"{'scenario':22s} {'policy':10s} {'sim m':>8s} {'rig m':>8s} {'dev %':>7s} {'t sim':>6s} {'t rig':>6s} "
@@ -63,7 +65,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for pol in a.policies:
             for k, name in enumerate(names):
-                s = run(Path(tmp) / f"{k}-{pol}.csv", a.preset, name, pol, a.rig, a.noise, a.attempts)
+                s = run(Path(tmp) / f"{k}-{pol}.csv", a.preset, name, pol, a.rig, a.noise, a.attempts, a.realtime)
                 stalls += s["stalls"]
                 if s["returncode"] != 0 or "road" not in s:
                     print(f"{name:22s} {pol:10s} run failed (exit {s['returncode']}): {s['stderr'][-200:]}")

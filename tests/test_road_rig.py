@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import os
 import subprocess
 import sys
 
@@ -236,6 +237,7 @@ def test_a_road_rig_fault_stops_the_coil(tmp_path):
 
 
 STALL = ("rig answers late", "loop late", "No response received", "stale reading")
+RT = ("--realtime",) if os.geteuid() == 0 else ()  # as tests/test_hw_adapter.py: busy neighbours cannot stall it
 
 
 def test_road_run_against_a_spawned_emulator(tmp_path):
@@ -244,7 +246,7 @@ def test_road_run_against_a_spawned_emulator(tmp_path):
     -0.2 %).  A run cut short by a machine stall is rerun (up to 3 attempts), as the other hw tests do."""
     for attempt in range(3):
         log = tmp_path / f"spawned-{attempt}.csv"
-        p = subprocess.run([PY, "-m", "hw_adapter", "run", "--road", "--quiet", "--policy", "pretrained",
+        p = subprocess.run([PY, "-m", "hw_adapter", "run", "--road", "--quiet", *RT, "--policy", "pretrained",
                             "--scenario", "wet-asphalt-14", "--no-noise", "--log", str(log)],
                            capture_output=True, text=True, timeout=120)
         if not (p.returncode != 0 and any(w in p.stderr for w in STALL)):
