@@ -69,7 +69,7 @@ READ_SIGNALS = {
 ROAD_SIGNALS = {
     "vehicle_speed": "m/s",  # the road-load model's vehicle speed (a car: its vehicle-speed estimate)
     "accel": "m/s²",  # longitudinal acceleration dv/dt of the emulated vehicle (negative braking)
-    "distance": "m",  # distance the emulated vehicle has travelled since the run's start
+    "distance": "m",  # distance the emulated vehicle has travelled since the stop began
 }
 READ_SIGNALS.update(ROAD_SIGNALS)
 #: Signals the controller writes, with their SI unit.
@@ -93,7 +93,7 @@ WITHOUT = {
     "watchdog": "the rig's own watchdog timeout ([rig] watchdog_s) is used as stated",
     "reset": "the emulator resets on an enable after a disable only",
     "vehicle_speed": "no road run (run --road needs the vehicle speed)",
-    "accel": "a road run differentiates vehicle_speed over the control period for the acceleration",
+    "accel": "a road run differentiates vehicle_speed over the sample interval for the acceleration",
     "distance": "a road run integrates vehicle_speed for the stopping distance",
 }
 FLAG_BITS = {"enabled": ST_ENABLED, "watchdog_tripped": ST_WATCHDOG, "enable_refused": ST_ENABLE_REFUSED,
