@@ -40,7 +40,7 @@ def run(log: Path, preset: str, scenario: str, policy: str, rig: str, noise: boo
             *(("--rig", "sim") if rig == "sim" else ()), *(("--realtime",) if realtime else ())]
     for k in range(attempts):
         p = subprocess.run(args, capture_output=True, text=True)
-        if not (p.returncode == 3 and any(w in p.stderr for w in STALL)):
+        if not (p.returncode in (3, 4) and any(w in p.stderr for w in STALL)):
             break
     s = json.loads(log.with_suffix(".json").read_text()) if log.with_suffix(".json").exists() else {}
     s["returncode"], s["stderr"], s["stalls"] = p.returncode, p.stderr.strip(), k
