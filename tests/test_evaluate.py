@@ -62,22 +62,6 @@ def test_pretrained_discovery_is_guarded(monkeypatch):
     assert evaluate.default_policies() == ["pid", "pid-tuned"]
 
 
-@pytest.mark.parametrize("argv, msg", [
-    (["--policy", "bogus"], "unknown policy 'bogus'"),
-    (["--policy", "time-optimal"], "time-optimal is a bound"),
-    (["--policy", "missing.npz"], "unreadable policy file"),
-    (["--preset", "nope"], "bad --preset"),
-    (["--suite", "nope"], "unknown suite"),
-    (["--suite", "random", "--episodes", "0"], "--episodes must be an integer in [1, "),
-])
-def test_cli_errors_one_line_exit_2(argv, msg, capsys):
-    with pytest.raises(SystemExit) as ex:
-        evaluate.main(argv + ["--no-plots", "--no-bound"])
-    err = capsys.readouterr().err
-    assert ex.value.code == 2
-    assert msg in err and err.count("\n") == 1 and "Traceback" not in err
-
-
 @pytest.mark.parametrize("content, msg", [
     ("{not json", "not valid JSON"),
     (json.dumps([{"name": "x", "omega0": 100.0}]), "exactly one of 'target'"),

@@ -11,6 +11,7 @@ import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -258,16 +259,17 @@ def test_road_run_against_a_spawned_emulator(tmp_path):
     assert road["rig"]["longest_lock"] <= 0.1
 
 
-@pytest.mark.parametrize("args,words", [
-    (["--scenario", "moon-14"], "unknown surface 'moon'"),
-    (["--scenario", "dry-asphalt-99"], "v0 must be between 1 and 60 m/s"),
-    (["--scenario", "dry-asphalt"], "is not a number"),
-    (["--preset", "paper"], "unknown road preset 'paper'"),
-    (["--policy", "pid"], "unknown road policy 'pid'"),
-    (["--map", str(rm.MAPS_DIR / "default.toml")], "has no vehicle_speed signal"),
-    (["--duration", "0"], "--duration must be in"),
-])
-def test_bad_road_options_are_one_line_exit_2(tmp_path, capsys, args, words):
+def _bad_road_rows():
+    import tomllib
+
+    rows = tomllib.loads((Path(__file__).with_name("bad_inputs.toml")).read_text())["hw_road"]
+    return pytest.mark.parametrize("row", rows, ids=[r["id"] for r in rows])
+
+
+@_bad_road_rows()
+def test_bad_road_options_are_one_line_exit_2(tmp_path, capsys, row):
+    """The ``hw_road`` rows of the bad-input table (tests/bad_inputs.toml)."""
+    args, words = [a.replace("{maps}", str(rm.MAPS_DIR)) for a in row["argv"]], row["msg"]
     log = tmp_path / "x.csv"
     assert hw_main(["run", "--road", "--rig", "sim", "--log", str(log), *args]) == 2
     out, err = capsys.readouterr()
