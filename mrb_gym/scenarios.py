@@ -37,6 +37,8 @@ def check_overrides(overrides: "tuple | dict", where: str = "scenario") -> tuple
 
     from .plant.params import PlantParams
 
+    if not overrides:  # the common case (every sampled scenario): nothing to check, no PlantParams built
+        return ()
     pairs = dict(overrides)
     valid = sorted(f.name for f in fields(PlantParams) if f.name not in _NOT_OVERRIDABLE)
     out = []
