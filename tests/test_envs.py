@@ -104,6 +104,20 @@ def test_seed_list_gives_each_sub_env_the_single_env_stream():
         vec.reset(seed=[1, 2])
 
 
+def test_sensor_noise_has_a_stream_of_its_own():
+    # the noise comes from a generator derived from the seed, so switching noise off leaves every
+    # episode draw (scenario, randomization) as it was, and the same seed gives the same noise
+    on, off = (MRBrakeEnv(preset="rig", scenario="random", randomize=True, noise=x) for x in (True, False))
+    for seed in (0, 1, 2):
+        i_on, i_off = on.reset(seed=seed)[1], off.reset(seed=seed)[1]
+        assert i_on["target"] == i_off["target"] and on.sim.params == off.sim.params
+    for _ in range(3):  # across episodes without a new seed too
+        a, b = on.reset()[1], off.reset()[1]
+        assert a["target"] == b["target"] and on.sim.params == off.sim.params
+    m = [MRBrakeEnv(preset="rig").reset(seed=4)[1]["torque_measured"] for _ in range(2)]
+    assert m[0] == m[1] != MRBrakeEnv(preset="rig").reset(seed=5)[1]["torque_measured"]
+
+
 def test_reset_options_scenario_or_a_clear_error():
     env = MRBrakeEnv(scenario="random")
     _, info = env.reset(seed=0, options={"scenario": "paper-15kg-500rpm"})

@@ -10,7 +10,7 @@ import pytest
 from mrb_gym import presets
 from mrb_gym.plant import dynamics as D
 from mrb_gym.plant.params import PlantParams, SensorParams, stack_params
-from mrb_gym.plant.sensors import measure
+from mrb_gym.plant.sensors import measure, normal_block, standard_normals
 
 DT = 0.01
 
@@ -178,6 +178,34 @@ def test_sensors_quantize_clear_and_noise():
     assert m.force == pytest.approx(m.torque / 0.238)
     m2 = measure(s, p.sensors, (1.0, 1.0, 1.0))
     assert m2.current == pytest.approx(s.i_coil + p.sensors.current_noise)
+
+
+def test_sensor_noise_draws_are_standard_normal_and_chunk_invariant():
+    z = standard_normals(np.random.default_rng(0), 200_000)
+    assert z.shape == (3, 200_000) and z.dtype == np.float64
+    assert np.all(np.abs(z.mean(axis=1)) < 0.01) and np.all(np.abs(z.std(axis=1) - 1.0) < 0.01)
+    assert np.all(np.abs(np.corrcoef(z)[np.triu_indices(3, 1)]) < 0.01)  # the three channels independent
+    assert np.abs(z).max() < 5.8  # float32 uniforms: the tail beyond 5.77 sigma is cut (2e-9 of draws)
+    # a single sim's block of k readings is k one-reading draws (what the n = 1 vector env takes per step)
+    g1, g2 = np.random.default_rng(5), np.random.default_rng(5)
+    assert normal_block(g1, 37) == [standard_normals(g2, 1)[:, 0].tolist() for _ in range(37)]
+
+
+def test_dead_time_weights_follow_a_partial_reset():
+    # BatchSim rewrites a few sims' dead times in place and updates the cached constants of those
+    # sims only: they must equal the constants computed afresh
+    p = presets.get_params("rig")
+    arr = {"dead_time": np.array([0.028, 0.04, 0.052]), "tau_coil": np.array([0.1, 0.15, 0.2])}
+    q = p.replace(**arr)
+    c = D.period_constants(q, DT, 1)
+    arr["dead_time"][1], arr["tau_coil"][1] = 0.031, 0.12
+    sub = q._replace_unchecked(dead_time=arr["dead_time"][[1]], tau_coil=arr["tau_coil"][[1]])
+    D.update_period_constants(q, np.array([1]), sub)
+    fresh = D._constants(q, DT, 1)
+    for a, b in zip(c[:14], fresh[:14]):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(c[14], fresh[14]):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_table_model_from_yield_curve_reproduces_yield_model():

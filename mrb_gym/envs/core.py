@@ -16,7 +16,7 @@ import numpy as np
 from .. import presets
 from ..plant import dynamics
 from ..plant.params import PlantParams, inertia_for_load
-from ..plant.sensors import measure
+from ..plant.sensors import measure, normal_block, standard_normals
 from ..scenarios import PAPER_TESTS, RandomScenarioSampler, Scenario, resolve
 from ..validation import check_keys
 from . import observation as ob
@@ -173,6 +173,40 @@ def check_action(a: Any, shape: tuple) -> np.ndarray:
     return arr.reshape(shape)
 
 
+#: Spawn-key word of the sensor-noise stream under an episode generator's seed sequence.
+NOISE_STREAM = 0x6E6F697365  # "noise"
+#: Readings per numpy draw of a single sim's noise stream.
+NOISE_BLOCK = 256
+
+
+def noise_generator(rng: np.random.Generator) -> np.random.Generator:
+    """The sensor-noise generator belonging to the episode generator ``rng``: seeded by a child of
+    ``rng``'s seed sequence (a fixed spawn key, so the same seed gives the same noise, and ``rng``'s
+    own stream is untouched).  A generator without a seed sequence seeds it from one draw."""
+    ss = getattr(rng.bit_generator, "seed_seq", None)
+    if isinstance(ss, np.random.SeedSequence):
+        child = np.random.SeedSequence(ss.entropy, spawn_key=tuple(ss.spawn_key) + (NOISE_STREAM,),
+                                       pool_size=ss.pool_size)
+    else:
+        child = np.random.SeedSequence(int(rng.integers(2**63)))
+    return np.random.Generator(np.random.PCG64(child))
+
+
+class _NoiseStream:
+    """One sim's sensor-noise draws, taken NOISE_BLOCK readings at a time (the same numbers as one
+    ``standard_normals(gen, 1)`` per reading)."""
+
+    def __init__(self, gen: np.random.Generator) -> None:
+        self.gen, self.block, self.k = gen, [], 0
+
+    def next(self) -> list:
+        """[z_speed, z_torque, z_current] for the next reading."""
+        if self.k == len(self.block):
+            self.block, self.k = normal_block(self.gen, NOISE_BLOCK), 0
+        self.k += 1
+        return self.block[self.k - 1]
+
+
 class BatchSim:
     """n MR-brake rigs under one preset, scenario source, randomization and noise setting."""
 
@@ -231,6 +265,8 @@ class BatchSim:
             self.params = self.nominal.replace(**arrays)
             self._arrays = arrays  # owned here, written in place at resets
         self.state: dynamics.PlantState | None = None
+        self._noise_of = None  # the episode generator(s) the noise streams were derived from
+        self._held = None  # (draws, sims): a step's draws held for the sims it restarts next
 
     # -- episode start ------------------------------------------------------
     # ``rng`` is one numpy Generator for the whole batch (the fast path: one draw per step for
@@ -268,7 +304,7 @@ class BatchSim:
                 self.scenarios[k] = sc
                 for name in self._per_env:
                     self._arrays[name][k] = getattr(q, name)
-            self.params._cache.clear()  # the period constants of the rewritten fields are stale
+            self._constants_stale(ii)
             return
         for k, sc in zip(ii, scs):
             self.scenarios[k] = sc
@@ -284,7 +320,15 @@ class BatchSim:
         vals["drive_speed"] = presets.drive_speed_for(np.array([sc.omega0 for sc in scs]), sub)
         for name in self._per_env:
             self._arrays[name][ii] = vals[name]
-        self.params._cache.clear()  # the period constants of the rewritten fields are stale
+        self._constants_stale(ii)
+
+    def _constants_stale(self, ii: np.ndarray) -> None:
+        """The plant's cached period constants of sims ``ii`` are stale (their fields were rewritten)."""
+        if len(ii) == self.n:
+            self.params._cache.clear()
+        else:
+            sub = self.params._replace_unchecked(**{k: self._arrays[k][ii] for k in self._per_env})
+            dynamics.update_period_constants(self.params, ii, sub)
 
     def horizon_of(self, sc: Scenario) -> int:
         """Control periods in scenario ``sc``: its duration in s over dt (the time limit in seconds)."""
@@ -311,7 +355,7 @@ class BatchSim:
                                                 max_dead_time=(self.hist_len - 2) * self.dt)
             self.t, self.target, self.next_switch = 0.0, sc.targets[0], self._switch_after(sc, 0.0)
             self.last_cmd, self.steps, self.horizon = 0.0, 0, self.horizon_of(sc)
-            m = measure(self.state, self.sensors, self._noise(g))
+            m = measure(self.state, self.sensors, self._noise(g))  # one draw, as a step's reading
             self.prev_speed, self.meas, self.integral = m.speed, m, 0.0
             return
         self._draw_batch(rng, np.arange(self.n) if mask is None else np.flatnonzero(mask), sc_opt)
@@ -325,7 +369,7 @@ class BatchSim:
             self.names = np.array([s.name for s in self.scenarios], dtype=object)
             self.state = dynamics.initial_state(self.params, np.array([s.omega0 for s in self.scenarios]),
                                                 self.n, dt=self.dt, max_dead_time=(self.hist_len - 2) * self.dt)
-            m = measure(self.state, self.sensors, self._noise(rng))
+            m = measure(self.state, self.sensors, self._start_noise(rng, np.arange(self.n)))
             self.prev_speed, self.meas, self.integral = m.speed, m, np.zeros(self.n)
             return
         ii = np.flatnonzero(mask)
@@ -344,8 +388,7 @@ class BatchSim:
         self.steps[ii] = 0
         self.horizon[ii] = [self.horizon_of(self.scenarios[k]) for k in ii]
         self.names[ii] = [self.scenarios[k].name for k in ii]
-        z = self._noise(rng, mask)
-        m = measure(fresh, self.sensors, None if z is None else (z[0][ii], z[1][ii], z[2][ii]))
+        m = measure(fresh, self.sensors, self._start_noise(rng, ii))
         self.prev_speed[ii] = m.speed
         self.integral[ii] = 0.0
         for arr, new in zip(self.meas, m):
@@ -356,26 +399,55 @@ class BatchSim:
         later = [s for s in sc.times if s > t + 1e-12]
         return later[0] if later else math.inf
 
-    def _noise(self, rng, active: np.ndarray | None = None):
-        """Standard-normal draws (speed, torque, current) for the sims, or None without noise.
+    # -- sensor noise: a stream of its own, derived from the episode stream --------------------
+    # The noise is drawn from a generator derived from the episode generator's seed
+    # (``noise_generator``), not from the episode generator itself: reset(seed=s) still fixes
+    # both, the episode draws (scenario, randomization) no longer depend on the noise, and a single
+    # sim draws its noise in blocks (one numpy call per NOISE_BLOCK steps, not one per step).  Every
+    # reading takes one draw, at a step or at an episode start; in the vector env's next-step
+    # autoreset a restarting sim's first reading takes the draw of the step that discards its
+    # action, so each sim takes one draw per step, as a single env does.
+    def _noise_streams(self, rng) -> None:
+        """(Re)derive the noise streams when the episode generator(s) ``rng`` are new ones."""
+        if rng is self._noise_of:
+            return
+        self._noise_of, self._held = rng, None
+        if isinstance(rng, np.random.Generator) and not self.scalar:
+            self._noise_gen = noise_generator(rng)  # one stream for the batch (the fast path)
+        else:  # one stream per sim, each as a single env seeded like its generator draws it
+            self._streams = [_NoiseStream(noise_generator(g)) for g in ([rng] if self.scalar else rng)]
 
-        ``active`` (n,) bool: only those sims draw (the others get 0); with per-sim generators
-        an inactive sim draws nothing, so a sim being reset keeps its stream.
-        """
+    def _noise(self, rng, active: np.ndarray | None = None):
+        """Standard-normal draws (speed, torque, current) for every sim's reading after a step, or
+        None without noise.  ``active`` (n,) bool: the sims whose step counts; the others are
+        about to restart, and with one stream for the batch their draws are held for that."""
         if not self.has_noise:
             return None
+        self._noise_streams(rng)
         if self.scalar:
-            return tuple(rng.standard_normal(3).tolist())
+            return self._streams[0].next()
         if isinstance(rng, np.random.Generator):
-            if active is None or active.all():
-                z = rng.standard_normal((3, self.n))
+            z = standard_normals(self._noise_gen, self.n)
+            self._held = None if active is None else (z, np.flatnonzero(~active))
+            return (z[0], z[1], z[2])
+        z = np.zeros((3, self.n))
+        for k in (range(self.n) if active is None else np.flatnonzero(active)):
+            z[:, k] = self._streams[k].next()
+        return (z[0], z[1], z[2])
+
+    def _start_noise(self, rng, ii: np.ndarray):
+        """Draws for the first readings of sims ``ii`` (an episode start), or None without noise."""
+        if not self.has_noise:
+            return None
+        self._noise_streams(rng)
+        if isinstance(rng, np.random.Generator):
+            held, self._held = self._held, None
+            if held is not None and np.array_equal(held[1], ii):  # the restarts of a next-step autoreset
+                z = held[0][:, ii]
             else:
-                z = np.zeros((3, self.n))
-                z[:, active] = rng.standard_normal((3, int(active.sum())))
+                z = standard_normals(self._noise_gen, len(ii))
         else:
-            z = np.zeros((3, self.n))
-            for k in (range(self.n) if active is None else np.flatnonzero(active)):
-                z[:, k] = rng[k].standard_normal(3)
+            z = np.array([self._streams[k].next() for k in ii]).T
         return (z[0], z[1], z[2])
 
     # -- one control period ---------------------------------------------------

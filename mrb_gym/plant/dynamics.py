@@ -158,10 +158,17 @@ def _period_constants(p: PlantParams, dt: float, substeps: int, xp) -> tuple:
     """Discretization and torque constants of one period, cached on the parameters object (its
     fields are immutable floats, or arrays that only ``BatchSim`` rewrites in place at resets,
     clearing this cache when it does)."""
-    cache = p._cache  # an owner that rewrites array fields in place clears it (BatchSim's resets)
+    cache = p._cache  # an owner that rewrites array fields in place updates it (BatchSim's resets)
     key = (dt, substeps)
     if cache is not None and key in cache:
         return cache[key]
+    out = _constants(p, dt, substeps)
+    if cache is not None:
+        cache[key] = out
+    return out
+
+
+def _constants(p: PlantParams, dt: float, substeps: int) -> tuple:
     ops = _ScalarOps if p._scalar else _ArrayOps
     d = p.dead_time / dt
     h = dt / substeps
@@ -175,14 +182,47 @@ def _period_constants(p: PlantParams, dt: float, substeps: int, xp) -> tuple:
         safe = np.where(np.abs(dtau) > 1e-9, dtau, 1.0)
         g = np.where(np.abs(dtau) > 1e-9, p.tau_coil * (e_i - e_m) / safe, (h / p.tau_mag) * e_m)
     vg = p.viscous_gain
-    out = (d, ops.floor_min(d), ops.ceil_max(d), e_i, e_m, g, vg,
-           vg + p.n_bearings * p.bearing_viscous,  # N·m·s/rad, all torque linear in ω
-           1.0 / p.inertia, p.drive_torque + p.drive_torque_per_kg * p.load_mass,
-           p.drive_slip_slope + p.drive_slip_slope_per_kg * p.load_mass,
-           p.field_gain * p.tau_sat, p.k_field * p.alpha_i, p.bearing_coulomb)
-    if cache is not None:
-        cache[key] = out
-    return out
+    j0, j1 = ops.floor_min(d), ops.ceil_max(d)
+    return (d, j0, j1, e_i, e_m, g, vg,
+            vg + p.n_bearings * p.bearing_viscous,  # N·m·s/rad, all torque linear in ω
+            1.0 / p.inertia, p.drive_torque + p.drive_torque_per_kg * p.load_mass,
+            p.drive_slip_slope + p.drive_slip_slope_per_kg * p.load_mass,
+            p.field_gain * p.tau_sat, p.k_field * p.alpha_i, p.bearing_coulomb, _delay_weights(d, j0, j1))
+
+
+def _delay_weights(d: Scalar, j0: int, j1: int) -> tuple:
+    """Weights of hist[j0], ..., hist[j1] in the period-average of the delayed command (see
+    ``delayed_command``): per episode constants, so a step is one multiply-add per period."""
+    if j1 - j0 == 1:
+        f = d - j0
+        return (1.0 - f, f)
+    return tuple(np.maximum(1.0 - np.abs(d - j), 0.0) for j in range(j0, j1 + 1))
+
+
+def update_period_constants(p: PlantParams, ii: np.ndarray, sub: PlantParams) -> None:
+    """Bring ``p``'s cached period constants up to date after its owner rewrote sims ``ii`` of the
+    array fields in place (``sub``: the parameters of those sims alone).
+
+    Only the rewritten sims are recomputed: ``BatchSim`` resets a few of n = 4096 sims on most
+    steps, and recomputing every constant of every sim took about as long as a plant step.
+    """
+    for key in list(p._cache):
+        old, new = p._cache[key], _constants(sub, *key)
+        d = old[0]
+        if np.ndim(d) != 1:  # dead time not per sim: the delay window is unchanged
+            j0, j1 = old[1], old[2]
+        else:
+            d[ii] = new[0]
+            j0, j1 = _ArrayOps.floor_min(d), _ArrayOps.ceil_max(d)
+            if (j0, j1) != (old[1], old[2]):  # the delay window moved: recompute everything once
+                del p._cache[key]
+                continue
+        for a, b in zip(old[3:14], new[3:14]):
+            if np.ndim(a) == 1:  # per-sim constant (the others depend on shared fields only)
+                a[ii] = b
+        for a, b in zip(old[14], _delay_weights(new[0], j0, j1) if np.ndim(d) == 1 else new[14]):
+            if np.ndim(a) == 1:
+                a[ii] = b
 
 
 def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, substeps: int = 1) -> PlantState:
@@ -210,7 +250,7 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
     p = params
     xp = _ops(state.omega)
     c = _period_constants(p, dt, substeps, xp)
-    d, j0, j1, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul = c
+    d, j0, j1, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul, _ = c
     hist, u_d = delayed_command(state.u_hist, p, i_cmd, dt, c, xp)
 
     h = dt / substeps
@@ -231,7 +271,8 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
 # -- the actuator chain and the thermal state, shared with mrb_gym.plant.road ------------------
 def period_constants(p: PlantParams, dt: float, substeps: int, xp=None) -> tuple:
     """Constants of one control period ``dt`` s split into ``substeps`` (see ``step``):
-    ``(d, j0, j1, e_i, e_m, g, viscous_gain, lin, 1/J, ..., field_gain·τ_sat, k_H α_i, coulomb)``."""
+    ``(d, j0, j1, e_i, e_m, g, viscous_gain, lin, 1/J, ..., field_gain·τ_sat, k_H α_i, coulomb,
+    dead-time weights)``."""
     return _period_constants(p, dt, substeps, _ArrayOps if xp is None and not p._scalar else (xp or _ScalarOps))
 
 
@@ -244,16 +285,14 @@ def delayed_command(u_hist: tuple, p: PlantParams, i_cmd: Scalar, dt: float, c: 
     """
     u = xp.minimum(xp.maximum(i_cmd, 0.0), p.i_max)
     hist = (u,) + u_hist[:-1]
-    d, j0, j1 = c[0], c[1], c[2]
+    j0, j1 = c[1], c[2]
     if j1 >= len(hist):
         raise ValueError(f"dead_time {float(np.max(p.dead_time))} s exceeds the state's delay line "
                          f"({len(hist) - 2} periods of {dt} s); rebuild the state with initial_state")
-    if j1 - j0 == 1:
-        f = d - j0
-        return hist, (1.0 - f) * hist[j0] + f * hist[j1]
-    u_d = 0.0
-    for j in range(j0, j1 + 1):
-        u_d = u_d + xp.maximum(1.0 - xp.abs(d - j), 0.0) * hist[j]
+    w = c[14]  # (1 − f, f) when every sim has the same D; else max(1 − |d − j|, 0) for j = j0..j1
+    u_d = w[0] * hist[j0] + w[1] * hist[j0 + 1]
+    for k in range(2, len(w)):
+        u_d = u_d + w[k] * hist[j0 + k]
     return hist, u_d
 
 

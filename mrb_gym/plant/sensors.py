@@ -5,7 +5,10 @@ the vector env and the emulator share them and keep their own seeded RNGs.
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
+
+import numpy as np
 
 from .dynamics import PlantState, _ops
 from .params import GRAVITY, Scalar, SensorParams
@@ -44,9 +47,45 @@ def measure(state: PlantState, sensors: SensorParams, noise: tuple | None = None
     return Measurement(w, t, t / s.torque_arm, i)
 
 
+# -- the sensor-noise draws ---------------------------------------------------------------------
+# Standard normals by Box–Muller on float32 uniforms, not numpy's float64 ziggurat: at n = 4096
+# readings a step the ziggurat's 3 × 4096 normals took ~130 µs of the ~340 µs a step may take at
+# 12 M env-steps/s (measured, docs/results.md), this ~60 µs.  Each reading takes 4 uniforms
+# (u_1, u_2, v_1, v_2) and gives r_1 cos φ_1, r_1 sin φ_1, r_2 cos φ_2 with r_j = √(−2 ln(1 − u_j)),
+# φ_j = 2π v_j; float32 uniforms bound |z| by √(2 · 24 ln 2) ≈ 5.8 (a 7e-9 tail is lost).
+_TWO_PI = np.float32(2.0 * math.pi)
+_MINUS_TWO = np.float32(-2.0)
+
+
+def _box_muller(u: np.ndarray) -> np.ndarray:
+    """(3, m) float64 normals from (4, m) float32 uniforms (rows u_1, u_2, v_1, v_2), in float32."""
+    r = np.log1p(-u[0:2])
+    r *= _MINUS_TWO
+    np.sqrt(r, out=r)
+    phi = u[2:4] * _TWO_PI
+    z = np.empty((3, u.shape[1]))
+    np.multiply(r[0], np.cos(phi[0]), out=z[0])
+    np.multiply(r[0], np.sin(phi[0]), out=z[1])
+    np.multiply(r[1], np.cos(phi[1]), out=z[2])
+    return z
+
+
+def standard_normals(rng: np.random.Generator, m: int) -> np.ndarray:
+    """(3, m) standard-normal draws (speed, torque, current rows) for m readings taken together
+    (one step of m sims): 4 m float32 uniforms from ``rng``, rows first."""
+    return _box_muller(rng.random((4, m), dtype=np.float32))
+
+
+def normal_block(rng: np.random.Generator, k: int) -> list:
+    """``k`` successive single readings' draws, [z_speed, z_torque, z_current] each: exactly what
+    ``k`` calls of ``standard_normals(rng, 1)`` give (one draw of the same uniforms; float32
+    numpy math gives the same value for an element whatever the array's length or stride)."""
+    return _box_muller(rng.random((k, 4), dtype=np.float32).T).T.tolist()
+
+
 def force_to_torque(force: Scalar, sensors: SensorParams) -> Scalar:
     """N·m from load-cell force in N through the lever arm (rig side of the same conversion)."""
     return force * sensors.torque_arm
 
 
-__all__ = ["Measurement", "measure", "force_to_torque", "GRAVITY"]
+__all__ = ["Measurement", "measure", "force_to_torque", "standard_normals", "normal_block", "GRAVITY"]
