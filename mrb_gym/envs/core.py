@@ -251,6 +251,8 @@ class BatchSim:
         self.has_noise = any(v > 0 for v in (self.sensors.speed_noise, self.sensors.torque_noise,
                                               self.sensors.current_noise))
         self.reward_cfg = reward or RewardConfig()
+        self._neg_k_iae = -(self.dt / self.reward_cfg.iae_scale)  # reward per rad/s of error (kind "iae")
+        self._slew = self.reward_cfg.slew_weight / self.i_max  # reward per A of command change
         max_dt = float(np.max(self.nominal.dead_time))
         if self.randomization is not None:
             max_dt *= 1.0 + self.randomization.dead_time
@@ -288,9 +290,10 @@ class BatchSim:
                              for k, r in self.randomization.items()})
         return sc, presets.for_scenario(p, sc)
 
-    def _draw_batch(self, rng, ii: np.ndarray, scenario: Scenario | None = None) -> None:
+    def _draw_batch(self, rng, ii: np.ndarray, scenario: Scenario | None = None) -> PlantParams:
         """Episode draws for envs ``ii`` written into the per-env arrays, vectorized: the same
-        numbers as ``_draw`` for one env (same RNG order), without a PlantParams per env."""
+        numbers as ``_draw`` for one env (same RNG order), without a PlantParams per env.
+        Returns the parameters of envs ``ii`` alone."""
         per_env = not isinstance(rng, np.random.Generator)
         if per_env or (scenario is not None and scenario.overrides) or (
                 scenario is None and self.fixed_scenario is not None and self.fixed_scenario.overrides):
@@ -304,31 +307,33 @@ class BatchSim:
                 self.scenarios[k] = sc
                 for name in self._per_env:
                     self._arrays[name][k] = getattr(q, name)
-            self._constants_stale(ii)
-            return
+            return self._constants_stale(ii, {k: self._arrays[k][ii] for k in self._per_env})
         for k, sc in zip(ii, scs):
             self.scenarios[k] = sc
         m = len(ii)
-        vals = {name: np.full(m, float(getattr(self.nominal, name))) for name in self._per_env}
-        if self.randomization is not None:
-            for f, r in self.randomization.items():
-                vals[f] = vals[f] * rng.uniform(1 - r, 1 + r, m)
+        nom = self.nominal
+        # nominal × U(1 − r, 1 + r) per randomized field (the factors drawn in _draw's order)
+        vals = {f: float(getattr(nom, f)) * rng.uniform(1 - r, 1 + r, m)
+                for f, r in (self.randomization.items() if self.randomization is not None else ())}
         mass = np.array([sc.load_mass for sc in scs])
-        vals["inertia"] = vals["inertia"] + (inertia_for_load(mass) - inertia_for_load(float(self.nominal.load_mass)))
+        vals["inertia"] = vals.get("inertia", float(nom.inertia)) + (
+            inertia_for_load(mass) - inertia_for_load(float(nom.load_mass)))
         vals["load_mass"] = mass
-        sub = self.nominal._replace_unchecked(**vals)
-        vals["drive_speed"] = presets.drive_speed_for(np.array([sc.omega0 for sc in scs]), sub)
+        vals["drive_speed"] = presets.drive_speed_for(np.array([sc.omega0 for sc in scs]),
+                                                      nom._replace_unchecked(**vals))
         for name in self._per_env:
             self._arrays[name][ii] = vals[name]
-        self._constants_stale(ii)
+        return self._constants_stale(ii, vals)
 
-    def _constants_stale(self, ii: np.ndarray) -> None:
-        """The plant's cached period constants of sims ``ii`` are stale (their fields were rewritten)."""
+    def _constants_stale(self, ii: np.ndarray, vals: dict) -> PlantParams:
+        """Envs ``ii``'s fields were rewritten (to ``vals``): update the plant's cached period
+        constants of those envs; returns their parameters."""
+        sub = self.params._replace_unchecked(**vals)
         if len(ii) == self.n:
             self.params._cache.clear()
         else:
-            sub = self.params._replace_unchecked(**{k: self._arrays[k][ii] for k in self._per_env})
             dynamics.update_period_constants(self.params, ii, sub)
+        return sub
 
     def horizon_of(self, sc: Scenario) -> int:
         """Control periods in scenario ``sc``: its duration in s over dt (the time limit in seconds)."""
@@ -353,16 +358,20 @@ class BatchSim:
             self.scenarios[0], self.params = sc, p
             self.state = dynamics.initial_state(p, sc.omega0, None, dt=self.dt,
                                                 max_dead_time=(self.hist_len - 2) * self.dt)
-            self.t, self.target, self.next_switch = 0.0, sc.targets[0], self._switch_after(sc, 0.0)
+            self.t = 0.0
+            self._set_target(0, sc.targets[0], self._switch_after(sc, 0.0))
             self.last_cmd, self.steps, self.horizon = 0.0, 0, self.horizon_of(sc)
             m = measure(self.state, self.sensors, self._noise(g))  # one draw, as a step's reading
             self.prev_speed, self.meas, self.integral = m.speed, m, 0.0
             return
-        self._draw_batch(rng, np.arange(self.n) if mask is None else np.flatnonzero(mask), sc_opt)
+        ii = np.arange(self.n) if mask is None else np.flatnonzero(mask)
+        sub = self._draw_batch(rng, ii, sc_opt)
         if mask is None:
             self.t = np.zeros(self.n)
-            self.target = np.array([s.targets[0] for s in self.scenarios])
-            self.next_switch = np.array([self._switch_after(s, 0.0) for s in self.scenarios])
+            self.target, self._band, self._live = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n, bool)
+            self._switch_at, self._quiet = np.zeros(self.n), math.inf
+            self._set_target(ii, [s.targets[0] for s in self.scenarios],
+                             [self._switch_after(s, 0.0) for s in self.scenarios])
             self.last_cmd = np.zeros(self.n)
             self.steps = np.zeros(self.n, dtype=np.int64)
             self.horizon = np.array([self.horizon_of(s) for s in self.scenarios], dtype=np.int64)
@@ -372,8 +381,6 @@ class BatchSim:
             m = measure(self.state, self.sensors, self._start_noise(rng, np.arange(self.n)))
             self.prev_speed, self.meas, self.integral = m.speed, m, np.zeros(self.n)
             return
-        ii = np.flatnonzero(mask)
-        sub = self.params._replace_unchecked(**{k: self._arrays[k][ii] for k in self._per_env})
         fresh = dynamics.initial_state(sub, np.array([self.scenarios[k].omega0 for k in ii]), len(ii),
                                        dt=self.dt, max_dead_time=(self.hist_len - 2) * self.dt)
         st = self.state
@@ -382,13 +389,15 @@ class BatchSim:
         for arr in st.u_hist:
             arr[ii] = 0.0
         self.t[ii] = 0.0
-        self.target[ii] = [self.scenarios[k].targets[0] for k in ii]
-        self.next_switch[ii] = [self._switch_after(self.scenarios[k], 0.0) for k in ii]
+        scs = [self.scenarios[k] for k in ii]
+        self._set_target(ii, [sc.targets[0] for sc in scs], [self._switch_after(sc, 0.0) for sc in scs])
         self.last_cmd[ii] = 0.0
         self.steps[ii] = 0
-        self.horizon[ii] = [self.horizon_of(self.scenarios[k]) for k in ii]
-        self.names[ii] = [self.scenarios[k].name for k in ii]
+        self.horizon[ii] = [self.horizon_of(sc) for sc in scs]
+        self.names = self.names.copy()  # a new array: the last info's "scenario" keeps its names
+        self.names[ii] = [sc.name for sc in scs]
         m = measure(fresh, self.sensors, self._start_noise(rng, ii))
+        self.prev_speed = self.prev_speed.copy()  # it is the last info's "speed_measured"
         self.prev_speed[ii] = m.speed
         self.integral[ii] = 0.0
         for arr, new in zip(self.meas, m):
@@ -464,57 +473,90 @@ class BatchSim:
         """Apply coil-current commands (A, already checked finite); returns (reward, terminated).
 
         ``active`` (n,) bool: the sims whose step counts (the others are about to be reset and
-        draw no sensor noise); default all.
+        take their noise draw for their first reading); default all.
         """
-        p, cfg = self.params, self.reward_cfg
+        cfg = self.reward_cfg
         phi0 = cfg.potential(self.state.omega - self.target) if cfg.shaping_decel else 0.0
-        if self.scalar:
-            u = min(max(float(action), 0.0), self.i_max)
-        else:
-            u = np.minimum(np.maximum(action, 0.0), self.nominal.i_max)
-        self.state = dynamics.step(self.state, p, u, self.dt, self.substeps)
-        self.t = self.t + self.dt
-        self.steps = self.steps + 1
-        if self.scalar:
-            if self.t >= self.next_switch - 1e-9:
-                sc = self.scenarios[0]
-                self.target = sc.target_at(self.t + 1e-9)
-                self.next_switch = self._switch_after(sc, self.t + 1e-9)
-        elif np.any(self.t >= self.next_switch - 1e-9):
-            for k in np.flatnonzero(self.t >= self.next_switch - 1e-9):
-                sc = self.scenarios[k]
-                self.target[k] = sc.target_at(self.t[k] + 1e-9)
-                self.next_switch[k] = self._switch_after(sc, self.t[k] + 1e-9)
-        w = self.state.omega
-        err = w - self.target
-        iae, k_iae = cfg.kind == "iae", self.dt / cfg.iae_scale
-        if self.scalar:
-            ae = abs(err)
-            r = -ae * k_iae if iae else -min(ae / cfg.error_scale, 1.0)
-            stalled = w < cfg.stall_speed and self.target > 5.0
-            if cfg.slew_weight:
-                r -= cfg.slew_weight / self.i_max * abs(u - self.last_cmd)
-            if cfg.current_weight:
-                r -= cfg.current_weight * (u / self.i_max) ** 2
-            if stalled:  # the episode ends: charge the final error for the rest of the test (charged_iae)
-                r -= ae * k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty
-        else:
-            ae = np.abs(err)
-            r = -ae * k_iae if iae else -np.minimum(ae * (1.0 / cfg.error_scale), 1.0)
-            stalled = (w < cfg.stall_speed) & (self.target > 5.0)
-            if cfg.slew_weight:
-                r -= cfg.slew_weight / self.i_max * np.abs(u - self.last_cmd)
-            if cfg.current_weight:
-                r -= cfg.current_weight * (u / self.i_max) ** 2
-            if stalled.any():
-                r -= stalled * (ae * k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty)
+        r, stalled, u, err = self._step_one(action) if self.scalar else self._step_batch(action)
         if cfg.shaping_decel:
             r = r + cfg.shaping_gamma * cfg.potential(err) * (1 - stalled) - phi0
         self.last_cmd = u
         self.prev_speed = self.meas.speed
-        self.meas = measure(self.state, self.sensors, self._noise(rng, active))
-        self.integral = ob.integrate_error(self.integral, self.meas.speed, self.target, u, self.i_max, self.dt)
+        self.meas = m = measure(self.state, self.sensors, self._noise(rng, active))
+        self.integral = ob.integrate_error(self.integral, m.speed, self.target, u, self.i_max, self.dt,
+                                           band=self._band)
         return r, stalled
+
+    def _step_one(self, action: float) -> tuple:
+        """``step`` of the scalar sim: (reward, stalled, command A, true error rad/s)."""
+        cfg = self.reward_cfg
+        u = min(max(action, 0.0), self.i_max)
+        self.state = dynamics.step(self.state, self.params, u, self.dt, self.substeps)
+        self.t += self.dt
+        self.steps += 1
+        if self.t >= self._switch_at:
+            sc = self.scenarios[0]
+            self._set_target(0, sc.target_at(self.t + 1e-9), self._switch_after(sc, self.t + 1e-9))
+        w = self.state.omega
+        err = w - self.target
+        ae = abs(err)
+        iae = cfg.kind == "iae"
+        r = ae * self._neg_k_iae if iae else -min(ae / cfg.error_scale, 1.0)
+        stalled = w < cfg.stall_speed and self._live
+        if cfg.slew_weight:
+            r -= self._slew * abs(u - self.last_cmd)
+        if cfg.current_weight:
+            r -= cfg.current_weight * (u / self.i_max) ** 2
+        if stalled:  # the episode ends: charge the final error for the rest of the test (charged_iae)
+            r -= ae * -self._neg_k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty
+        return r, stalled, u, err
+
+    def _step_batch(self, action: np.ndarray) -> tuple:
+        """``step`` of the array sims: (rewards, stalled, commands A, true errors rad/s)."""
+        cfg = self.reward_cfg
+        u = np.minimum(np.maximum(action, 0.0), self.nominal.i_max)
+        self.state = dynamics.step(self.state, self.params, u, self.dt, self.substeps)
+        self.t = self.t + self.dt  # a new array: the last info's "time" keeps its values
+        self.steps += 1
+        self._quiet -= 1.0
+        if self._quiet < 2.0:  # a target switch may be due within two steps: check exactly
+            self._switch_targets()
+        w = self.state.omega
+        err = w - self.target
+        ae = np.abs(err)
+        iae = cfg.kind == "iae"
+        r = ae * self._neg_k_iae if iae else -np.minimum(ae * (1.0 / cfg.error_scale), 1.0)
+        stalled = (w < cfg.stall_speed) & self._live
+        if cfg.slew_weight:
+            r -= self._slew * np.abs(u - self.last_cmd)
+        if cfg.current_weight:
+            r -= cfg.current_weight * (u / self.i_max) ** 2
+        if stalled.any():
+            r -= stalled * (ae * -self._neg_k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty)
+        return r, stalled, u, err
+
+    # -- targets: the quantities that change only when a target does are kept with it ------
+    def _set_target(self, k, target, next_switch) -> None:
+        """Sim ``k``'s (an index, or indices; 0 for the scalar sim) target (rad/s) and next switch (s)."""
+        band = np.maximum(ob.BAND_REL * np.asarray(target), ob.BAND_MIN)
+        if self.scalar:
+            self.target, self._live, self._band = target, target > 5.0, float(band)
+            self._switch_at = next_switch - 1e-9
+            return
+        self.target = self.target.copy()  # not written in place: the last info's "target" keeps its values
+        self.target[k], self._live[k], self._band[k] = target, np.asarray(target) > 5.0, band
+        self._switch_at[k] = np.asarray(next_switch) - 1e-9
+        gap = np.min(self._switch_at[k] - self.t[k]) / self.dt  # steps until the earliest new switch
+        self._quiet = min(self._quiet, float(gap))
+
+    def _switch_targets(self) -> None:
+        """Switch the targets of the sims whose next switch has come; re-arm the quiet count."""
+        due = np.flatnonzero(self.t >= self._switch_at)
+        if len(due):
+            tt = self.t[due] + 1e-9
+            self._set_target(due, [self.scenarios[k].target_at(t) for k, t in zip(due, tt)],
+                             [self._switch_after(self.scenarios[k], t) for k, t in zip(due, tt)])
+        self._quiet = float(np.min(self._switch_at - self.t)) / self.dt
 
     def info(self) -> dict:
         """True physical signals (SI), for logging and metrics; the policy never sees these.
@@ -526,4 +568,4 @@ class BatchSim:
         return {"speed": s.omega, "torque": s.torque, "current": s.i_coil, "temperature": s.theta,
                 "target": self.target, "command": self.last_cmd, "time": self.t,
                 "speed_measured": self.meas.speed, "torque_measured": self.meas.torque,
-                "scenario": self.scenarios[0].name if self.scalar else self.names.copy()}
+                "scenario": self.scenarios[0].name if self.scalar else self.names}  # never written in place

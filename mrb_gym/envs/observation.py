@@ -28,21 +28,25 @@ INTEGRAL_MAX = 10.0  # rad
 LOW = np.array([0.0, 0.0, -20.0, -20.0, 0.0, -1.0, -2.0, -5.0], dtype=np.float32)
 HIGH = np.array([2.0, 2.0, 20.0, 20.0, 1.0, 2.0, 5.0, 5.0], dtype=np.float32)
 _LOW, _HIGH = LOW.tolist(), HIGH.tolist()  # as Python floats, for the n = 1 path
+_LOW_COL, _HIGH_COL = LOW[:, None], HIGH[:, None]  # as columns, for the (8, n) rows of a batch
 
 
-def integrate_error(z, speed, target, last_cmd, i_scale: float, dt: float):
+def integrate_error(z, speed, target, last_cmd, i_scale: float, dt: float, band=None):
     """rad; the error integral after one more period with measured ``speed``, ``target`` (rad/s)
     and the command ``last_cmd`` (A) of the period that led to it (see the rule above).
 
-    Floats (one rig) or arrays of shape (n,) alike.
+    Floats (one rig) or arrays of shape (n,) alike.  ``band``: the band half-width
+    max(BAND_REL·target, BAND_MIN) in rad/s if the caller keeps it with the target.
     """
     e = speed - target
     lo, hi = SATURATED * i_scale, (1.0 - SATURATED) * i_scale
     if not isinstance(e, np.ndarray):
-        if abs(e) > max(BAND_REL * target, BAND_MIN) or not lo < last_cmd < hi:
+        if abs(e) > (max(BAND_REL * target, BAND_MIN) if band is None else band) or not lo < last_cmd < hi:
             return 0.0
         return min(max(z + e * dt, -INTEGRAL_MAX), INTEGRAL_MAX)
-    live = (np.abs(e) <= np.maximum(BAND_REL * target, BAND_MIN)) & (last_cmd > lo) & (last_cmd < hi)
+    if band is None:
+        band = np.maximum(BAND_REL * target, BAND_MIN)
+    live = (np.abs(e) <= band) & (last_cmd > lo) & (last_cmd < hi)
     return np.where(live, np.clip(z + e * dt, -INTEGRAL_MAX, INTEGRAL_MAX), 0.0)
 
 
@@ -95,8 +99,7 @@ def build_observation(speed, prev_speed, target, last_cmd, current, torque, inte
     rows[TORQUE] = torque
     rows[INTEGRAL] = integral
     rows *= _inv_scale(dt, i_scale)[:, None]
-    np.minimum(rows, HIGH[:, None], out=rows)
-    np.maximum(rows, LOW[:, None], out=rows)
+    np.clip(rows, _LOW_COL, _HIGH_COL, out=rows)  # one pass (minimum then maximum took two)
     if out is None:
         return rows.T.copy()
     out[...] = rows.T

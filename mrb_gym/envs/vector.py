@@ -57,6 +57,7 @@ class MRBrakeVectorEnv(VectorEnv):
         self.sim = BatchSim(num_envs, **kwargs)
         self.num_envs = num_envs
         self.max_episode_steps = _check_cap(max_episode_steps)
+        self._no_cap = np.iinfo(np.int64).max  # _check_cap's "no cap": no comparison needed
         self.single_action_space = spaces.Box(0.0, self.sim.i_max, (1,), np.float32)
         self.single_observation_space = spaces.Box(ob.LOW, ob.HIGH, dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, num_envs)
@@ -81,13 +82,19 @@ class MRBrakeVectorEnv(VectorEnv):
         ar = self._autoreset
         if ar.any():
             # next-step autoreset: these envs start over; their action this step is ignored, and
-            # their discarded step draws no sensor noise (so each keeps the single env's stream)
+            # the noise draw of their discarded step is their first reading's (so each keeps the
+            # single env's stream)
             r, term = self.sim.step(a, self._rng, active=~ar)
             self.sim.reset(self._rng, ar)
-            r = np.where(ar, 0.0, r)
-            term = term & ~ar
+            r[ar] = 0.0
+            term &= ~ar
+            ended = term | ar
         else:
             r, term = self.sim.step(a, self._rng)
-        trunc = (self.sim.truncated() | (self.sim.steps >= self.max_episode_steps)) & ~term & ~ar
+            ended = term
+        trunc = self.sim.truncated()
+        if self.max_episode_steps < self._no_cap:
+            trunc |= self.sim.steps >= self.max_episode_steps
+        trunc &= ~ended
         self._autoreset = term | trunc
-        return self.sim.observe(), r.astype(np.float64), term, trunc, self.sim.info()
+        return self.sim.observe(), r, term, trunc, self.sim.info()
