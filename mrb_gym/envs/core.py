@@ -263,9 +263,11 @@ class BatchSim:
         if scalar:
             self.params = self.nominal
         else:
-            arrays = {k: np.full(n, float(np.max(getattr(self.nominal, k)))) for k in self._per_env}
-            self.params = self.nominal.replace(**arrays)
-            self._arrays = arrays  # owned here, written in place at resets
+            # the per-env fields are rows of one block (owned here, written in place at resets:
+            # one indexed write for all fields of the sims that restart)
+            self._block = np.array([np.full(n, float(np.max(getattr(self.nominal, k)))) for k in self._per_env])
+            self._arrays = dict(zip(self._per_env, self._block))
+            self.params = self.nominal.replace(**self._arrays)
         self.state: dynamics.PlantState | None = None
         self._noise_of = None  # the episode generator(s) the noise streams were derived from
         self._held = None  # (draws, sims): a step's draws held for the sims it restarts next
@@ -321,8 +323,7 @@ class BatchSim:
         vals["load_mass"] = mass
         vals["drive_speed"] = presets.drive_speed_for(np.array([sc.omega0 for sc in scs]),
                                                       nom._replace_unchecked(**vals))
-        for name in self._per_env:
-            self._arrays[name][ii] = vals[name]
+        self._block[:, ii] = np.array([vals[name] for name in self._per_env])
         return self._constants_stale(ii, vals)
 
     def _constants_stale(self, ii: np.ndarray, vals: dict) -> PlantParams:

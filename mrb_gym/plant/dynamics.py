@@ -157,15 +157,34 @@ def bearing_torque(omega: Scalar, p: PlantParams) -> Scalar:
 def _period_constants(p: PlantParams, dt: float, substeps: int, xp) -> tuple:
     """Discretization and torque constants of one period, cached on the parameters object (its
     fields are immutable floats, or arrays that only ``BatchSim`` rewrites in place at resets,
-    clearing this cache when it does)."""
+    updating this cache with ``update_period_constants`` or clearing it when it does)."""
     cache = p._cache  # an owner that rewrites array fields in place updates it (BatchSim's resets)
     key = (dt, substeps)
     if cache is not None and key in cache:
         return cache[key]
     out = _constants(p, dt, substeps)
     if cache is not None:
-        cache[key] = out
-    return out
+        cache[key] = out if p._scalar else _packed(out)
+    return out if cache is None else cache[key]
+
+
+def _per_sim(c: tuple) -> tuple:
+    """The entries of a constants tuple that may differ per sim (d, e_i, ..., coulomb, weights)."""
+    return (c[0],) + c[3:14] + c[14]
+
+
+def _packed(c: tuple) -> tuple:
+    """``c`` with its per-sim (1-D) entries turned into rows of one 2-D block, appended as entry 15
+    with their positions in ``_per_sim(c)``, so a partial reset updates them with one indexed write."""
+    entries = _per_sim(c)
+    pos = tuple(j for j, x in enumerate(entries) if np.ndim(x) == 1)
+    if not pos:
+        return c + (None,)
+    block = np.array([entries[j] for j in pos])
+    swap = list(entries)
+    for row, j in zip(block, pos):
+        swap[j] = row
+    return (swap[0], c[1], c[2], *swap[1:12], tuple(swap[12:]), (block, pos))
 
 
 def _constants(p: PlantParams, dt: float, substeps: int) -> tuple:
@@ -207,22 +226,20 @@ def update_period_constants(p: PlantParams, ii: np.ndarray, sub: PlantParams) ->
     steps, and recomputing every constant of every sim took about as long as a plant step.
     """
     for key in list(p._cache):
-        old, new = p._cache[key], _constants(sub, *key)
-        d = old[0]
-        if np.ndim(d) != 1:  # dead time not per sim: the delay window is unchanged
-            j0, j1 = old[1], old[2]
-        else:
-            d[ii] = new[0]
-            j0, j1 = _ArrayOps.floor_min(d), _ArrayOps.ceil_max(d)
-            if (j0, j1) != (old[1], old[2]):  # the delay window moved: recompute everything once
-                del p._cache[key]
+        old = p._cache[key]
+        if old[15] is None:  # nothing per sim
+            continue
+        new = _constants(sub, *key)
+        d_new, j0, j1 = new[0], old[1], old[2]
+        if np.ndim(d_new) == 1:
+            if math.floor(float(np.min(d_new))) < j0 or math.floor(float(np.max(d_new))) + 1 > j1:
+                del p._cache[key]  # a new dead time outside the delay window: recompute everything once
                 continue
-        for a, b in zip(old[3:14], new[3:14]):
-            if np.ndim(a) == 1:  # per-sim constant (the others depend on shared fields only)
-                a[ii] = b
-        for a, b in zip(old[14], _delay_weights(new[0], j0, j1) if np.ndim(d) == 1 else new[14]):
-            if np.ndim(a) == 1:
-                a[ii] = b
+            # the window stays (it may now be wider than needed: the extra weights are 0)
+            new = new[:14] + (_delay_weights(d_new, j0, j1),)
+        block, pos = old[15]
+        fresh = _per_sim(new)
+        block[:, ii] = np.array([fresh[j] for j in pos])
 
 
 def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, substeps: int = 1) -> PlantState:
@@ -250,7 +267,7 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
     p = params
     xp = _ops(state.omega)
     c = _period_constants(p, dt, substeps, xp)
-    d, j0, j1, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul, _ = c
+    d, j0, j1, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul = c[:14]
     hist, u_d = delayed_command(state.u_hist, p, i_cmd, dt, c, xp)
 
     h = dt / substeps
