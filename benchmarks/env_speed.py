@@ -2,11 +2,12 @@
 
     python benchmarks/env_speed.py [--seconds 2]
 
-Prints steps/s of every registered id through gym.make and of gym.make("Pendulum-v1") (all with
-their registered wrappers, all stepping through the same kind of pre-drawn random actions, so
-the sampler's cost, about 18 µs a call, does not blur the env cost; resets included), each id's
-ratio to Pendulum, and env-steps/s of the numpy vector env at n = 1, 64, 1024, 4096 for the
-cheapest id (MRBrake-v0) and for what training uses (MRBrakeRandomized-v0: noise and randomization on).
+Prints steps/s of every registered id (mrb_gym.ENV_IDS and MRBrakeRoad-v0) through gym.make
+and of gym.make("Pendulum-v1") (all with their registered wrappers, all stepping through the same
+kind of pre-drawn random actions, so the sampler's cost, about 18 µs a call, does not blur the
+env cost; resets included), each id's ratio to Pendulum, and env-steps/s of the numpy vector env
+at n = 1, 64, 1024, 4096 for the cheapest id (MRBrake-v0) and for what training uses
+(MRBrakeRandomized-v0: noise and randomization on).  It imports mrb_gym from this checkout.
 Targets (2-core machine): every id's ratio >= 1; >= 12 M env-steps/s at n = 4096 with noise and
 randomization on.
 """
@@ -14,12 +15,15 @@ from __future__ import annotations
 
 import argparse
 import platform
+import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 
-import mrb_gym  # noqa: F401  (registers the ids)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # time this checkout, not an installed copy
+import mrb_gym  # noqa: E402  (registers the ids)
 
 
 def single_rate(env_id: str, seconds: float) -> float:
@@ -74,9 +78,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3, help="measurements per env (the median is printed)")
     a = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, "
-          f"numpy {np.__version__}, gymnasium {gym.__version__}")
+          f"numpy {np.__version__}, gymnasium {gym.__version__}; mrb_gym from {Path(mrb_gym.__file__).parent}")
     # interleave the measurements so machine load hits every env alike; the ratio of medians
-    ids = [i for i in mrb_gym.ENV_IDS]
+    ids = list(mrb_gym.ENV_IDS) + list(mrb_gym.ROAD_ENV_IDS)
     rates: dict[str, list[float]] = {i: [] for i in ids + ["Pendulum-v1"]}
     for _ in range(a.repeats):
         for i in rates:
