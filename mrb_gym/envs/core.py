@@ -433,7 +433,8 @@ class BatchSim:
         about to restart, and with one stream for the batch their draws are held for that."""
         if not self.has_noise:
             return None
-        self._noise_streams(rng)
+        if rng is not self._noise_of:
+            self._noise_streams(rng)
         if self.scalar:
             return self._streams[0].next()
         if isinstance(rng, np.random.Generator):

@@ -114,10 +114,12 @@ class MRBrakeEnv(gym.Env):
     def step(self, action):
         if not self._started:
             raise ResetNeeded("MRBrakeEnv: call reset() before step()")
-        r, stalled = self.sim.step(check_scalar_action(action), self.np_random)
-        self._record()
-        trunc = not stalled and self.sim.truncated()
-        return self.sim.observe(), float(r), bool(stalled), bool(trunc), self.sim.info()
+        sim = self.sim
+        r, stalled = sim.step(check_scalar_action(action), self.np_random)
+        if self.render_mode is not None:
+            self._record()
+        trunc = not stalled and sim.steps >= sim.horizon  # sim.truncated(), inlined (the hot path)
+        return sim.observe(), float(r), bool(stalled), trunc, sim.info()
 
     def _record(self) -> None:
         if self.render_mode is not None:

@@ -29,6 +29,7 @@ LOW = np.array([0.0, 0.0, -20.0, -20.0, 0.0, -1.0, -2.0, -5.0], dtype=np.float32
 HIGH = np.array([2.0, 2.0, 20.0, 20.0, 1.0, 2.0, 5.0, 5.0], dtype=np.float32)
 _LOW, _HIGH = LOW.tolist(), HIGH.tolist()  # as Python floats, for the n = 1 path
 _LOW_COL, _HIGH_COL = LOW[:, None], HIGH[:, None]  # as columns, for the (8, n) rows of a batch
+_ENTRIES = range(8)
 
 
 def integrate_error(z, speed, target, last_cmd, i_scale: float, dt: float, band=None):
@@ -82,11 +83,15 @@ def build_observation(speed, prev_speed, target, last_cmd, current, torque, inte
         # n = 1: clamp in Python floats, then one small array (this path sets the single env's
         # speed).  The bounds are float32 values, so clamping before the cast to float32 gives
         # what clamping after it gives.
-        vals = (speed / SPEED_SCALE, target / SPEED_SCALE, (speed - target) / ERROR_SCALE,
+        vals = [speed / SPEED_SCALE, target / SPEED_SCALE, (speed - target) / ERROR_SCALE,
                 (speed - prev_speed) / (dt * ACCEL_SCALE), last_cmd / i_scale, current / i_scale,
-                torque / TORQUE_SCALE, integral / INTEGRAL_SCALE)
-        return np.array([lo if v < lo else hi if v > hi else v for v, lo, hi in zip(vals, _LOW, _HIGH)],
-                        dtype=np.float32)
+                torque / TORQUE_SCALE, integral / INTEGRAL_SCALE]
+        for k in _ENTRIES:  # an index loop: half the time of a comprehension over zipped bounds
+            if vals[k] < _LOW[k]:
+                vals[k] = _LOW[k]
+            elif vals[k] > _HIGH[k]:
+                vals[k] = _HIGH[k]
+        return np.array(vals, dtype=np.float32)
     # rows of an (8, n) float32 block are contiguous: fill, scale and clip there, then one
     # transposing copy to (n, 8) (about half the cost of strided column writes)
     rows = np.empty((OBS_DIM, len(speed)), dtype=np.float32)

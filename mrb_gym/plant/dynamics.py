@@ -265,8 +265,8 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
         The state at t + dt.
     """
     p = params
-    xp = _ops(state.omega)
-    c = _period_constants(p, dt, substeps, xp)
+    xp = _ArrayOps if isinstance(state.omega, np.ndarray) else _ScalarOps  # _ops, inlined (hot path)
+    c = p._cache.get((dt, substeps)) or _period_constants(p, dt, substeps, xp)
     d, j0, j1, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul = c[:14]
     hist, u_d = delayed_command(state.u_hist, p, i_cmd, dt, c, xp)
 
