@@ -206,6 +206,14 @@ def test_dead_time_weights_follow_a_partial_reset():
         np.testing.assert_array_equal(a, b)
     for a, b in zip(c[14], fresh[14]):
         np.testing.assert_array_equal(a, b)
+    # the largest dead time replaced by a short one: the delay window shrinks, the cache is rebuilt
+    arr["dead_time"][2] = 0.03
+    D.update_period_constants(q, np.array([2]), q._replace_unchecked(dead_time=arr["dead_time"][[2]],
+                                                                     tau_coil=arr["tau_coil"][[2]]))
+    c, fresh = D.period_constants(q, DT, 1), D._constants(q, DT, 1)
+    assert (c[1], c[2]) == (fresh[1], fresh[2]) == (2, 4)
+    for a, b in zip(c[14], fresh[14]):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_table_model_from_yield_curve_reproduces_yield_model():

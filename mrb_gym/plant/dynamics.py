@@ -230,16 +230,15 @@ def update_period_constants(p: PlantParams, ii: np.ndarray, sub: PlantParams) ->
         if old[15] is None:  # nothing per sim
             continue
         new = _constants(sub, *key)
-        d_new, j0, j1 = new[0], old[1], old[2]
-        if np.ndim(d_new) == 1:
-            if math.floor(float(np.min(d_new))) < j0 or math.floor(float(np.max(d_new))) + 1 > j1:
-                del p._cache[key]  # a new dead time outside the delay window: recompute everything once
-                continue
-            # the window stays (it may now be wider than needed: the extra weights are 0)
-            new = new[:14] + (_delay_weights(d_new, j0, j1),)
+        j0, j1 = old[1], old[2]
+        per_sim_d = np.ndim(new[0]) == 1
+        if per_sim_d:
+            new = new[:14] + (_delay_weights(new[0], j0, j1),)  # in the batch's delay window
         block, pos = old[15]
         fresh = _per_sim(new)
         block[:, ii] = np.array([fresh[j] for j in pos])
+        if per_sim_d and (_ArrayOps.floor_min(old[0]), _ArrayOps.ceil_max(old[0])) != (j0, j1):
+            del p._cache[key]  # the delay window moved: recompute everything once, as a fresh batch
 
 
 def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, substeps: int = 1) -> PlantState:
@@ -316,7 +315,8 @@ def delayed_command(u_hist: tuple, p: PlantParams, i_cmd: Scalar, dt: float, c: 
 def lag_substep(u_d: Scalar, i: Scalar, m: Scalar, e_i: Scalar, e_m: Scalar, g: Scalar) -> tuple:
     """(coil current A, magnetic state A) one substep on: the exact solution of the two cascaded
     first-order lags driven by the constant ``u_d`` A (``e_i``, ``e_m``, ``g`` from ``period_constants``)."""
-    return u_d + (i - u_d) * e_i, u_d + (i - u_d) * g + (m - u_d) * e_m
+    di = i - u_d
+    return u_d + di * e_i, u_d + di * g + (m - u_d) * e_m
 
 
 def thermal_step(theta: Scalar, power: Scalar, p: PlantParams, dt: float) -> Scalar:

@@ -33,17 +33,16 @@ def measure(state: PlantState, sensors: SensorParams, noise: tuple | None = None
     s = sensors
     w, t, i = state.omega, state.torque, state.i_coil
     if noise is not None:
-        zs, zt, zi = noise
-        w = w + s.speed_noise * zs
-        t_noise = s.torque_noise * zt
-        i = i + s.current_noise * zi
-    else:
-        t_noise = 0.0
+        w = w + s.speed_noise * noise[0]
+        i = i + s.current_noise * noise[2]
     if s.speed_quant > 0.0:
         w = xp.rint(w / s.speed_quant) * s.speed_quant  # half to even for floats and arrays alike
     if s.torque_clearance > 0.0:
         t = xp.maximum(t - s.torque_clearance, 0.0)
-    t = t + s.torque_offset + t_noise
+    if s.torque_offset:  # adding 0.0 changes no reading (bar the sign of a zero): skipped, a batch op saved
+        t = t + s.torque_offset
+    if noise is not None:
+        t = t + s.torque_noise * noise[1]
     return Measurement(w, t, t / s.torque_arm, i)
 
 
