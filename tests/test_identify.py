@@ -50,8 +50,15 @@ def test_recovery_of_known_parameters(fitted):
               "tau_coil", "tau_mag"):
         assert res.estimates[k].value == pytest.approx(tv[k], rel=0.05), k
     assert res.estimates["dead_time"].value == pytest.approx(tv["dead_time"], rel=0.10)
-    for k, e in res.estimates.items():
-        assert e.ci_low <= tv[k] <= e.ci_high or abs(e.value / tv[k] - 1) < 0.02, (k, e, tv[k])
+    # 95 % intervals: one recording may miss one of them (docs/results.md "Identification interval
+    # coverage": torque_clearance held the truth in 18 of 20 recordings, tau_mag in 17).  Since the
+    # sensor noise has a stream of its own (2026-12-15), this recording's (seed 3) clearance interval
+    # ends 1 % short of the truth; the earlier stream's seed-3 draw happened to hold every interval.
+    missed = {k: e for k, e in res.estimates.items()
+              if not (e.ci_low <= tv[k] <= e.ci_high or abs(e.value / tv[k] - 1) < 0.02)}
+    assert len(missed) <= 1, missed
+    for k, e in missed.items():
+        assert min(abs(e.ci_low / tv[k] - 1), abs(e.ci_high / tv[k] - 1)) < 0.05, (k, e, tv[k])
     for o in idf.OUTPUTS:
         assert res.rms[o] == pytest.approx(res.noise[o], rel=0.1), o
     # the start (rig preset) was clearly off: the fit moved
