@@ -115,7 +115,7 @@ class MRBrakeEnv(gym.Env):
         if not self._started:
             raise ResetNeeded("MRBrakeEnv: call reset() before step()")
         sim = self.sim
-        r, stalled = sim.step(check_scalar_action(action), self.np_random)
+        r, stalled = sim.step(check_scalar_action(action), self._np_random)  # set by reset (the property checks)
         if self.render_mode is not None:
             self._record()
         trunc = not stalled and sim.steps >= sim.horizon  # sim.truncated(), inlined (the hot path)

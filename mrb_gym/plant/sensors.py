@@ -10,7 +10,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .dynamics import PlantState, _ops
+from .dynamics import PlantState, _ArrayOps, _ScalarOps
 from .params import GRAVITY, Scalar, SensorParams
 
 
@@ -29,7 +29,7 @@ def measure(state: PlantState, sensors: SensorParams, noise: tuple | None = None
     band: torques smaller than it are not transmitted to the cell (the paper's explanation
     of the missed small torques).
     """
-    xp = _ops(state.omega)
+    xp = _ArrayOps if isinstance(state.omega, np.ndarray) else _ScalarOps  # _ops, inlined (hot path)
     s = sensors
     w, t, i = state.omega, state.torque, state.i_coil
     if noise is not None:
