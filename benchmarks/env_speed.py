@@ -8,6 +8,8 @@ kind of pre-drawn random actions, so the sampler's cost, about 18 µs a call, do
 env cost; resets included), each id's ratio to Pendulum, and env-steps/s of the numpy vector env
 at n = 1, 64, 1024, 4096 for the cheapest id (MRBrake-v0) and for what training uses
 (MRBrakeRandomized-v0: noise and randomization on).  It imports mrb_gym from this checkout.
+``--best-of K`` adds each id's ratio of its best 1000-step chunk to Pendulum's over K interleaved
+rounds, a figure that holds on a machine busy with other work (the medians do not).
 Targets (2-core machine): every id's ratio >= 1; >= 12 M env-steps/s at n = 4096 with noise and
 randomization on.
 """
@@ -43,6 +45,27 @@ def single_rate(env_id: str, seconds: float) -> float:
     return n / (time.perf_counter() - t0)
 
 
+def best_chunk_ratios(ids: list[str], rounds: int) -> dict[str, float]:
+    """Each id's best 1000-step rate over ``rounds`` interleaved chunks, over Pendulum-v1's: on a
+    machine shared with other work the fastest chunk is the one least disturbed by it."""
+    envs = {}
+    for i in ids + ["Pendulum-v1"]:
+        env = gym.make(i)
+        env.reset(seed=0)
+        env.action_space.seed(0)
+        envs[i] = (env, [env.action_space.sample() for _ in range(1000)])
+    best = dict.fromkeys(envs, 0.0)
+    for _ in range(rounds):
+        for i, (env, actions) in envs.items():
+            t0 = time.perf_counter()
+            for a in actions:
+                _, _, term, trunc, _ = env.step(a)
+                if term or trunc:
+                    env.reset()
+            best[i] = max(best[i], len(actions) / (time.perf_counter() - t0))
+    return {i: best[i] / best["Pendulum-v1"] for i in ids}
+
+
 def render_ms(frames: int = 50) -> float:
     """Median ms per ``render()`` frame of a full 20 s episode's trace (what a video records last)."""
     env = gym.make("MRBrake-v0", render_mode="rgb_array", scenario="paper-10kg-300rpm")
@@ -76,6 +99,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=2.0, help="time per measurement, s")
     ap.add_argument("--repeats", type=int, default=3, help="measurements per env (the median is printed)")
+    ap.add_argument("--best-of", type=int, default=0, metavar="K",
+                    help="also print each id's ratio of best 1000-step chunks over K interleaved rounds")
     a = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}, "
           f"numpy {np.__version__}, gymnasium {gym.__version__}; mrb_gym from {Path(mrb_gym.__file__).parent}")
@@ -90,6 +115,9 @@ def main() -> None:
     for i in ids:
         o = float(np.median(rates[i]))
         print(f"single env  {i:22s} {o:10.0f} steps/s   ratio {o / p:.2f} (target >= 1)")
+    if a.best_of > 0:
+        for i, r in best_chunk_ratios(ids, a.best_of).items():
+            print(f"single env  {i:22s} best of {a.best_of} chunks: ratio {r:.2f} (target >= 1)")
     frame = render_ms()
     print(f"render      MRBrake-v0 rgb_array, 2000 samples drawn   {frame:8.2f} ms/frame (target <= 20 ms)")
     for env_id in ("MRBrake-v0", "MRBrakeRandomized-v0"):
