@@ -166,9 +166,9 @@ def check_scalar_action(a: Any) -> float:
 def check_action(a: Any, shape: tuple) -> np.ndarray:
     """The action as a float64 array; a NaN or infinite command is an error, never a current."""
     arr = _numeric(a)
-    if arr.size != int(np.prod(shape)):
+    if arr.size != math.prod(shape):  # math.prod: np.prod of a tuple cost ~3 µs a vector step
         raise ValueError(f"action must have shape {shape} (coil current in A), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"action contains NaN or infinite coil-current commands: {arr.ravel()[:8]}")
     return arr.reshape(shape)
 
