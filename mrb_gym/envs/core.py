@@ -16,7 +16,7 @@ import numpy as np
 from .. import presets
 from ..plant import dynamics
 from ..plant.params import PlantParams, inertia_for_load
-from ..plant.sensors import measure
+from ..plant.sensors import measure, normal_block, standard_normals
 from ..scenarios import PAPER_TESTS, RandomScenarioSampler, Scenario, resolve
 from ..validation import check_keys
 from . import observation as ob
@@ -166,11 +166,45 @@ def check_scalar_action(a: Any) -> float:
 def check_action(a: Any, shape: tuple) -> np.ndarray:
     """The action as a float64 array; a NaN or infinite command is an error, never a current."""
     arr = _numeric(a)
-    if arr.size != int(np.prod(shape)):
+    if arr.size != math.prod(shape):  # math.prod: np.prod of a tuple cost ~3 µs a vector step
         raise ValueError(f"action must have shape {shape} (coil current in A), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"action contains NaN or infinite coil-current commands: {arr.ravel()[:8]}")
     return arr.reshape(shape)
+
+
+#: Spawn-key word of the sensor-noise stream under an episode generator's seed sequence.
+NOISE_STREAM = 0x6E6F697365  # "noise"
+#: Readings per numpy draw of a single sim's noise stream.
+NOISE_BLOCK = 256
+
+
+def noise_generator(rng: np.random.Generator) -> np.random.Generator:
+    """The sensor-noise generator belonging to the episode generator ``rng``: seeded by a child of
+    ``rng``'s seed sequence (a fixed spawn key, so the same seed gives the same noise, and ``rng``'s
+    own stream is untouched).  A generator without a seed sequence seeds it from one draw."""
+    ss = getattr(rng.bit_generator, "seed_seq", None)
+    if isinstance(ss, np.random.SeedSequence):
+        child = np.random.SeedSequence(ss.entropy, spawn_key=tuple(ss.spawn_key) + (NOISE_STREAM,),
+                                       pool_size=ss.pool_size)
+    else:
+        child = np.random.SeedSequence(int(rng.integers(2**63)))
+    return np.random.Generator(np.random.PCG64(child))
+
+
+class _NoiseStream:
+    """One sim's sensor-noise draws, taken NOISE_BLOCK readings at a time (the same numbers as one
+    ``standard_normals(gen, 1)`` per reading)."""
+
+    def __init__(self, gen: np.random.Generator) -> None:
+        self.gen, self.block, self.k = gen, [], 0
+
+    def next(self) -> list:
+        """[z_speed, z_torque, z_current] for the next reading."""
+        if self.k == len(self.block):
+            self.block, self.k = normal_block(self.gen, NOISE_BLOCK), 0
+        self.k += 1
+        return self.block[self.k - 1]
 
 
 class BatchSim:
@@ -217,6 +251,8 @@ class BatchSim:
         self.has_noise = any(v > 0 for v in (self.sensors.speed_noise, self.sensors.torque_noise,
                                               self.sensors.current_noise))
         self.reward_cfg = reward or RewardConfig()
+        self._neg_k_iae = -(self.dt / self.reward_cfg.iae_scale)  # reward per rad/s of error (kind "iae")
+        self._slew = self.reward_cfg.slew_weight / self.i_max  # reward per A of command change
         max_dt = float(np.max(self.nominal.dead_time))
         if self.randomization is not None:
             max_dt *= 1.0 + self.randomization.dead_time
@@ -227,10 +263,14 @@ class BatchSim:
         if scalar:
             self.params = self.nominal
         else:
-            arrays = {k: np.full(n, float(np.max(getattr(self.nominal, k)))) for k in self._per_env}
-            self.params = self.nominal.replace(**arrays)
-            self._arrays = arrays  # owned here, written in place at resets
+            # the per-env fields are rows of one block (owned here, written in place at resets:
+            # one indexed write for all fields of the sims that restart)
+            self._block = np.array([np.full(n, float(np.max(getattr(self.nominal, k)))) for k in self._per_env])
+            self._arrays = dict(zip(self._per_env, self._block))
+            self.params = self.nominal.replace(**self._arrays)
         self.state: dynamics.PlantState | None = None
+        self._noise_of = None  # the episode generator(s) the noise streams were derived from
+        self._held = None  # (draws, sims): a step's draws held for the sims it restarts next
 
     # -- episode start ------------------------------------------------------
     # ``rng`` is one numpy Generator for the whole batch (the fast path: one draw per step for
@@ -252,9 +292,10 @@ class BatchSim:
                              for k, r in self.randomization.items()})
         return sc, presets.for_scenario(p, sc)
 
-    def _draw_batch(self, rng, ii: np.ndarray, scenario: Scenario | None = None) -> None:
+    def _draw_batch(self, rng, ii: np.ndarray, scenario: Scenario | None = None) -> PlantParams:
         """Episode draws for envs ``ii`` written into the per-env arrays, vectorized: the same
-        numbers as ``_draw`` for one env (same RNG order), without a PlantParams per env."""
+        numbers as ``_draw`` for one env (same RNG order), without a PlantParams per env.
+        Returns the parameters of envs ``ii`` alone."""
         per_env = not isinstance(rng, np.random.Generator)
         if per_env or (scenario is not None and scenario.overrides) or (
                 scenario is None and self.fixed_scenario is not None and self.fixed_scenario.overrides):
@@ -268,23 +309,32 @@ class BatchSim:
                 self.scenarios[k] = sc
                 for name in self._per_env:
                     self._arrays[name][k] = getattr(q, name)
-            self.params._cache.clear()  # the period constants of the rewritten fields are stale
-            return
+            return self._constants_stale(ii, {k: self._arrays[k][ii] for k in self._per_env})
         for k, sc in zip(ii, scs):
             self.scenarios[k] = sc
         m = len(ii)
-        vals = {name: np.full(m, float(getattr(self.nominal, name))) for name in self._per_env}
-        if self.randomization is not None:
-            for f, r in self.randomization.items():
-                vals[f] = vals[f] * rng.uniform(1 - r, 1 + r, m)
+        nom = self.nominal
+        # nominal × U(1 − r, 1 + r) per randomized field (the factors drawn in _draw's order)
+        vals = {f: float(getattr(nom, f)) * rng.uniform(1 - r, 1 + r, m)
+                for f, r in (self.randomization.items() if self.randomization is not None else ())}
         mass = np.array([sc.load_mass for sc in scs])
-        vals["inertia"] = vals["inertia"] + (inertia_for_load(mass) - inertia_for_load(float(self.nominal.load_mass)))
+        vals["inertia"] = vals.get("inertia", float(nom.inertia)) + (
+            inertia_for_load(mass) - inertia_for_load(float(nom.load_mass)))
         vals["load_mass"] = mass
-        sub = self.nominal._replace_unchecked(**vals)
-        vals["drive_speed"] = presets.drive_speed_for(np.array([sc.omega0 for sc in scs]), sub)
-        for name in self._per_env:
-            self._arrays[name][ii] = vals[name]
-        self.params._cache.clear()  # the period constants of the rewritten fields are stale
+        vals["drive_speed"] = presets.drive_speed_for(np.array([sc.omega0 for sc in scs]),
+                                                      nom._replace_unchecked(**vals))
+        self._block[:, ii] = np.array([vals[name] for name in self._per_env])
+        return self._constants_stale(ii, vals)
+
+    def _constants_stale(self, ii: np.ndarray, vals: dict) -> PlantParams:
+        """Envs ``ii``'s fields were rewritten (to ``vals``): update the plant's cached period
+        constants of those envs; returns their parameters."""
+        sub = self.params._replace_unchecked(**vals)
+        if len(ii) == self.n:
+            self.params._cache.clear()
+        else:
+            dynamics.update_period_constants(self.params, ii, sub)
+        return sub
 
     def horizon_of(self, sc: Scenario) -> int:
         """Control periods in scenario ``sc``: its duration in s over dt (the time limit in seconds)."""
@@ -309,27 +359,29 @@ class BatchSim:
             self.scenarios[0], self.params = sc, p
             self.state = dynamics.initial_state(p, sc.omega0, None, dt=self.dt,
                                                 max_dead_time=(self.hist_len - 2) * self.dt)
-            self.t, self.target, self.next_switch = 0.0, sc.targets[0], self._switch_after(sc, 0.0)
+            self.t = 0.0
+            self._set_target(0, sc.targets[0], self._switch_after(sc, 0.0))
             self.last_cmd, self.steps, self.horizon = 0.0, 0, self.horizon_of(sc)
-            m = measure(self.state, self.sensors, self._noise(g))
+            m = measure(self.state, self.sensors, self._noise(g))  # one draw, as a step's reading
             self.prev_speed, self.meas, self.integral = m.speed, m, 0.0
             return
-        self._draw_batch(rng, np.arange(self.n) if mask is None else np.flatnonzero(mask), sc_opt)
+        ii = np.arange(self.n) if mask is None else np.flatnonzero(mask)
+        sub = self._draw_batch(rng, ii, sc_opt)
         if mask is None:
             self.t = np.zeros(self.n)
-            self.target = np.array([s.targets[0] for s in self.scenarios])
-            self.next_switch = np.array([self._switch_after(s, 0.0) for s in self.scenarios])
+            self.target, self._band, self._live = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n, bool)
+            self._switch_at, self._quiet = np.zeros(self.n), math.inf
+            self._set_target(ii, [s.targets[0] for s in self.scenarios],
+                             [self._switch_after(s, 0.0) for s in self.scenarios])
             self.last_cmd = np.zeros(self.n)
             self.steps = np.zeros(self.n, dtype=np.int64)
             self.horizon = np.array([self.horizon_of(s) for s in self.scenarios], dtype=np.int64)
             self.names = np.array([s.name for s in self.scenarios], dtype=object)
             self.state = dynamics.initial_state(self.params, np.array([s.omega0 for s in self.scenarios]),
                                                 self.n, dt=self.dt, max_dead_time=(self.hist_len - 2) * self.dt)
-            m = measure(self.state, self.sensors, self._noise(rng))
+            m = measure(self.state, self.sensors, self._start_noise(rng, np.arange(self.n)))
             self.prev_speed, self.meas, self.integral = m.speed, m, np.zeros(self.n)
             return
-        ii = np.flatnonzero(mask)
-        sub = self.params._replace_unchecked(**{k: self._arrays[k][ii] for k in self._per_env})
         fresh = dynamics.initial_state(sub, np.array([self.scenarios[k].omega0 for k in ii]), len(ii),
                                        dt=self.dt, max_dead_time=(self.hist_len - 2) * self.dt)
         st = self.state
@@ -338,14 +390,15 @@ class BatchSim:
         for arr in st.u_hist:
             arr[ii] = 0.0
         self.t[ii] = 0.0
-        self.target[ii] = [self.scenarios[k].targets[0] for k in ii]
-        self.next_switch[ii] = [self._switch_after(self.scenarios[k], 0.0) for k in ii]
+        scs = [self.scenarios[k] for k in ii]
+        self._set_target(ii, [sc.targets[0] for sc in scs], [self._switch_after(sc, 0.0) for sc in scs])
         self.last_cmd[ii] = 0.0
         self.steps[ii] = 0
-        self.horizon[ii] = [self.horizon_of(self.scenarios[k]) for k in ii]
-        self.names[ii] = [self.scenarios[k].name for k in ii]
-        z = self._noise(rng, mask)
-        m = measure(fresh, self.sensors, None if z is None else (z[0][ii], z[1][ii], z[2][ii]))
+        self.horizon[ii] = [self.horizon_of(sc) for sc in scs]
+        self.names = self.names.copy()  # a new array: the last info's "scenario" keeps its names
+        self.names[ii] = [sc.name for sc in scs]
+        m = measure(fresh, self.sensors, self._start_noise(rng, ii))
+        self.prev_speed = self.prev_speed.copy()  # it is the last info's "speed_measured"
         self.prev_speed[ii] = m.speed
         self.integral[ii] = 0.0
         for arr, new in zip(self.meas, m):
@@ -356,26 +409,56 @@ class BatchSim:
         later = [s for s in sc.times if s > t + 1e-12]
         return later[0] if later else math.inf
 
-    def _noise(self, rng, active: np.ndarray | None = None):
-        """Standard-normal draws (speed, torque, current) for the sims, or None without noise.
+    # -- sensor noise: a stream of its own, derived from the episode stream --------------------
+    # The noise is drawn from a generator derived from the episode generator's seed
+    # (``noise_generator``), not from the episode generator itself: reset(seed=s) still fixes
+    # both, the episode draws (scenario, randomization) no longer depend on the noise, and a single
+    # sim draws its noise in blocks (one numpy call per NOISE_BLOCK steps, not one per step).  Every
+    # reading takes one draw, at a step or at an episode start; in the vector env's next-step
+    # autoreset a restarting sim's first reading takes the draw of the step that discards its
+    # action, so each sim takes one draw per step, as a single env does.
+    def _noise_streams(self, rng) -> None:
+        """(Re)derive the noise streams when the episode generator(s) ``rng`` are new ones."""
+        if rng is self._noise_of:
+            return
+        self._noise_of, self._held = rng, None
+        if isinstance(rng, np.random.Generator) and not self.scalar:
+            self._noise_gen = noise_generator(rng)  # one stream for the batch (the fast path)
+        else:  # one stream per sim, each as a single env seeded like its generator draws it
+            self._streams = [_NoiseStream(noise_generator(g)) for g in ([rng] if self.scalar else rng)]
 
-        ``active`` (n,) bool: only those sims draw (the others get 0); with per-sim generators
-        an inactive sim draws nothing, so a sim being reset keeps its stream.
-        """
+    def _noise(self, rng, active: np.ndarray | None = None):
+        """Standard-normal draws (speed, torque, current) for every sim's reading after a step, or
+        None without noise.  ``active`` (n,) bool: the sims whose step counts; the others are
+        about to restart, and with one stream for the batch their draws are held for that."""
         if not self.has_noise:
             return None
+        if rng is not self._noise_of:
+            self._noise_streams(rng)
         if self.scalar:
-            return tuple(rng.standard_normal(3).tolist())
+            return self._streams[0].next()
         if isinstance(rng, np.random.Generator):
-            if active is None or active.all():
-                z = rng.standard_normal((3, self.n))
+            z = standard_normals(self._noise_gen, self.n)
+            self._held = None if active is None else (z, np.flatnonzero(~active))
+            return (z[0], z[1], z[2])
+        z = np.zeros((3, self.n))
+        for k in (range(self.n) if active is None else np.flatnonzero(active)):
+            z[:, k] = self._streams[k].next()
+        return (z[0], z[1], z[2])
+
+    def _start_noise(self, rng, ii: np.ndarray):
+        """Draws for the first readings of sims ``ii`` (an episode start), or None without noise."""
+        if not self.has_noise:
+            return None
+        self._noise_streams(rng)
+        if isinstance(rng, np.random.Generator):
+            held, self._held = self._held, None
+            if held is not None and np.array_equal(held[1], ii):  # the restarts of a next-step autoreset
+                z = held[0][:, ii]
             else:
-                z = np.zeros((3, self.n))
-                z[:, active] = rng.standard_normal((3, int(active.sum())))
+                z = standard_normals(self._noise_gen, len(ii))
         else:
-            z = np.zeros((3, self.n))
-            for k in (range(self.n) if active is None else np.flatnonzero(active)):
-                z[:, k] = rng[k].standard_normal(3)
+            z = np.array([self._streams[k].next() for k in ii]).T
         return (z[0], z[1], z[2])
 
     # -- one control period ---------------------------------------------------
@@ -392,57 +475,90 @@ class BatchSim:
         """Apply coil-current commands (A, already checked finite); returns (reward, terminated).
 
         ``active`` (n,) bool: the sims whose step counts (the others are about to be reset and
-        draw no sensor noise); default all.
+        take their noise draw for their first reading); default all.
         """
-        p, cfg = self.params, self.reward_cfg
+        cfg = self.reward_cfg
         phi0 = cfg.potential(self.state.omega - self.target) if cfg.shaping_decel else 0.0
-        if self.scalar:
-            u = min(max(float(action), 0.0), self.i_max)
-        else:
-            u = np.minimum(np.maximum(action, 0.0), self.nominal.i_max)
-        self.state = dynamics.step(self.state, p, u, self.dt, self.substeps)
-        self.t = self.t + self.dt
-        self.steps = self.steps + 1
-        if self.scalar:
-            if self.t >= self.next_switch - 1e-9:
-                sc = self.scenarios[0]
-                self.target = sc.target_at(self.t + 1e-9)
-                self.next_switch = self._switch_after(sc, self.t + 1e-9)
-        elif np.any(self.t >= self.next_switch - 1e-9):
-            for k in np.flatnonzero(self.t >= self.next_switch - 1e-9):
-                sc = self.scenarios[k]
-                self.target[k] = sc.target_at(self.t[k] + 1e-9)
-                self.next_switch[k] = self._switch_after(sc, self.t[k] + 1e-9)
-        w = self.state.omega
-        err = w - self.target
-        iae, k_iae = cfg.kind == "iae", self.dt / cfg.iae_scale
-        if self.scalar:
-            ae = abs(err)
-            r = -ae * k_iae if iae else -min(ae / cfg.error_scale, 1.0)
-            stalled = w < cfg.stall_speed and self.target > 5.0
-            if cfg.slew_weight:
-                r -= cfg.slew_weight / self.i_max * abs(u - self.last_cmd)
-            if cfg.current_weight:
-                r -= cfg.current_weight * (u / self.i_max) ** 2
-            if stalled:  # the episode ends: charge the final error for the rest of the test (charged_iae)
-                r -= ae * k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty
-        else:
-            ae = np.abs(err)
-            r = -ae * k_iae if iae else -np.minimum(ae * (1.0 / cfg.error_scale), 1.0)
-            stalled = (w < cfg.stall_speed) & (self.target > 5.0)
-            if cfg.slew_weight:
-                r -= cfg.slew_weight / self.i_max * np.abs(u - self.last_cmd)
-            if cfg.current_weight:
-                r -= cfg.current_weight * (u / self.i_max) ** 2
-            if stalled.any():
-                r -= stalled * (ae * k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty)
+        r, stalled, u, err = self._step_one(action) if self.scalar else self._step_batch(action)
         if cfg.shaping_decel:
             r = r + cfg.shaping_gamma * cfg.potential(err) * (1 - stalled) - phi0
         self.last_cmd = u
         self.prev_speed = self.meas.speed
-        self.meas = measure(self.state, self.sensors, self._noise(rng, active))
-        self.integral = ob.integrate_error(self.integral, self.meas.speed, self.target, u, self.i_max, self.dt)
+        self.meas = m = measure(self.state, self.sensors, self._noise(rng, active))
+        self.integral = ob.integrate_error(self.integral, m.speed, self.target, u, self.i_max, self.dt,
+                                           band=self._band)
         return r, stalled
+
+    def _step_one(self, action: float) -> tuple:
+        """``step`` of the scalar sim: (reward, stalled, command A, true error rad/s)."""
+        cfg = self.reward_cfg
+        u = min(max(action, 0.0), self.i_max)
+        self.state = dynamics.step(self.state, self.params, u, self.dt, self.substeps)
+        self.t += self.dt
+        self.steps += 1
+        if self.t >= self._switch_at:
+            sc = self.scenarios[0]
+            self._set_target(0, sc.target_at(self.t + 1e-9), self._switch_after(sc, self.t + 1e-9))
+        w = self.state.omega
+        err = w - self.target
+        ae = abs(err)
+        iae = cfg.kind == "iae"
+        r = ae * self._neg_k_iae if iae else -min(ae / cfg.error_scale, 1.0)
+        stalled = w < cfg.stall_speed and self._live
+        if cfg.slew_weight:
+            r -= self._slew * abs(u - self.last_cmd)
+        if cfg.current_weight:
+            r -= cfg.current_weight * (u / self.i_max) ** 2
+        if stalled:  # the episode ends: charge the final error for the rest of the test (charged_iae)
+            r -= ae * -self._neg_k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty
+        return r, stalled, u, err
+
+    def _step_batch(self, action: np.ndarray) -> tuple:
+        """``step`` of the array sims: (rewards, stalled, commands A, true errors rad/s)."""
+        cfg = self.reward_cfg
+        u = np.minimum(np.maximum(action, 0.0), self.nominal.i_max)
+        self.state = dynamics.step(self.state, self.params, u, self.dt, self.substeps)
+        self.t = self.t + self.dt  # a new array: the last info's "time" keeps its values
+        self.steps += 1
+        self._quiet -= 1.0
+        if self._quiet < 2.0:  # a target switch may be due within two steps: check exactly
+            self._switch_targets()
+        w = self.state.omega
+        err = w - self.target
+        ae = np.abs(err)
+        iae = cfg.kind == "iae"
+        r = ae * self._neg_k_iae if iae else -np.minimum(ae * (1.0 / cfg.error_scale), 1.0)
+        stalled = (w < cfg.stall_speed) & self._live
+        if cfg.slew_weight:
+            r -= self._slew * np.abs(u - self.last_cmd)
+        if cfg.current_weight:
+            r -= cfg.current_weight * (u / self.i_max) ** 2
+        if stalled.any():
+            r -= stalled * (ae * -self._neg_k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty)
+        return r, stalled, u, err
+
+    # -- targets: the quantities that change only when a target does are kept with it ------
+    def _set_target(self, k, target, next_switch) -> None:
+        """Sim ``k``'s (an index, or indices; 0 for the scalar sim) target (rad/s) and next switch (s)."""
+        band = np.maximum(ob.BAND_REL * np.asarray(target), ob.BAND_MIN)
+        if self.scalar:
+            self.target, self._live, self._band = target, target > 5.0, float(band)
+            self._switch_at = next_switch - 1e-9
+            return
+        self.target = self.target.copy()  # not written in place: the last info's "target" keeps its values
+        self.target[k], self._live[k], self._band[k] = target, np.asarray(target) > 5.0, band
+        self._switch_at[k] = np.asarray(next_switch) - 1e-9
+        gap = np.min(self._switch_at[k] - self.t[k]) / self.dt  # steps until the earliest new switch
+        self._quiet = min(self._quiet, float(gap))
+
+    def _switch_targets(self) -> None:
+        """Switch the targets of the sims whose next switch has come; re-arm the quiet count."""
+        due = np.flatnonzero(self.t >= self._switch_at)
+        if len(due):
+            tt = self.t[due] + 1e-9
+            self._set_target(due, [self.scenarios[k].target_at(t) for k, t in zip(due, tt)],
+                             [self._switch_after(self.scenarios[k], t) for k, t in zip(due, tt)])
+        self._quiet = float(np.min(self._switch_at - self.t)) / self.dt
 
     def info(self) -> dict:
         """True physical signals (SI), for logging and metrics; the policy never sees these.
@@ -454,4 +570,4 @@ class BatchSim:
         return {"speed": s.omega, "torque": s.torque, "current": s.i_coil, "temperature": s.theta,
                 "target": self.target, "command": self.last_cmd, "time": self.t,
                 "speed_measured": self.meas.speed, "torque_measured": self.meas.torque,
-                "scenario": self.scenarios[0].name if self.scalar else self.names.copy()}
+                "scenario": self.scenarios[0].name if self.scalar else self.names}  # never written in place
