@@ -149,3 +149,50 @@ def test_time_optimal_rejects_multistep():
     sc = Scenario("two", 120.0, (0.0, 5.0), (80.0, 40.0))
     with pytest.raises(ValueError, match="multi-step"):
         time_optimal(sc)
+
+
+def _reference_pid(ws, es, dt, kp, ki, kd, tau, i_max):
+    """The paper PID + shifting rule written out once more, a scalar loop over the decoded speeds:
+    derivative of the measured speed through a first-order filter of ``tau`` s, conditional
+    integration while unsaturated, the integrator clamped to [0, i_max/ki], 0 A while e <= 0."""
+    a = tau / (tau + dt)
+    integ, prev, deriv, out = 0.0, None, 0.0, []
+    for w, e in zip(ws, es):
+        dw = 0.0 if prev is None else (w - prev) / dt
+        deriv = a * deriv + (1.0 - a) * dw
+        prev = w
+        u_raw = kp * e + ki * integ + kd * deriv
+        out.append(min(max(u_raw, 0.0), i_max) if e > 0 else 0.0)
+        if e > 0 and 0.0 < u_raw < i_max:
+            integ += e * dt
+        integ = min(max(integ, 0.0), i_max / ki)
+    return np.array(out)
+
+
+def _trace_pid(w, wd, dt, i_max, kp, ki, kd, tau):
+    o = ob.build_observation(w, np.r_[w[0], w[:-1]], np.full_like(w, wd), 0 * w, 0 * w, 0 * w, 0 * w, dt, i_max)
+    ws, _, es = ob.speeds_from_observation(o)
+    pid = PaperPID(dt=dt, i_max=i_max, kp=kp, ki=ki, kd=kd, deriv_tau=tau)
+    got = np.array([pid.predict(o[k])[0].item() for k in range(len(w))])
+    return got, _reference_pid(ws, es, dt, kp, ki, kd, tau, i_max), pid
+
+
+def test_paper_pid_law_step_by_step():
+    """Every term of the law against the written-out reference, on speed traces that exercise
+    them: a strong derivative (fast deceleration: the output driven below 0 A), saturation at i_max,
+    the integrator pushed against its clamp, the error crossing zero (brake off), and small currents
+    under 1 A."""
+    dt, i_max, wd = 0.01, 8.0, 60.0
+    t = np.arange(120) * dt
+    w = wd + 30.0 * np.exp(-t / 0.3) * np.cos(2 * np.pi * t / 0.9)  # decaying, crosses the target
+    w[40:60] = wd + 0.5  # a small steady error: the integrator winds to its clamp
+    got, want, pid = _trace_pid(w, wd, dt, i_max, kp=0.5, ki=40.0, kd=0.6, tau=0.02)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    assert pid._integ[0] == pytest.approx(i_max / 40.0)  # held at its clamp (frozen while off)
+    # a slow approach with a weak integrator: currents of a fraction of an ampere
+    w2 = wd + 0.4 + 0.2 * np.cos(t)
+    got2, want2, _ = _trace_pid(w2, wd, dt, i_max, kp=1.0, ki=2.0, kd=0.05, tau=0.02)
+    np.testing.assert_allclose(got2, want2, rtol=1e-5, atol=1e-6)
+    # the traces do reach each regime (else the comparisons above would prove little)
+    both = np.r_[want, want2]
+    assert (both == i_max).any() and (both == 0.0).any() and ((both > 0.0) & (both < 1.0)).sum() > 20
