@@ -2,6 +2,8 @@
 the tuned PI's margins against python-control, and the time-optimal bound."""
 from __future__ import annotations
 
+import copy
+
 import control
 import numpy as np
 import pytest
@@ -196,3 +198,50 @@ def test_paper_pid_law_step_by_step():
     # the traces do reach each regime (else the comparisons above would prove little)
     both = np.r_[want, want2]
     assert (both == i_max).any() and (both == 0.0).any() and ((both > 0.0) & (both < 1.0)).sum() > 20
+
+
+def test_batched_controllers_clear_only_the_rows_whose_episode_starts():
+    """In a vector env each row is its own episode: ``episode_start`` clears that row's memory
+    (integrator, previous speed, derivative filter) and no other's, for the PID and the road
+    baselines alike; actions are float32, (1,) for one observation and (n, 1) for a batch."""
+    pid = PaperPID(ki=0.5, kd=0.03)
+    o = _obs([60.1, 60.1, 60.1], [60.0, 60.0, 60.0])  # e = 0.1 rad/s: unsaturated, integrating
+    for _ in range(50):
+        pid.predict(o)
+    integ, prev = pid._integ.copy(), pid._prev.copy()
+    assert (integ > 0).all() and np.isfinite(prev).all()
+    pid.predict(o, episode_start=np.array([False, True, False]))
+    # row 1 starts again: one step's integral (e·dt) and no previous speed; rows 0 and 2 go on
+    assert pid._integ[1] == pytest.approx(0.1 * 0.01, rel=1e-3) and pid._integ[0] == pid._integ[2] > integ[0]
+    pid.predict(o, episode_start=np.array([False, False, False]))  # no start: memory kept everywhere
+    assert pid._integ[1] > 0.0
+    u, _ = pid.predict(o)
+    assert u.shape == (3, 1) and u.dtype == np.float32
+    u1, _ = PaperPID().predict(_obs([70.0], [60.0])[0])
+    assert u1.shape == (1,) and u1.dtype == np.float32
+    # the road's stateful baselines follow the same rule (their memory attribute, per row)
+    from baselines.abs import ABSRule, SlipPI
+    from mrb_gym.envs.road import MRBrakeRoadVectorEnv
+
+    venv = MRBrakeRoadVectorEnv(num_envs=2, surface="dry-asphalt", v0=20.0)
+    obs, _ = venv.reset(seed=0)
+    for pol, attr in ((ABSRule.for_preset("vehicle"), "_u"), (SlipPI.for_preset("vehicle"), "_z")):
+        for _ in range(30):
+            pol.predict(obs)
+        kept = copy.deepcopy(pol)
+        kept.predict(obs)  # the same step without a start
+        pol.predict(obs, episode_start=np.array([True, False]))
+        fresh = type(pol).for_preset("vehicle")
+        fresh.predict(obs[:1])  # one step from a cleared memory
+        assert getattr(pol, attr)[0] == pytest.approx(getattr(fresh, attr)[0])  # row 0 cleared
+        assert getattr(pol, attr)[1] == getattr(kept, attr)[1]  # row 1 untouched
+        assert getattr(kept, attr)[0] != pytest.approx(getattr(fresh, attr)[0])  # (so clearing showed)
+
+
+def test_paper_pid_without_integral_or_at_another_period():
+    """ki = 0 (a PD with the shifting rule) runs (no division by ki), and ``for_plant`` keeps the period."""
+    pid = PaperPID(ki=0.0)
+    for _ in range(10):
+        u, _ = pid.predict(_obs([70.0], [60.0]))
+    assert u.item() == pytest.approx(min(44.0 * 10.0, 8.0))
+    assert PaperPID.for_plant(presets.get_params("rig"), dt=0.02).dt == 0.02
