@@ -245,3 +245,11 @@ def test_paper_pid_without_integral_or_at_another_period():
         u, _ = pid.predict(_obs([70.0], [60.0]))
     assert u.item() == pytest.approx(min(44.0 * 10.0, 8.0))
     assert PaperPID.for_plant(presets.get_params("rig"), dt=0.02).dt == 0.02
+
+
+@pytest.mark.parametrize("kwargs, name", [({"dt": -0.01}, "dt"), ({"dt": 0.0}, "dt"), ({"i_max": float("nan")}, "i_max"),
+                                          ({"deriv_tau": -1.0}, "deriv_tau"), ({"kp": -1.0}, "kp"),
+                                          ({"ki": float("inf")}, "ki"), ({"kd": -0.1}, "kd")])
+def test_paper_pid_refuses_bad_gains_naming_them(kwargs, name):
+    with pytest.raises(ValueError, match=rf"PaperPID\.{name} must be"):
+        PaperPID(**kwargs)
