@@ -236,6 +236,16 @@ def test_batched_controllers_clear_only_the_rows_whose_episode_starts():
         assert getattr(pol, attr)[0] == pytest.approx(getattr(fresh, attr)[0])  # row 0 cleared
         assert getattr(pol, attr)[1] == getattr(kept, attr)[1]  # row 1 untouched
         assert getattr(kept, attr)[0] != pytest.approx(getattr(fresh, attr)[0])  # (so clearing showed)
+    # abs-pid passes the starts on to its inner paper PID (its derivative filter shows the clearing)
+    from baselines.abs import WheelSpeedPID
+
+    pol = WheelSpeedPID.for_preset("vehicle")
+    for _ in range(30):
+        obs, *_ = venv.step(pol.predict(obs)[0])
+    kept = copy.deepcopy(pol)
+    kept.predict(obs)
+    pol.predict(obs, episode_start=np.array([True, False]))
+    assert pol.pid._deriv[0] == 0.0 != kept.pid._deriv[0] and pol.pid._deriv[1] == kept.pid._deriv[1]
 
 
 def test_paper_pid_without_integral_or_at_another_period():
