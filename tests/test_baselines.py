@@ -263,3 +263,35 @@ def test_paper_pid_without_integral_or_at_another_period():
 def test_paper_pid_refuses_bad_gains_naming_them(kwargs, name):
     with pytest.raises(ValueError, match=rf"PaperPID\.{name} must be"):
         PaperPID(**kwargs)
+
+
+@pytest.mark.parametrize("target", [20.0, 60.0, 100.0, 126.0, 127.0, 127.4])
+def test_holding_current_balances_the_drive(target):
+    """The hold current makes drive = brake + bearing torque at the target (to 1e-6 N·m), down to the
+    fractions of an ampere near the drive's free speed."""
+    from mrb_gym.bounds import holding_current
+    from mrb_gym.plant import dynamics
+
+    p = presets.get_params("rig")
+    i, ok = holding_current(p, target, 30.0)
+    assert ok and 0.0 < i < float(p.i_max)
+    net = dynamics.drive_torque(target, p) - dynamics.brake_torque(target, i, 30.0, p) - dynamics.bearing_torque(target, p)
+    assert abs(net) < 1e-6
+
+
+def test_holding_current_at_the_edges_and_the_bound_checks_its_step():
+    from mrb_gym.bounds import BOUND_DT, holding_current, time_optimal
+
+    p = presets.get_params("rig")
+    assert holding_current(p, 5000.0, 30.0) == (0.0, True)  # above the drive's free speed: no brake needed
+    assert holding_current(p.replace(i_max=1.0), 20.0, 30.0) == (1.0, False)  # 1 A cannot hold 20 rad/s
+    sc = PAPER_TESTS["paper-10kg-300rpm"]
+    for bad in (0.0, -1e-3, 0.02):
+        with pytest.raises(ValueError, match="dt"):
+            time_optimal(sc, p, dt=bad)
+    to = time_optimal(sc, p)
+    n = int(round(sc.duration / BOUND_DT))
+    assert to.t.shape == to.speed.shape == to.torque.shape == to.command.shape == (n,)
+    assert to.t[0] == pytest.approx(BOUND_DT) and to.t[-1] == pytest.approx(sc.duration)
+    assert np.all(np.isfinite(to.torque)) and to.torque[: n // 4].min() > 0.0  # braking at full current
+    assert (to.command[to.t <= to.t_switch] == float(p.i_max)).all()
