@@ -68,11 +68,6 @@ class LoopConfig:
 WALL = WallClock()
 
 
-def wait_until(deadline: float, spin: float) -> None:
-    """Sleep to ``spin`` s before ``deadline`` (perf_counter seconds), then busy-wait."""
-    WALL.wait_until(deadline, spin)
-
-
 def _enable(rig: RigIO, sup: Supervisor, timeout: float, clock=WALL) -> None:
     rig.write(0.0, False)  # clears a latched watchdog on the rig
     t_end = clock.now() + timeout
@@ -211,19 +206,15 @@ class _Run:
         r = self.rig.read()
         t_r1 = clock.now()
         read = t_r1 - t_r0
-        trip = TickRecord(k, t, wake, read, reading=r, target=target, command=self.last_cmd, event="trip")
         try:
             sup.check_reading(r)
             a, _ = self.policy.predict(self.observe(r, target, self.last_cmd), episode_start=self.start,
                                        deterministic=True)
             self.start = np.array([False])
             u = sup.command(a)
-        except Trip:
-            self.log.write(trip)
-            raise
-        except RunComplete:
-            trip.event = "stop"
-            self.log.write(trip)
+        except (Trip, RunComplete) as e:  # the tick's reading is logged, no command sent
+            self.log.write(TickRecord(k, t, wake, read, reading=r, target=target, command=self.last_cmd,
+                                      event="stop" if isinstance(e, RunComplete) else "trip"))
             raise
         action = float(np.asarray(a, dtype=np.float64).reshape(-1)[0])
         t_c = clock.now()

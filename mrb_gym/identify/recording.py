@@ -10,7 +10,6 @@ from hw_adapter.simrig import SimRig
 from hw_adapter.supervisor import Limits, Supervisor
 
 from ..plant.params import PlantParams
-from ..presets import get_params
 from ..scenarios import PAPER_TESTS
 from .replay import PLANT_DT
 
@@ -47,8 +46,6 @@ def synthesize_log(path: "str | Path", params: "str | PlantParams", policy, *, s
         Round trip of one request, s (a tick's read and its write each take one; 0.2 ms, Modbus TCP on
         loopback).
     """
-    if isinstance(params, str):
-        params = get_params(params)
     rig = SimRig(preset=params, scenario=PAPER_TESTS[scenario], dt=dt, seed=seed, latency=latency)
     rig.connect(check=False)
     rig.clock.advance(idle)
