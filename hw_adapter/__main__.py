@@ -301,10 +301,13 @@ def _check_road_args(a) -> RunSetup:
     a.preset, a.scenario = rr.preset.name, rr.scenario.name  # what a spawned emulator is started with
     duration = rr.time_limit if a.duration is None else a.duration  # s; the run ends at the stop speed
     check_range("duration", duration)
+    from .emulator import check_road_map
+
     regmap = load_regmap(a.map or rm.MAPS_DIR / "road.toml")
-    if not regmap.has("vehicle_speed"):
-        raise UsageError(f"--road: map {regmap.source} has no vehicle_speed signal (a road-load rig serves the "
-                         "vehicle speed: see hw_adapter/maps/road.toml)")
+    try:
+        check_road_map(regmap, road=True)  # the emulator's own check: a road-load rig serves the vehicle speed
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     limits = _limits(a, rr.i_max, regmap, rr.limit_defaults)
     log_path = choose_log_path(a.log, Path(f"runs/hw/road-{rr.scenario.name.replace('>', '_to_')}-"
                                            f"{Path(a.policy).stem}.csv"), a.force)

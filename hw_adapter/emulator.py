@@ -95,7 +95,7 @@ class RigEmulator:
             raise ValueError(f"watchdog must be in (0, 65.535] s, got {watchdog!r}")
         self.map = regmap or rm.default_map()
         self.road = road
-        _check_road_map(self.map, road is not None)
+        check_road_map(self.map, road is not None)
         self.sim = road if road is not None else _rig_sim(preset, scenario, dt, noise, ideal_sensors)
         self.rng = np.random.default_rng(seed)
         self.sim.reset(self.rng)
@@ -361,7 +361,7 @@ def _rig_sim(preset, scenario, dt: float, noise: bool, ideal_sensors: bool):
     return BatchSim(1, preset=preset, scenario=scenario, scalar=True, dt=dt, noise=noise)
 
 
-def _check_road_map(m: rm.RegisterMap, road: bool) -> None:
+def check_road_map(m: rm.RegisterMap, road: bool) -> None:
     """ValueError unless the map and the plant agree on road-load signals."""
     served = [n for n in rm.ROAD_SIGNALS if m.has(n)]
     if road and not m.has("vehicle_speed"):
