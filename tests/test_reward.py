@@ -85,3 +85,28 @@ def test_saturated_shape_is_still_available_and_validated():
         RewardConfig(kind="dense")
     with pytest.raises(ValueError, match="iae_scale"):
         RewardConfig(iae_scale=0.0)
+
+
+@pytest.mark.parametrize("preset", ["paper", "rig"])
+def test_shaping_changes_a_return_only_by_the_potentials_of_its_ends(preset):
+    # train.py's default reward: Φ = −e²/(2a) added as Φ(s') − Φ(s) (shaping_gamma 1).  Over an episode
+    # it must telescope to Φ(s_T) − Φ(s_0) (Φ = 0 after a stall), so it cannot change the ranking.
+    sc = PAPER_TESTS["paper-10kg-500rpm"]
+    a = 12.0  # rad/s²
+    plain_env = MRBrakeEnv(preset=preset, scenario=sc)
+    shaped_env = MRBrakeEnv(preset=preset, scenario=sc, reward=RewardConfig(shaping_decel=a))
+    shaped_env.reset(seed=2)
+    e0 = shaped_env.sim.state.omega - shaped_env.sim.target  # rad/s, at the start of the episode
+    assert e0 > 50.0
+    plain, shaped, stalls = [], [], 0
+    for pol in (PaperPID(), Constant(2.5), Constant(3.5), Constant(8.0)):
+        ret0, _, term0 = episode(plain_env, pol, seed=2)
+        ret1, _, term1 = episode(shaped_env, pol, seed=2)
+        assert term0 == term1
+        stalls += term1
+        e_end = 0.0 if term1 else shaped_env.sim.state.omega - shaped_env.sim.target
+        assert ret1 - ret0 == pytest.approx(-(e_end ** 2) / (2 * a) + e0 ** 2 / (2 * a), rel=1e-9, abs=1e-6)
+        plain.append(ret0)
+        shaped.append(ret1)
+    assert stalls == 1  # constant 8 A stalls: the Φ = 0 after a stall is in the sum
+    assert list(np.argsort(shaped)) == list(np.argsort(plain))
