@@ -368,3 +368,135 @@ def test_observation_tracker_matches_the_env():
         u = 8.0 if e > 5.0 else float(np.clip(2.7 + 0.8 * e, 0.5, 7.5))
         sim.step(u, rng)
     assert nonzero > 500
+
+
+# --- the batched step against the scalar one, setting by setting --------------------------------
+# The single env steps the scalar path of BatchSim and the vector env the array path: two codes for
+# one plant and one reward.  Every reward term, the integrator's substeps, target switches within an
+# episode and scenario overrides must agree step by step, including at a stall.
+STAIRS = Scenario("stairs", 127.5, (0.0, 6.0, 12.0), (90.0, 60.0, 35.0), 10.0, 14.0)
+THICK = Scenario("thick-fluid", 127.5, (0.0,), (60.0,), 10.0, 20.0, overrides=(("viscosity", 0.4),))
+
+
+@pytest.mark.parametrize("kwargs", [
+    dict(scenario="paper-10kg-300rpm", reward=mrb_gym.envs.core.RewardConfig(
+        kind="saturated", current_weight=0.05, slew_weight=0.01, stall_penalty=50.0)),
+    dict(scenario=STAIRS, substeps=2, reward=mrb_gym.envs.core.RewardConfig(shaping_decel=12.0, current_weight=0.02)),
+    dict(scenario=STAIRS, preset="rig", randomize=True),
+    dict(scenario=THICK, preset="rig", randomize=True),
+], ids=["saturated+current+slew", "stairs+substeps+shaping", "stairs-rig-randomized", "override-rig-randomized"])
+@pytest.mark.parametrize("policy", ["random", "full"])
+def test_batched_step_equals_scalar_step_for_every_setting(kwargs, policy):
+    single = MRBrakeEnv(**kwargs)
+    vec = MRBrakeVectorEnv(num_envs=1, **kwargs)
+    o1, _ = single.reset(seed=5)
+    o2, _ = vec.reset(seed=5)
+    rng = np.random.default_rng(1)
+    keys = [k for k in mrb_gym.envs.core.INFO_KEYS if k != "scenario"]
+    for k in range(5000):
+        a = (rng.uniform(0, 8, 1) if policy == "random" else np.array([8.0])).astype(np.float32)
+        o1, r1, t1, tr1, i1 = single.step(a)
+        o2, r2, t2, tr2, i2 = vec.step(a[None])
+        np.testing.assert_allclose(o1, o2[0], rtol=1e-5, atol=1e-6)
+        assert r1 == pytest.approx(r2[0], rel=1e-9, abs=1e-12), f"reward at step {k}"
+        assert [i1[q] for q in keys] == pytest.approx([i2[q][0] for q in keys], rel=1e-9, abs=1e-12)
+        assert (t1, tr1) == (bool(t2[0]), bool(tr2[0]))
+        if t1 or tr1:
+            break
+    assert t1 or tr1
+    if kwargs["scenario"] is STAIRS:
+        assert i1["target"] == 35.0 or t1  # the targets switched on the way (6 s, 12 s)
+    if policy == "full" and kwargs["scenario"] == "paper-10kg-300rpm":
+        assert t1  # the stall and its penalty are in the comparison
+
+
+def test_vector_sub_envs_that_end_apart_each_follow_their_single_env():
+    # three sub-envs, own seeds, ending at different steps (one stalls at full current, one has a
+    # shorter cap): an autoreset must restart only the sub-env that ended
+    n, seeds = 3, [3, 40, 500]
+    singles = [MRBrakeEnv(scenario="random") for _ in range(n)]
+    vec = MRBrakeVectorEnv(num_envs=n, scenario="random", max_episode_steps=700)
+    obs = [s.reset(seed=x)[0] for s, x in zip(singles, seeds)]
+    ov, _ = vec.reset(seed=seeds)
+    ends: list[list[int]] = [[] for _ in range(n)]
+    pending = [False] * n
+    for k in range(1800):
+        acts = np.array([[8.0], [2.0 if k % 50 < 25 else 6.0], [3.0]], np.float32)
+        ov, rv, tv, trv, iv = vec.step(acts)
+        for j, s in enumerate(singles):
+            if pending[j]:  # the vector env's reset step for sub-env j
+                obs[j], _ = s.reset()
+                pending[j] = False
+                assert rv[j] == 0.0 and iv["time"][j] == 0.0
+            else:
+                obs[j], r, t, tr, _ = s.step(acts[j])
+                steps = s.sim.steps
+                if steps >= 700:
+                    tr = True
+                assert rv[j] == pytest.approx(r, rel=1e-9, abs=1e-12) and (t, tr) == (bool(tv[j]), bool(trv[j]))
+                if t or tr:
+                    pending[j] = True
+                    ends[j].append(k)
+            np.testing.assert_allclose(ov[j], obs[j], rtol=1e-5, atol=1e-6)
+    assert all(len(e) >= 2 for e in ends) and len({e[0] for e in ends}) >= 2  # each ended twice, not together
+
+
+def test_vector_env_spaces_cap_and_reset_needed():
+    from gymnasium import spaces
+    from gymnasium.error import ResetNeeded
+
+    vec = MRBrakeVectorEnv(num_envs=3, scenario="paper-10kg-700rpm", max_episode_steps=3000)
+    assert vec.single_action_space == spaces.Box(0.0, 8.0, (1,), np.float32)
+    assert vec.action_space.shape == (3, 1) and vec.observation_space.shape == (3, ob.OBS_DIM)
+    assert vec.observation_space.dtype == np.float32
+    with pytest.raises(ResetNeeded):
+        vec.step(np.zeros((3, 1), np.float32))
+    vec.reset(seed=0)
+    # a cap beyond the scenario's 2000 steps leaves the time limit in seconds in charge
+    for k in range(2000):
+        _, _, term, trunc, _ = vec.step(np.zeros((3, 1), np.float32))
+        assert trunc.all() == (k == 1999) and not term.any()
+
+
+def test_scenario_overrides_reach_every_sim_of_a_batch():
+    # one Generator for the batch (the fast, vectorized draw) must still apply a scenario's overrides
+    vec = MRBrakeVectorEnv(num_envs=2, scenario=THICK)
+    vec.reset(seed=0)
+    assert np.all(np.asarray(vec.sim.params.viscosity) == 0.4)
+    plain = MRBrakeVectorEnv(num_envs=2, scenario="paper-10kg-700rpm")
+    plain.reset(seed=0)
+    assert np.all(np.asarray(plain.sim.params.viscosity) == 0.1)
+
+
+def test_a_dead_time_override_fits_the_delay_line_or_is_refused_at_reset():
+    slow = Scenario("slow-actuator", 127.5, (0.0,), (60.0,), 10.0, 20.0, overrides=(("dead_time", 0.5),))
+    for env in (MRBrakeEnv(scenario=slow), MRBrakeVectorEnv(num_envs=2, scenario=slow)):
+        env.reset(seed=0)
+        for _ in range(100):  # made with the scenario, the env's delay line holds its 0.5 s
+            env.step(np.full(env.action_space.shape, 8.0, np.float32))
+    with pytest.raises(ValueError, match="slow-actuator.*dead_time override 0.5 s.*delay line"):
+        MRBrakeEnv(scenario="paper-10kg-300rpm").reset(seed=0, options={"scenario": slow})
+
+
+@pytest.mark.parametrize("value, ok", [(0.0, True), (0.999, True), (1.0, False), (-0.1, False), ("0.1", False)])
+def test_randomization_half_widths_are_in_zero_one(value, ok):
+    from mrb_gym.envs.core import Randomization
+
+    if ok:
+        assert dict(Randomization(viscosity=value).items()).get("viscosity", 0.0) == value
+    else:
+        with pytest.raises(ValueError, match="Randomization.viscosity"):
+            Randomization(viscosity=value)
+
+
+def test_substeps_refine_the_same_trajectory():
+    # the env passes its substeps to the integrator: 2 substeps move a braking by far less than 0.5 %
+    # of the speed, and towards the 8-substep reference
+    def speeds(k):
+        env = MRBrakeEnv(scenario="paper-10kg-500rpm", substeps=k, noise=False)
+        env.reset(seed=0)
+        return np.array([env.step(np.array([8.0 if t < 450 else 2.0], np.float32))[4]["speed"] for t in range(700)])
+
+    w1, w2, w8 = speeds(1), speeds(2), speeds(8)
+    assert 0 < np.max(np.abs(w2 - w1)) < 0.005 * np.max(w1)
+    assert np.max(np.abs(w2 - w8)) < np.max(np.abs(w1 - w8))

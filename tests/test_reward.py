@@ -110,3 +110,14 @@ def test_shaping_changes_a_return_only_by_the_potentials_of_its_ends(preset):
         shaped.append(ret1)
     assert stalls == 1  # constant 8 A stalls: the Φ = 0 after a stall is in the sum
     assert list(np.argsort(shaped)) == list(np.argsort(plain))
+
+
+def test_current_weight_charges_the_square_of_the_relative_current():
+    sc = PAPER_TESTS["paper-10kg-700rpm"]
+    plain = MRBrakeEnv(scenario=sc)
+    costly = MRBrakeEnv(scenario=sc, reward=RewardConfig(current_weight=0.1))
+    ret0, _, term0 = episode(plain, Constant(4.0), seed=3)
+    ret1, _, term1 = episode(costly, Constant(4.0), seed=3)
+    assert not term0 and not term1
+    # 2000 steps at 4 A of 8 A: 0.1 × 0.5² each
+    assert ret1 - ret0 == pytest.approx(-0.1 * 0.25 * 2000, rel=1e-9)

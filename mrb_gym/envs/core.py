@@ -254,6 +254,8 @@ class BatchSim:
         self._neg_k_iae = -(self.dt / self.reward_cfg.iae_scale)  # reward per rad/s of error (kind "iae")
         self._slew = self.reward_cfg.slew_weight / self.i_max  # reward per A of command change
         max_dt = float(np.max(self.nominal.dead_time))
+        if self.fixed_scenario is not None:  # a scenario may override the dead time: the delay line must hold it
+            max_dt = max(max_dt, float(dict(self.fixed_scenario.overrides).get("dead_time", 0.0)))
         if self.randomization is not None:
             max_dt *= 1.0 + self.randomization.dead_time
         self.hist_len = dynamics.history_length(max_dt, self.dt)
@@ -292,10 +294,35 @@ class BatchSim:
                              for k, r in self.randomization.items()})
         return sc, presets.for_scenario(p, sc)
 
+    def _check_delay_line(self, sc: Scenario) -> None:
+        """A reset-time scenario's dead-time override must fit the delay line built at construction."""
+        dead = dict(sc.overrides).get("dead_time")
+        scale = 1.0 + (self.randomization.dead_time if self.randomization is not None else 0.0)
+        if dead is not None and dead * scale > (self.hist_len - 2) * self.dt + 1e-12:
+            raise ValueError(f"scenario {sc.name!r}: its dead_time override {dead:g} s is longer than this env's "
+                             f"delay line ({(self.hist_len - 2) * self.dt / scale:g} s); make the env with this "
+                             "scenario instead of passing it at reset")
+
+    def _widen(self, sc: Scenario | None) -> None:
+        """Make the fields that scenario ``sc`` overrides per-sim arrays too (array sims only).
+
+        The array sims keep only the fields that differ between sims as arrays (the load's, and the
+        randomized ones); an override of any other field would be dropped by the vectorized write,
+        so such a field gets its own row of the block, at the preset's value in the other sims."""
+        new = [k for k, _ in (sc.overrides if sc is not None else ()) if k not in self._per_env]
+        if self.scalar or not new:
+            return
+        rows = np.array([np.full(self.n, float(np.max(getattr(self.nominal, k)))) for k in new])
+        self._per_env = self._per_env + tuple(new)
+        self._block = np.vstack([self._block, rows])
+        self._arrays = dict(zip(self._per_env, self._block))
+        self.params = self.nominal.replace(**self._arrays)  # a fresh object: no stale period constants
+
     def _draw_batch(self, rng, ii: np.ndarray, scenario: Scenario | None = None) -> PlantParams:
         """Episode draws for envs ``ii`` written into the per-env arrays, vectorized: the same
         numbers as ``_draw`` for one env (same RNG order), without a PlantParams per env.
         Returns the parameters of envs ``ii`` alone."""
+        self._widen(scenario if scenario is not None else self.fixed_scenario)
         per_env = not isinstance(rng, np.random.Generator)
         if per_env or (scenario is not None and scenario.overrides) or (
                 scenario is None and self.fixed_scenario is not None and self.fixed_scenario.overrides):
@@ -351,6 +378,7 @@ class BatchSim:
             if sc_opt is None:
                 raise ValueError(f"reset option scenario must name one test (a paper test, a Scenario or a "
                                  f".json file), not the sampler {scenario!r}")
+            self._check_delay_line(sc_opt)
         else:
             sc_opt = None
         if self.scalar:
