@@ -500,3 +500,46 @@ def test_substeps_refine_the_same_trajectory():
     w1, w2, w8 = speeds(1), speeds(2), speeds(8)
     assert 0 < np.max(np.abs(w2 - w1)) < 0.005 * np.max(w1)
     assert np.max(np.abs(w2 - w8)) < np.max(np.abs(w1 - w8))
+
+
+def test_env_input_checks_name_the_problem():
+    from mrb_gym.envs.core import check_action, noise_generator
+    from mrb_gym.envs.vector import seeded_rngs
+
+    env = MRBrakeEnv()
+    with pytest.raises(ValueError, match="reset options must be a dict, got int"):
+        env.reset(options=5)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action must be numeric .*got str"):
+        env.step("3")
+    with pytest.raises(ValueError, match=r"action must have shape \(1,\)"):
+        env.step(np.zeros(2, np.float32))
+    with pytest.raises(ValueError, match="not a finite"):
+        env.step(np.array([np.inf]))
+    # a flat action of the right size is the (n, 1) batch; NaN anywhere is refused
+    assert check_action(np.arange(3.0), (3, 1)).shape == (3, 1)
+    with pytest.raises(ValueError, match=r"action must have shape \(3, 1\)"):
+        check_action(np.zeros(4), (3, 1))
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        check_action(np.array([0.0, np.nan, 1.0]), (3, 1))
+    # the time cap: an int >= 1
+    MRBrakeVectorEnv(num_envs=1, max_episode_steps=1)
+    for bad in (0, 1.5, -3):
+        with pytest.raises(ValueError, match="max_episode_steps must be None"):
+            MRBrakeVectorEnv(num_envs=1, max_episode_steps=bad)
+    # a seed list: one int per sub-env, no bools
+    with pytest.raises(ValueError, match="sequence of 2 ints"):
+        seeded_rngs([True, 1], 2)
+    with pytest.raises(ValueError, match="sequence of 2 ints"):
+        seeded_rngs([1, 2, 3], 2)
+
+    # a generator without a numpy SeedSequence still gets a reproducible noise stream (from one draw)
+    class OwnSeeds(np.random.bit_generator.ISeedSequence):
+        def __init__(self, s):
+            self.s = s
+
+        def generate_state(self, n_words, dtype=np.uint32):
+            return np.random.SeedSequence(self.s).generate_state(n_words, dtype)
+
+    a, b, c = (noise_generator(np.random.Generator(np.random.PCG64(OwnSeeds(s)))).random(4) for s in (3, 3, 4))
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
