@@ -189,3 +189,46 @@ def test_gain_share_and_the_suite_summary():
     assert s["mean"]["energy"] is None
     with pytest.raises(ValueError, match="at least one"):
         metrics.suite_summary([])
+
+
+def test_episode_metrics_edges_its_checks_and_its_period():
+    t, w, wd, i, u = _two_segments()
+    # dt given explicitly is the one used (here twice the samples' spacing)
+    assert metrics.episode_metrics(t, w, wd, i, u, dt=0.02)["iae"] == pytest.approx(
+        2 * metrics.episode_metrics(t, w, wd, i, u)["iae"])
+    for bad in (0.0, -0.01, float("nan")):
+        with pytest.raises(ValueError, match="dt must be > 0"):
+            metrics.episode_metrics(t, w, wd, i, u, dt=bad)
+    # two samples are enough; one, or 2-D arrays, are refused
+    two = metrics.episode_metrics(t[:2], w[:2], wd[:2], i[:2], u[:2])
+    assert two["iae"] == pytest.approx((20.0 + 19.9) * 0.01)
+    with pytest.raises(ValueError, match="1-D, equal length >= 2"):
+        metrics.episode_metrics(t[:1], w[:1], wd[:1], i[:1], u[:1])
+    with pytest.raises(ValueError, match="1-D, equal length >= 2"):
+        metrics.episode_metrics(*(x.reshape(2, -1) for x in (t, w, wd, i, u)))
+    # a load cell without a measured speed: the paper RMS is on the true speed
+    m = metrics.episode_metrics(t, w, wd, i, u, torque_measured=np.full_like(w, 2.0))
+    assert m["rms_speed"] == pytest.approx(np.sqrt(np.mean(w[192:692] ** 2)), rel=1e-12)  # 100 − 0.1 k ≤ 80.8
+    # the steady-state window is the last 1 s: samples after t = 9.00 s, not the one at 9.00 s
+    w2 = w.copy()
+    w2[899] = 140.0
+    assert metrics.episode_metrics(t, w2, wd, i, u)["ss_error"] == pytest.approx(0.3)
+
+
+def test_an_approach_that_never_crosses_the_target_has_no_excursion_below():
+    t = 0.01 * np.arange(1, 501)
+    w = 40.0 + 30.0 * np.exp(-t)  # from above, within 1 % (0.4 rad/s) after ln(75) = 4.32 s, never below
+    m = metrics.episode_metrics(t, w, np.full_like(t, 40.0), np.zeros_like(t), np.zeros_like(t))
+    k = int(np.argmax(w <= 40.4))
+    assert m["t_reach"] == pytest.approx(t[k]) and m["excursion_below"] == 0.0
+    assert m["excursion_above"] == pytest.approx(w[k] - 40.0)  # counted from the reach, as nothing crosses
+
+
+def test_paper_rms_band_and_the_settling_band_are_closed():
+    t = 0.01 * np.arange(1, 1001)
+    w = np.maximum(100.0 - 10.0 * t, 50.0)
+    # a 10 % band opens the window when the speed is within 5 rad/s of 50: at 5.0 − 0.5 s
+    rs, _ = metrics.paper_rms(t, w, np.ones_like(t), np.full_like(t, 50.0), band=0.1)
+    k = int(np.argmax(np.abs(w - 50.0) <= 5.0 + 1e-9))
+    assert rs == pytest.approx(np.sqrt(np.mean(w[k:k + 500] ** 2)), rel=1e-12)
+    assert metrics.settling_index(np.array([51.0, 51.0]), np.array([50.0, 50.0])) == 0  # |e| = 2 % exactly
