@@ -374,7 +374,7 @@ def test_observation_tracker_matches_the_env():
 # The single env steps the scalar path of BatchSim and the vector env the array path: two codes for
 # one plant and one reward.  Every reward term, the integrator's substeps, target switches within an
 # episode and scenario overrides must agree step by step, including at a stall.
-STAIRS = Scenario("stairs", 127.5, (0.0, 6.0, 12.0), (90.0, 60.0, 35.0), 10.0, 14.0)
+STAIRS = Scenario("stairs", 127.5, (0.0, 0.5, 12.0), (90.0, 60.0, 35.0), 10.0, 14.0)  # a switch before 1 s too
 THICK = Scenario("thick-fluid", 127.5, (0.0,), (60.0,), 10.0, 20.0, overrides=(("viscosity", 0.4),))
 
 
@@ -405,7 +405,7 @@ def test_batched_step_equals_scalar_step_for_every_setting(kwargs, policy):
             break
     assert t1 or tr1
     if kwargs["scenario"] is STAIRS:
-        assert i1["target"] == 35.0 or t1  # the targets switched on the way (6 s, 12 s)
+        assert i1["target"] == 35.0 or t1  # the targets switched on the way (0.5 s, 12 s)
     if policy == "full" and kwargs["scenario"] == "paper-10kg-300rpm":
         assert t1  # the stall and its penalty are in the comparison
 
