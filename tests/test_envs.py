@@ -374,7 +374,7 @@ def test_observation_tracker_matches_the_env():
 # The single env steps the scalar path of BatchSim and the vector env the array path: two codes for
 # one plant and one reward.  Every reward term, the integrator's substeps, target switches within an
 # episode and scenario overrides must agree step by step, including at a stall.
-STAIRS = Scenario("stairs", 127.5, (0.0, 0.5, 12.0), (90.0, 60.0, 35.0), 10.0, 14.0)  # a switch before 1 s too
+STAIRS = Scenario("stairs", 127.5, (0.0, 0.5, 1.2), (90.0, 60.0, 35.0), 10.0, 14.0)  # two switches within 1 s
 THICK = Scenario("thick-fluid", 127.5, (0.0,), (60.0,), 10.0, 20.0, overrides=(("viscosity", 0.4),))
 
 
@@ -405,7 +405,7 @@ def test_batched_step_equals_scalar_step_for_every_setting(kwargs, policy):
             break
     assert t1 or tr1
     if kwargs["scenario"] is STAIRS:
-        assert i1["target"] == 35.0 or t1  # the targets switched on the way (0.5 s, 12 s)
+        assert i1["target"] == 35.0 or t1  # the targets switched on the way (0.5 s, 1.2 s)
     if policy == "full" and kwargs["scenario"] == "paper-10kg-300rpm":
         assert t1  # the stall and its penalty are in the comparison
 
@@ -413,9 +413,10 @@ def test_batched_step_equals_scalar_step_for_every_setting(kwargs, policy):
 def test_vector_sub_envs_that_end_apart_each_follow_their_single_env():
     # three sub-envs, own seeds, ending at different steps (one stalls at full current, one has a
     # shorter cap): an autoreset must restart only the sub-env that ended
+    # multi-step targets: each sub-env switches its target at its own times
     n, seeds = 3, [3, 40, 500]
-    singles = [MRBrakeEnv(scenario="random") for _ in range(n)]
-    vec = MRBrakeVectorEnv(num_envs=n, scenario="random", max_episode_steps=700)
+    singles = [MRBrakeEnv(scenario="multistep") for _ in range(n)]
+    vec = MRBrakeVectorEnv(num_envs=n, scenario="multistep", max_episode_steps=700)
     obs = [s.reset(seed=x)[0] for s, x in zip(singles, seeds)]
     ov, _ = vec.reset(seed=seeds)
     ends: list[list[int]] = [[] for _ in range(n)]
@@ -429,7 +430,8 @@ def test_vector_sub_envs_that_end_apart_each_follow_their_single_env():
                 pending[j] = False
                 assert rv[j] == 0.0 and iv["time"][j] == 0.0
             else:
-                obs[j], r, t, tr, _ = s.step(acts[j])
+                obs[j], r, t, tr, info = s.step(acts[j])
+                assert iv["target"][j] == info["target"]
                 steps = s.sim.steps
                 if steps >= 700:
                     tr = True
@@ -463,6 +465,11 @@ def test_scenario_overrides_reach_every_sim_of_a_batch():
     vec = MRBrakeVectorEnv(num_envs=2, scenario=THICK)
     vec.reset(seed=0)
     assert np.all(np.asarray(vec.sim.params.viscosity) == 0.4)
+    # and so must a scenario given at reset, with one stream or one per sub-env
+    for seed in (0, [0, 1]):
+        later = MRBrakeVectorEnv(num_envs=2, scenario="paper-10kg-700rpm", render_mode=None)
+        later.reset(seed=seed, options={"scenario": THICK})
+        assert np.all(np.asarray(later.sim.params.viscosity) == 0.4) and list(later.sim.names) == ["thick-fluid"] * 2
     plain = MRBrakeVectorEnv(num_envs=2, scenario="paper-10kg-700rpm")
     plain.reset(seed=0)
     assert np.all(np.asarray(plain.sim.params.viscosity) == 0.1)
@@ -474,8 +481,18 @@ def test_a_dead_time_override_fits_the_delay_line_or_is_refused_at_reset():
         env.reset(seed=0)
         for _ in range(100):  # made with the scenario, the env's delay line holds its 0.5 s
             env.step(np.full(env.action_space.shape, 8.0, np.float32))
-    with pytest.raises(ValueError, match="slow-actuator.*dead_time override 0.5 s.*delay line"):
+    with pytest.raises(ValueError, match="slow-actuator.*dead_time override 0.5 s does not fit.*delay line of 0 periods of 0.01 s"):
         MRBrakeEnv(scenario="paper-10kg-300rpm").reset(seed=0, options={"scenario": slow})
+    # what fits the line is accepted at reset, with the randomization's widest draw counted: the rig's
+    # 0.04 s randomized ±30 % needs floor(5.2) + 2 = 7 slots, so 0.046 s (up to 0.0598 s) fits, 0.047 does not
+    for randomize, fits, too_long in ((False, 0.049, 0.05), (True, 0.046, 0.047)):
+        env = MRBrakeEnv(preset="rig", randomize=randomize)
+        ok = Scenario("fits", 127.5, (0.0,), (60.0,), 10.0, 20.0, overrides=(("dead_time", fits),))
+        env.reset(seed=0, options={"scenario": ok})
+        env.step(np.array([8.0], np.float32))
+        bad = Scenario("too-long", 127.5, (0.0,), (60.0,), 10.0, 20.0, overrides=(("dead_time", too_long),))
+        with pytest.raises(ValueError, match=f"too-long.*{too_long:g} s.*of {5 if randomize else 4} periods"):
+            env.reset(seed=0, options={"scenario": bad})
 
 
 @pytest.mark.parametrize("value, ok", [(0.0, True), (0.999, True), (1.0, False), (-0.1, False), ("0.1", False)])

@@ -109,6 +109,11 @@ def test_shaping_changes_a_return_only_by_the_potentials_of_its_ends(preset):
         plain.append(ret0)
         shaped.append(ret1)
     assert stalls == 1  # constant 8 A stalls: the Φ = 0 after a stall is in the sum
+    # in other units of return (iae_scale 2 rad per unit) the shaping scales with the IAE
+    half = MRBrakeEnv(preset=preset, scenario=sc, reward=RewardConfig(shaping_decel=a, iae_scale=2.0))
+    ret1, slew, _ = episode(shaped_env, PaperPID(), seed=2)
+    ret2, _, _ = episode(half, PaperPID(), seed=2)
+    assert ret2 == pytest.approx((ret1 + slew) / 2 - slew, rel=1e-9, abs=1e-9)  # the slew term does not scale
     assert list(np.argsort(shaped)) == list(np.argsort(plain))
 
 

@@ -297,10 +297,11 @@ class BatchSim:
     def _check_delay_line(self, sc: Scenario) -> None:
         """A reset-time scenario's dead-time override must fit the delay line built at construction."""
         dead = dict(sc.overrides).get("dead_time")
-        scale = 1.0 + (self.randomization.dead_time if self.randomization is not None else 0.0)
-        if dead is not None and dead * scale > (self.hist_len - 2) * self.dt + 1e-12:
-            raise ValueError(f"scenario {sc.name!r}: its dead_time override {dead:g} s is longer than this env's "
-                             f"delay line ({(self.hist_len - 2) * self.dt / scale:g} s); make the env with this "
+        scale = 1.0 + (self.randomization.dead_time if self.randomization is not None else 0.0)  # its widest draw
+        if dead is not None and dynamics.history_length(dead * scale, self.dt) > self.hist_len:
+            drawn = f" (up to {dead * scale:g} s randomized)" if scale > 1.0 else ""
+            raise ValueError(f"scenario {sc.name!r}: its dead_time override {dead:g} s{drawn} does not fit this env's "
+                             f"delay line of {self.hist_len - 2} periods of {self.dt:g} s; make the env with this "
                              "scenario instead of passing it at reset")
 
     def _widen(self, sc: Scenario | None) -> None:
