@@ -401,6 +401,8 @@ def test_batched_step_equals_scalar_step_for_every_setting(kwargs, policy):
         assert r1 == pytest.approx(r2[0], rel=1e-9, abs=1e-12), f"reward at step {k}"
         assert [i1[q] for q in keys] == pytest.approx([i2[q][0] for q in keys], rel=1e-9, abs=1e-12)
         assert (t1, tr1) == (bool(t2[0]), bool(tr2[0]))
+        if kwargs["scenario"] is STAIRS:  # the profile itself, not only the two paths' agreement
+            assert i1["target"] == STAIRS.target_at(i1["time"] + 1e-9)
         if t1 or tr1:
             break
     assert t1 or tr1
@@ -415,8 +417,8 @@ def test_vector_sub_envs_that_end_apart_each_follow_their_single_env():
     # shorter cap): an autoreset must restart only the sub-env that ended
     # multi-step targets: each sub-env switches its target at its own times
     n, seeds = 3, [3, 40, 500]
-    singles = [MRBrakeEnv(scenario="multistep") for _ in range(n)]
-    vec = MRBrakeVectorEnv(num_envs=n, scenario="multistep", max_episode_steps=700)
+    singles = [MRBrakeEnv(scenario="multistep", preset="rig") for _ in range(n)]  # the rig's sensor noise on
+    vec = MRBrakeVectorEnv(num_envs=n, scenario="multistep", preset="rig", max_episode_steps=700)
     obs = [s.reset(seed=x)[0] for s, x in zip(singles, seeds)]
     ov, _ = vec.reset(seed=seeds)
     ends: list[list[int]] = [[] for _ in range(n)]
@@ -560,3 +562,52 @@ def test_env_input_checks_name_the_problem():
 
     a, b, c = (noise_generator(np.random.Generator(np.random.PCG64(OwnSeeds(s)))).random(4) for s in (3, 3, 4))
     assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_batchsim_arguments_are_checked_and_dicts_work():
+    from mrb_gym.envs.core import BatchSim, Randomization, RewardConfig
+    from mrb_gym.scenarios import RandomScenarioSampler
+
+    BatchSim(1, dt=0.1, scalar=True)  # the longest control period allowed
+    for kw, msg in ((dict(dt=0.11), "dt must be a control period in"), (dict(dt=0.0), "dt must"),
+                    (dict(n=0), "n must be a positive int"), (dict(n=1.5), "n must"),
+                    (dict(substeps=0), "substeps must be an int >= 1"), (dict(substeps=1.5), "substeps"),
+                    (dict(sampler="random"), "sampler must be"), (dict(randomize="yes"), "randomize must"),
+                    (dict(reward={"slew_wieght": 0.01}), "reward.*slew_wieght.*slew_weight"),
+                    (dict(randomize={"viscocity": 0.1}), "randomize.*viscocity.*viscosity")):
+        with pytest.raises(ValueError, match=msg):
+            BatchSim(**{"n": 1, **kw})
+    # plain dicts (config files, zoo env_kwargs) become the dataclasses
+    sim = BatchSim(2, reward={"slew_weight": 0.01}, randomize={"viscosity": 0.2},
+                   sampler=RandomScenarioSampler(load_range=(7.0, 7.0)), scenario="random")
+    assert sim.reward_cfg == RewardConfig(slew_weight=0.01) and sim.randomization == Randomization(viscosity=0.2)
+    sim.reset(np.random.default_rng(0))
+    assert [s.load_mass for s in sim.scenarios] == [7.0, 7.0]  # the sampler given is the one used
+    # "random" draws single steps, "multistep" profiles of 2 or more
+    for mode, steps in (("random", {1}), ("multistep", {2, 3})):
+        env = MRBrakeEnv(scenario=mode)
+        seen = {len(env.reset(seed=s)[1] and env.sim.scenarios[0].targets) for s in range(8)}
+        assert seen <= steps and seen
+
+
+def test_reward_config_fields_are_checked():
+    from mrb_gym.envs.core import RewardConfig
+
+    RewardConfig(error_scale=1.0, shaping_gamma=1.0, slew_weight=0.0)
+    for kw in (dict(error_scale=0.0), dict(iae_scale=0.0), dict(shaping_gamma=1.5), dict(slew_weight=True),
+               dict(current_weight=float("nan")), dict(stall_penalty=float("inf")), dict(shaping_decel=-1.0),
+               dict(stall_speed="1")):
+        with pytest.raises(ValueError, match="RewardConfig"):
+            RewardConfig(**kw)
+
+
+@pytest.mark.parametrize("preset", ["rig"])
+def test_noise_off_is_deterministic_and_on_is_not(preset):
+    def obs(noise, seed):
+        env = MRBrakeEnv(preset=preset, noise=noise, scenario="paper-10kg-500rpm")
+        out = [env.reset(seed=seed)[0]]
+        out += [env.step(np.array([3.0], np.float32))[0] for _ in range(50)]
+        return np.array(out)
+
+    np.testing.assert_array_equal(obs(False, 0), obs(False, 1))  # no sensor noise: the seed changes nothing
+    assert not np.array_equal(obs(True, 0), obs(True, 1))
