@@ -20,8 +20,8 @@ class RigConnectionError(RigError):
 class Reading(NamedTuple):
     """One measurement from the rig, in SI units.
 
-    ``torque`` is computed from ``force`` through the load-cell arm
-    (``mrb_gym.plant.sensors.force_to_torque``), as in the simulation.
+    ``torque`` is ``force`` (N) times the load-cell arm (m), as in the simulation's
+    ``SensorParams.torque_arm``.
     """
 
     seq: int  # -, rig sample sequence counter (wraps; the rig clock in µs if the map has no counter, -1 if neither)

@@ -417,8 +417,9 @@ def test_vector_sub_envs_that_end_apart_each_follow_their_single_env():
     # shorter cap): an autoreset must restart only the sub-env that ended
     # multi-step targets: each sub-env switches its target at its own times
     n, seeds = 3, [3, 40, 500]
-    singles = [MRBrakeEnv(scenario="multistep", preset="rig") for _ in range(n)]  # the rig's sensor noise on
-    vec = MRBrakeVectorEnv(num_envs=n, scenario="multistep", preset="rig", max_episode_steps=700)
+    # randomized: a restarted sub-env's plant constants are recomputed for it alone (the others keep theirs)
+    singles = [MRBrakeEnv(scenario="multistep", preset="rig", randomize=True) for _ in range(n)]
+    vec = MRBrakeVectorEnv(num_envs=n, scenario="multistep", preset="rig", randomize=True, max_episode_steps=700)
     obs = [s.reset(seed=x)[0] for s, x in zip(singles, seeds)]
     ov, _ = vec.reset(seed=seeds)
     ends: list[list[int]] = [[] for _ in range(n)]
@@ -611,3 +612,17 @@ def test_noise_off_is_deterministic_and_on_is_not(preset):
 
     np.testing.assert_array_equal(obs(False, 0), obs(False, 1))  # no sensor noise: the seed changes nothing
     assert not np.array_equal(obs(True, 0), obs(True, 1))
+
+
+def test_error_integral_counts_only_unsaturated_commands_inside_the_band():
+    # z integrates the error only inside the band and while the last command was not saturated
+    # (within 1 % of i_max = 8 A of either end: below 0.08 A or above 7.92 A)
+    z = ob.integrate_error(0.0, 41.0, 40.0, 4.0, 8.0, 0.01)
+    assert z == pytest.approx(0.01)
+    for cmd in (0.05, 7.95):
+        assert ob.integrate_error(0.5, 41.0, 40.0, cmd, 8.0, 0.01) == 0.0
+    assert ob.integrate_error(0.5, 41.0, 40.0, 0.1, 8.0, 0.01) == pytest.approx(0.51)
+    assert ob.integrate_error(0.5, 45.0, 40.0, 4.0, 8.0, 0.01) == 0.0  # outside the 4 rad/s band
+    zs = ob.integrate_error(np.array([0.5, 0.5, 0.5]), np.array([41.0, 41.0, 45.0]), np.full(3, 40.0),
+                            np.array([4.0, 0.05, 4.0]), 8.0, 0.01)
+    np.testing.assert_allclose(zs, [0.51, 0.0, 0.0])

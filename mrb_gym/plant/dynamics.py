@@ -335,16 +335,6 @@ def field_fast(m: Scalar, theta: Scalar, omega: Scalar, p: PlantParams, xp, gain
     return _field(m, theta, omega, p, xp, gain, k)
 
 
-def simulate(state: PlantState, params: PlantParams, commands: Sequence, dt: float,
-             substeps: int = 1) -> list[PlantState]:
-    """Open-loop roll-out: one state per command (convenience for fits and tests)."""
-    out = []
-    for u in commands:
-        state = step(state, params, u, dt, substeps)
-        out.append(state)
-    return out
-
-
 def table_from_yield(p: PlantParams, currents: Sequence[float] = tuple(range(9))) -> PlantParams:
     """``p`` switched to the Fig. 4 table model, its six speed-band tables filled from the
     yield-stress curve (torque independent of speed, as the paper assumes).  A starting point

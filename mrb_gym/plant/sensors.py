@@ -82,9 +82,4 @@ def normal_block(rng: np.random.Generator, k: int) -> list:
     return _box_muller(rng.random((k, 4), dtype=np.float32).T).T.tolist()
 
 
-def force_to_torque(force: Scalar, sensors: SensorParams) -> Scalar:
-    """N·m from load-cell force in N through the lever arm (rig side of the same conversion)."""
-    return force * sensors.torque_arm
-
-
-__all__ = ["Measurement", "measure", "force_to_torque", "standard_normals", "normal_block", "GRAVITY"]
+__all__ = ["Measurement", "measure", "standard_normals", "normal_block", "GRAVITY"]
