@@ -222,3 +222,41 @@ def test_table_model_from_yield_curve_reproduces_yield_model():
     for i in (0.5, 3.3, 7.9):
         assert D.field_torque(i, p.theta_ref, 60.0, pt) == pytest.approx(D.field_torque(i, p.theta_ref, 60.0, p),
                                                                           rel=2e-3)
+
+
+def test_measure_written_out_with_given_noise():
+    # the sensor model with explicit standard-normal draws: speed noise then 1-rpm quantization,
+    # the load cell's clearance dead band, offset and noise, the force through the arm, current noise
+    from types import SimpleNamespace
+
+    s = SensorParams(speed_quant=0.1047, speed_noise=0.2, torque_arm=0.238, torque_clearance=0.3,
+                     torque_noise=0.05, torque_offset=0.02, current_noise=0.01)
+    for omega, torque, i in ((50.0, 2.0, 3.0), (np.array([50.0, 80.0]), np.array([2.0, 0.1]), np.array([3.0, 0.5]))):
+        z = (np.full_like(np.asarray(omega, float), 1.5), np.full_like(np.asarray(omega, float), -2.0),
+             np.full_like(np.asarray(omega, float), 0.5))
+        if np.ndim(omega) == 0:
+            z = tuple(float(x) for x in z)
+        m = measure(SimpleNamespace(omega=omega, torque=torque, i_coil=i), s, z)
+        w = np.rint((np.asarray(omega) + 0.2 * 1.5) / 0.1047) * 0.1047
+        t = np.maximum(np.asarray(torque) - 0.3, 0.0) + 0.02 + 0.05 * -2.0
+        np.testing.assert_allclose(m.speed, w, rtol=1e-12)
+        np.testing.assert_allclose(m.torque, t, rtol=1e-12)
+        np.testing.assert_allclose(m.force, t / 0.238, rtol=1e-12)
+        np.testing.assert_allclose(m.current, np.asarray(i) + 0.01 * 0.5, rtol=1e-12)
+    # no noise, no clearance: the true torque, the quantized speed
+    m = measure(SimpleNamespace(omega=50.0, torque=2.0, i_coil=3.0), SensorParams(speed_quant=0.1047, speed_noise=0.2,
+                torque_arm=0.238, torque_clearance=0.0, torque_noise=0.05, torque_offset=0.0, current_noise=0.01))
+    assert (m.torque, m.current) == (2.0, 3.0) and m.speed == pytest.approx(round(50.0 / 0.1047) * 0.1047)
+
+
+def test_sensor_normals_are_independent_standard_normals():
+    z = standard_normals(np.random.default_rng(0), 200_000)
+    assert z.shape == (3, 200_000)
+    np.testing.assert_allclose(z.mean(axis=1), 0.0, atol=0.01)
+    np.testing.assert_allclose(z.std(axis=1), 1.0, atol=0.01)
+    c = np.corrcoef(z)
+    c2 = np.corrcoef(z ** 2)  # Box-Muller pairs share a radius: only independent draws leave these at 0
+    assert np.max(np.abs(c - np.eye(3))) < 0.01 and np.max(np.abs(c2 - np.eye(3))) < 0.02
+    # the block draw gives the same numbers as one draw per reading
+    blk = normal_block(np.random.default_rng(1), 5)
+    assert blk[0] == pytest.approx(standard_normals(np.random.default_rng(1), 1)[:, 0].tolist())
