@@ -626,3 +626,30 @@ def test_error_integral_counts_only_unsaturated_commands_inside_the_band():
     zs = ob.integrate_error(np.array([0.5, 0.5, 0.5]), np.array([41.0, 41.0, 45.0]), np.full(3, 40.0),
                             np.array([4.0, 0.05, 4.0]), 8.0, 0.01)
     np.testing.assert_allclose(zs, [0.51, 0.0, 0.0])
+
+
+def test_observation_is_scaled_and_clipped_to_its_box_in_both_paths():
+    # entries beyond the Box (a 400 rad/s spike, an accel of 1e5 rad/s², an integral at its clamp) are
+    # clipped to [LOW, HIGH] by the scalar and the batch path alike, and `out=` is filled in place
+    raw = [(400.0, 0.0, 50.0, 9.0, -1.0, 80.0, 12.0), (60.0, 59.0, 50.0, 4.0, 2.0, 3.0, -0.4),
+           (0.0, 10.0, 50.0, 0.0, 0.0, -20.0, -12.0)]
+    want = []
+    for w, wp, wd, u, i, t, z in raw:
+        x = np.array([w / 150, wd / 150, (w - wd) / 10, (w - wp) / (0.01 * 50), u / 8, i / 8, t / 10, z / 2])
+        want.append(np.clip(x, ob.LOW, ob.HIGH))
+        got = ob.build_observation(w, wp, wd, u, i, t, z, 0.01, 8.0)
+        np.testing.assert_allclose(got, want[-1], rtol=1e-6)
+        assert got.dtype == np.float32
+    cols = [np.array(c) for c in zip(*raw)]
+    out = np.zeros((3, ob.OBS_DIM), np.float32)
+    res = ob.build_observation(*cols, 0.01, 8.0, out=out)
+    assert res is out
+    np.testing.assert_allclose(out, np.array(want), rtol=1e-6)
+    np.testing.assert_allclose(ob.build_observation(*cols, 0.01, 8.0), np.array(want), rtol=1e-6)
+    assert np.any(np.array(want) == ob.HIGH) and np.any(np.array(want) == ob.LOW)  # both clips exercised
+    # the error integral's clamp at ±INTEGRAL_MAX, scalar and batch
+    assert ob.integrate_error(9.99, 41.0, 40.0, 4.0, 8.0, 0.5) == ob.INTEGRAL_MAX
+    assert ob.integrate_error(-9.99, 39.0, 40.0, 4.0, 8.0, 0.5) == -ob.INTEGRAL_MAX
+    np.testing.assert_array_equal(ob.integrate_error(np.array([9.99, -9.99]), np.array([41.0, 39.0]),
+                                                     np.full(2, 40.0), np.full(2, 4.0), 8.0, 0.5),
+                                  [ob.INTEGRAL_MAX, -ob.INTEGRAL_MAX])
