@@ -653,3 +653,30 @@ def test_observation_is_scaled_and_clipped_to_its_box_in_both_paths():
     np.testing.assert_array_equal(ob.integrate_error(np.array([9.99, -9.99]), np.array([41.0, 39.0]),
                                                      np.full(2, 40.0), np.full(2, 4.0), 8.0, 0.5),
                                   [ob.INTEGRAL_MAX, -ob.INTEGRAL_MAX])
+
+
+def test_autoreset_episodes_follow_the_target_profile_from_its_start():
+    # a restarted sub-env must arm its first target switch from t = 0 (the staircase switches at 0.5 s)
+    vec = MRBrakeVectorEnv(num_envs=2, scenario=STAIRS, max_episode_steps=90)
+    vec.reset(seed=0)
+    restarts = 0
+    for _ in range(400):
+        _, _, _, trunc, info = vec.step(np.full((2, 1), 2.0, np.float32))
+        restarts += int(trunc.sum())
+        for j in range(2):
+            assert info["target"][j] == STAIRS.target_at(info["time"][j] + 1e-9)
+    assert restarts >= 6
+
+
+def test_a_low_target_above_5_rad_s_still_detects_a_stall():
+    # stall detection is for targets above 5 rad/s: 5.5 rad/s counts, the wheel stopped by full current stalls
+    low = Scenario("low-target", 60.0, (0.0,), (5.5,), 10.0, 20.0)
+    for env in (MRBrakeEnv(scenario=low), MRBrakeVectorEnv(num_envs=1, scenario=low)):
+        env.reset(seed=0)
+        ended = False
+        for _ in range(2000):
+            _, _, term, trunc, _ = env.step(np.full(env.action_space.shape, 8.0, np.float32))
+            if np.any(term):
+                ended = True
+                break
+        assert ended
