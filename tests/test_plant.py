@@ -260,3 +260,36 @@ def test_sensor_normals_are_independent_standard_normals():
     # the block draw gives the same numbers as one draw per reading
     blk = normal_block(np.random.default_rng(1), 5)
     assert blk[0] == pytest.approx(standard_normals(np.random.default_rng(1), 1)[:, 0].tolist())
+
+
+@pytest.mark.parametrize("n", [None, 3])
+def test_equal_coil_and_magnetic_lags_are_the_limit_of_unequal_ones(n):
+    # τ_i = τ_m takes its own closed form (the general one divides by τ_i − τ_m): it must be the limit
+    # of nearly equal lags, for one sim and for a batch
+    base = presets.get_params("rig")
+
+    def currents(tau_mag):
+        p = base.replace(tau_coil=0.05, tau_mag=tau_mag)
+        if n is not None:
+            p = stack_params([p] * n)
+        st = D.initial_state(p, 100.0 if n is None else np.full(n, 100.0), n, dt=0.01)
+        out = []
+        for k in range(60):
+            st = D.step(st, p, 8.0 if k < 30 else 1.0 if n is None else np.full(n, 8.0 if k < 30 else 1.0), 0.01)
+            out.append((np.asarray(st.i_coil).ravel()[0], np.asarray(st.m_mag).ravel()[0]))
+        return np.array(out)
+
+    equal, near = currents(0.05), currents(0.05 * (1 + 1e-7))
+    np.testing.assert_allclose(equal, near, atol=1e-5)
+    assert equal[:, 1].max() > 5.0  # the magnetic state really moved
+
+
+def test_a_fresh_state_has_no_current_no_field_and_only_the_viscous_torque():
+    p = presets.get_params("rig")
+    for n, w in ((None, 90.0), (2, np.array([90.0, 60.0]))):
+        st = D.initial_state(p if n is None else stack_params([p] * n), w, n, dt=0.01)
+        for field in (st.i_coil, st.m_mag):
+            np.testing.assert_array_equal(field, 0.0)
+        np.testing.assert_allclose(st.torque, p.viscous_gain * w, rtol=1e-12)  # zero field: the fluid's drag
+        np.testing.assert_array_equal(st.theta, p.theta_ambient)
+        np.testing.assert_array_equal(st.omega, w)
