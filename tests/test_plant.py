@@ -268,10 +268,11 @@ def test_equal_coil_and_magnetic_lags_are_the_limit_of_unequal_ones(n):
     # of nearly equal lags, for one sim and for a batch
     base = presets.get_params("rig")
 
-    def currents(tau_mag):
-        p = base.replace(tau_coil=0.05, tau_mag=tau_mag)
+    def currents(scale):
+        taus = (0.05, 0.03, 0.08)  # per sim in the batch (distinct, so the batch path holds arrays)
+        p = base.replace(tau_coil=0.05, tau_mag=0.05 * scale)
         if n is not None:
-            p = stack_params([p] * n)
+            p = stack_params([base.replace(tau_coil=t, tau_mag=t * scale) for t in taus[:n]])
         st = D.initial_state(p, 100.0 if n is None else np.full(n, 100.0), n, dt=0.01)
         out = []
         for k in range(60):
@@ -279,7 +280,7 @@ def test_equal_coil_and_magnetic_lags_are_the_limit_of_unequal_ones(n):
             out.append((np.asarray(st.i_coil).ravel()[0], np.asarray(st.m_mag).ravel()[0]))
         return np.array(out)
 
-    equal, near = currents(0.05), currents(0.05 * (1 + 1e-7))
+    equal, near = currents(1.0), currents(1 + 1e-7)
     np.testing.assert_allclose(equal, near, atol=1e-5)
     assert equal[:, 1].max() > 5.0  # the magnetic state really moved
 
