@@ -121,6 +121,18 @@ def test_absent_signals_switch_their_checks_off():
     assert s.check_reading(reading(temp=math.nan, current=math.nan))
     with pytest.raises(Trip, match="temperature is nan"):
         Supervisor(Limits(), T).check_reading(reading(temp=math.nan))
+    # an absent signal switches off its own check only: the signals after it are still checked
+    for present, absent in (("current", ("force",)), ("temperature", ("force", "current")), ("force", ("speed",))):
+        with pytest.raises(Trip, match=f"{present} is nan"):
+            Supervisor(Limits(), T, absent=absent).check_reading(reading(**{
+                {"current": "current", "temperature": "temp", "force": "force"}[present]: math.nan}))
+    # only one of counter and rig clock missing: the other still tells a new sample from a stale one
+    for gone in ("seq", "rig_time"):
+        s = Supervisor(Limits(stale_ticks=2), T, absent=(gone,))
+        s.check_reading(reading(seq=5, t_us=1000))
+        s.check_reading(reading(seq=5, t_us=1000) if gone == "rig_time" else reading(seq=5, t_us=1000))
+        with pytest.raises(Trip, match="stale"):
+            s.check_reading(reading(seq=5, t_us=1000))
     # no counter and no rig clock: every reading counts as new (the stale check cannot work)
     s = Supervisor(Limits(), T, absent=("seq", "rig_time"))
     for _ in range(5):
