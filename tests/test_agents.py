@@ -224,3 +224,51 @@ def test_teacher_search_ranks_the_shipped_gains_above_a_lead_free_teacher():
     assert tt.cost(no_lead) > shipped + 100
     best, c = tt.tune("rig", 2, seed=0, log=lambda s: None)
     assert c <= shipped and set(best) == set(tt.RANGES)
+
+
+def _linear_policy(gain: float, output_map: str) -> ExportedPolicy:
+    """One linear layer: the network output is gain × (normalized error entry)."""
+    W = np.zeros((1, ob.OBS_DIM), np.float32)
+    W[0, ob.ERROR] = gain
+    return ExportedPolicy([(W, np.zeros(1, np.float32))], "tanh", np.zeros(ob.OBS_DIM), np.ones(ob.OBS_DIM),
+                          10.0, 1e-8, ActionScaling(0.0, 8.0), {"name": "lin"}, name="lin", output_map=output_map)
+
+
+@pytest.mark.parametrize("output_map", ["clip", "tanh", "amps"])
+def test_exported_output_stays_in_0_to_i_max_and_round_trips(output_map, tmp_path):
+    # whatever the network computes, the command is within [0, 8] A; the file keeps its output map
+    pol = _linear_policy(1e3, output_map)
+    obs = np.zeros((3, ob.OBS_DIM), np.float32)
+    obs[:, ob.ERROR] = [-5.0, 0.0, 5.0]
+    a = pol.predict(obs)[0][:, 0]
+    assert a.min() >= 0.0 and a.max() <= 8.0 and a[0] == 0.0 and a[2] == 8.0
+    back = load_policy(pol.save(tmp_path / f"{output_map}.npz"))
+    assert back.output_map == output_map
+    np.testing.assert_array_equal(back.predict(obs)[0], pol.predict(obs)[0])
+
+
+def test_a_malformed_policy_file_is_refused_naming_the_problem(tmp_path):
+    good = tmp_path / "good.npz"
+    _linear_policy(1.0, "clip").save(good)
+    base = dict(np.load(good, allow_pickle=False))
+
+    def write(**change):
+        p = tmp_path / "bad.npz"
+        with open(p, "wb") as f:
+            np.savez(f, **{**base, **change})
+        return p
+
+    for change, msg in ((dict(b0=np.array([np.nan], np.float32)), "NaN or inf weights"),
+                        (dict(obs_mean=np.full(ob.OBS_DIM, np.nan)), "obs_mean must be 8 finite numbers"),
+                        (dict(obs_var=np.ones(7)), "obs_var must be 8 finite numbers"),
+                        (dict(obs_mean=np.zeros(7)), r"layer 0 has shapes W\(1, 8\)"),
+                        (dict(obs_var=-np.ones(ob.OBS_DIM)), "negative"),
+                        (dict(output_map=np.str_("softplus")), "unknown output_map")):
+        with pytest.raises(ValueError, match=msg):
+            load_policy(write(**change))
+    no_map = {k: v for k, v in base.items() if k != "output_map"}
+    p = tmp_path / "nomap.npz"
+    with open(p, "wb") as f:
+        np.savez(f, **no_map)
+    with pytest.raises(ValueError, match="needs output_map"):
+        load_policy(p)
