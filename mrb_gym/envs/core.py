@@ -256,20 +256,19 @@ class BatchSim:
         max_dt = float(np.max(self.nominal.dead_time))
         if self.fixed_scenario is not None:  # a scenario may override the dead time: the delay line must hold it
             max_dt = max(max_dt, float(dict(self.fixed_scenario.overrides).get("dead_time", 0.0)))
-        if self.randomization is not None:
-            max_dt *= 1.0 + self.randomization.dead_time
-        self.hist_len = dynamics.history_length(max_dt, self.dt)
-        self._per_env = ("inertia", "load_mass", "drive_speed") + tuple(
-            k for k, _ in (self.randomization.items() if self.randomization else ()) if k != "inertia")
+        self.hist_len = self._delay_slots(max_dt)
         self.scenarios: list[Scenario] = [PAPER_TESTS["paper-10kg-300rpm"]] * n
+        self._per_env: tuple[str, ...] = ()
         if scalar:
             self.params = self.nominal
         else:
             # the per-env fields are rows of one block (owned here, written in place at resets:
-            # one indexed write for all fields of the sims that restart)
-            self._block = np.array([np.full(n, float(np.max(getattr(self.nominal, k)))) for k in self._per_env])
-            self._arrays = dict(zip(self._per_env, self._block))
-            self.params = self.nominal.replace(**self._arrays)
+            # one indexed write for all fields of the sims that restart): the load's, the
+            # randomized ones and those the fixed scenario overrides
+            self._block = np.empty((0, n))
+            self._add_per_env(("inertia", "load_mass", "drive_speed") + tuple(
+                k for k, _ in (self.randomization.items() if self.randomization else ()) if k != "inertia"))
+            self._widen(self.fixed_scenario)
         self.state: dynamics.PlantState | None = None
         self._noise_of = None  # the episode generator(s) the noise streams were derived from
         self._held = None  # (draws, sims): a step's draws held for the sims it restarts next
@@ -294,11 +293,19 @@ class BatchSim:
                              for k, r in self.randomization.items()})
         return sc, presets.for_scenario(p, sc)
 
+    def _dead_time_scale(self) -> float:
+        """-, the widest randomized draw of a dead time relative to its nominal value."""
+        return 1.0 + (self.randomization.dead_time if self.randomization is not None else 0.0)
+
+    def _delay_slots(self, dead_time: float) -> int:
+        """Length of the delay line a dead time (s) needs at its widest randomized draw."""
+        return dynamics.history_length(dead_time * self._dead_time_scale(), self.dt)
+
     def _check_delay_line(self, sc: Scenario) -> None:
         """A reset-time scenario's dead-time override must fit the delay line built at construction."""
         dead = dict(sc.overrides).get("dead_time")
-        scale = 1.0 + (self.randomization.dead_time if self.randomization is not None else 0.0)  # its widest draw
-        if dead is not None and dynamics.history_length(dead * scale, self.dt) > self.hist_len:
+        if dead is not None and self._delay_slots(dead) > self.hist_len:
+            scale = self._dead_time_scale()
             drawn = f" (up to {dead * scale:g} s randomized)" if scale > 1.0 else ""
             raise ValueError(f"scenario {sc.name!r}: its dead_time override {dead:g} s{drawn} does not fit this env's "
                              f"delay line of {self.hist_len - 2} periods of {self.dt:g} s; make the env with this "
@@ -310,11 +317,15 @@ class BatchSim:
         The array sims keep only the fields that differ between sims as arrays (the load's, and the
         randomized ones); an override of any other field would be dropped by the vectorized write,
         so such a field gets its own row of the block, at the preset's value in the other sims."""
-        new = [k for k, _ in (sc.overrides if sc is not None else ()) if k not in self._per_env]
-        if self.scalar or not new:
+        if not self.scalar and sc is not None:
+            self._add_per_env(tuple(k for k, _ in sc.overrides if k not in self._per_env))
+
+    def _add_per_env(self, names: tuple[str, ...]) -> None:
+        """Rows of the per-sim block for fields ``names``, at the preset's value in every sim."""
+        if not names:
             return
-        rows = np.array([np.full(self.n, float(np.max(getattr(self.nominal, k)))) for k in new])
-        self._per_env = self._per_env + tuple(new)
+        rows = np.array([np.full(self.n, float(np.max(getattr(self.nominal, k)))) for k in names])
+        self._per_env = self._per_env + names
         self._block = np.vstack([self._block, rows])
         self._arrays = dict(zip(self._per_env, self._block))
         self.params = self.nominal.replace(**self._arrays)  # a fresh object: no stale period constants
@@ -323,7 +334,6 @@ class BatchSim:
         """Episode draws for envs ``ii`` written into the per-env arrays, vectorized: the same
         numbers as ``_draw`` for one env (same RNG order), without a PlantParams per env.
         Returns the parameters of envs ``ii`` alone."""
-        self._widen(scenario if scenario is not None else self.fixed_scenario)
         per_env = not isinstance(rng, np.random.Generator)
         if per_env or (scenario is not None and scenario.overrides) or (
                 scenario is None and self.fixed_scenario is not None and self.fixed_scenario.overrides):
@@ -380,6 +390,7 @@ class BatchSim:
                 raise ValueError(f"reset option scenario must name one test (a paper test, a Scenario or a "
                                  f".json file), not the sampler {scenario!r}")
             self._check_delay_line(sc_opt)
+            self._widen(sc_opt)  # the fixed scenario's fields were made per-sim at construction
         else:
             sc_opt = None
         if self.scalar:
