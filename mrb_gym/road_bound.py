@@ -109,7 +109,7 @@ def full_current_torque(brake, dt: float, omega0: float, substeps: int = 10) -> 
     rad/s (its largest value in a stop), on a grid of ``dt/substeps`` until it has settled
     (dead time + 12 × both lags); it is constant afterwards."""
     st = D.initial_state(brake, omega0, dt=dt)
-    c = D.period_constants(brake, dt, substeps, D._ScalarOps)
+    c = D.period_constants(brake, dt, substeps)
     e_i, e_m, g = c[3], c[4], c[5]
     i_max = float(np.max(brake.i_max))
     t_end = float(brake.dead_time) + 12.0 * (float(brake.tau_coil) + float(brake.tau_mag))

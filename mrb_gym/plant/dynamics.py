@@ -154,7 +154,7 @@ def bearing_torque(omega: Scalar, p: PlantParams) -> Scalar:
     return (p.n_bearings * p.bearing_viscous) * omega + p.bearing_coulomb
 
 
-def _period_constants(p: PlantParams, dt: float, substeps: int, xp) -> tuple:
+def _period_constants(p: PlantParams, dt: float, substeps: int) -> tuple:
     """Discretization and torque constants of one period, cached on the parameters object (its
     fields are immutable floats, or arrays that only ``BatchSim`` rewrites in place at resets,
     updating this cache with ``update_period_constants`` or clearing it when it does)."""
@@ -265,7 +265,7 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
     """
     p = params
     xp = _ArrayOps if isinstance(state.omega, np.ndarray) else _ScalarOps  # _ops, inlined (hot path)
-    c = p._cache.get((dt, substeps)) or _period_constants(p, dt, substeps, xp)
+    c = p._cache.get((dt, substeps)) or _period_constants(p, dt, substeps)
     d, j0, j1, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul = c[:14]
     hist, u_d = delayed_command(state.u_hist, p, i_cmd, dt, c, xp)
 
@@ -285,11 +285,11 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
 
 
 # -- the actuator chain and the thermal state, shared with mrb_gym.plant.road ------------------
-def period_constants(p: PlantParams, dt: float, substeps: int, xp=None) -> tuple:
+def period_constants(p: PlantParams, dt: float, substeps: int) -> tuple:
     """Constants of one control period ``dt`` s split into ``substeps`` (see ``step``):
     ``(d, j0, j1, e_i, e_m, g, viscous_gain, lin, 1/J, ..., field_gain·τ_sat, k_H α_i, coulomb,
     dead-time weights)``."""
-    return _period_constants(p, dt, substeps, _ArrayOps if xp is None and not p._scalar else (xp or _ScalarOps))
+    return _period_constants(p, dt, substeps)  # scalar or array arithmetic follows the parameters
 
 
 def delayed_command(u_hist: tuple, p: PlantParams, i_cmd: Scalar, dt: float, c: tuple, xp) -> tuple:

@@ -197,7 +197,7 @@ def step(state: RoadState, brake: PlantParams, vehicle: VehicleParams, road: Bur
         The state at t + dt.
     """
     xp = D._ops(state.v)
-    c = D.period_constants(brake, dt, substeps, xp)
+    c = D.period_constants(brake, dt, substeps)
     e_i, e_m, g, vg = c[3], c[4], c[5], c[6]
     fgain, fk = D.field_constants(c)
     hist, u_d = D.delayed_command(state.u_hist, brake, i_cmd, dt, c, xp)
