@@ -5,21 +5,30 @@ import numpy as np
 import pytest
 
 
-def assert_vector_n1_follows_single(single, vec, seed: int, steps: int, info_key: str, rel: float,
-                                    stop_at_end: bool = False) -> None:
-    """Reset both with ``seed``, step both with the same random currents (0..8 A) for ``steps``
-    steps: same observations, rewards, ends and ``info[info_key]`` (within ``rel``)."""
+def assert_vector_n1_follows_single(single, vec, seed: int, steps: int, info_key, rel: float,
+                                    stop_at_end: bool = False, action=None, each_step=None):
+    """Reset both with ``seed``, step both with the same currents for ``steps`` steps: same
+    observations, rewards, ends and ``info[key]`` (within ``rel``) for ``info_key``, one key or a
+    sequence of keys.  ``action(rng)``: the command (default random currents, 0..8 A);
+    ``each_step(info)``: a further check of the single env's info.  Returns the single env's last
+    (terminated, truncated, info)."""
+    keys = (info_key,) if isinstance(info_key, str) else tuple(info_key)
     o1, _ = single.reset(seed=seed)
     o2, _ = vec.reset(seed=seed)
     np.testing.assert_allclose(o1, o2[0], rtol=1e-6)
     rng = np.random.default_rng(0)
-    for _ in range(steps):
-        a = rng.uniform(0, 8, 1).astype(np.float32)
+    t1 = tr1 = False
+    i1 = None
+    for k in range(steps):
+        a = (rng.uniform(0, 8, 1) if action is None else action(rng)).astype(np.float32)
         o1, r1, t1, tr1, i1 = single.step(a)
         o2, r2, t2, tr2, i2 = vec.step(a[None])
         np.testing.assert_allclose(o1, o2[0], rtol=1e-5, atol=1e-6)
-        assert r1 == pytest.approx(r2[0], rel=1e-9, abs=1e-12)
-        assert i1[info_key] == pytest.approx(i2[info_key][0], rel=rel)
+        assert r1 == pytest.approx(r2[0], rel=1e-9, abs=1e-12), f"reward at step {k}"
+        assert [i1[q] for q in keys] == pytest.approx([i2[q][0] for q in keys], rel=rel)
         assert (t1, tr1) == (bool(t2[0]), bool(tr2[0]))
+        if each_step is not None:
+            each_step(i1)
         if stop_at_end and (t1 or tr1):
             break
+    return t1, tr1, i1

@@ -387,26 +387,17 @@ THICK = Scenario("thick-fluid", 127.5, (0.0,), (60.0,), 10.0, 20.0, overrides=((
 ], ids=["saturated+current+slew", "stairs+substeps+shaping", "stairs-rig-randomized", "override-rig-randomized"])
 @pytest.mark.parametrize("policy", ["random", "full"])
 def test_batched_step_equals_scalar_step_for_every_setting(kwargs, policy):
-    single = MRBrakeEnv(**kwargs)
-    vec = MRBrakeVectorEnv(num_envs=1, **kwargs)
-    o1, _ = single.reset(seed=5)
-    o2, _ = vec.reset(seed=5)
-    rng = np.random.default_rng(1)
-    keys = [k for k in mrb_gym.envs.core.INFO_KEYS if k != "scenario"]
-    for k in range(5000):
-        a = (rng.uniform(0, 8, 1) if policy == "random" else np.array([8.0])).astype(np.float32)
-        o1, r1, t1, tr1, i1 = single.step(a)
-        o2, r2, t2, tr2, i2 = vec.step(a[None])
-        np.testing.assert_allclose(o1, o2[0], rtol=1e-5, atol=1e-6)
-        assert r1 == pytest.approx(r2[0], rel=1e-9, abs=1e-12), f"reward at step {k}"
-        assert [i1[q] for q in keys] == pytest.approx([i2[q][0] for q in keys], rel=1e-9, abs=1e-12)
-        assert (t1, tr1) == (bool(t2[0]), bool(tr2[0]))
-        if kwargs["scenario"] is STAIRS:  # the profile itself, not only the two paths' agreement
-            assert i1["target"] == STAIRS.target_at(i1["time"] + 1e-9)
-        if t1 or tr1:
-            break
+    stairs = kwargs["scenario"] is STAIRS
+
+    def on_profile(info):  # the profile itself, not only the two paths' agreement
+        assert info["target"] == STAIRS.target_at(info["time"] + 1e-9)
+
+    t1, tr1, i1 = assert_vector_n1_follows_single(
+        MRBrakeEnv(**kwargs), MRBrakeVectorEnv(num_envs=1, **kwargs), seed=5, steps=5000,
+        info_key=[k for k in mrb_gym.envs.core.INFO_KEYS if k != "scenario"], rel=1e-9, stop_at_end=True,
+        action=None if policy == "random" else (lambda rng: np.array([8.0])), each_step=on_profile if stairs else None)
     assert t1 or tr1
-    if kwargs["scenario"] is STAIRS:
+    if stairs:
         assert i1["target"] == 35.0 or t1  # the targets switched on the way (0.5 s, 1.2 s)
     if policy == "full" and kwargs["scenario"] == "paper-10kg-300rpm":
         assert t1  # the stall and its penalty are in the comparison
