@@ -1,9 +1,9 @@
 """Torch-free policy file: export an SB3 actor (PPO, SAC, TD3, TQC) to ``.npz`` and run it with numpy.
 
-File format (numpy ``.npz``, no pickles; ``FORMAT_VERSION`` = 2, version-1 files still load):
+File format (numpy ``.npz``, no pickles; ``FORMAT_VERSION`` = 3, version-1 and -2 files still load):
 
 =====================  =========================================================
-``format_version``     int, 2 (1: the same without ``output_map``)
+``format_version``     int, 3 (2: the same without ``frame_stack``; 1: also without ``output_map``)
 ``activation``         str, ``tanh`` or ``relu`` (hidden layers; the output layer is linear)
 ``n_layers``           int L, number of Linear layers including the output layer
 ``W{k}``, ``b{k}``     float32 (out, in) and (out,), k = 0 … L−1, y = W x + b
@@ -20,8 +20,15 @@ File format (numpy ``.npz``, no pickles; ``FORMAT_VERSION`` = 2, version-1 files
                        squashed actors, rescaled onto the action box);
                        ``amps``: i = clip(y, low, high)  (PPO trained on the env's ampere box,
                        e.g. by rl-baselines3-zoo: SB3 clips the Gaussian mean to the box)
+``frame_stack``        int k ≥ 1 (version 3; older files: 1), observations the network sees at once:
+                       the last k normalized observations, oldest first (SB3's ``VecFrameStack`` over
+                       ``VecNormalize``); at an episode start the older slots hold the mean (0 once
+                       normalized), so ``W0`` has k × (observation size) inputs
 ``metadata``           str, JSON: training config, package versions, run name, algorithm
 =====================  =========================================================
+
+A policy with ``frame_stack`` > 1 keeps the last k observations of each row between ``predict``
+calls and clears a row on its ``episode_start`` (or all rows on ``reset``).
 """
 from __future__ import annotations
 
@@ -38,8 +45,8 @@ from mrb_gym.envs.road import OBS_DIM as ROAD_OBS_DIM
 
 from .scaling import ActionScaling, is_normalized_box
 
-FORMAT_VERSION = 2
-READABLE_VERSIONS = (1, 2)
+FORMAT_VERSION = 3
+READABLE_VERSIONS = (1, 2, 3)
 OUTPUT_MAPS = ("clip", "tanh", "amps")
 _ACTIVATIONS = {"tanh": np.tanh, "relu": lambda x: np.maximum(x, 0.0)}
 
@@ -63,14 +70,21 @@ class ExportedPolicy:
         Free-form (config, versions).
     output_map : str
         ``clip``, ``tanh`` or ``amps``: network output to A (module docstring).
+    frame_stack : int
+        How many consecutive observations the network sees (module docstring); 1: stateless.
     """
 
     def __init__(self, weights: list[tuple[NDArray, NDArray]], activation: str, obs_mean: NDArray,
                  obs_var: NDArray, obs_clip: float, obs_epsilon: float, scaling: ActionScaling,
-                 metadata: dict | None = None, name: str = "ppo", output_map: str = "clip") -> None:
+                 metadata: dict | None = None, name: str = "ppo", output_map: str = "clip",
+                 frame_stack: int = 1) -> None:
         if output_map not in OUTPUT_MAPS:
             raise ValueError(f"unknown output_map {output_map!r}; expected one of {', '.join(OUTPUT_MAPS)}")
         self.output_map = output_map
+        if isinstance(frame_stack, bool) or not isinstance(frame_stack, (int, np.integer)) or frame_stack < 1:
+            raise ValueError(f"frame_stack must be an integer >= 1, got {frame_stack!r}")
+        self.frame_stack = int(frame_stack)
+        self._frames: NDArray | None = None  # (n, k·d) raw observations, oldest first
         if activation not in _ACTIVATIONS:
             raise ValueError(f"unknown activation {activation!r}; expected one of {sorted(_ACTIVATIONS)}")
         self.weights = [(np.asarray(W, np.float32), np.asarray(b, np.float32)) for W, b in weights]
@@ -81,15 +95,32 @@ class ExportedPolicy:
         self.obs_mean = np.asarray(obs_mean, np.float64)
         self.obs_var = np.asarray(obs_var, np.float64)
         self.obs_clip, self.obs_epsilon = float(obs_clip), float(obs_epsilon)
-        self._inv_std = 1.0 / np.sqrt(self.obs_var + self.obs_epsilon)
+        # every frame is normalized with the same statistics (VecNormalize runs before the stacking)
+        self._mean_k = np.tile(self.obs_mean, self.frame_stack)
+        self._inv_std = np.tile(1.0 / np.sqrt(self.obs_var + self.obs_epsilon), self.frame_stack)
         self.scaling, self.metadata, self.name = scaling, metadata or {}, name
 
     def reset(self) -> None:
-        """Stateless: nothing to clear."""
+        """Forget the stacked observations (a stateless policy has none)."""
+        self._frames = None
+
+    def _stack(self, o2: NDArray, episode_start: NDArray | None) -> NDArray:
+        """Push this period's observations (n, d) into each row's last k; returns (n, k·d)."""
+        n, d = o2.shape
+        if self._frames is None or self._frames.shape[0] != n:
+            self._frames = np.tile(self._mean_k, (n, 1))
+        elif episode_start is not None:
+            start = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if start.shape != (n,):
+                raise ValueError(f"{self.name}: episode_start must have shape ({n},), got {np.shape(episode_start)}")
+            self._frames[start] = self._mean_k  # a mean frame is 0 once normalized: SB3's zero padding
+        self._frames = np.concatenate([self._frames[:, d:], np.asarray(o2, np.float64)], axis=1)
+        return self._frames
 
     def net_action(self, obs: NDArray) -> NDArray[np.float32]:
-        """The network's deterministic output (before clip and scaling), shape (n, 1)."""
-        x = np.clip((np.asarray(obs, np.float64) - self.obs_mean) * self._inv_std, -self.obs_clip, self.obs_clip)
+        """The network's deterministic output (before clip and scaling), shape (n, 1), for raw
+        observations (n, k·d): the last k of each row, oldest first."""
+        x = np.clip((np.asarray(obs, np.float64) - self._mean_k) * self._inv_std, -self.obs_clip, self.obs_clip)
         x = x.astype(np.float32)
         last = len(self._layers) - 1
         for k, (Wt, b) in enumerate(self._layers):
@@ -107,6 +138,8 @@ class ExportedPolicy:
         d = len(self.obs_mean)  # 8 on the rig task, 7 on the road task
         if o2.ndim != 2 or o2.shape[1] != d:
             raise ValueError(f"{self.name}: observation must have shape ({d},) or (n, {d}), got {o.shape}")
+        if self.frame_stack > 1:
+            o2 = self._stack(o2, episode_start)
         a = self.to_amps(self.net_action(o2))
         return (a.reshape(1) if single else a), state
 
@@ -128,7 +161,7 @@ class ExportedPolicy:
                 n_layers=np.int64(len(self.weights)), obs_mean=self.obs_mean, obs_var=self.obs_var,
                 obs_clip=np.float64(self.obs_clip), obs_epsilon=np.float64(self.obs_epsilon),
                 action_low_A=np.float64(self.scaling.low), action_high_A=np.float64(self.scaling.high),
-                output_map=np.str_(self.output_map),
+                output_map=np.str_(self.output_map), frame_stack=np.int64(self.frame_stack),
                 metadata=np.str_(json.dumps(self.metadata, sort_keys=True, default=str)), **arrays)
         return p
 
@@ -155,7 +188,7 @@ def _mlp_layers(modules: Any, where: str) -> tuple[list[tuple[NDArray, NDArray]]
 
 
 def from_sb3(model: Any, obs_norm: Any = None, scaling: ActionScaling | None = None,
-             metadata: dict | None = None) -> ExportedPolicy:
+             metadata: dict | None = None, frame_stack: int = 1) -> ExportedPolicy:
     """Extract the deterministic actor of an SB3 PPO, SAC, TD3 or TQC ``MlpPolicy``.
 
     Parameters
@@ -201,15 +234,21 @@ def from_sb3(model: Any, obs_norm: Any = None, scaling: ActionScaling | None = N
             if not final_tanh:
                 raise ValueError("from_sb3: a TD3 actor must end in Tanh")
         output_map = "tanh"  # SB3's squashed actors: rescaled from [-1, 1] onto the box
+    width = int(np.prod(pol.observation_space.shape))
+    if width % frame_stack:
+        raise ValueError(f"from_sb3: the model's {width} inputs are not {frame_stack} stacked observations")
     if obs_norm is not None and getattr(obs_norm, "norm_obs", True):
         rms = obs_norm.obs_rms
         mean, var, clip, eps = rms.mean, rms.var, obs_norm.clip_obs, obs_norm.epsilon
+        if np.size(mean) * frame_stack != width:
+            raise ValueError(f"from_sb3: {frame_stack} × {np.size(mean)} normalized entries do not fill the model's "
+                             f"{width} inputs")
     else:  # identity normalization: (x − 0)/sqrt(1 − 0) and a clip that never binds
-        d = int(np.prod(pol.observation_space.shape))
+        d = width // frame_stack
         mean, var, clip, eps = np.zeros(d), np.ones(d), np.inf, 0.0
     meta = {"algo": type(model).__name__, **(metadata or {})}
     return ExportedPolicy(layers, act_name or "tanh", mean, var, clip, eps, scaling, meta,
-                          name=meta.get("name", "ppo"), output_map=output_map)
+                          name=meta.get("name", "ppo"), output_map=output_map, frame_stack=frame_stack)
 
 
 def _check_layers(p: Path, weights: list, obs_dim: int) -> None:
@@ -246,6 +285,11 @@ def load_policy(path: str | Path) -> ExportedPolicy:
     if version >= 2 and "output_map" not in d:
         raise ValueError(f"{p}: a format_version {version} file needs output_map")
     output_map = str(d["output_map"]) if version >= 2 else "clip"
+    if version >= 3 and "frame_stack" not in d:
+        raise ValueError(f"{p}: a format_version {version} file needs frame_stack")
+    frame_stack = int(d["frame_stack"]) if version >= 3 else 1
+    if frame_stack < 1:
+        raise ValueError(f"{p}: frame_stack must be >= 1, got {frame_stack}")
     if output_map not in OUTPUT_MAPS:
         raise ValueError(f"{p}: unknown output_map {output_map!r}; expected one of {', '.join(OUTPUT_MAPS)}")
     n = int(d["n_layers"])
@@ -256,7 +300,7 @@ def load_policy(path: str | Path) -> ExportedPolicy:
     obs_dim = int(d["obs_mean"].size)  # the rig's observation (8) or the road's (7)
     if obs_dim not in (ob.OBS_DIM, ROAD_OBS_DIM):
         raise ValueError(f"{p}: obs_mean has {obs_dim} entries; expected {ob.OBS_DIM} (rig) or {ROAD_OBS_DIM} (road)")
-    _check_layers(p, weights, obs_dim)
+    _check_layers(p, weights, obs_dim * frame_stack)
     for k in ("obs_mean", "obs_var"):
         if d[k].shape != (obs_dim,) or not np.all(np.isfinite(d[k])):
             raise ValueError(f"{p}: {k} must be {obs_dim} finite numbers, got shape {d[k].shape}")
@@ -268,7 +312,8 @@ def load_policy(path: str | Path) -> ExportedPolicy:
     except ValueError as e:
         raise ValueError(f"{p}: {e}") from None
     return ExportedPolicy(weights, str(d["activation"]), d["obs_mean"], d["obs_var"], float(d["obs_clip"]),
-                          float(d["obs_epsilon"]), scaling, meta, name=meta.get("name", "ppo"), output_map=output_map)
+                          float(d["obs_epsilon"]), scaling, meta, name=meta.get("name", "ppo"), output_map=output_map,
+                          frame_stack=frame_stack)
 
 
 #: The pretrained policies shipped in the repo, one per built-in preset (``python train.py

@@ -18,6 +18,15 @@ import numpy as np
 from mrb_gym.fileio import read_toml
 
 ROAD_SECTIONS = {"task", "env", "reward", "ppo", "policy", "normalize", "train"}
+#: The shipped road config: its keys are the valid ones, its values' types the expected ones.
+DEFAULT_ROAD_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "ppo_road.toml"
+#: (section, key) -> (lo, hi) for the counts and rates (ints where lo is an int).
+ROAD_RANGES = {("env", "n_envs"): (1, 4096), ("env", "max_episode_steps"): (1, 360_000),
+               ("env", "frame_stack"): (1, 64), ("ppo", "n_steps"): (1, None), ("ppo", "batch_size"): (1, None),
+               ("ppo", "n_epochs"): (1, None), ("ppo", "learning_rate"): (0.0, None), ("ppo", "gamma"): (0.0, 1.0),
+               ("ppo", "gae_lambda"): (0.0, 1.0), ("train", "total_timesteps"): (1, None),
+               ("train", "wall_budget_s"): (0.0, None), ("train", "eval_freq"): (1, None)}
+_OPTIONAL = {("env", "frame_stack")}  # older road configs without it run one frame
 
 
 def is_road_config(path: "str | Path") -> bool:
@@ -35,8 +44,37 @@ def load_road_config(path: "str | Path") -> dict[str, Any]:
         raise ValueError(f"{p}: a road config needs exactly {sorted(ROAD_SECTIONS)}, got {sorted(cfg)}")
     from mrb_gym.road_presets import get_road_preset
 
+    check_road_config(cfg, str(p))
     get_road_preset(cfg["env"]["preset"])
     return cfg
+
+
+def check_road_config(cfg: dict, source: str) -> None:
+    """Keys (an unknown one named with the nearest valid key), missing keys, the types of the
+    shipped config's values and the ranges in ``ROAD_RANGES``: ValueError with one line."""
+    from mrb_gym.validation import check_int, check_keys, check_number
+
+    default = read_toml(DEFAULT_ROAD_CONFIG, "config")
+    for sec in sorted(ROAD_SECTIONS - {"task"}):
+        body, ref = cfg[sec], default[sec]
+        if not isinstance(body, dict):
+            raise ValueError(f"{source}: [{sec}] must be a table")
+        check_keys(f"{source} [{sec}]", body, ref)
+        missing = sorted(k for k in set(ref) - set(body) if (sec, k) not in _OPTIONAL)
+        if missing:
+            raise ValueError(f"{source} [{sec}]: missing key {missing[0]!r}")
+        for k, v in body.items():
+            want = ref[k]
+            if isinstance(want, (int, float)) and not isinstance(want, bool):
+                ok = isinstance(v, (int, float)) and not isinstance(v, bool) and (isinstance(v, int) or
+                                                                                  isinstance(want, float))
+            else:
+                ok = isinstance(v, type(want)) or (sec, k) == ("env", "randomize") and isinstance(v, (bool, dict))
+            if not ok:
+                raise ValueError(f"{source} [{sec}] {k}: expected {type(want).__name__} like {want!r}, got {v!r}")
+            if (sec, k) in ROAD_RANGES:
+                lo, hi = ROAD_RANGES[(sec, k)]
+                (check_int if isinstance(lo, int) else check_number)(f"{sec}.{k}", v, lo, hi)
 
 
 def make_road_env(cfg: dict, seed: int):
@@ -75,9 +113,9 @@ def suite_score(policy, preset: str, seed: int = 0) -> dict[str, float]:
             "longest_lock": float(np.max(locks)), "score": float(np.mean(ratios) + np.max(locks))}
 
 
-def train_road(cfg: dict, seed: int, out: str, run_name: str | None, versions: dict, progress_bar: bool = False,
-               total_timesteps: int | None = None) -> Path:
-    """Run one road training; returns the run directory (``road_<preset>.npz`` is the best export)."""
+def train_road(cfg: dict, seed: int, out: str, run_name: str | None, versions: dict, progress_bar: bool = False) -> Path:
+    """Run one road training (``cfg`` checked by ``check_road_config``, ``OUT/run_name`` new or
+    empty: ``run_from_cli`` checks both); returns the run directory (``road_<preset>.npz`` is the best export)."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -88,15 +126,20 @@ def train_road(cfg: dict, seed: int, out: str, run_name: str | None, versions: d
     torch.set_num_threads(1)
     set_random_seed(seed)
     preset = cfg["env"]["preset"]
-    if total_timesteps is not None:
-        cfg["train"]["total_timesteps"] = int(total_timesteps)
     run_name = run_name or f"ppo_road-{preset}_s{seed}"
     run_dir = Path(out) / run_name
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps({"seed": seed, "config": cfg}, indent=1))
     (run_dir / "versions.json").write_text(json.dumps(versions, indent=1))
     metadata = {"name": "ppo-road", "run_name": run_name, "config": cfg, "versions": versions}
-    env = make_road_env(cfg, seed)
+    norm = make_road_env(cfg, seed)
+    k = int(cfg["env"].get("frame_stack", 1))
+    if k > 1:  # the policy sees its last k observations: memory enough to tell how the surface answers
+        from stable_baselines3.common.vec_env import VecFrameStack
+
+        env = VecFrameStack(norm, k)
+    else:
+        env = norm
     pol = cfg["policy"]
     act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[pol["activation"]]
     model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0,
@@ -120,7 +163,7 @@ def train_road(cfg: dict, seed: int, out: str, run_name: str | None, versions: d
             return time.perf_counter() - t0 < budget
 
         def evaluate(self) -> None:
-            exp = from_sb3(self.model, env, env.venv.scaling, metadata)
+            exp = from_sb3(self.model, norm, norm.venv.scaling, metadata, frame_stack=k)
             res = suite_score(exp, preset)
             res.update(timesteps=int(self.num_timesteps), wall_s=time.perf_counter() - t0)
             self.history.append(res)
@@ -129,7 +172,7 @@ def train_road(cfg: dict, seed: int, out: str, run_name: str | None, versions: d
                 self.best = res["score"]
                 exp.save(run_dir / f"road_{preset}.npz")
                 self.model.save(run_dir / "best_model.zip")
-                env.save(str(run_dir / "best_vecnormalize.pkl"))
+                norm.save(str(run_dir / "best_vecnormalize.pkl"))
             (run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
 
     cb = SuiteEval()
@@ -137,7 +180,7 @@ def train_road(cfg: dict, seed: int, out: str, run_name: str | None, versions: d
     wall = time.perf_counter() - t0
     cb.evaluate()  # the final model competes for "best" too
     model.save(run_dir / "model.zip")
-    env.save(str(run_dir / "vecnormalize.pkl"))
+    norm.save(str(run_dir / "vecnormalize.pkl"))
     summary = {"wall_time_s": wall, "total_timesteps": int(model.num_timesteps),
                "steps_per_s": model.num_timesteps / wall, "best_score": float(cb.best)}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
@@ -151,14 +194,23 @@ def run_from_cli(args: Any, versions) -> Path:
     import sys
 
     from mrb_gym.road_presets import get_road_preset
+    from mrb_gym.validation import check_inside, check_int, fresh_dir, prepare_dir
 
     try:
+        check_int("--seed", args.seed, 0)
         cfg = load_road_config(args.config)
         if args.preset:
             cfg["env"]["preset"] = get_road_preset(args.preset).name
-        if args.n_envs:
-            cfg["env"]["n_envs"] = int(args.n_envs)
+        for sec, key, val in (("env", "n_envs", args.n_envs), ("train", "total_timesteps", args.total_timesteps),
+                              ("train", "eval_freq", args.eval_freq)):
+            if val is not None:
+                cfg[sec][key] = val
+        check_road_config(cfg, args.config)
+        run_name = args.run_name or f"ppo_road-{cfg['env']['preset']}_s{args.seed}"
+        run_dir = check_inside(Path(args.out) / run_name, args.out, f"--run-name {run_name!r}")
+        fresh_dir(run_dir, "run directory", force=args.force)
     except ValueError as e:
         print(f"train.py: error: {str(e).splitlines()[0]}", file=sys.stderr)
         raise SystemExit(2) from None
-    return train_road(cfg, args.seed, args.out, args.run_name, versions(), args.progress_bar, args.total_timesteps)
+    prepare_dir(run_dir)  # empty: no earlier run's best model beside this one's
+    return train_road(cfg, args.seed, args.out, run_name, versions(), args.progress_bar)

@@ -272,3 +272,79 @@ def test_a_malformed_policy_file_is_refused_naming_the_problem(tmp_path):
         np.savez(f, **no_map)
     with pytest.raises(ValueError, match="needs output_map"):
         load_policy(p)
+
+
+@pytest.fixture(scope="module")
+def stacked():
+    """A briefly trained PPO on VecFrameStack(VecNormalize(road sims), 3) with 40-step episodes,
+    so a run of a few hundred steps crosses several autoresets."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
+
+    from agents.vec_env import make_road_sb3_vec_env
+
+    torch.set_num_threads(1)
+    norm = VecNormalize(NormalizedActionVecEnv(make_road_sb3_vec_env(3, seed=2, max_episode_steps=40)), clip_obs=5.0)
+    env = VecFrameStack(norm, 3)
+    model = PPO("MlpPolicy", env, n_steps=64, batch_size=96, n_epochs=2, seed=2, device="cpu")
+    model.learn(384)
+    norm.training = False
+    return model, norm, env
+
+
+def test_frame_stacked_export_follows_sb3_across_autoresets(stacked, tmp_path):
+    """The exported policy keeps each row's last k observations itself and clears a row on its
+    episode start: step for step the actions of SB3 on its VecFrameStack, through autoresets."""
+    model, norm, env = stacked
+    exp = load_policy(from_sb3(model, norm, norm.venv.scaling, frame_stack=3).save(tmp_path / "fs.npz"))
+    assert exp.frame_stack == 3 and exp.weights[0][0].shape[1] == 3 * norm.observation_space.shape[0]
+    env.seed(5)
+    obs = env.reset()
+    start, worst, ends, spread = np.ones(3, dtype=bool), 0.0, 0, []
+    for _ in range(150):
+        a, _ = model.predict(obs, deterministic=True)
+        b, _ = exp.predict(norm.get_original_obs(), episode_start=start)
+        worst = max(worst, float(np.max(np.abs(norm.venv.scaling.to_amps(np.clip(a, -1, 1)) - b))))
+        spread.append(b[:, 0])
+        obs, _, done, _ = env.step(a)
+        start = done.copy()
+        ends += int(done.sum())
+    assert ends >= 6  # every row restarted at least twice
+    assert worst < 1e-5
+    assert np.ptp(spread) > 0.01  # the actions vary: not a constant-output comparison
+    # without the row clear the stacks would carry the last stop's observations into the next
+    exp.reset()
+    env.seed(5)
+    obs = env.reset()
+    first, _ = exp.predict(norm.get_original_obs(), episode_start=np.ones(3, dtype=bool))
+    assert np.allclose(first, norm.venv.scaling.to_amps(np.clip(model.predict(obs, deterministic=True)[0], -1, 1)),
+                       atol=1e-5)
+
+
+def test_frame_stack_is_checked_and_old_files_load_as_one_frame(stacked, trained, tmp_path):
+    model, norm, _ = stacked
+    with pytest.raises(ValueError, match="not 2 stacked observations"):
+        from_sb3(model, norm, norm.venv.scaling, frame_stack=2)
+    with pytest.raises(ValueError, match="frame_stack must be an integer >= 1"):
+        ExportedPolicy([(np.zeros((1, 7)), np.zeros(1))], "tanh", np.zeros(7), np.ones(7), 5.0, 1e-8,
+                       ActionScaling(), frame_stack=0)
+    exp = from_sb3(model, norm, norm.venv.scaling, frame_stack=3)
+    with pytest.raises(ValueError, match=r"episode_start must have shape \(2,\)"):
+        exp.predict(np.zeros((2, 7)))
+        exp.predict(np.zeros((2, 7)), episode_start=np.ones(3, dtype=bool))
+    # a format-3 file that lost its frame_stack, and a version-2 file (one frame, as shipped before)
+    p = exp.save(tmp_path / "fs.npz")
+    with np.load(p) as z:
+        d = {k: z[k] for k in z.files}
+    np.savez(tmp_path / "nofs.npz", **{k: v for k, v in d.items() if k != "frame_stack"})
+    with pytest.raises(ValueError, match="needs frame_stack"):
+        load_policy(tmp_path / "nofs.npz")
+    np.savez(tmp_path / "wrongk.npz", **{**d, "frame_stack": np.int64(2)})
+    with pytest.raises(ValueError, match="layer 0 has shapes"):
+        load_policy(tmp_path / "wrongk.npz")
+    m1, env1 = trained
+    with np.load(from_sb3(m1, env1).save(tmp_path / "one.npz")) as z:
+        d1 = {k: z[k] for k in z.files if k != "frame_stack"}
+    np.savez(tmp_path / "v2.npz", **{**d1, "format_version": np.int64(2)})
+    assert load_policy(tmp_path / "v2.npz").frame_stack == 1

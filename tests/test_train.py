@@ -155,3 +155,72 @@ def test_bad_config_or_preset_is_one_line_exit_2(argv, msg, capsys):
         train.main(argv)
     err = capsys.readouterr().err
     assert e.value.code == 2 and msg in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_road_training_smoke_run_ships_a_frame_stacked_policy(tmp_path, capsys):
+    """`train.py --config configs/ppo_road.toml`, shortened: PPO from scratch on the road sims; the
+    best export is a frame-stacked numpy policy that loads back and acts like the saved SB3 model."""
+    from stable_baselines3 import PPO
+
+    text = (train.DEFAULT_CONFIG.parent / "ppo_road.toml").read_text()
+    for key, val in (("n_envs", "4"), ("n_steps", "64"), ("batch_size", "128"), ("eval_freq", "256")):
+        text, n = re.subn(rf"^{key} = [^#\n]*", f"{key} = {val} ", text, count=1, flags=re.M)
+        assert n == 1, key
+    cfg = tmp_path / "road.toml"
+    cfg.write_text(text)
+    out = tmp_path / "runs"
+    argv = ["--config", str(cfg), "--total-timesteps", "512", "--out", str(out), "--seed", "3", "--no-progress-bar"]
+    train.main(argv)
+    run = out / "ppo_road-vehicle_s3"
+    for f in ("road_vehicle.npz", "best_model.zip", "best_vecnormalize.pkl", "model.zip", "config.json",
+              "evaluations.json", "summary.json"):
+        assert (run / f).is_file(), f
+    pol = load_policy(run / "road_vehicle.npz")
+    k = json.loads((run / "config.json").read_text())["config"]["env"]["frame_stack"]
+    assert k == 4 and pol.frame_stack == k and pol.weights[0][0].shape[1] == 4 * 7
+    evals = json.loads((run / "evaluations.json").read_text())
+    assert len(evals) >= 2 and all(np.isfinite(e["mean_ratio"]) and e["mean_ratio"] >= 1.0 for e in evals)
+    # the export acts as the SB3 model it came from, on a stacked first observation (3 mean frames + obs)
+    model = PPO.load(run / "best_model.zip", device="cpu")
+    import pickle
+
+    with open(run / "best_vecnormalize.pkl", "rb") as f:  # SB3's VecNormalize.load unpickles it the same way
+        norm = pickle.load(f)
+    o = np.linspace(0.1, 0.9, 7)
+    a_exp, _ = pol.predict(o[None], episode_start=np.ones(1, dtype=bool))
+    x = np.concatenate([np.zeros(21), np.clip((o - norm.obs_rms.mean) / np.sqrt(norm.obs_rms.var + norm.epsilon),
+                                               -norm.clip_obs, norm.clip_obs)])
+    y, _ = model.predict(x[None].astype(np.float32), deterministic=True)
+    assert abs(float(pol.scaling.to_amps(np.clip(y, -1, 1))[0, 0]) - float(a_exp[0, 0])) < 1e-5
+    # the same run again is refused before anything is built; --force starts it afresh
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        train.main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1 and "exists and is not empty; pass --force" in err[0]
+    (run / "stale.txt").write_text("an earlier run's file")
+    train.main(argv + ["--force"])
+    assert not (run / "stale.txt").exists() and (run / "road_vehicle.npz").is_file()
+
+
+@pytest.mark.parametrize("edit, extra, needle", [
+    (("frame_stack = 4", "frame_stack = 0"), [], "env.frame_stack must be an integer in [1, 64]"),
+    (("n_envs = 64", "n_evns = 64"), [], "unknown key 'n_evns'; did you mean 'n_envs'?"),
+    (("gamma = 0.99", "gamma = \"0.99\""), [], "[ppo] gamma: expected float"),
+    (("eval_freq = 200_000", "eval_freq = 0"), [], "train.eval_freq must be an integer"),
+    (None, ["--total-timesteps", "-5"], "train.total_timesteps must be an integer"),
+    (None, ["--seed", "-1"], "--seed must be an integer"),
+    (None, ["--run-name", "../../escape"], "must stay inside"),
+])
+def test_bad_road_training_input_is_one_line_exit_2(tmp_path, capsys, edit, extra, needle):
+    """The road path checks its config and its run directory before anything is built, as the rig path does."""
+    text = (train.DEFAULT_CONFIG.parent / "ppo_road.toml").read_text()
+    if edit:
+        assert edit[0] in text
+        text = text.replace(edit[0], edit[1])
+    (tmp_path / "bad.toml").write_text(text)
+    with pytest.raises(SystemExit) as e:
+        train.main(["--config", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "o")] + extra)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1 and err[0].startswith("train.py: error: ") and needle in err[0], err
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())

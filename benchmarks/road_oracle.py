@@ -1,0 +1,149 @@
+"""What a controller *told the surface* achieves on the road suite: the reference for issue 11's gap share.
+
+    python benchmarks/road_oracle.py                 # vehicle preset
+    python benchmarks/road_oracle.py --preset rig
+
+The bound (``mrb_gym.road_bound``) is not reachable by feedback: it assumes peak friction from the
+first instant and no speed-estimate error.  This script measures an *achievable* reference on the
+same sensors instead: the slip PI of ``baselines.abs.SlipPI`` (same gains, same ±3 % speed
+estimate, same noise), but told which surface is under the tyre (it integrates v̂ dt and knows where
+the scenario's change lies) and given, per surface, the slip reference that stops shortest on that
+surface's three suite speeds (a grid search; on ice μ does not fall past its peak, so the search
+also covers high slips).  It is an oracle no car has; a learned policy that is not told the surface
+should not be expected to beat it, so its gap share is the room a surface-blind policy has.
+
+Prints per scenario: bound, best classical stop, the oracle's stop and its share of the gap, then
+the oracle's summary in the same terms as ``benchmarks/road_targets.py``.
+
+Then, for each surface change of the suite, the shortest lock-up a controller *not* told the
+surface can have there: slip-pi up to the change, then 0 A from the first period whose observation
+shows the new surface (one period after the tyre crosses: no blind controller reacts sooner, and 0 A
+is the fastest release the actuator has) until the wheel spins back up, then slip-pi again.  Beside
+it the same release one period earlier (at the crossing itself: a controller told where the surface
+changes).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from baselines.abs import SlipPI
+from mrb_gym import road_bound, road_eval
+from mrb_gym.envs.road import signals_from_observation
+from mrb_gym.road_presets import get_road_preset, road_suite
+
+SLIP_GRID = (0.03, 0.05, 0.07, 0.09, 0.11, 0.13, 0.15, 0.17, 0.2, 0.23, 0.26, 0.3, 0.35, 0.4, 0.45, 0.5, 0.6, 0.7)
+
+
+class SurfaceToldSlipPI(SlipPI):
+    """``SlipPI`` whose reference follows the surface under the tyre, per row: λ_ref = lam[surface],
+    the surface found from the scenario's change positions and the distance ∫ v̂ dt (an oracle)."""
+
+    name = who = "told-slip-pi"
+
+    def __init__(self, base: SlipPI, scenarios, lam: dict[str, float]) -> None:
+        super().__init__(base.kp, base.ki, base.lam_ref, base.v_d, base.i0, base.i_max, base.dt, base.v_min)
+        self.scenarios, self.lam = list(scenarios), dict(lam)
+
+    def memory(self) -> dict[str, float]:
+        return {**super().memory(), "_x": 0.0}
+
+    def act(self, o2, episode_start):
+        v = signals_from_observation(o2).speed_estimate
+        self.lam_ref = np.array([self.lam[sc.surfaces[int(np.searchsorted(sc.changes, x, side="right"))]]
+                                 for sc, x in zip(self.scenarios, self._x)])
+        self._x = self._x + v * self.dt
+        return super().act(o2, episode_start)
+
+
+def run(preset: str, seed: int) -> tuple[road_eval.RoadEvaluation, dict[str, float]]:
+    p = get_road_preset(preset)
+    scs = road_suite(p)
+    ev = road_eval.run_suite(list(road_eval.CLASSICAL), p.name, seed, scs)
+    base = SlipPI.for_preset(p)
+    surfaces = sorted({s for sc in scs for s in sc.surfaces})
+    single = [k for k, sc in enumerate(scs) if len(sc.surfaces) == 1]
+    # one batched run per grid value, every surface at that slip; pick the best per surface
+    total = {lam: {} for lam in SLIP_GRID}
+    for lam in SLIP_GRID:
+        trs = road_eval.run_batch(SurfaceToldSlipPI(base, scs, dict.fromkeys(surfaces, lam)), scs, p, seed=seed)
+        for k in single:
+            d = trs[k].stop_distance if np.isfinite(trs[k].stop_distance) else np.inf
+            s = scs[k].surfaces[0]
+            total[lam][s] = total[lam].get(s, 0.0) + d
+    best = {s: min(SLIP_GRID, key=lambda lam: total[lam].get(s, np.inf)) for s in surfaces}
+    trs = road_eval.run_batch(SurfaceToldSlipPI(base, scs, best), scs, p, seed=seed)
+    ev.policies.append(SurfaceToldSlipPI.name)
+    for sc, tr in zip(scs, trs):
+        m = road_eval.road_metrics(tr, road_bound.brake_bound(sc, p), road_bound.ideal_stop(sc, p), sc.v0, p.dt)
+        ev.results.append({"policy": SurfaceToldSlipPI.name, "scenario": sc.name, "metrics": m})
+    return ev, best
+
+
+def release_lock(preset: str, sc, delay: int, seed: int = 0) -> float:
+    """Length (s) of the first lock-up after the scenario's first change when slip-pi's command is
+    replaced by 0 A from ``delay`` periods after the tyre crosses it (0: at the crossing) until that
+    lock-up ends: the lock-up the change itself forces on this actuator (0 if the wheel never locks)."""
+    from mrb_gym.envs.road import RoadSim
+
+    p = get_road_preset(preset)
+    sim = RoadSim(1, preset=p, surface=[sc], noise=True)
+    rng = np.random.default_rng(seed)
+    sim.reset(rng)
+    pi = SlipPI.for_preset(p)
+    pi.reset()
+    r = float(p.vehicle.wheel_radius)
+    k_cross, run, start = None, 0, np.ones(1, dtype=bool)
+    for k in range(int(60.0 / p.dt)):
+        u, _ = pi.predict(sim.observe(), episode_start=start)
+        start[:] = False
+        _, done = sim.step(np.zeros(1) if (k_cross is not None and k >= k_cross + delay) else u[:, 0], rng)
+        if k_cross is None and float(np.asarray(sim.state.x).reshape(-1)[0]) >= sc.changes[0]:
+            k_cross = k + 1  # the first period that starts on the new surface
+        if k_cross is not None:
+            v, w = float(np.asarray(sim.state.v).reshape(-1)[0]), float(np.asarray(sim.state.omega).reshape(-1)[0])
+            if w * r < 0.05 * v and v > p.v_stop:
+                run += 1
+            elif run or k >= k_cross + delay + int(1.0 / p.dt):  # the lock-up ended, or none within 1 s
+                break
+        if done[0]:
+            break
+    return run * p.dt
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="road_oracle.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--preset", default="vehicle")
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    try:
+        ev, best = run(a.preset, a.seed)
+    except ValueError as e:
+        print(f"road_oracle.py: error: {e}", file=sys.stderr)
+        return 2
+    name = SurfaceToldSlipPI.name
+    print(f"preset {ev.preset}: slip reference told per surface: "
+          + ", ".join(f"{s} {lam:.2f}" for s, lam in best.items()))
+    print(f"{'scenario':24s} {'bound m':>8s} {'best classical m':>22s} {'told m':>8s} {'share':>7s} {'lock s':>6s}")
+    cl = list(road_eval.CLASSICAL)
+    for sc in ev.scenarios:
+        who = min(cl, key=lambda c: ev.distance(c, sc.name))
+        b, d_best, d = ev.bounds[sc.name]["bound_distance"], ev.distance(who, sc.name), ev.distance(name, sc.name)
+        m = next(r["metrics"] for r in ev.results if r["policy"] == name and r["scenario"] == sc.name)
+        share = (d_best - d) / (d_best - b) if d_best - b > 1e-9 else 0.0
+        print(f"{sc.name:24s} {b:8.2f} {d_best:13.2f} ({who:7s}) {d:8.2f} {share:+7.2f} {m['longest_lock']:6.2f}")
+    ratios = [r["metrics"]["distance_ratio"] for r in ev.results if r["policy"] == name]
+    locks = [r["metrics"]["longest_lock"] for r in ev.results if r["policy"] == name]
+    print(f"{name}: mean stop/bound {np.mean(ratios):.4f}, worst {np.max(ratios):.3f}, longest lock {max(locks):.2f} s, "
+          f"gap share (mean) {road_eval.gap_share(ev)[name]:+.3f}, of sums {road_eval.gap_share_total(ev)[name]:+.3f}")
+    for sc in ev.scenarios:
+        if sc.changes:
+            blind, told = release_lock(ev.preset, sc, 1, a.seed), release_lock(ev.preset, sc, 0, a.seed)
+            print(f"{sc.name}: shortest lock-up not told the surface {blind:.2f} s (told where it changes: {told:.2f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
