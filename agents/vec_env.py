@@ -107,8 +107,16 @@ def make_sb3_vec_env(num_envs: int = 8, seed: int | None = None, max_episode_ste
 
 def make_road_sb3_vec_env(num_envs: int = 16, seed: int | None = None, max_episode_steps: int = ROAD_MAX_STEPS,
                           **kwargs: Any):
-    """An SB3 ``VecEnv`` over one RoadSim (same-step autoreset, ``terminal_observation``)."""
+    """An SB3 ``VecEnv`` over one RoadSim: same-step autoreset; a stop ends as terminated, the
+    ``max_episode_steps``-th period as truncated (``TimeLimit.truncated``, so PPO bootstraps there);
+    infos carry ``terminal_observation`` and ``episode`` when a sub-env's episode ends.
+
+    The rows share one random stream (the RoadSim's): ``seed`` starts it, and ``VecEnv.seed(s)``
+    restarts it from ``s`` at the next ``reset``.
+    """
     from stable_baselines3.common.vec_env import VecEnv
+
+    cap = _check_cap(max_episode_steps)
 
     class RoadSB3VecEnv(_OneSimMethods, VecEnv):
         def __init__(self) -> None:
@@ -121,13 +129,17 @@ def make_road_sb3_vec_env(num_envs: int = 16, seed: int | None = None, max_episo
             self._ep_ret = np.zeros(num_envs)
 
         def reset(self):
+            seeds = getattr(self, "_seeds", None)
+            if seeds and seeds[0] is not None:  # VecEnv.seed(s): one stream for the batch, from s
+                self._rng, _ = seeding.np_random(int(seeds[0]))
+            self._reset_seeds()
             self.sim.reset(self._rng)
             self._ep_ret[:] = 0.0
             return self.sim.observe()
 
         def step_wait(self):
             r, term = self.sim.step(self._actions, self._rng)
-            trunc = (self.sim.steps >= max_episode_steps) & ~term
+            trunc = (self.sim.steps >= cap) & ~term
             done = term | trunc
             obs = self.sim.observe()
             self._ep_ret += r

@@ -289,3 +289,50 @@ def test_evaluate_suite_road_writes_json_and_bad_preset_is_one_line(tmp_path, ca
     assert e.value.code == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("evaluate.py: error: unknown road preset 'truck'") and "\n" not in err
+
+
+def test_road_sb3_vec_env_truncates_terminates_and_restarts_rows():
+    """What PPO's bootstrapping relies on: the cap ends an episode as truncated (with the last
+    observation and the return), a stop as terminated, and only the rows that ended restart."""
+    from agents.vec_env import make_road_sb3_vec_env
+
+    env = make_road_sb3_vec_env(2, seed=4, max_episode_steps=40, surface="dry-asphalt", v0=2.0, noise=False)
+    env.reset()
+    full = np.array([[0.0], [8.0]])  # row 0 never brakes (truncated at 40), row 1 stops (~0.25 s)
+    ret, prev, ended = np.zeros(2), None, {0: [], 1: []}
+    for k in range(1, 121):
+        env.step_async(full)
+        obs, r, done, infos = env.step_wait()
+        ret += r
+        for i in np.flatnonzero(done):
+            info = infos[i]
+            ended[i].append((k, info["TimeLimit.truncated"], info["episode"]["l"]))
+            assert np.isclose(info["episode"]["r"], ret[i], atol=1e-3)
+            assert info["terminal_observation"].shape == (7,) and not np.array_equal(info["terminal_observation"], obs[i])
+            ret[i] = 0.0
+        if 0 in np.flatnonzero(done):
+            assert obs[0, 0] == pytest.approx(2.0 / 30.0, abs=1e-6)  # the restarted row rolls at v0 again
+        prev = obs
+    assert [e[:2] for e in ended[0]] == [(40, True), (80, True), (120, True)]
+    assert ended[1] and all(not t and k_len < 40 for _, t, k_len in ended[1])  # stops: terminated, not cut
+    assert all(length == 40 for _, _, length in ended[0]) and prev is not None
+
+
+def test_road_sb3_vec_env_seeding_and_bad_cap():
+    from agents.vec_env import make_road_sb3_vec_env
+
+    def stream(env, n=5):
+        out = [env.reset()]
+        for _ in range(n):
+            env.step_async(np.full((3, 1), 3.0))
+            out.append(env.step_wait()[0])
+        return np.stack(out)
+
+    a, b, c = (make_road_sb3_vec_env(3, seed=s) for s in (7, 7, 8))
+    np.testing.assert_array_equal(stream(a), stream(b))
+    assert not np.array_equal(stream(a), stream(c))
+    c.seed(7)  # VecEnv.seed: the next reset restarts the stream from 7
+    np.testing.assert_array_equal(stream(c), stream(make_road_sb3_vec_env(3, seed=7)))
+    for bad in (0, -1, 2.5):
+        with pytest.raises(ValueError, match="max_episode_steps"):
+            make_road_sb3_vec_env(2, max_episode_steps=bad)
