@@ -1,8 +1,7 @@
-"""What a controller *told the surface* achieves on the road suite: the reference for issue 11's gap share.
+"""What a slip PI *told the surface* achieves on the road suite, and what a surface change costs in lock-up.
 
     python benchmarks/road_oracle.py                 # vehicle preset
     python benchmarks/road_oracle.py --preset rig
-    python benchmarks/road_oracle.py --open-loop     # + the open-loop schedule search (~10 min)
 
 The bound (``mrb_gym.road_bound``) is not reachable by feedback: it assumes peak friction from the
 first instant and no speed-estimate error.  This script measures an *achievable* reference on the
@@ -10,20 +9,12 @@ same sensors instead: the slip PI of ``baselines.abs.SlipPI`` (same gains, same 
 estimate, same noise), but told which surface is under the tyre (it integrates v̂ dt and knows where
 the scenario's change lies) and given, per surface, the slip reference that stops shortest on that
 surface's three suite speeds (a grid search; on ice μ does not fall past its peak, so the search
-also covers high slips).  It is an oracle no car has; a learned policy that is not told the surface
-should not be expected to beat it, so its gap share is the room a surface-blind policy has.
+also covers high slips).  It is an oracle no car has, and it answers whether knowing the surface
+is what a slip PI lacks (docs/road.md, "What is achievable": mostly it is not; the learned policy,
+not told the surface, stops shorter on most stops).
 
 Prints per scenario: bound, best classical stop, the oracle's stop and its share of the gap, then
 the oracle's summary in the same terms as ``benchmarks/road_targets.py``.
-
-Then the *open-loop optimum*: per scenario, the best coil-current schedule u(t) found by the
-cross-entropy method (``OPEN_LOOP_KNOTS`` piecewise-linear knots over the ideal stop's duration,
-dense near the start; 64 candidates per generation run as one batched ``RoadSim``; lock-up longer
-than 0.1 s refused).  The plant is deterministic once the scenario is known (the evaluation does not
-randomize it), so no feedback controller, told or not, does better than the *best* schedule: the
-search finds a good one, not provably the best, so its stops are an upper estimate of that optimum,
-and ``(d_best − d_open)/(d_best − d_bound)`` is the share of the bound's gap that is achievable at
-all (at least).
 
 Then, for each surface change of the suite, the lock-up that holding slip-pi's slip into the change
 costs at least: slip-pi up to the change, then 0 A from the first period whose observation shows the
@@ -44,7 +35,6 @@ from mrb_gym import road_bound, road_eval
 from mrb_gym.envs.road import signals_from_observation
 from mrb_gym.road_presets import get_road_preset, road_suite
 
-OPEN_LOOP_KNOTS = (0.0, 0.01, 0.02, 0.04, 0.07, 0.11, 0.17, 0.25, 0.35, 0.5, 0.7, 0.9, 1.2)  # × ideal stop time
 SLIP_GRID = (0.03, 0.05, 0.07, 0.09, 0.11, 0.13, 0.15, 0.17, 0.2, 0.23, 0.26, 0.3, 0.35, 0.4, 0.45, 0.5, 0.6, 0.7)
 
 
@@ -67,64 +57,6 @@ class SurfaceToldSlipPI(SlipPI):
                                  for sc, x in zip(self.scenarios, self._x)])
         self._x = self._x + v * self.dt
         return super().act(o2, episode_start)
-
-
-class Schedule:
-    """Open-loop currents (n, steps) in A, one row per batched stop: ignores the observation."""
-
-    name = "schedule"
-
-    def __init__(self, u: np.ndarray) -> None:
-        self.u = u
-        self.reset()
-
-    def reset(self) -> None:
-        self.k = 0
-
-    def predict(self, obs, state=None, episode_start=None, deterministic=True):
-        k = min(self.k, self.u.shape[1] - 1)
-        self.k += 1
-        return self.u[:, k:k + 1].astype(np.float32), state
-
-
-def open_loop_optimum(sc, preset, seed: int = 0, pop: int = 64, elite: int = 8, generations: int = 30):
-    """(stop distance m, longest lock-up s) of the best schedule the cross-entropy search finds."""
-    p = get_road_preset(preset)
-    i_max = float(np.max(p.brake.i_max))
-    t_end = 1.5 * road_bound.ideal_stop(sc, p).time + 1.0
-    steps = int(t_end / p.dt) + 1
-    t = np.arange(steps) * p.dt
-    knots = np.asarray(OPEN_LOOP_KNOTS) * road_bound.ideal_stop(sc, p).time
-    rng = np.random.default_rng(seed)
-    best = (np.inf, np.inf, None)
-
-    def score(y):
-        u = np.clip(np.stack([np.interp(t, knots, row) for row in y]), 0.0, i_max)
-        trs = road_eval.run_batch(Schedule(u), [sc] * len(y), p, seed=seed, max_steps=steps)
-        out = []
-        for tr in trs:
-            m = road_eval.road_metrics(tr, road_bound.brake_bound(sc, p), road_bound.ideal_stop(sc, p), sc.v0, p.dt)
-            d = m["stop_distance"] if m["stopped"] else np.inf
-            out.append((d + (1e3 if m["longest_lock"] > 0.1 + 1e-9 else 0.0), d, m["longest_lock"]))
-        return out
-
-    # generation 0: full current (no-abs) and constant holds from 3 % to 97 % of i_max, and each
-    # hold after a full-current start; the search then starts around the best of them
-    holds = np.linspace(0.03, 0.97, 24) * i_max
-    y = np.vstack([np.full(len(knots), i_max)] + [np.full(len(knots), c) for c in holds]
-                  + [np.r_[i_max, i_max, np.full(len(knots) - 2, c)] for c in holds])
-    best_y, best = None, (np.inf, np.inf, np.inf)  # (penalized, distance m, longest lock s)
-    for gen in range(generations + 1):
-        if best_y is not None:
-            y = np.vstack([y, best_y])  # the best so far competes again (elitism)
-        res = score(y)
-        order = np.argsort([r[0] for r in res])
-        if res[order[0]][0] < best[0]:
-            best, best_y = res[order[0]], y[order[0]].copy()
-        el = y[order[:elite]]
-        std = np.full(len(knots), 0.15 * i_max) if gen == 0 else np.maximum(el.std(axis=0), 0.02 * i_max)
-        y = np.clip(rng.normal(el.mean(axis=0), std, (pop, len(knots))), 0.0, i_max)
-    return best[1], best[2]
 
 
 def run(preset: str, seed: int) -> tuple[road_eval.RoadEvaluation, dict[str, float]]:
@@ -186,8 +118,6 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="road_oracle.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", default="vehicle")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--open-loop", action="store_true", help="also search the open-loop schedules (minutes)")
-    ap.add_argument("--generations", type=int, default=30, help="cross-entropy generations per scenario")
     a = ap.parse_args(argv)
     try:
         ev, best = run(a.preset, a.seed)
@@ -209,16 +139,6 @@ def main(argv: list[str] | None = None) -> int:
     locks = [r["metrics"]["longest_lock"] for r in ev.results if r["policy"] == name]
     print(f"{name}: mean stop/bound {np.mean(ratios):.4f}, worst {np.max(ratios):.3f}, longest lock {max(locks):.2f} s, "
           f"gap share (mean) {road_eval.gap_share(ev)[name]:+.3f}, of sums {road_eval.gap_share_total(ev)[name]:+.3f}")
-    if a.open_loop:
-        print(f"{'scenario':24s} {'bound m':>8s} {'best classical m':>8s} {'open-loop m':>11s} {'lock s':>6s} {'share':>7s}")
-        shares = []
-        for sc in ev.scenarios:
-            d, lock = open_loop_optimum(sc, ev.preset, a.seed, generations=a.generations)
-            b = ev.bounds[sc.name]["bound_distance"]
-            d_best = min(ev.distance(c, sc.name) for c in cl)
-            shares.append((d_best - d) / (d_best - b) if d_best - b > 1e-9 else 0.0)
-            print(f"{sc.name:24s} {b:8.2f} {d_best:8.2f} {d:11.2f} {lock:6.2f} {shares[-1]:+7.2f}", flush=True)
-        print(f"open-loop schedules: mean share of the bound's gap {np.mean(shares):+.3f}")
     for sc in ev.scenarios:
         if sc.changes:
             blind, told = release_lock(ev.preset, sc, 1, a.seed), release_lock(ev.preset, sc, 0, a.seed)
