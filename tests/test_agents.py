@@ -348,3 +348,29 @@ def test_frame_stack_is_checked_and_old_files_load_as_one_frame(stacked, trained
         d1 = {k: z[k] for k in z.files if k != "frame_stack"}
     np.savez(tmp_path / "v2.npz", **{**d1, "format_version": np.int64(2)})
     assert load_policy(tmp_path / "v2.npz").frame_stack == 1
+
+
+def test_frame_stack_semantics_without_sb3():
+    """k = 2 on a random network: each row sees [previous, current] observation, [mean, first] at
+    an episode start, independently of the other rows; reset() forgets every row."""
+    rng = np.random.default_rng(0)
+    d, k = 7, 2
+    mean, var = rng.normal(size=d), rng.uniform(0.5, 2.0, d)
+    W0, W1 = rng.normal(size=(16, k * d)), rng.normal(size=(1, 16))
+    pol = ExportedPolicy([(W0, np.zeros(16)), (W1, np.zeros(1))], "tanh", mean, var, 5.0, 1e-8, ActionScaling())
+    pol = ExportedPolicy(pol.weights, "tanh", mean, var, 5.0, 1e-8, ActionScaling(), frame_stack=k)
+    o = rng.normal(size=(4, 2, d))  # 4 periods, 2 rows
+
+    def expect(prev, cur):
+        return pol.to_amps(pol.net_action(np.concatenate([prev, cur], axis=1)))
+
+    a0, _ = pol.predict(o[0], episode_start=np.ones(2, dtype=bool))
+    np.testing.assert_allclose(a0, expect(np.tile(mean, (2, 1)), o[0]), atol=1e-6)
+    a1, _ = pol.predict(o[1], episode_start=np.zeros(2, dtype=bool))
+    np.testing.assert_allclose(a1, expect(o[0], o[1]), atol=1e-6)
+    a2, _ = pol.predict(o[2], episode_start=np.array([True, False]))  # row 0 restarts, row 1 goes on
+    np.testing.assert_allclose(a2, expect(np.stack([mean, o[1][1]]), o[2]), atol=1e-6)
+    assert not np.allclose(a1, expect(np.tile(mean, (2, 1)), o[1]), atol=1e-3)  # the history matters
+    pol.reset()
+    a3, _ = pol.predict(o[3])
+    np.testing.assert_allclose(a3, expect(np.tile(mean, (2, 1)), o[3]), atol=1e-6)

@@ -329,6 +329,8 @@ def test_road_sb3_vec_env_seeding_and_bad_cap():
         return np.stack(out)
 
     a, b, c = (make_road_sb3_vec_env(3, seed=s) for s in (7, 7, 8))
+    single = gym.make("MRBrakeRoad-v0")
+    assert a.observation_space == single.observation_space and a.action_space == single.action_space
     np.testing.assert_array_equal(stream(a), stream(b))
     assert not np.array_equal(stream(a), stream(c))
     c.seed(7)  # VecEnv.seed: the next reset restarts the stream from 7
