@@ -272,6 +272,29 @@ def test_a_malformed_policy_file_is_refused_naming_the_problem(tmp_path):
         np.savez(f, **no_map)
     with pytest.raises(ValueError, match="needs output_map"):
         load_policy(p)
+    for change, msg in ((dict(obs_mean=np.zeros(5), obs_var=np.ones(5)), "obs_mean has 5 entries"),
+                        (dict(n_layers=np.int64(2)), "missing layer array 'W1'"),
+                        (dict(frame_stack=np.int64(0)), "frame_stack must be >= 1, got 0")):
+        with pytest.raises(ValueError, match=msg):
+            load_policy(write(**change))
+    # older versions: 2 keeps its output map, and refuses a file without one; 1 is always "clip"
+    amps = dict(np.load(_linear_policy(1.0, "amps").save(tmp_path / "amps.npz"), allow_pickle=False))
+    v2 = {k: v for k, v in amps.items() if k != "frame_stack"} | {"format_version": np.int64(2)}
+    assert load_policy(write(**v2)).output_map == "amps"
+
+    def exact(name, arrays):  # exactly these arrays (write() keeps every key of the good file)
+        with open(tmp_path / name, "wb") as f:
+            np.savez(f, **arrays)
+        return tmp_path / name
+
+    with pytest.raises(ValueError, match="needs output_map"):
+        load_policy(exact("v2nomap.npz", {k: v for k, v in v2.items() if k != "output_map"}))
+    v1 = {k: v for k, v in v2.items() if k != "output_map"} | {"format_version": np.int64(1)}
+    assert load_policy(exact("v1.npz", v1)).output_map == "clip"
+    # a zero variance is a constant input (epsilon keeps it finite); a file without metadata loads
+    q = load_policy(exact("lean.npz", {k: v for k, v in base.items() if k != "metadata"}
+                          | {"obs_var": np.zeros(ob.OBS_DIM)}))
+    assert q.metadata == {} and np.all(np.isfinite(q.predict(np.ones(ob.OBS_DIM))[0]))
 
 
 @pytest.fixture(scope="module")
