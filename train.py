@@ -144,25 +144,13 @@ def _valid_keys(sec: str, default: dict) -> set[str]:
     return keys
 
 
-def _check_value(name: str, value: Any, like: Any) -> None:
-    """``value`` has the type of the default config's ``like`` (an int is a valid float)."""
-    kinds = {bool: "true or false", int: "an integer", float: "a number", str: "a string", list: "a list",
-             dict: "a table"}
-    want = type(like)
-    ok = (isinstance(value, bool) if want is bool else
-          isinstance(value, (int, float)) and not isinstance(value, bool) if want is float else
-          isinstance(value, int) and not isinstance(value, bool) if want is int else isinstance(value, want))
-    if not ok:
-        raise ValueError(f"{name} must be {kinds.get(want, want.__name__)}, got {value!r}")
-
-
 def _check_entry(sec: str, k: str, v: Any, like: Any, source: str) -> None:
     """One config value: the special keys by their own rule, the rest by the default's type."""
     from dataclasses import fields
 
     from agents.teacher import LeadPI
     from mrb_gym.envs.core import Randomization
-    from mrb_gym.validation import check_keys, check_number
+    from mrb_gym.validation import check_keys, check_like, check_number
 
     name = f"{sec}.{k}"
     if (sec, k) == ("env", "preset"):
@@ -185,7 +173,7 @@ def _check_entry(sec: str, k: str, v: Any, like: Any, source: str) -> None:
             check_number(name, v, 0.0, lo_open=True)
         schedule(v)
     elif like is not None:
-        _check_value(name, v, like)
+        check_like(name, v, like)
     elif sec == "reward":
         check_number(name, v, 0.0)
 

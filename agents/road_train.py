@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import time
 import tomllib
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -52,7 +53,7 @@ def load_road_config(path: "str | Path") -> dict[str, Any]:
 def check_road_config(cfg: dict, source: str) -> None:
     """Keys (an unknown one named with the nearest valid key), missing keys, the types of the
     shipped config's values and the ranges in ``ROAD_RANGES``: ValueError with one line."""
-    from mrb_gym.validation import check_int, check_keys, check_number
+    from mrb_gym.validation import check_int, check_keys, check_like, check_number
 
     default = read_toml(DEFAULT_ROAD_CONFIG, "config")
     for sec in sorted(ROAD_SECTIONS - {"task"}):
@@ -64,14 +65,17 @@ def check_road_config(cfg: dict, source: str) -> None:
         if missing:
             raise ValueError(f"{source} [{sec}]: missing key {missing[0]!r}")
         for k, v in body.items():
-            want = ref[k]
-            if isinstance(want, (int, float)) and not isinstance(want, bool):
-                ok = isinstance(v, (int, float)) and not isinstance(v, bool) and (isinstance(v, int) or
-                                                                                  isinstance(want, float))
+            if (sec, k) == ("env", "randomize"):  # true/false, or a table of RoadRandomization's fields
+                if isinstance(v, dict):
+                    from mrb_gym.envs.road import RoadRandomization
+
+                    check_keys(f"{source} [env.randomize]", v, {f.name for f in fields(RoadRandomization)})
+                    RoadRandomization(**v)  # its own range checks
+                elif not isinstance(v, bool):
+                    raise ValueError(f"env.randomize must be true, false or a table of RoadRandomization fields, "
+                                     f"got {v!r}")
             else:
-                ok = isinstance(v, type(want)) or (sec, k) == ("env", "randomize") and isinstance(v, (bool, dict))
-            if not ok:
-                raise ValueError(f"{source} [{sec}] {k}: expected {type(want).__name__} like {want!r}, got {v!r}")
+                check_like(f"{sec}.{k}", v, ref[k])
             if (sec, k) in ROAD_RANGES:
                 lo, hi = ROAD_RANGES[(sec, k)]
                 (check_int if isinstance(lo, int) else check_number)(f"{sec}.{k}", v, lo, hi)

@@ -71,6 +71,19 @@ def check_number(name: str, value: Any, lo: float | None = None, hi: float | Non
     return v
 
 
+def check_like(name: str, value: Any, like: Any) -> None:
+    """``value`` has the type of ``like`` (a shipped config's value; an int is a valid float), else a
+    ValueError naming ``name`` and the type wanted."""
+    kinds = {bool: "true or false", int: "an integer", float: "a number", str: "a string", list: "a list",
+             dict: "a table"}
+    want = type(like)
+    ok = (isinstance(value, bool) if want is bool else
+          isinstance(value, (int, float)) and not isinstance(value, bool) if want is float else
+          isinstance(value, int) and not isinstance(value, bool) if want is int else isinstance(value, want))
+    if not ok:
+        raise ValueError(f"{name} must be {kinds.get(want, want.__name__)}, got {value!r}")
+
+
 def _range_text(lo, hi, lo_open: bool = False, unit: str = "") -> str:
     def f(x) -> str:
         return str(x) if isinstance(x, int) else f"{x:g}"

@@ -206,7 +206,8 @@ def test_road_training_smoke_run_ships_a_frame_stacked_policy(tmp_path, capsys):
 @pytest.mark.parametrize("edit, extra, needle", [
     (("frame_stack = 4", "frame_stack = 0"), [], "env.frame_stack must be an integer in [1, 64]"),
     (("n_envs = 64", "n_evns = 64"), [], "unknown key 'n_evns'; did you mean 'n_envs'?"),
-    (("gamma = 0.99", "gamma = \"0.99\""), [], "[ppo] gamma: expected float"),
+    (("gamma = 0.99", "gamma = \"0.99\""), [], "ppo.gamma must be a number"),
+    (("randomize = true", "randomize = {brake_gian = 0.1}"), [], "unknown key 'brake_gian'"),
     (("eval_freq = 200_000", "eval_freq = 0"), [], "train.eval_freq must be an integer"),
     (None, ["--total-timesteps", "-5"], "train.total_timesteps must be an integer"),
     (None, ["--seed", "-1"], "--seed must be an integer"),
