@@ -35,8 +35,11 @@ def _one_line_exit_2(main, argv, capsys, tool: str) -> str:
 
 
 # -- train.py -------------------------------------------------------------------
-def _config(tmp: Path, name: str, pattern: str, repl: str) -> str:
-    text, n = re.subn(pattern, repl, train.DEFAULT_CONFIG.read_text(), count=1, flags=re.MULTILINE)
+ROAD_CONFIG = train.DEFAULT_CONFIG.with_name("ppo_road.toml")
+
+
+def _config(tmp: Path, name: str, pattern: str, repl: str, base: Path = train.DEFAULT_CONFIG) -> str:
+    text, n = re.subn(pattern, repl, base.read_text(), count=1, flags=re.MULTILINE)
     assert n == 1, pattern
     f = tmp / name
     f.write_text(text)
@@ -52,6 +55,9 @@ def _argv(row: dict, d: Path) -> list[str]:
     argv = [x.replace("{tmp}", str(d)) for x in row.get("argv", [])]
     if "config" in row:
         argv = ["--config", _config(d, "edited.toml", *row["config"]), *argv]
+    if "road_config" in row:  # the road training config (configs/ppo_road.toml), edited or as shipped
+        edit = row["road_config"] or ["^task", "task"]
+        argv = ["--config", _config(d, "road.toml", *edit, base=ROAD_CONFIG), *argv]
     if "scenario" in row or "drop" in row:
         argv = ["--suite", _scenario_file(d, **row.get("scenario", {}), **dict.fromkeys(row.get("drop", ()))), *argv]
     return argv

@@ -201,27 +201,3 @@ def test_road_training_smoke_run_ships_a_frame_stacked_policy(tmp_path, capsys):
     (run / "stale.txt").write_text("an earlier run's file")
     train.main(argv + ["--force"])
     assert not (run / "stale.txt").exists() and (run / "road_vehicle.npz").is_file()
-
-
-@pytest.mark.parametrize("edit, extra, needle", [
-    (("frame_stack = 4", "frame_stack = 0"), [], "env.frame_stack must be an integer in [1, 64]"),
-    (("n_envs = 64", "n_evns = 64"), [], "unknown key 'n_evns'; did you mean 'n_envs'?"),
-    (("gamma = 0.99", "gamma = \"0.99\""), [], "ppo.gamma must be a number"),
-    (("randomize = true", "randomize = {brake_gian = 0.1}"), [], "unknown key 'brake_gian'"),
-    (("eval_freq = 200_000", "eval_freq = 0"), [], "train.eval_freq must be an integer"),
-    (None, ["--total-timesteps", "-5"], "train.total_timesteps must be an integer"),
-    (None, ["--seed", "-1"], "--seed must be an integer"),
-    (None, ["--run-name", "../../escape"], "must stay inside"),
-])
-def test_bad_road_training_input_is_one_line_exit_2(tmp_path, capsys, edit, extra, needle):
-    """The road path checks its config and its run directory before anything is built, as the rig path does."""
-    text = (train.DEFAULT_CONFIG.parent / "ppo_road.toml").read_text()
-    if edit:
-        assert edit[0] in text
-        text = text.replace(edit[0], edit[1])
-    (tmp_path / "bad.toml").write_text(text)
-    with pytest.raises(SystemExit) as e:
-        train.main(["--config", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "o")] + extra)
-    err = capsys.readouterr().err.strip().splitlines()
-    assert e.value.code == 2 and len(err) == 1 and err[0].startswith("train.py: error: ") and needle in err[0], err
-    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
