@@ -349,9 +349,10 @@ def test_frame_stack_is_checked_and_old_files_load_as_one_frame(stacked, trained
     model, norm, _ = stacked
     with pytest.raises(ValueError, match="not 2 stacked observations"):
         from_sb3(model, norm, norm.venv.scaling, frame_stack=2)
-    with pytest.raises(ValueError, match="frame_stack must be an integer >= 1"):
-        ExportedPolicy([(np.zeros((1, 7)), np.zeros(1))], "tanh", np.zeros(7), np.ones(7), 5.0, 1e-8,
-                       ActionScaling(), frame_stack=0)
+    for bad in (0, True, 2.0):  # not a count: refused, not silently read as 1 or 2
+        with pytest.raises(ValueError, match="frame_stack must be an integer >= 1"):
+            ExportedPolicy([(np.zeros((1, 7)), np.zeros(1))], "tanh", np.zeros(7), np.ones(7), 5.0, 1e-8,
+                           ActionScaling(), frame_stack=bad)
     exp = from_sb3(model, norm, norm.venv.scaling, frame_stack=3)
     with pytest.raises(ValueError, match=r"episode_start must have shape \(2,\)"):
         exp.predict(np.zeros((2, 7)))
