@@ -117,9 +117,9 @@ def suite_score(policy, preset: str, seed: int = 0) -> dict[str, float]:
             "longest_lock": float(np.max(locks)), "score": float(np.mean(ratios) + np.max(locks))}
 
 
-def train_road(cfg: dict, seed: int, out: str, run_name: str | None, versions: dict, progress_bar: bool = False) -> Path:
-    """Run one road training (``cfg`` checked by ``check_road_config``, ``OUT/run_name`` new or
-    empty: ``run_from_cli`` checks both); returns the run directory (``road_<preset>.npz`` is the best export)."""
+def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar: bool = False) -> Path:
+    """Run one road training into the empty ``run_dir`` (``cfg`` checked by ``check_road_config``:
+    ``run_from_cli`` does both); returns ``run_dir`` (``road_<preset>.npz`` is the best export)."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -130,9 +130,7 @@ def train_road(cfg: dict, seed: int, out: str, run_name: str | None, versions: d
     torch.set_num_threads(1)
     set_random_seed(seed)
     preset = cfg["env"]["preset"]
-    run_name = run_name or f"ppo_road-{preset}_s{seed}"
-    run_dir = Path(out) / run_name
-    run_dir.mkdir(parents=True, exist_ok=True)
+    run_name = run_dir.name
     (run_dir / "config.json").write_text(json.dumps({"seed": seed, "config": cfg}, indent=1))
     (run_dir / "versions.json").write_text(json.dumps(versions, indent=1))
     metadata = {"name": "ppo-road", "run_name": run_name, "config": cfg, "versions": versions}
@@ -217,4 +215,4 @@ def run_from_cli(args: Any, versions) -> Path:
         print(f"train.py: error: {str(e).splitlines()[0]}", file=sys.stderr)
         raise SystemExit(2) from None
     prepare_dir(run_dir)  # empty: no earlier run's best model beside this one's
-    return train_road(cfg, args.seed, args.out, run_name, versions(), args.progress_bar)
+    return train_road(cfg, args.seed, run_dir, versions(), args.progress_bar)

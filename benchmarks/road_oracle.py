@@ -95,7 +95,6 @@ def release_lock(preset: str, sc, delay: int, seed: int = 0) -> float:
     sim.reset(rng)
     pi = SlipPI.for_preset(p)
     pi.reset()
-    r = float(p.vehicle.wheel_radius)
     k_cross, run, start = None, 0, np.ones(1, dtype=bool)
     for k in range(int(60.0 / p.dt)):
         u, _ = pi.predict(sim.observe(), episode_start=start)
@@ -104,8 +103,7 @@ def release_lock(preset: str, sc, delay: int, seed: int = 0) -> float:
         if k_cross is None and float(np.asarray(sim.state.x).reshape(-1)[0]) >= sc.changes[0]:
             k_cross = k + 1  # the first period that starts on the new surface
         if k_cross is not None:
-            v, w = float(np.asarray(sim.state.v).reshape(-1)[0]), float(np.asarray(sim.state.omega).reshape(-1)[0])
-            if w * r < 0.05 * v and v > p.v_stop:
+            if sim.locked[0]:  # the step's own lock-up test, as the reward and road_metrics count it
                 run += 1
             elif run or k >= k_cross + delay + int(1.0 / p.dt):  # the lock-up ended, or none within 1 s
                 break
