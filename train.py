@@ -105,6 +105,7 @@ RANGES: dict[tuple[str, str], tuple[str | None, int | float, int | float | None]
     ("ppo", "n_epochs"): (None, 1, None),
     ("ppo", "gamma"): (None, 0.0, 1.0),
     ("ppo", "gae_lambda"): (None, 0.0, 1.0),
+    ("ppo", "sde_sample_freq"): (None, -1, None),
     ("bc", "steps_per_env"): (None, 1, None),
     ("bc", "dagger_rounds"): (None, 0, 100),
     ("bc", "epochs"): (None, 1, None),
@@ -542,6 +543,8 @@ def train(args: Args, on_eval=None) -> Path:
         pc["learning_rate"] = cfg["bc"]["ppo_learning_rate"]
         pc["target_kl"] = cfg["bc"]["ppo_target_kl"]
         pol["log_std_init"] = cfg["bc"]["ppo_log_std_init"]
+        pc["use_sde"] = False  # the clone's refinement was tuned with the plain Gaussian at that std
+        pc.pop("sde_sample_freq", None)
     for key in ("learning_rate", "clip_range"):
         pc[key] = schedule(pc[key])
     act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[pol["activation"]]

@@ -55,6 +55,22 @@ def test_smoke_run_writes_everything(run_dir):
     assert len(evals) >= 2 and all(np.isfinite(e["mean_iae"]) for e in evals)
 
 
+def test_default_training_explores_with_gsde_and_the_warm_start_without(run_dir, tmp_path, smoke):
+    """From scratch: state-dependent noise held for sde_sample_freq steps (the fix for the early
+    release, docs/training.md); after a clone: the plain Gaussian at bc.ppo_log_std_init."""
+    from stable_baselines3 import PPO
+
+    m = PPO.load(run_dir / "model.zip", device="cpu")
+    cfg = train.load_config(train.DEFAULT_CONFIG)
+    assert m.use_sde and m.sde_sample_freq == cfg["ppo"]["sde_sample_freq"] > 1
+    assert m.policy.log_std.shape == (64, 1)  # one noise weight per actor feature
+    run = train.train(train.parse_args(smoke + ["--out", str(tmp_path), "--warm-start", "lead-pi",
+                                                "--no-tensorboard", "--total-timesteps", "2048", "--eval-freq", "0"]))
+    w = PPO.load(run / "model.zip", device="cpu")
+    assert not w.use_sde and w.policy.log_std.shape == (1,)
+    assert float(w.policy.log_std.detach()[0]) == pytest.approx(cfg["bc"]["ppo_log_std_init"])
+
+
 def test_reload_and_evaluate(run_dir):
     sb3 = SB3Policy.load(run_dir / "best_model.zip", run_dir / "best_vecnormalize.pkl")
     exp = load_policy(run_dir / "ppo_mrbrake.npz")

@@ -9,7 +9,7 @@
 # the mean starts at the 0 A edge, half the samples clip there, and in a 200k-step run it never left
 # 0 A (docs/clients.md).  evaluate.py and agents.export read the wrapper from the run's config.yml.
 # Times: dt = 0.01 s, a paper test lasts 20 s = 2000 steps.  The values mirror configs/ppo.toml (the
-# default from-scratch training, docs/training.md: reward shaping, return clip, rollout size); measured
+# default from-scratch training, docs/training.md: reward shaping, return clip, rollout size, gSDE); measured
 # figures in docs/clients.md.
 
 MRBrakeRig-v0: &rig
@@ -39,9 +39,15 @@ MRBrakeRig-v0: &rig
   ent_coef: 0.0                # no entropy bonus: the optimum is near bang-bang, exploration is the std
   vf_coef: 0.5                 # value-loss weight
   max_grad_norm: 0.5           # gradient clip
-  # log_std_init = -1: std 0.37 in [-1, 1] = 1.5 A at the start (train.py's value); separate 64-64
-  # tanh actor and critic (SB3 default), which agents.export writes to the torch-free format
-  policy_kwargs: "dict(log_std_init=-1.0, net_arch=dict(pi=[64, 64], vf=[64, 64]))"
+  # gSDE exploration, as train.py: state-dependent noise drawn afresh every 32 steps (0.32 s, longer
+  # than the actuator's 0.24 s from command to torque). With SB3's independent Gaussian noise every
+  # 10 ms the policies let go of full braking tens of rad/s above the target (docs/training.md).
+  use_sde: true
+  sde_sample_freq: 32
+  # log_std_init = -2.25: the noise weights' log std; an action std of ~0.37 in [-1, 1] (1.5 A) at
+  # the start; separate 64-64 tanh actor and critic (SB3 default), which agents.export writes to the
+  # torch-free format (the deterministic action is the mean, as without gSDE)
+  policy_kwargs: "dict(log_std_init=-2.25, net_arch=dict(pi=[64, 64], vf=[64, 64]))"
 
 MRBrake-v0:                    # the paper preset: near-ideal actuator, ideal sensors
   <<: *rig
