@@ -43,7 +43,7 @@ MRBrakeRig-v0: &rig
   # than the actuator's 0.24 s from command to torque). With SB3's independent Gaussian noise every
   # 10 ms the policies let go of full braking tens of rad/s above the target (docs/training.md).
   use_sde: true
-  sde_sample_freq: 32
+  sde_sample_freq: 32          # measured with 32 (docs/clients.md); train.py's default is 64 (0.64 s)
   # log_std_init = -2.25: the noise weights' log std; an action std of ~0.37 in [-1, 1] (1.5 A) at
   # the start; separate 64-64 tanh actor and critic (SB3 default), which agents.export writes to the
   # torch-free format (the deterministic action is the mean, as without gSDE)
