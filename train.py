@@ -493,19 +493,24 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict,
     return PaperTestEval()
 
 
-def plot_learning_curve(history: list[dict], pid: dict, path: Path) -> None:
-    """PNG of the paper-test mean IAE (rad) against env steps, with the paper PID's as a line."""
+def plot_learning_curve(history: "list[dict] | dict[str, list[dict]]", pid: dict, path: Path) -> None:
+    """PNG of the paper-test mean IAE (rad) against env steps, with the paper PID's as a line.
+
+    ``history`` is one run's evaluations, or ``{label: evaluations}`` for several runs on one axis
+    (``scripts/plot_learning_curves.py``)."""
     from mrb_gym.plotting import _plt
 
+    curves = history if isinstance(history, dict) else {"policy (deterministic)": history}
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
-    steps = [h["timesteps"] for h in history]
-    ax.plot(steps, [h["mean_iae"] for h in history], "o-", label="policy (deterministic)")
+    for label, h in curves.items():
+        ax.plot([e["timesteps"] for e in h], [e["mean_iae"] for e in h], "o-", ms=3, label=label)
     ax.axhline(pid["mean_iae"], color="k", ls="--", label=f"paper PID {pid['mean_iae']:.1f} rad")
     ax.set_xlabel("env steps")
     ax.set_ylabel("mean IAE, six paper tests [rad]")
-    ax.set_ylim(min(min(h["mean_iae"] for h in history), pid["mean_iae"]) * 0.97, pid["mean_iae"] * 1.6)
-    ax.legend()
+    lowest = min(e["mean_iae"] for h in curves.values() for e in h)
+    ax.set_ylim(min(lowest, pid["mean_iae"]) * 0.97, pid["mean_iae"] * 1.6)
+    ax.legend(fontsize=7 if len(curves) > 2 else None)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)

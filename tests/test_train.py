@@ -71,6 +71,30 @@ def test_default_training_explores_with_gsde_and_the_warm_start_without(run_dir,
     assert float(w.policy.log_std.detach()[0]) == pytest.approx(cfg["bc"]["ppo_log_std_init"])
 
 
+def test_learning_curves_of_several_runs_on_one_axis(run_dir, tmp_path, capsys):
+    """scripts/plot_learning_curves.py: a PNG from run directories; a directory that is not a run
+    is one line and exit 2, with nothing written."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "plot_learning_curves.py"
+    spec = importlib.util.spec_from_file_location("plot_learning_curves", path)
+    plc = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(plc)
+    out = tmp_path / "curves.png"
+    assert plc.main([str(run_dir), str(run_dir), "--label", "a", "--label", "b", "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    capsys.readouterr()
+    for argv, msg in (([str(tmp_path), "--out", str(tmp_path / "x.png")], "no evaluations.json"),
+                      ([str(run_dir), "--label", "a", "--label", "b", "--out", str(tmp_path / "x.png")],
+                       "--label given 2 times for 1 runs")):
+        with pytest.raises(SystemExit) as e:
+            plc.main(argv)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert e.value.code == 2 and len(err) == 1 and msg in err[0]
+        assert not (tmp_path / "x.png").exists()
+
+
 def test_reload_and_evaluate(run_dir):
     sb3 = SB3Policy.load(run_dir / "best_model.zip", run_dir / "best_vecnormalize.pkl")
     exp = load_policy(run_dir / "ppo_mrbrake.npz")
