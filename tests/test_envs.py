@@ -340,10 +340,17 @@ def test_error_integral_integrates_only_near_the_target_and_unsaturated():
     for _ in range(10_000):
         z = ob.integrate_error(z, wd + 4.0, wd, 4.0, i_max, dt)
     assert z == ob.INTEGRAL_MAX  # clamped
-    # the vector form is the same rule, element by element
-    w = np.array([wd + 1.0, wd + 6.0, wd + 1.0, wd - 1.0])
-    u = np.array([4.0, 4.0, 8.0, 0.0])
-    got = ob.integrate_error(np.full(4, 0.5), w, np.full(4, wd), u, i_max, dt)
+    # the band's edge belongs to it; a command exactly at a saturation threshold counts as saturated
+    lo, hi = ob.SATURATED * i_max, (1.0 - ob.SATURATED) * i_max
+    assert ob.integrate_error(0.5, wd + 5.0, wd, 4.0, i_max, dt) == pytest.approx(0.55)
+    assert ob.integrate_error(0.5, wd + 1.0, wd, lo, i_max, dt) == 0.0
+    assert ob.integrate_error(0.5, wd + 1.0, wd, hi, i_max, dt) == 0.0
+    # the vector form is the same rule, element by element: inside 10 % of the target but beyond
+    # BAND_MIN (3 rad/s at 50 rad/s), at the edge, at the thresholds
+    w = np.array([wd + 1.0, wd + 6.0, wd + 1.0, wd - 1.0, wd + 3.0, wd + 5.0, wd + 1.0, wd + 1.0])
+    u = np.array([4.0, 4.0, 8.0, 0.0, 4.0, 4.0, lo, hi])
+    got = ob.integrate_error(np.full(8, 0.5), w, np.full(8, wd), u, i_max, dt)
+    np.testing.assert_allclose(got, [0.51, 0.0, 0.0, 0.0, 0.53, 0.55, 0.0, 0.0])
     want = [ob.integrate_error(0.5, float(a), wd, float(b), i_max, dt) for a, b in zip(w, u)]
     np.testing.assert_allclose(got, want)
 

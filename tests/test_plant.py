@@ -294,3 +294,21 @@ def test_a_fresh_state_has_no_current_no_field_and_only_the_viscous_torque():
         np.testing.assert_allclose(st.torque, p.viscous_gain * w, rtol=1e-12)  # zero field: the fluid's drag
         np.testing.assert_array_equal(st.theta, p.theta_ambient)
         np.testing.assert_array_equal(st.omega, w)
+
+
+@pytest.mark.parametrize("n", [None, 3])
+def test_initial_state_is_at_rest_at_the_given_speed_and_temperature(n):
+    """Zero current, magnetic state and delay line, the torque the fluid's viscosity alone gives;
+    ``theta0`` when given, else ambient."""
+    p = presets.get_params("rig")
+    for theta0, want in ((None, p.theta_ambient), (61.5, 61.5)):
+        st = D.initial_state(p, 100.0, n, dt=0.01, theta0=theta0)
+        np.testing.assert_array_equal(st.torque, D.brake_torque(st.omega, st.m_mag, st.theta, p))
+        assert np.all(np.asarray(st.torque) > 0)  # viscous drag at 100 rad/s
+        for field in (st.i_coil, st.m_mag, *st.u_hist):
+            np.testing.assert_array_equal(field, np.zeros(()) if n is None else np.zeros(n))
+        np.testing.assert_array_equal(st.omega, 100.0 if n is None else np.full(n, 100.0))
+        np.testing.assert_array_equal(st.theta, want if n is None else np.full(n, want))
+        assert len(st.u_hist) == D.history_length(float(np.max(p.dead_time)), 0.01)
+        if n is not None:
+            assert all(isinstance(f, np.ndarray) and f.dtype == np.float64 for f in st[:5])
