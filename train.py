@@ -151,18 +151,14 @@ def _check_entry(sec: str, k: str, v: Any, like: Any, source: str) -> None:
 
     from agents.teacher import LeadPI
     from mrb_gym.envs.core import Randomization
-    from mrb_gym.validation import check_keys, check_like, check_number
+    from mrb_gym.validation import check_keys, check_like, check_number, check_switch_or_fields
 
     name = f"{sec}.{k}"
     if (sec, k) == ("env", "preset"):
         if not (isinstance(v, str) or isinstance(v, list) and v and all(isinstance(x, str) for x in v)):
             raise ValueError(f"{name} must be a preset name or file, or a non-empty list of them, got {v!r}")
     elif (sec, k) == ("env", "randomize"):
-        if isinstance(v, dict):
-            check_keys(f"{source} [env.randomize]", v, {f.name for f in fields(Randomization)})
-            Randomization(**v)
-        elif not isinstance(v, bool):
-            raise ValueError(f"{name} must be true, false or a table of Randomization fields, got {v!r}")
+        check_switch_or_fields(name, v, Randomization, source)
     elif (sec, k) == ("bc", "teacher_params"):
         check_keys(f"{source} [bc.teacher_params]", v, {f.name for f in fields(LeadPI)} - {"name", "i_max"})
     elif (sec, k) == ("policy", "net_arch"):
@@ -486,21 +482,18 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict,
                 train_env.save(str(run_dir / "best_vecnormalize.pkl"))
                 pol.save(run_dir / "ppo_mrbrake.npz")
             (run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
-            plot_learning_curve(self.history, self.pid, run_dir / "learning_curve.png")
+            plot_learning_curve({"policy (deterministic)": self.history}, self.pid, run_dir / "learning_curve.png")
             if on_eval is not None:
                 on_eval(res, improved)
 
     return PaperTestEval()
 
 
-def plot_learning_curve(history: "list[dict] | dict[str, list[dict]]", pid: dict, path: Path) -> None:
-    """PNG of the paper-test mean IAE (rad) against env steps, with the paper PID's as a line.
-
-    ``history`` is one run's evaluations, or ``{label: evaluations}`` for several runs on one axis
-    (``scripts/plot_learning_curves.py``)."""
+def plot_learning_curve(curves: dict[str, list[dict]], pid: dict, path: Path) -> None:
+    """PNG of the paper-test mean IAE (rad) against env steps, one line per ``{label: evaluations}``
+    (a run's own, or several runs': ``scripts/plot_learning_curves.py``), with the paper PID's as a line."""
     from mrb_gym.plotting import _plt
 
-    curves = history if isinstance(history, dict) else {"policy (deterministic)": history}
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
     for label, h in curves.items():
@@ -549,7 +542,6 @@ def train(args: Args, on_eval=None) -> Path:
         pc["target_kl"] = cfg["bc"]["ppo_target_kl"]
         pol["log_std_init"] = cfg["bc"]["ppo_log_std_init"]
         pc["use_sde"] = False  # the clone's refinement was tuned with the plain Gaussian at that std
-        pc.pop("sde_sample_freq", None)
     for key in ("learning_rate", "clip_range"):
         pc[key] = schedule(pc[key])
     act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[pol["activation"]]

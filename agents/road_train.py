@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import time
 import tomllib
-from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +52,7 @@ def load_road_config(path: "str | Path") -> dict[str, Any]:
 def check_road_config(cfg: dict, source: str) -> None:
     """Keys (an unknown one named with the nearest valid key), missing keys, the types of the
     shipped config's values and the ranges in ``ROAD_RANGES``: ValueError with one line."""
-    from mrb_gym.validation import check_int, check_keys, check_like, check_number
+    from mrb_gym.validation import check_int, check_keys, check_like, check_number, check_switch_or_fields
 
     default = read_toml(DEFAULT_ROAD_CONFIG, "config")
     for sec in sorted(ROAD_SECTIONS - {"task"}):
@@ -66,14 +65,9 @@ def check_road_config(cfg: dict, source: str) -> None:
             raise ValueError(f"{source} [{sec}]: missing key {missing[0]!r}")
         for k, v in body.items():
             if (sec, k) == ("env", "randomize"):  # true/false, or a table of RoadRandomization's fields
-                if isinstance(v, dict):
-                    from mrb_gym.envs.road import RoadRandomization
+                from mrb_gym.envs.road import RoadRandomization
 
-                    check_keys(f"{source} [env.randomize]", v, {f.name for f in fields(RoadRandomization)})
-                    RoadRandomization(**v)  # its own range checks
-                elif not isinstance(v, bool):
-                    raise ValueError(f"env.randomize must be true, false or a table of RoadRandomization fields, "
-                                     f"got {v!r}")
+                check_switch_or_fields("env.randomize", v, RoadRandomization, source)
             else:
                 check_like(f"{sec}.{k}", v, ref[k])
             if (sec, k) in ROAD_RANGES:

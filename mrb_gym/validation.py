@@ -84,6 +84,18 @@ def check_like(name: str, value: Any, like: Any) -> None:
         raise ValueError(f"{name} must be {kinds.get(want, want.__name__)}, got {value!r}")
 
 
+def check_switch_or_fields(name: str, value: Any, cls: type, source: str) -> None:
+    """``value`` is true, false or a table of the dataclass ``cls``'s fields (``env.randomize``):
+    unknown keys named as ``check_keys`` does, the values checked by ``cls`` itself; else a ValueError."""
+    from dataclasses import fields
+
+    if isinstance(value, dict):
+        check_keys(f"{source} [{name}]", value, {f.name for f in fields(cls)})
+        cls(**value)
+    elif not isinstance(value, bool):
+        raise ValueError(f"{name} must be true, false or a table of {cls.__name__} fields, got {value!r}")
+
+
 def _range_text(lo, hi, lo_open: bool = False, unit: str = "") -> str:
     def f(x) -> str:
         return str(x) if isinstance(x, int) else f"{x:g}"
