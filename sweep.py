@@ -23,6 +23,7 @@ import io
 import json
 import math
 import os
+import shutil
 import socket
 import sys
 import tempfile
@@ -354,7 +355,12 @@ def param_space(study: Study) -> dict[str, Any]:
     return space
 
 
-def tune_config(study: Study):
+def tune_config(study: Study, concurrent: int | None = None):
+    """Ray Tune's TuneConfig. ``concurrent``: trials the cluster runs at once (``sweep.max_concurrent`` wins).
+
+    Optuna studies always run behind a ``ConcurrencyLimiter``: Optuna then proposes only as many
+    configurations as run at once, each after the results so far, and a resumed study can tell which
+    trials the searcher has heard the end of (``reconcile``)."""
     from ray import tune
     from ray.tune.schedulers import ASHAScheduler, FIFOScheduler
 
@@ -382,10 +388,77 @@ def tune_config(study: Study):
     # reuse_actors: a trial's worker process runs the next trial, so each trial does not pay Python's start
     # and the torch/SB3 imports again (train.train seeds everything it uses, so runs stay reproducible)
     return tune.TuneConfig(metric=METRIC, mode="min", search_alg=search_alg, scheduler=scheduler, num_samples=n,
-                           max_concurrent_trials=study.max_concurrent or None, reuse_actors=True)
+                           max_concurrent_trials=study.max_concurrent or concurrent or None, reuse_actors=True)
 
 
-def make_tuner(study: Study):
+def reconcile(study: Study) -> list[str]:
+    """Make a killed study's saved searcher state agree with its saved trial list, before ``Tuner.restore``.
+
+    Ray Tune writes the trial list (``experiment_state-*.json``) and then the search algorithm's state,
+    and copies both to the storage; a driver killed between those writes leaves them one save apart.
+    Restored as they are, a searcher that missed a trial's end keeps it "live" (a study with
+    ``max_concurrent = 1`` then waits forever), and one that missed a trial's start proposes it
+    again beside the restored one (or, restored without its search space, raises).  This tells the
+    searcher of every end it missed, through its own ``on_trial_complete``, and drops from the trial
+    list the trials it never proposed: those started after its last save, so they are unfinished and
+    would start again from scratch anyway; the searcher proposes them again (same configuration, same
+    seed).  Returns a line per repair; nothing to do for grid studies (no searcher state) or a
+    consistent pair.
+    """
+    from ray.tune.experiment.trial import Trial
+    from ray.tune.search import ConcurrencyLimiter, SearchGenerator
+
+    states = sorted(study.dir.glob("experiment_state-*.json"))  # names carry the session's start: newest last
+    gens = sorted(study.dir.glob(SearchGenerator.CKPT_FILE_TMPL.format("*")))
+    if not study.uses_optuna or not states or not gens:
+        return []
+    exp = json.loads(states[-1].read_text())
+    trials = []
+    for js, meta in exp["trial_data"]:
+        t = Trial.from_json_state(js, stub=True)
+        t.restore_run_metadata(meta)
+        trials.append(t)
+    alg = SearchGenerator(ConcurrencyLimiter(tune_config(study, 1).search_alg, max_concurrent=1))
+    try:
+        alg.restore_from_dir(str(study.dir))  # every wrapper's state, then the Optuna searcher's
+    except RuntimeError:
+        return []  # no Optuna state saved yet: Ray's own restore says so
+    limiter = alg.searcher
+    if not isinstance(limiter, ConcurrencyLimiter) or not hasattr(limiter, "live_trials"):
+        return []  # a study started before studies had a limiter: restore it as Ray saved it
+    proposed = alg.get_state()["counter"]  # trials are saved in the order they were proposed
+    ended = (Trial.TERMINATED, Trial.ERROR)
+    notes = []
+    for t in trials[:proposed]:
+        if t.status in ended and t.trial_id in limiter.live_trials:
+            alg.on_trial_complete(t.trial_id, result=dict(t.last_result) or None, error=t.status == Trial.ERROR)
+            notes.append(f"trial {t.trial_id} ended after the searcher's last save: told it now")
+    lost = sorted(limiter.live_trials - {t.trial_id for t in trials})
+    for tid in lost:  # proposed, but the trial list was saved before it was: it never ran
+        alg.on_trial_complete(tid, result=None, error=True)
+        notes.append(f"trial {tid} was proposed but never saved (killed between two writes): it is missing "
+                     "from the study")
+    extra = trials[proposed:]
+    if any(t.status in ended for t in extra):
+        raise SweepError(f"{study.dir}: the trial list holds finished trials the searcher never proposed; "
+                         "this study cannot be resumed (start a new one with another [sweep].name)")
+    if not notes and not extra:
+        return []
+    for t in extra:
+        notes.append(f"trial {t.trial_id} started after the searcher's last save: it starts again")
+        for d in study.dir.glob(f"*_{t.trial_id}_*"):  # its unfinished trial directory
+            if d.is_dir():
+                shutil.rmtree(d)
+    exp["trial_data"] = exp["trial_data"][:proposed]
+    tmp = states[-1].with_suffix(".tmp")
+    tmp.write_text(json.dumps(exp))
+    tmp.replace(states[-1])
+    session = gens[-1].name.removeprefix("search_gen_state-").removesuffix(".json")
+    alg.save_to_dir(str(study.dir), session_str=session)  # overwrites the files restore_from_dir read
+    return notes
+
+
+def make_tuner(study: Study, concurrent: int | None = None):
     """A fresh ``Tuner``, or the killed/finished study restored from ``study.dir`` (``Tuner.restore``)."""
     from ray import tune
 
@@ -396,6 +469,8 @@ def make_tuner(study: Study):
             raise SweepError(f"{study.dir} holds a study started from a different {study.path.name}; "
                              "change [sweep].name to start a new one, or restore the file")
         print(f"sweep: resuming the study in {study.dir}")
+        for note in reconcile(study):
+            print(f"sweep: {note}")
         # unfinished trials start again from scratch; errored ones stay errored (rerun them as a new study)
         return tune.Tuner.restore(str(study.dir), trainable, resume_unfinished=True, resume_errored=False,
                                   restart_errored=False)
@@ -404,7 +479,8 @@ def make_tuner(study: Study):
     run = tune.RunConfig(name=study.name, storage_path=str(study.storage),
                          failure_config=tune.FailureConfig(max_failures=0, fail_fast=False),
                          sync_config=tune.SyncConfig(sync_artifacts=True), verbose=1)
-    return tune.Tuner(trainable, param_space=param_space(study), tune_config=tune_config(study), run_config=run)
+    return tune.Tuner(trainable, param_space=param_space(study), tune_config=tune_config(study, concurrent),
+                      run_config=run)
 
 
 @dataclass
@@ -533,8 +609,10 @@ def write_results(study: Study, rows: list[TrialRow], configs: list[dict], pid: 
     return out
 
 
-def connect(address: str | None, study: Study) -> None:
-    """Start Ray on this machine (no address: one CPU per core) or join the cluster at ``address``."""
+def connect(address: str | None, study: Study) -> int:
+    """Start Ray on this machine (no address: one CPU per core) or join the cluster at ``address``.
+
+    Returns how many trials the cluster runs at once."""
     import ray
 
     env = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
@@ -565,15 +643,16 @@ def connect(address: str | None, study: Study) -> None:
         raise SweepError(f"the cluster has {cpus:g} CPUs, fewer than sweep.cpus_per_trial = {study.cpus_per_trial:g}")
     print(f"sweep: Ray {ray.__version__} with {cpus:g} CPUs: up to {int(cpus // study.cpus_per_trial)} concurrent "
           f"trials of {study.cpus_per_trial:g} CPU; {study.n_trials()} trials; results in {study.dir}")
+    return int(cpus // study.cpus_per_trial)
 
 
 def run(study: Study, address: str | None = None) -> int:
     """Run (or resume) the study, print the tables and write the results; 0 if any trial reported."""
     import ray
 
-    connect(address, study)
+    concurrent = connect(address, study)
     try:
-        results = make_tuner(study).fit()
+        results = make_tuner(study, concurrent).fit()
         rows = collect(study, results)
     finally:
         ray.shutdown()

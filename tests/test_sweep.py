@@ -168,7 +168,12 @@ def _driver(sweep_file: Path, *flags: str, state_every_s: float | None = None) -
 
 @needs_ray
 @pytest.mark.timeout(900)
-def test_study_is_killed_resumed_and_reports(tmp_path, ray_head):
+@pytest.mark.parametrize("stale", [False, True], ids=["consistent", "searcher-one-save-behind"])
+def test_study_is_killed_resumed_and_reports(tmp_path, ray_head, stale):
+    """Killed once one trial is done and one runs, the study resumes: the finished trial is kept, the other
+    one finishes, nothing runs twice.  ``stale``: the kill landed between Ray Tune's two writes (its trial
+    list saved, its searcher state not), made certain here by putting back the searcher state saved
+    while the first trial ran; without ``sweep.reconcile`` that study hangs or raises on resume."""
     f = tiny(tmp_path, "resume", "[space.ppo]\nlearning_rate = { loguniform = [1e-5, 1e-3] }\n"
                                  "[space.train]\nseed = { grid = [0, 1] }\n",
              "samples = 1\nmax_concurrent = 1", 'kind = "asha"\ngrace_period = 2048')
@@ -176,19 +181,27 @@ def test_study_is_killed_resumed_and_reports(tmp_path, ray_head):
     # the driver joins the running cluster (--address) and is killed once one trial is done and one runs
     proc = subprocess.Popen(**_driver(f, "--address", ray_head, state_every_s=1), stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT)
-    t0, states = time.monotonic(), {}
+    t0, states, early = time.monotonic(), {}, {}
     try:
         while time.monotonic() - t0 < 600 and proc.poll() is None:
             states = _trial_states(study.dir)
             if sorted(states.values()) == ["RUNNING", "TERMINATED"]:
                 break
-            time.sleep(0.1)
+            if list(states.values()) == ["RUNNING"] and not early:
+                saved = [p for p in study.dir.glob("search*state-*") if p.stat().st_size > 0]
+                if len(saved) == 2:  # the search generator's (wrappers') state and Optuna's
+                    early = {p: p.read_bytes() for p in saved}
+            time.sleep(0.05)
     finally:
         proc.kill()
         out1 = proc.communicate()[0]
     t_kill = time.time()
     assert sorted(states.values()) == ["RUNNING", "TERMINATED"], out1[-3000:]
     finished = next(t for t, s in states.items() if s == "TERMINATED")
+    if stale:
+        assert early, "no searcher state was saved while the first trial ran"
+        for p, data in early.items():
+            p.write_bytes(data)
 
     res = subprocess.run(**_driver(f, "--address", ray_head), capture_output=True, check=False, timeout=600)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
@@ -197,7 +210,13 @@ def test_study_is_killed_resumed_and_reports(tmp_path, ray_head):
     assert "paper PID" in res.stdout and "best: mean" in res.stdout
     r = json.loads((study.dir / "results.json").read_text())
     assert [t["status"] for t in r["trials"]] == ["done", "done"]
-    assert {t["trial"] for t in r["trials"]} == set(states)  # the same two trials, none started anew
+    if stale:  # the searcher is told of the first trial's end; the second, unknown to it, is proposed again
+        assert f"trial {finished} ended after the searcher's last save" in res.stdout
+        assert "started after the searcher's last save: it starts again" in res.stdout
+        assert finished in {t["trial"] for t in r["trials"]}
+        assert len({t["params"]["ppo.learning_rate"] for t in r["trials"]}) == 1  # one proposal, two seeds
+    else:
+        assert {t["trial"] for t in r["trials"]} == set(states)  # the same two trials, none started anew
     assert sorted(t["seed"] for t in r["trials"]) == [0, 1]
     iae = [t["best_iae"] for t in r["trials"]]
     assert iae == sorted(iae) and all(v > 0 for v in iae)  # sorted by the objective
