@@ -132,6 +132,24 @@ def test_table_field_model_picks_band_by_speed():
     np.testing.assert_allclose(arr, [2.0, 4.5])
 
 
+def test_table_field_model_derates_with_temperature_in_every_band():
+    # the measured curves (Fig. 4) hold at theta_ref; the yield stress, so the table's torque, falls
+    # linearly with temperature above it (rises below it) and never turns negative
+    cur = (0.0, 4.0, 8.0)
+    rows = tuple((0.0, 4.0 + 0.1 * j, 7.0 + 0.1 * j) for j in range(6))
+    p = presets.get_params("paper").replace(field_model="table", table_current=cur, table_torque=rows,
+                                            derate_per_k=0.002)
+    rpm = np.array([200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0])
+    omega = rpm * 2 * math.pi / 60
+    for dtheta, factor in ((0.0, 1.0), (50.0, 0.9), (-20.0, 1.04), (600.0, 0.0)):
+        got = D.field_torque(np.full(6, 4.0), np.full(6, p.theta_ref + dtheta), omega, p)
+        np.testing.assert_allclose(got, factor * (4.0 + 0.1 * np.arange(6)), atol=1e-12)
+    # a batch mixing temperatures, speeds and currents: each element its own band and derating
+    got = D.field_torque(np.array([2.0, 6.0, 8.0]), p.theta_ref + np.array([0.0, 25.0, 100.0]),
+                         np.array([200.0, 800.0, 1200.0]) * 2 * math.pi / 60, p)
+    np.testing.assert_allclose(got, [2.0, (4.3 + 0.5 * (7.3 - 4.3)) * 0.95, 7.5 * 0.8], atol=1e-12)
+
+
 @pytest.mark.parametrize("field,value", [("inertia", -0.1), ("i_max", 0.0), ("gap", 0.0), ("tau_coil", -1.0),
                                          ("viscosity", float("nan")), ("dead_time", -0.01)])
 def test_bad_parameters_name_the_field(field, value):
