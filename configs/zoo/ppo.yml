@@ -30,7 +30,7 @@ MRBrakeRig-v0: &rig
         min_action: -1.0
         max_action: 1.0
   n_steps: 256                 # steps per env per rollout: 16 x 256 = 4096 samples = 2 episodes' worth
-  batch_size: 512              # minibatch (8 minibatches per epoch)
+  batch_size: 1024             # minibatch (4 minibatches per epoch), as configs/ppo.toml: 255.10 rad against 512's 255.90
   n_epochs: 10                 # passes over each rollout
   gamma: 0.995                 # horizon ~ 1/(1 - gamma) = 200 steps = 2 s: the braking lasts 4-11 s
   gae_lambda: 0.95             # GAE bias/variance trade-off
