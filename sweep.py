@@ -641,9 +641,10 @@ def connect(address: str | None, study: Study) -> int:
     cpus = ray.cluster_resources().get("CPU", 0)
     if cpus < study.cpus_per_trial:
         raise SweepError(f"the cluster has {cpus:g} CPUs, fewer than sweep.cpus_per_trial = {study.cpus_per_trial:g}")
-    print(f"sweep: Ray {ray.__version__} with {cpus:g} CPUs: up to {int(cpus // study.cpus_per_trial)} concurrent "
+    concurrent = int(cpus // study.cpus_per_trial)
+    print(f"sweep: Ray {ray.__version__} with {cpus:g} CPUs: up to {concurrent} concurrent "
           f"trials of {study.cpus_per_trial:g} CPU; {study.n_trials()} trials; results in {study.dir}")
-    return int(cpus // study.cpus_per_trial)
+    return concurrent
 
 
 def run(study: Study, address: str | None = None) -> int:
