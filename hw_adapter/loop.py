@@ -69,20 +69,28 @@ WALL = WallClock()
 
 
 def _enable(rig: RigIO, sup: Supervisor, timeout: float, clock=WALL) -> None:
-    rig.write(0.0, False)  # clears a latched watchdog on the rig
+    """The run's start: disable (clears a latched watchdog), see the rig disabled, enable, see it enabled.
+
+    A rig may reset its plant on the disable or the enable (the emulator does, after a run), so
+    readings across the handshake are checked for range but not for speed jumps: a controller that
+    died mid-braking leaves a slowed wheel that jumps back to the set speed here (CI saw 18.75 rad/s
+    in 6 ms).  Waiting for the disabled status first keeps a rig still enabled by that controller
+    from acknowledging this run's enable with its old state.
+    """
     t_end = clock.now() + timeout
-    while True:
-        rig.write(0.0, True)
-        r = rig.read()
-        sup.check_reading(r)
-        if r.status & ST_ENABLED:
-            # the enable starts a run: a rig (or emulator) may reset its state on it, so the
-            # samples before it say nothing about the speed jump the first tick may show
-            sup.restart()
-            return
-        if r.status & ST_ENABLE_REFUSED or clock.now() > t_end:
-            raise Trip(f"rig refused to enable (status bits 0x{r.status:04x})")
-        clock.sleep(0.005)
+    for enable in (False, True):
+        while True:
+            rig.write(0.0, enable)
+            r = rig.read()
+            sup.restart()  # no jump test across the handshake (see above); range checks still apply
+            sup.check_reading(r)
+            if bool(r.status & ST_ENABLED) == enable:
+                break
+            if enable and r.status & ST_ENABLE_REFUSED or clock.now() > t_end:
+                what = "enable" if enable else "disable (it still reports enabled)"
+                raise Trip(f"rig refused to {what} (status bits 0x{r.status:04x})")
+            clock.sleep(0.005)
+    sup.restart()  # the enable starts a run: tick 0 is the first sample of its history
 
 
 def rig_observer(period: float, i_scale: float) -> Callable[[Reading, float, float], np.ndarray]:

@@ -283,8 +283,8 @@ def test_pid_on_a_non_default_map_matches_the_default_map(emulator, tmp_path):
     rms = {}
     for name, extra in (("default", ()), ("plc", ("--map", PLC_MAP))):
         log = tmp_path / f"{name}.csv"
-        _, url = emulator("--ideal-sensors", *extra, *rt)
-        p, _ = run_undisturbed(lambda u=url: u, "--policy", "pid", "--scenario", "paper-10kg-700rpm", "--duration", "12",
+        # a fresh emulator for every attempt, as run_undisturbed's retries assume
+        p, _ = run_undisturbed(lambda x=extra: emulator("--ideal-sensors", *x, *rt)[1], "--policy", "pid", "--scenario", "paper-10kg-700rpm", "--duration", "12",
                                "--log", str(log), *extra, *rt, attempts=5)
         assert p.returncode == 0, p.stderr
         cmp = json.loads(log.with_suffix(".json").read_text())["sim_vs_rig"]

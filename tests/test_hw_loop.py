@@ -123,6 +123,27 @@ def test_the_simulated_rig_runs_the_real_loop_like_the_env(tmp_path):
     assert rig.emu.applied == 0.0 and not rig.emu.enabled  # the safe stop reached the firmware
 
 
+@pytest.mark.parametrize("quiet", [0.0, 0.5], ids=["still-enabled", "watchdog-latched"])
+def test_a_run_after_a_controller_died_mid_braking_starts_clean(tmp_path, quiet):
+    """A controller braked at 8 A for 1 s and died without its closing disable (``quiet`` s ago).
+    The next run's handshake makes the emulator reset its plant: the wheel's jump back to the set
+    speed is no speed-jump trip (CI once tripped on it: 18.75 rad/s in 6 ms), and tick 0 already
+    reads the scenario's initial speed, not the old run's."""
+    from hw_adapter.simrig import SimRig
+
+    rig = SimRig(preset="rig", scenario="paper-10kg-700rpm", seed=0, ideal_sensors=True)
+    rig.connect()
+    for _ in range(100):
+        rig.write(8.0, True)
+        rig.clock.advance(0.01)
+    rig.clock.advance(quiet)
+    rig.step_to_now()
+    assert rig.read().speed < 120.0  # the wheel was left slowed (set speed 127.5 rad/s)
+    res, cols = _run(tmp_path, rig, _pid(), rig.clock, duration=1.0, limits=Limits(i_max=rig.emu.i_max))
+    assert res.outcome == "ok", res.reason
+    assert cols["speed"][0] == pytest.approx(PAPER_TESTS["paper-10kg-700rpm"].omega0)
+
+
 def test_the_simulated_rig_is_deterministic(tmp_path):
     from hw_adapter.simrig import SimRig
 
