@@ -129,6 +129,7 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
     (run_dir / "versions.json").write_text(json.dumps(versions, indent=1))
     metadata = {"name": "ppo-road", "run_name": run_name, "config": cfg, "versions": versions}
     norm = make_road_env(cfg, seed)
+    norm.venv.scaling.save_beside(run_dir)  # so evaluate.py can score the run's .zip models as trained
     k = int(cfg["env"].get("frame_stack", 1))
     if k > 1:  # the policy sees its last k observations: memory enough to tell how the surface answers
         from stable_baselines3.common.vec_env import VecFrameStack

@@ -161,13 +161,14 @@ def _zoo_config(model_path: Path) -> dict | None:
 _RESCALE, _CLIP = "gymnasium.wrappers.RescaleAction", "gymnasium.wrappers.ClipAction"
 
 
-def _zoo_action_scaling(model_path: Path, cfg: dict) -> ActionScaling | None:
+def _zoo_action_scaling(model_path: Path, cfg: dict, frame_stack_ok: bool = False) -> ActionScaling | None:
     """The [-1, 1] -> A map of a zoo run with ``env_wrapper: RescaleAction(-1, 1)``; None without one.
 
-    Raises ValueError for a wrapper that changes what the network sees (frame stacks, observation
-    wrappers, VecEnv wrappers): such a model cannot be run on the bare observation.
+    Raises ValueError for a wrapper that changes what the network sees (frame stacks unless
+    ``frame_stack_ok``, observation wrappers, VecEnv wrappers): such a model cannot be run on the
+    bare observation.
     """
-    for key in ("frame_stack", "vec_env_wrapper"):
+    for key in ("vec_env_wrapper",) + (() if frame_stack_ok else ("frame_stack",)):
         if cfg.get(key):
             raise ValueError(f"{model_path}: trained with the zoo's {key} {cfg[key]!r}; only models on the "
                              "bare env (plus VecNormalize, RescaleAction, ClipAction) can be scored")
@@ -191,17 +192,22 @@ def _zoo_i_max(model_path: Path, cfg: dict) -> float:
     from the registered id's kwargs updated by the run's ``env_kwargs``."""
     import gymnasium as gym
 
-    import mrb_gym  # noqa: F401  (registers the ids)
+    import mrb_gym  # registers the ids; ROAD_ENV_IDS
     from mrb_gym.presets import get_params
 
     env_id = _zoo_env_name(model_path.parent)
     kwargs = dict(gym.spec(env_id).kwargs) if env_id in gym.registry else {}
     kwargs.update(cfg.get("env_kwargs") or {})
+    if env_id in mrb_gym.ROAD_ENV_IDS:
+        from mrb_gym.road_presets import get_road_preset
+
+        return float(np.max(get_road_preset(kwargs.get("preset", "vehicle")).brake.i_max))
     return float(np.max(get_params(kwargs.get("params") or kwargs.get("preset", "paper")).i_max))
 
 
-def load_vecnormalize(path: str | Path) -> Any:
-    """A frozen VecNormalize (statistics only, no env) from a ``.pkl`` written by ``VecNormalize.save``."""
+def load_vecnormalize(path: str | Path, obs_dim: int = ob.OBS_DIM, task: str = "MR-brake") -> Any:
+    """A frozen VecNormalize (statistics only, no env) from a ``.pkl`` written by ``VecNormalize.save``,
+    for observations of ``obs_dim`` entries (``task`` names them in the error)."""
     import pickle
 
     vp = Path(path)
@@ -213,9 +219,9 @@ def load_vecnormalize(path: str | Path) -> Any:
     if not hasattr(norm, "normalize_obs") or not hasattr(norm, "obs_rms"):
         raise ValueError(f"{vp}: not a VecNormalize file (holds a {type(norm).__name__})")
     norm.training = False
-    if getattr(norm, "norm_obs", True) and np.shape(norm.obs_rms.mean) != (ob.OBS_DIM,):
+    if getattr(norm, "norm_obs", True) and np.shape(norm.obs_rms.mean) != (obs_dim,):
         raise ValueError(f"{vp}: observation statistics of shape {np.shape(norm.obs_rms.mean)}; "
-                         f"MR-brake observations have shape ({ob.OBS_DIM},)")
+                         f"{task} observations have shape ({obs_dim},)")
     return norm
 
 
@@ -255,8 +261,12 @@ class SB3Policy:
         if getattr(space, "shape", None) != (1,) or not hasattr(space, "low"):
             raise ValueError(f"{where}: expected a model acting in a (1,) Box (coil current), got {space}")
         if getattr(obs_space, "shape", None) != (ob.OBS_DIM,):
+            from mrb_gym.envs.road import OBS_DIM as ROAD_DIM
+
+            shape = getattr(obs_space, "shape", None) or (0,)
+            hint = "; a road model scores with --suite road" if len(shape) == 1 and shape[0] % ROAD_DIM == 0 else ""
             raise ValueError(f"{where}: trained on observations {obs_space}; MR-brake observations have "
-                             f"shape ({ob.OBS_DIM},)")
+                             f"shape ({ob.OBS_DIM},){hint}")
 
     def reset(self) -> None:
         """Stateless (an MLP): nothing to clear."""
@@ -304,36 +314,94 @@ class SB3Policy:
             a model for other observation or action spaces.
         """
         mp = Path(model_path)
-        algo = detect_algo(read_zip_data(mp), mp)
-        cls_ = algo_class(algo)
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # SB3's "could not deserialize" notes for lr schedules etc.
-                model = cls_.load(mp, device="cpu")
-        except Exception as e:  # noqa: BLE001  zipfile/pickle/torch errors: report the file, not the internals
-            msg = str(e).splitlines()[0] if str(e) else ""
-            raise ValueError(f"{mp}: not a readable stable-baselines3 {algo} model ({type(e).__name__}: {msg})") from None
+        model, algo = _load_model(mp)
         cls.check_spaces(model, str(mp))
-        norm = None
-        cfg = _zoo_config(mp)
-        if cfg is not None:
-            zoo_scaling = _zoo_action_scaling(mp, cfg)
-            if scaling is None and zoo_scaling is not None:
-                scaling = zoo_scaling
-        if vecnormalize_path == "auto":
-            found = find_vecnormalize(mp)
-            if found is not None:
-                norm = load_vecnormalize(found)
-            elif cfg is not None and cfg.get("normalize"):
-                raise ValueError(f"{mp}: the zoo config says normalize: {cfg['normalize']!r} but no "
-                                 "vecnormalize.pkl is beside the model")
-            elif cfg is None:
-                warnings.warn(f"{mp}: no VecNormalize statistics found beside the model; using raw "
-                              "observations", UserWarning, stacklevel=2)
-        elif vecnormalize_path is not None:
-            norm = load_vecnormalize(vecnormalize_path)
-        if scaling is None and is_normalized_box(model.action_space):
-            # train.py's action_scaling.json (beside the run's zips; checkpoints/ sits one level down)
-            beside = mp.parent.parent if mp.parent.name == "checkpoints" else mp.parent
-            scaling = ActionScaling.beside(beside / mp.name)
+        norm, scaling, _ = _found_beside(mp, model, vecnormalize_path, scaling)
         return cls(model, norm, scaling, name or f"{algo.lower()}:{mp.stem}")
+
+
+def _load_model(mp: Path) -> tuple[Any, str]:
+    """(model, algorithm name) of an SB3 zip; ValueError naming the file if it is not one we read."""
+    algo = detect_algo(read_zip_data(mp), mp)
+    cls_ = algo_class(algo)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # SB3's "could not deserialize" notes for lr schedules etc.
+            return cls_.load(mp, device="cpu"), algo
+    except Exception as e:  # noqa: BLE001  zipfile/pickle/torch errors: report the file, not the internals
+        msg = str(e).splitlines()[0] if str(e) else ""
+        raise ValueError(f"{mp}: not a readable stable-baselines3 {algo} model ({type(e).__name__}: {msg})") from None
+
+
+def _found_beside(mp: Path, model: Any, vecnormalize_path: "str | Path | None", scaling: ActionScaling | None,
+                  obs_dim: int = ob.OBS_DIM, task: str = "MR-brake", default_scaling: ActionScaling | None = None,
+                  ) -> tuple[Any, ActionScaling | None, dict | None]:
+    """(VecNormalize or None, action scaling, zoo config or None) for the model at ``mp``, as the
+    tool that trained it left them beside it (``SB3Policy.load``'s parameters; ``default_scaling``
+    for a Box(-1, 1) model with no saved scaling, else [0, 8] A)."""
+    norm = None
+    cfg = _zoo_config(mp)
+    if cfg is not None:
+        zoo_scaling = _zoo_action_scaling(mp, cfg, frame_stack_ok=obs_dim != ob.OBS_DIM)
+        if scaling is None and zoo_scaling is not None:
+            scaling = zoo_scaling
+    if vecnormalize_path == "auto":
+        found = find_vecnormalize(mp)
+        if found is not None:
+            norm = load_vecnormalize(found, obs_dim, task)
+        elif cfg is not None and cfg.get("normalize"):
+            raise ValueError(f"{mp}: the zoo config says normalize: {cfg['normalize']!r} but no "
+                             "vecnormalize.pkl is beside the model")
+        elif cfg is None:
+            warnings.warn(f"{mp}: no VecNormalize statistics found beside the model; using raw "
+                          "observations", UserWarning, stacklevel=3)
+    elif vecnormalize_path is not None:
+        norm = load_vecnormalize(vecnormalize_path, obs_dim, task)
+    if scaling is None and is_normalized_box(model.action_space):
+        # train.py's action_scaling.json (beside the run's zips; checkpoints/ sits one level down)
+        beside = mp.parent.parent if mp.parent.name == "checkpoints" else mp.parent
+        if (beside / ActionScaling.FILE).is_file() or default_scaling is None:
+            scaling = ActionScaling.beside(beside / mp.name)
+        else:
+            scaling = default_scaling
+    return norm, scaling, cfg
+
+
+def load_road(model_path: str | Path, i_max: float, vecnormalize_path: "str | Path | None" = "auto") -> Any:
+    """An SB3 model trained on ``MRBrakeRoad-v0`` as its exported numpy policy (``agents.exported``).
+
+    The road task's policies may see a stack of their last k observations (train.py's road config
+    ``frame_stack``, the zoo's ``frame_stack``): k is the model's observation size over the road
+    observation's 7 entries, and the export keeps the stack between calls as SB3's ``VecFrameStack``
+    over ``VecNormalize`` did.  The statistics and the action map are found as for
+    :meth:`SB3Policy.load`; a Box(-1, 1) model with no saved map goes onto [0, ``i_max``] A.
+    ``agents.export`` checks the same conversion against SB3's own ``predict``.
+
+    Raises
+    ------
+    ValueError
+        One line naming the file: not an SB3 zip, an unsupported algorithm, a model for other spaces
+        (a rig model among them), unreadable statistics, a zoo frame stack that disagrees with it.
+    """
+    from mrb_gym.envs.road import OBS_DIM as ROAD_DIM
+
+    from .exported import from_sb3
+
+    mp = Path(model_path)
+    model, algo = _load_model(mp)
+    space, shape = model.action_space, getattr(model.observation_space, "shape", None)
+    if getattr(space, "shape", None) != (1,) or not hasattr(space, "low"):
+        raise ValueError(f"{mp}: expected a model acting in a (1,) Box (coil current), got {space}")
+    if shape is None or len(shape) != 1 or shape[0] % ROAD_DIM:
+        raise ValueError(f"{mp}: trained on observations {model.observation_space}; road observations have "
+                         f"shape ({ROAD_DIM},), or ({ROAD_DIM}·k,) for a stack of k")
+    k = shape[0] // ROAD_DIM
+    norm, scaling, cfg = _found_beside(mp, model, vecnormalize_path, None, ROAD_DIM, "road",
+                                       ActionScaling(0.0, float(i_max)))
+    if cfg is not None and int(cfg.get("frame_stack") or 1) != k:
+        raise ValueError(f"{mp}: the zoo config says frame_stack: {cfg.get('frame_stack')!r} but the model "
+                         f"sees {k} road observations at once")
+    exp = from_sb3(model, norm, scaling if is_normalized_box(space) else None,
+                   {"name": f"{algo.lower()}:{mp.stem}", "source": str(mp)}, frame_stack=k)
+    exp.label = f"{algo.lower()}:{mp.stem}"
+    return exp

@@ -275,7 +275,8 @@ class WheelSpeedPID(RoadController):
 
 
 def make_road_policy(spec: str, preset: "str | RoadPreset" = "vehicle", dt: float | None = None):
-    """(label, Policy) for a road controller name, ``pretrained`` or an exported ``.npz``."""
+    """(label, Policy) for a road controller name, ``pretrained``, an exported ``.npz`` or an SB3
+    ``.zip`` trained on ``MRBrakeRoad-v0`` (``agents.sb3_policy.load_road``, labelled ``<algo>:<stem>``)."""
     p = get_road_preset(preset)
     if spec == "no-abs":
         return spec, NoABS(float(np.max(p.brake.i_max)))
@@ -296,6 +297,11 @@ def make_road_policy(spec: str, preset: "str | RoadPreset" = "vehicle", dt: floa
                              "pretrained or a policy file path")
         raise ValueError(f"unreadable policy file {spec}: no such file")
     try:
+        if path.suffix == ".zip":  # an SB3 model (train.py's road run, the zoo's): scored as its export
+            from agents.sb3_policy import load_road
+
+            pol = load_road(path, float(np.max(p.brake.i_max)))
+            return pol.label, pol
         pol = exported.load_policy(path)
     except (OSError, KeyError, ValueError) as e:
         raise ValueError(f"unreadable policy file: {str(e).splitlines()[0]}") from None

@@ -25,17 +25,17 @@ ENV = "MRBrakeRig-v0"
 TEST = "paper-10kg-700rpm"  # the shortest braking: quickest roll-outs
 
 
-def _zoo_train(algo: str, log: Path, *extra: str) -> Path:
+def _zoo_train(algo: str, log: Path, *extra: str, env_id: str = ENV, conf: Path | None = None) -> Path:
     """Run rl-baselines3-zoo's own train CLI for a few thousand steps; returns the run directory."""
     pytest.importorskip("rl_zoo3")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", algo, "--env", ENV, "--gym-packages", "mrb_gym",
-           "--conf-file", str(ROOT / "configs" / "zoo" / f"{algo}.yml"), "--seed", "1", "-f", str(log),
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", algo, "--env", env_id, "--gym-packages", "mrb_gym",
+           "--conf-file", str(conf or ROOT / "configs" / "zoo" / f"{algo}.yml"), "--seed", "1", "-f", str(log),
            "--device", "cpu", "--num-threads", "1", "--verbose", "0", *extra]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600, check=False)
     assert r.returncode == 0, r.stderr[-2000:]
-    run = log / algo / f"{ENV}_1"
-    assert (run / f"{ENV}.zip").is_file() and (run / ENV / "vecnormalize.pkl").is_file()
+    run = log / algo / f"{env_id}_1"
+    assert (run / f"{env_id}.zip").is_file() and (run / env_id / "vecnormalize.pkl").is_file()
     return run
 
 
@@ -342,3 +342,58 @@ def test_zoo_rescale_action_wrapper_and_foreign_wrappers(tmp_path, capsys):
         evaluate.main(["--policy", str(other / f"{ENV}.zip"), "--suite", TEST, "--no-plots", "--no-bound"])
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "TimeFeatureWrapper" in err[0], err
+
+
+def test_zoo_road_model_with_a_frame_stack_acts_as_sb3_runs_it(tmp_path, capsys):
+    """A zoo PPO on MRBrakeRoad-v0 with the zoo's frame_stack and RescaleAction to [-1, 1]:
+    evaluate.py --suite road scores it, acting step for step as SB3 does behind the zoo's own
+    VecNormalize + VecFrameStack, through gymnasium's own action map."""
+    import gymnasium as gym
+    from gymnasium.wrappers import RescaleAction
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize
+
+    from baselines.abs import make_road_policy
+    from mrb_gym.road_presets import get_road_preset
+
+    road = "MRBrakeRoad-v0"
+    conf = tmp_path / "road.yml"
+    conf.write_text(f"{road}:\n  n_envs: 2\n  n_timesteps: 1024\n  policy: MlpPolicy\n  n_steps: 256\n"
+                    "  batch_size: 128\n  n_epochs: 1\n  normalize: true\n  frame_stack: 2\n"
+                    "  env_wrapper:\n    - gymnasium.wrappers.RescaleAction:\n        min_action: -1.0\n"
+                    "        max_action: 1.0\n")
+    run = _zoo_train("ppo", tmp_path / "zoo", "--eval-freq", "-1", env_id=road, conf=conf)
+    model_zip = run / f"{road}.zip"
+    label, pol = make_road_policy(str(model_zip), "vehicle")
+    # the map onto the vehicle brake's driver limit, read from the registered id's preset
+    i_max = float(np.max(get_road_preset("vehicle").brake.i_max))
+    assert label == f"ppo:{road}" and pol.frame_stack == 2 and pol.scaling == ActionScaling(0.0, i_max)
+    model = PPO.load(model_zip, device="cpu")
+    make = lambda: RescaleAction(gym.make(road, surface="wet-asphalt", v0=20.0), np.float32(-1.0), np.float32(1.0))  # noqa: E731
+    norm = VecNormalize.load(str(run / road / "vecnormalize.pkl"), DummyVecEnv([make]))
+    norm.training = norm.norm_reward = False
+    venv, rescale = VecFrameStack(norm, 2), make().action
+    stacked, start, acts = venv.reset(), np.ones(1, dtype=bool), []
+    for _ in range(60):
+        y, _ = model.predict(stacked, deterministic=True)
+        a, _ = pol.predict(norm.get_original_obs(), episode_start=start)
+        acts.append(float(a[0, 0]))
+        assert acts[-1] == pytest.approx(float(rescale(y[0])[0]), abs=1e-4)
+        stacked, _, done, _ = venv.step(y)
+        start = done
+    assert np.ptp(acts) > 0.01 and 0.0 < np.mean(acts) < i_max  # a comparison off the box's edges
+    # the whole suite runs through evaluate.py, labelled by algorithm and file
+    out = tmp_path / "road.json"
+    assert evaluate.main(["--suite", "road", "--policy", str(model_zip), "--no-plots", "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert {r["policy"] for r in d["results"]} == {label}
+    # a road model is no rig policy, and the rig's error says where it belongs
+    with pytest.raises(ValueError, match="--suite road"):
+        SB3Policy.load(model_zip)
+
+
+def test_rig_model_on_the_road_is_refused_in_one_line(zoo_ppo):
+    from baselines.abs import make_road_policy
+
+    with pytest.raises(ValueError, match=r"unreadable policy file: .*road observations have shape \(7,\)"):
+        make_road_policy(str(zoo_ppo / f"{ENV}.zip"), "vehicle")

@@ -232,6 +232,18 @@ def test_road_training_smoke_run_ships_a_frame_stacked_policy(tmp_path, capsys):
                                                -norm.clip_obs, norm.clip_obs)])
     y, _ = model.predict(x[None].astype(np.float32), deterministic=True)
     assert abs(float(pol.scaling.to_amps(np.clip(y, -1, 1))[0, 0]) - float(a_exp[0, 0])) < 1e-5
+    # evaluate.py --suite road scores the run's SB3 zips as trained: the best zip acts as the export
+    # saved with it, stack and action map included (the map read from the run's action_scaling.json)
+    from baselines.abs import make_road_policy
+
+    assert (run / "action_scaling.json").is_file()
+    label, zp = make_road_policy(str(run / "best_model.zip"), "vehicle")
+    assert label == "ppo:best_model" and zp.frame_stack == 4 and zp.scaling == pol.scaling
+    obs = np.random.default_rng(0).uniform(0.0, 1.0, (6, 2, 7))  # 6 periods of 2 stops
+    for t in range(6):
+        start = np.full(2, t == 0)
+        np.testing.assert_allclose(zp.predict(obs[t], episode_start=start)[0],
+                                   pol.predict(obs[t], episode_start=start)[0], atol=1e-6)
     # the same run again is refused before anything is built; --force starts it afresh
     capsys.readouterr()
     with pytest.raises(SystemExit) as e:
