@@ -398,3 +398,79 @@ def test_frame_stack_semantics_without_sb3():
     pol.reset()
     a3, _ = pol.predict(o[3])
     np.testing.assert_allclose(a3, expect(np.tile(mean, (2, 1)), o[3]), atol=1e-6)
+
+
+def _squashed(algo: str, box: str, **kw):
+    """An untrained SAC/TD3/TQC on the rig env's spaces, its last layer scaled up so the actions span
+    the box (the tanh's both ends are exercised); ``box``: "amps" (the env's Box(0, 8) A) or
+    "normalized" (train.py's Box(-1, 1))."""
+    import gymnasium as gym
+    import torch
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from agents.sb3_policy import algo_class
+
+    try:
+        cls = algo_class(algo)
+    except ValueError:
+        pytest.skip("sb3-contrib not installed")
+    torch.set_num_threads(1)
+    env = DummyVecEnv([lambda: gym.make("MRBrakeRig-v0")])
+    env = NormalizedActionVecEnv(env) if box == "normalized" else env
+    norm = VecNormalize(env, clip_obs=4.0)
+    rng = np.random.default_rng(7)
+    norm.obs_rms.mean, norm.obs_rms.var = rng.uniform(-0.5, 0.5, ob.OBS_DIM), rng.uniform(0.01, 2.0, ob.OBS_DIM)
+    norm.training = False
+    model = cls("MlpPolicy", norm, policy_kwargs={"net_arch": [16, 16]}, device="cpu", seed=7, **kw)
+    if not kw:
+        last = model.actor.mu[-2] if algo == "TD3" else model.actor.mu
+        with torch.no_grad():
+            last.weight.mul_(30.0)
+    return model, norm
+
+
+@pytest.mark.parametrize("box", ["amps", "normalized"])
+@pytest.mark.parametrize("algo", ["SAC", "TD3", "TQC"])
+def test_squashed_actors_export_as_sb3_acts(algo, box, tmp_path):
+    """SAC, TQC (tanh of mu(latent_pi)) and TD3 (mu ending in Tanh), ReLU as SB3's default, on the
+    ampere box (SB3 rescales onto it) and on Box(-1, 1) through a scaling: the saved export acts as
+    SB3Policy does, over the whole range."""
+    model, norm = _squashed(algo, box)
+    scaling = ActionScaling(-0.5, 8.5) if box == "normalized" else None
+    sb3 = SB3Policy(model, norm, scaling)
+    exp = load_policy(from_sb3(model, norm, scaling, {"name": "x"}).save(tmp_path / "x.npz"))
+    assert exp.output_map == "tanh" and exp.metadata["algo"] == algo and exp.activation == "relu"
+    obs = _random_obs(4000, seed=8)
+    a_sb3, _ = sb3.predict(obs)
+    a, _ = exp.predict(obs)
+    assert np.max(np.abs(a - a_sb3)) < 1e-5
+    lo, hi = (-0.5, 8.5) if box == "normalized" else (0.0, 8.0)
+    assert exp.scaling == ActionScaling(lo, hi) and a.min() < lo + 0.5 and a.max() > hi - 0.5
+
+
+def test_export_refuses_what_the_format_cannot_hold():
+    """A gSDE SAC (its clipped mean), a TD3 actor without its final Tanh, a squashed PPO and a
+    non-flatten features extractor: refused by name, not exported wrong."""
+    import torch
+    from stable_baselines3 import PPO
+
+    model, norm = _squashed("SAC", "amps", use_sde=True)
+    with pytest.raises(ValueError, match="gSDE actors"):
+        from_sb3(model, norm)
+    model, norm = _squashed("TD3", "amps")
+    model.actor.mu = torch.nn.Sequential(*list(model.actor.mu)[:-1])  # mu without its Tanh
+    with pytest.raises(ValueError, match="must end in Tanh"):
+        from_sb3(model, norm)
+    ppo = PPO("MlpPolicy", norm, use_sde=True, policy_kwargs={"squash_output": True, "net_arch": [8]}, device="cpu")
+    with pytest.raises(ValueError, match="squashed"):
+        from_sb3(ppo, norm)
+    ppo = PPO("MlpPolicy", norm, policy_kwargs={"net_arch": [8], "share_features_extractor": False}, device="cpu")
+    ppo.policy.pi_features_extractor = torch.nn.Identity()
+    with pytest.raises(ValueError, match="flatten features extractor"):
+        from_sb3(ppo, norm)
+    model, norm = _squashed("SAC", "amps")
+    model.actor.features_extractor = torch.nn.Identity()
+    with pytest.raises(ValueError, match="flatten features extractor"):
+        from_sb3(model, norm)
+    with pytest.raises(ValueError, match="a \\[-1, 1\\] scaling does not apply"):
+        from_sb3(model, norm, ActionScaling(0.0, 8.0))
