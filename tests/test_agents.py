@@ -400,12 +400,15 @@ def test_frame_stack_semantics_without_sb3():
     np.testing.assert_allclose(a3, expect(np.tile(mean, (2, 1)), o[3]), atol=1e-6)
 
 
-def _squashed(algo: str, box: str, **kw):
-    """An untrained SAC/TD3/TQC on the rig env's spaces, its last layer scaled up so the actions span
-    the box (the tanh's both ends are exercised); ``box``: "amps" (the env's Box(0, 8) A) or
-    "normalized" (train.py's Box(-1, 1))."""
+
+def _untrained(algo: str, box: str, net_arch=(16, 16), norm_obs: bool = True, **kw):
+    """An untrained PPO/SAC/TD3/TQC on the rig env's observation, its last layer scaled up so the
+    actions span the box (both ends of the clip or the tanh are exercised).  ``box``: "amps" (the
+    env's Box(0, 8) A), "amps6" (Box(0, 6) A through gymnasium's RescaleAction: a driver with
+    another limit) or "normalized" (train.py's Box(-1, 1))."""
     import gymnasium as gym
     import torch
+    from gymnasium.wrappers import RescaleAction
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     from agents.sb3_policy import algo_class
@@ -415,52 +418,86 @@ def _squashed(algo: str, box: str, **kw):
     except ValueError:
         pytest.skip("sb3-contrib not installed")
     torch.set_num_threads(1)
-    env = DummyVecEnv([lambda: gym.make("MRBrakeRig-v0")])
+    make = ((lambda: RescaleAction(gym.make("MRBrakeRig-v0"), np.float32(0.0), np.float32(6.0))) if box == "amps6"
+            else (lambda: gym.make("MRBrakeRig-v0")))
+    env = DummyVecEnv([make])
     env = NormalizedActionVecEnv(env) if box == "normalized" else env
-    norm = VecNormalize(env, clip_obs=4.0)
-    rng = np.random.default_rng(7)
-    norm.obs_rms.mean, norm.obs_rms.var = rng.uniform(-0.5, 0.5, ob.OBS_DIM), rng.uniform(0.01, 2.0, ob.OBS_DIM)
+    norm = VecNormalize(env, norm_obs=norm_obs, clip_obs=4.0)
+    if norm_obs:
+        rng = np.random.default_rng(7)
+        norm.obs_rms.mean, norm.obs_rms.var = rng.uniform(-0.5, 0.5, ob.OBS_DIM), rng.uniform(0.01, 2.0, ob.OBS_DIM)
     norm.training = False
-    model = cls("MlpPolicy", norm, policy_kwargs={"net_arch": [16, 16]}, device="cpu", seed=7, **kw)
+    model = cls("MlpPolicy", norm, policy_kwargs={"net_arch": list(net_arch)}, device="cpu", seed=7, **kw)
     if not kw:
-        last = model.actor.mu[-2] if algo == "TD3" else model.actor.mu
+        last = {"PPO": lambda: model.policy.action_net, "TD3": lambda: model.actor.mu[-2]}.get(
+            algo, lambda: model.actor.mu)()
         with torch.no_grad():
-            last.weight.mul_(30.0)
+            last.weight.mul_(3000.0 if algo == "PPO" else 30.0)  # PPO's action_net starts at gain 0.01
     return model, norm
 
 
-@pytest.mark.parametrize("box", ["amps", "normalized"])
-@pytest.mark.parametrize("algo", ["SAC", "TD3", "TQC"])
-def test_squashed_actors_export_as_sb3_acts(algo, box, tmp_path):
-    """SAC, TQC (tanh of mu(latent_pi)) and TD3 (mu ending in Tanh), ReLU as SB3's default, on the
-    ampere box (SB3 rescales onto it) and on Box(-1, 1) through a scaling: the saved export acts as
-    SB3Policy does, over the whole range."""
-    model, norm = _squashed(algo, box)
-    scaling = ActionScaling(-0.5, 8.5) if box == "normalized" else None
+def _parity(model, norm, scaling, tmp_path, lo: float, hi: float, **from_kw):
+    """The saved export against SB3Policy over random observations; returns the export."""
     sb3 = SB3Policy(model, norm, scaling)
-    exp = load_policy(from_sb3(model, norm, scaling, {"name": "x"}).save(tmp_path / "x.npz"))
-    assert exp.output_map == "tanh" and exp.metadata["algo"] == algo and exp.activation == "relu"
+    exp = load_policy(from_sb3(model, norm, scaling, **from_kw).save(tmp_path / "x.npz"))
     obs = _random_obs(4000, seed=8)
     a_sb3, _ = sb3.predict(obs)
     a, _ = exp.predict(obs)
-    assert np.max(np.abs(a - a_sb3)) < 1e-5
-    lo, hi = (-0.5, 8.5) if box == "normalized" else (0.0, 8.0)
+    # 1e-4 A, not the shipped files' 1e-5: the scaled-up last layer puts outputs near 10³ before
+    # the clip or tanh, where float32 rounding alone is ~1e-5
+    assert np.max(np.abs(a - a_sb3)) < 1e-4
     assert exp.scaling == ActionScaling(lo, hi) and a.min() < lo + 0.5 and a.max() > hi - 0.5
+    return exp
+
+
+@pytest.mark.parametrize("box", ["amps", "amps6", "normalized"])
+@pytest.mark.parametrize("algo", ["PPO", "SAC", "TD3", "TQC"])
+def test_every_actor_exports_as_sb3_acts(algo, box, tmp_path):
+    """PPO (the Gaussian mean, clipped), SAC and TQC (tanh of mu(latent_pi)) and TD3 (mu ending in
+    Tanh), each with SB3's default activation, on the env's ampere box, on another driver's box
+    (SB3 clips or rescales onto it) and on Box(-1, 1) through a scaling: the saved export acts as
+    SB3Policy does over the whole range, and says which output map it applies."""
+    model, norm = _untrained(algo, box)
+    scaling = ActionScaling(-0.5, 8.5) if box == "normalized" else None
+    lo, hi = {"amps": (0.0, 8.0), "amps6": (0.0, 6.0), "normalized": (-0.5, 8.5)}[box]
+    exp = _parity(model, norm, scaling, tmp_path, lo, hi, metadata={"name": "x"})
+    squashed = algo != "PPO"
+    assert exp.output_map == ("tanh" if squashed else "clip" if box == "normalized" else "amps")
+    assert exp.metadata["algo"] == algo and exp.activation == ("relu" if squashed else "tanh") and exp.name == "x"
+
+
+def test_export_of_a_linear_policy_and_of_raw_observations(tmp_path):
+    """No hidden layer (net_arch []), and a VecNormalize of rewards only (``norm_obs=False``: the
+    identity normalization); the name defaults to "ppo" without metadata."""
+    model, norm = _untrained("SAC", "amps", net_arch=())
+    exp = _parity(model, norm, None, tmp_path, 0.0, 8.0)
+    assert len(exp.weights) == 1 and exp.name == "ppo"
+    model, norm = _untrained("PPO", "amps", norm_obs=False)
+    exp = _parity(model, norm, None, tmp_path, 0.0, 8.0)
+    assert np.array_equal(exp.obs_mean, np.zeros(ob.OBS_DIM)) and np.array_equal(exp.obs_var, np.ones(ob.OBS_DIM))
 
 
 def test_export_refuses_what_the_format_cannot_hold():
-    """A gSDE SAC (its clipped mean), a TD3 actor without its final Tanh, a squashed PPO and a
-    non-flatten features extractor: refused by name, not exported wrong."""
+    """Refused by name, not exported wrong: a gSDE SAC (its clipped mean), a TD3 actor that does not
+    end in Tanh, mixed or unsupported activations, a squashed PPO, a foreign features extractor, a
+    scaling for an ampere model, a 2-D action, statistics that do not fill the stacked input."""
+    import gymnasium as gym
     import torch
     from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize
 
-    model, norm = _squashed("SAC", "amps", use_sde=True)
+    model, norm = _untrained("SAC", "amps", use_sde=True)
     with pytest.raises(ValueError, match="gSDE actors"):
         from_sb3(model, norm)
-    model, norm = _squashed("TD3", "amps")
-    model.actor.mu = torch.nn.Sequential(*list(model.actor.mu)[:-1])  # mu without its Tanh
-    with pytest.raises(ValueError, match="must end in Tanh"):
-        from_sb3(model, norm)
+    for mu, what in (([0, 1, 2, 3, 4], "must end in Tanh"),  # mu without its Tanh
+                     ([0, 1, 2, 3, 4, 3], "must end in Tanh"),  # ending in ReLU, as many activations as layers
+                     ([0, 5, 2, 3, 4, 5], "mixed activations"),  # Tanh, ReLU hidden, Tanh out
+                     ([0, 1, 6, 2, 3, 4, 5], "unsupported layer Dropout")):
+        model, norm = _untrained("TD3", "amps")
+        parts = list(model.actor.mu) + [torch.nn.Dropout(0.0)]  # 0-4: L R L R L, 5: Tanh, 6: Dropout
+        model.actor.mu = torch.nn.Sequential(*(parts[k] for k in mu))
+        with pytest.raises(ValueError, match=what):
+            from_sb3(model, norm)
     ppo = PPO("MlpPolicy", norm, use_sde=True, policy_kwargs={"squash_output": True, "net_arch": [8]}, device="cpu")
     with pytest.raises(ValueError, match="squashed"):
         from_sb3(ppo, norm)
@@ -468,9 +505,17 @@ def test_export_refuses_what_the_format_cannot_hold():
     ppo.policy.pi_features_extractor = torch.nn.Identity()
     with pytest.raises(ValueError, match="flatten features extractor"):
         from_sb3(ppo, norm)
-    model, norm = _squashed("SAC", "amps")
+    model, norm = _untrained("SAC", "amps")
     model.actor.features_extractor = torch.nn.Identity()
     with pytest.raises(ValueError, match="flatten features extractor"):
         from_sb3(model, norm)
     with pytest.raises(ValueError, match="a \\[-1, 1\\] scaling does not apply"):
         from_sb3(model, norm, ActionScaling(0.0, 8.0))
+    two = PPO("MlpPolicy", "Pendulum-v1", device="cpu")
+    two.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    with pytest.raises(ValueError, match="expected a \\(1,\\) Box"):
+        from_sb3(two)
+    stacked = VecFrameStack(VecNormalize(DummyVecEnv([lambda: gym.make("MRBrakeRig-v0")])), 2)
+    ppo = PPO("MlpPolicy", stacked, policy_kwargs={"net_arch": [8]}, device="cpu")
+    with pytest.raises(ValueError, match="do not fill the model's 16 inputs"):
+        from_sb3(ppo, stacked.venv)  # two stacked observations exported as one
