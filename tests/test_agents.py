@@ -472,6 +472,7 @@ def test_export_of_a_linear_policy_and_of_raw_observations(tmp_path):
     model, norm = _untrained("SAC", "amps", net_arch=())
     exp = _parity(model, norm, None, tmp_path, 0.0, 8.0)
     assert len(exp.weights) == 1 and exp.name == "ppo"
+    assert from_sb3(model, norm).name == "ppo" and from_sb3(model, norm, metadata={"name": "q"}).name == "q"
     model, norm = _untrained("PPO", "amps", norm_obs=False)
     exp = _parity(model, norm, None, tmp_path, 0.0, 8.0)
     assert np.array_equal(exp.obs_mean, np.zeros(ob.OBS_DIM)) and np.array_equal(exp.obs_var, np.ones(ob.OBS_DIM))
@@ -492,12 +493,20 @@ def test_export_refuses_what_the_format_cannot_hold():
     for mu, what in (([0, 1, 2, 3, 4], "must end in Tanh"),  # mu without its Tanh
                      ([0, 1, 2, 3, 4, 3], "must end in Tanh"),  # ending in ReLU, as many activations as layers
                      ([0, 5, 2, 3, 4, 5], "mixed activations"),  # Tanh, ReLU hidden, Tanh out
-                     ([0, 1, 6, 2, 3, 4, 5], "unsupported layer Dropout")):
+                     ([0, 1, 6, 2, 3, 4, 5], "unsupported layer Dropout in the actor")):
         model, norm = _untrained("TD3", "amps")
         parts = list(model.actor.mu) + [torch.nn.Dropout(0.0)]  # 0-4: L R L R L, 5: Tanh, 6: Dropout
         model.actor.mu = torch.nn.Sequential(*(parts[k] for k in mu))
         with pytest.raises(ValueError, match=what):
             from_sb3(model, norm)
+    model, norm = _untrained("SAC", "amps")
+    model.actor.latent_pi.append(torch.nn.Dropout(0.0))
+    with pytest.raises(ValueError, match="unsupported layer Dropout in the actor"):
+        from_sb3(model, norm)
+    model, norm = _untrained("PPO", "amps")
+    model.policy.mlp_extractor.policy_net.append(torch.nn.Dropout(0.0))
+    with pytest.raises(ValueError, match="unsupported layer Dropout in the policy network"):
+        from_sb3(model, norm)
     ppo = PPO("MlpPolicy", norm, use_sde=True, policy_kwargs={"squash_output": True, "net_arch": [8]}, device="cpu")
     with pytest.raises(ValueError, match="squashed"):
         from_sb3(ppo, norm)
@@ -517,5 +526,5 @@ def test_export_refuses_what_the_format_cannot_hold():
         from_sb3(two)
     stacked = VecFrameStack(VecNormalize(DummyVecEnv([lambda: gym.make("MRBrakeRig-v0")])), 2)
     ppo = PPO("MlpPolicy", stacked, policy_kwargs={"net_arch": [8]}, device="cpu")
-    with pytest.raises(ValueError, match="do not fill the model's 16 inputs"):
+    with pytest.raises(ValueError, match="1 × 8 normalized entries do not fill the model's 16 inputs"):
         from_sb3(ppo, stacked.venv)  # two stacked observations exported as one
