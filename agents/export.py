@@ -11,6 +11,11 @@ trained with.  The written file is loaded back and compared with SB3's
 ``predict(deterministic=True)`` on random observations drawn over the observation box; the
 largest deviation in A is printed, and above ``--tolerance`` the file is removed and the exit
 status is 1.  Bad input (unreadable or foreign model, bad statistics) prints one line, exit 2.
+
+A model trained on ``MRBrakeRoad-v0`` (7·k observation entries: a stack of k) is exported with its
+stack (``agents.sb3_policy.load_road``), and the parity check runs episodes of random observations
+through both: SB3's side normalizes each and stacks the last k as ``VecFrameStack`` does (zeros
+before the first), the export keeps its own stack.
 """
 from __future__ import annotations
 
@@ -42,6 +47,32 @@ def parity(reference, exported, obs: np.ndarray) -> float:
     return float(np.max(np.abs(np.asarray(a_exp, np.float64) - np.asarray(a_ref, np.float64))))
 
 
+def random_road_observations(steps: int, rows: int, seed: int = 0) -> np.ndarray:
+    """(steps, rows, 7) float32 road observations uniform over the road observation box, 1 beyond
+    each end: ``rows`` episodes of ``steps`` periods."""
+    from mrb_gym.envs.road import HIGH, LOW
+
+    rng = np.random.default_rng(seed)
+    return rng.uniform(LOW - 1.0, HIGH + 1.0, (steps, rows, LOW.size)).astype(np.float32)
+
+
+def road_parity(model, norm, scaling, exported, obs: np.ndarray, k: int) -> float:
+    """A, the largest |exported − SB3| action over episodes ``obs`` (steps, rows, 7) of a road model
+    that sees a stack of k observations: SB3 gets each period's normalized observations stacked as
+    ``VecFrameStack(VecNormalize(env), k)`` gives them (zeros before the episode's first)."""
+    steps, rows, d = obs.shape
+    stack = np.zeros((rows, k * d), np.float32)
+    worst = 0.0
+    for t in range(steps):
+        x = norm.normalize_obs(obs[t]) if norm is not None else obs[t]
+        stack = np.concatenate([stack[:, d:], x], axis=1)
+        y, _ = model.predict(stack, deterministic=True)
+        ref = scaling.to_amps(y) if scaling is not None else np.asarray(y, np.float32)
+        a, _ = exported.predict(obs[t], episode_start=np.full(rows, t == 0))
+        worst = max(worst, float(np.max(np.abs(np.asarray(a, np.float64) - np.asarray(ref, np.float64).reshape(-1, 1)))))
+    return worst
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("model", help="SB3 model .zip (PPO, SAC, TD3, TQC)")
@@ -59,7 +90,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
     from . import exported
-    from .sb3_policy import SB3Policy
+    from .sb3_policy import SB3Policy, is_road_model, road_parts
 
     torch.set_num_threads(1)
     try:
@@ -70,22 +101,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         vn = None if a.vecnormalize == "none" else a.vecnormalize
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", UserWarning)
-            ref = SB3Policy.load(a.model, vn)
+            if is_road_model(a.model):
+                from mrb_gym.road_presets import get_road_preset
+
+                # the default map of a bare Box(-1, 1) zip: the registered road id's preset's driver
+                i_max = float(np.max(get_road_preset("vehicle").brake.i_max))
+                model, algo, norm, scaling, k = road_parts(a.model, i_max, vn)
+                ref = None
+            else:
+                ref = SB3Policy.load(a.model, vn)
+                model, algo, norm, scaling, k = ref.model, ref.algo, ref.obs_norm, ref.scaling, 1
         for w in caught:
             print(f"{PROG}: warning: {w.message}", file=sys.stderr)
-        meta = {"name": ref.name.split(":")[0], "source": str(a.model), "algo": ref.algo,
-                "versions": _versions()}
-        pol = exported.from_sb3(ref.model, ref.obs_norm, ref.scaling, meta)
+        meta = {"name": algo.lower() if ref is None else ref.name.split(":")[0], "source": str(a.model),
+                "algo": algo, "versions": _versions()}
+        pol = exported.from_sb3(model, norm, scaling, meta, frame_stack=k)
         out = pol.save(a.out)
     except (ValueError, OSError) as e:
         print(f"{PROG}: error: {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
     back = exported.load_policy(out)
-    delta = parity(ref, back, random_observations(a.samples, a.seed))
+    if ref is None:  # a road model: episodes of 50 periods, as many as --samples fills
+        rows = max(1, a.samples // 50)
+        delta = road_parity(model, norm, scaling, back, random_road_observations(50, rows, a.seed), k)
+        what = f"{rows} random road episodes of 50 periods, a stack of {k}"
+    else:
+        delta = parity(ref, back, random_observations(a.samples, a.seed))
+        what = f"{a.samples} random observations"
     verdict = "ok" if delta <= a.tolerance else "FAILED"
-    print(f"{ref.algo} {a.model} -> {out} (output map {back.output_map}, "
-          f"{'normalized obs' if ref.obs_norm is not None else 'raw obs'}): parity over {a.samples} random "
-          f"observations max |delta| = {delta:.3g} A (tolerance {a.tolerance:g} A) {verdict}")
+    print(f"{algo} {a.model} -> {out} (output map {back.output_map}, "
+          f"{'normalized obs' if norm is not None else 'raw obs'}): parity over {what} "
+          f"max |delta| = {delta:.3g} A (tolerance {a.tolerance:g} A) {verdict}")
     if delta > a.tolerance:
         Path(out).unlink(missing_ok=True)
         return 1

@@ -265,8 +265,8 @@ class SB3Policy:
 
             shape = getattr(obs_space, "shape", None) or (0,)
             hint = "; a road model scores with --suite road" if len(shape) == 1 and shape[0] % ROAD_DIM == 0 else ""
-            raise ValueError(f"{where}: trained on observations {obs_space}; MR-brake observations have "
-                             f"shape ({ob.OBS_DIM},){hint}")
+            raise ValueError(f"{where}: trained on observations of shape {getattr(obs_space, 'shape', None)}; "
+                             f"MR-brake observations have shape ({ob.OBS_DIM},){hint}")
 
     def reset(self) -> None:
         """Stateless (an MLP): nothing to clear."""
@@ -367,6 +367,39 @@ def _found_beside(mp: Path, model: Any, vecnormalize_path: "str | Path | None", 
     return norm, scaling, cfg
 
 
+def road_parts(model_path: str | Path, i_max: float, vecnormalize_path: "str | Path | None" = "auto"
+               ) -> tuple[Any, str, Any, ActionScaling | None, int]:
+    """(model, algorithm, VecNormalize or None, action scaling or None, frame stack k) of an SB3 model
+    trained on ``MRBrakeRoad-v0``: what :func:`load_road` exports (see there)."""
+    from mrb_gym.envs.road import OBS_DIM as ROAD_DIM
+
+    mp = Path(model_path)
+    model, algo = _load_model(mp)
+    space, shape = model.action_space, getattr(model.observation_space, "shape", None)
+    if getattr(space, "shape", None) != (1,) or not hasattr(space, "low"):
+        raise ValueError(f"{mp}: expected a model acting in a (1,) Box (coil current), got {space}")
+    if shape is None or len(shape) != 1 or shape[0] % ROAD_DIM:
+        raise ValueError(f"{mp}: trained on observations of shape {shape}; road observations have "
+                         f"shape ({ROAD_DIM},), or ({ROAD_DIM}·k,) for a stack of k")
+    k = shape[0] // ROAD_DIM
+    norm, scaling, cfg = _found_beside(mp, model, vecnormalize_path, None, ROAD_DIM, "road",
+                                       ActionScaling(0.0, float(i_max)))
+    if cfg is not None and int(cfg.get("frame_stack") or 1) != k:
+        raise ValueError(f"{mp}: the zoo config says frame_stack: {cfg.get('frame_stack')!r} but the model "
+                         f"sees {k} road observations at once")
+    return model, algo, norm, (scaling if is_normalized_box(space) else None), k
+
+
+def is_road_model(model_path: str | Path) -> bool:
+    """Whether an SB3 zip was trained on road observations (7·k entries) rather than the rig's 8."""
+    from mrb_gym.envs.road import OBS_DIM as ROAD_DIM
+
+    mp = Path(model_path)
+    model, _ = _load_model(mp)
+    shape = getattr(model.observation_space, "shape", None) or ()
+    return len(shape) == 1 and shape[0] != ob.OBS_DIM and shape[0] % ROAD_DIM == 0
+
+
 def load_road(model_path: str | Path, i_max: float, vecnormalize_path: "str | Path | None" = "auto") -> Any:
     """An SB3 model trained on ``MRBrakeRoad-v0`` as its exported numpy policy (``agents.exported``).
 
@@ -375,7 +408,7 @@ def load_road(model_path: str | Path, i_max: float, vecnormalize_path: "str | Pa
     observation's 7 entries, and the export keeps the stack between calls as SB3's ``VecFrameStack``
     over ``VecNormalize`` did.  The statistics and the action map are found as for
     :meth:`SB3Policy.load`; a Box(-1, 1) model with no saved map goes onto [0, ``i_max``] A.
-    ``agents.export`` checks the same conversion against SB3's own ``predict``.
+    ``python -m agents.export`` checks the same conversion against SB3's own ``predict``.
 
     Raises
     ------
@@ -383,25 +416,11 @@ def load_road(model_path: str | Path, i_max: float, vecnormalize_path: "str | Pa
         One line naming the file: not an SB3 zip, an unsupported algorithm, a model for other spaces
         (a rig model among them), unreadable statistics, a zoo frame stack that disagrees with it.
     """
-    from mrb_gym.envs.road import OBS_DIM as ROAD_DIM
-
     from .exported import from_sb3
 
     mp = Path(model_path)
-    model, algo = _load_model(mp)
-    space, shape = model.action_space, getattr(model.observation_space, "shape", None)
-    if getattr(space, "shape", None) != (1,) or not hasattr(space, "low"):
-        raise ValueError(f"{mp}: expected a model acting in a (1,) Box (coil current), got {space}")
-    if shape is None or len(shape) != 1 or shape[0] % ROAD_DIM:
-        raise ValueError(f"{mp}: trained on observations {model.observation_space}; road observations have "
-                         f"shape ({ROAD_DIM},), or ({ROAD_DIM}·k,) for a stack of k")
-    k = shape[0] // ROAD_DIM
-    norm, scaling, cfg = _found_beside(mp, model, vecnormalize_path, None, ROAD_DIM, "road",
-                                       ActionScaling(0.0, float(i_max)))
-    if cfg is not None and int(cfg.get("frame_stack") or 1) != k:
-        raise ValueError(f"{mp}: the zoo config says frame_stack: {cfg.get('frame_stack')!r} but the model "
-                         f"sees {k} road observations at once")
-    exp = from_sb3(model, norm, scaling if is_normalized_box(space) else None,
-                   {"name": f"{algo.lower()}:{mp.stem}", "source": str(mp)}, frame_stack=k)
-    exp.label = f"{algo.lower()}:{mp.stem}"
+    model, algo, norm, scaling, k = road_parts(mp, i_max, vecnormalize_path)
+    label = f"{algo.lower()}:{mp.stem}"
+    exp = from_sb3(model, norm, scaling, {"name": label, "source": str(mp)}, frame_stack=k)
+    exp.label = label
     return exp

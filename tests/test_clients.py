@@ -390,6 +390,19 @@ def test_zoo_road_model_with_a_frame_stack_acts_as_sb3_runs_it(tmp_path, capsys)
     # a road model is no rig policy, and the rig's error says where it belongs
     with pytest.raises(ValueError, match="--suite road"):
         SB3Policy.load(model_zip)
+    # agents.export writes it with its stack, parity checked over whole episodes against SB3
+    capsys.readouterr()
+    npz = tmp_path / "road.npz"
+    assert export.main([str(model_zip), "--out", str(npz), "--samples", "500"]) == 0
+    line = capsys.readouterr().out
+    assert "10 random road episodes of 50 periods, a stack of 2" in line and line.rstrip().endswith("ok")
+    back = load_policy(npz)
+    assert back.frame_stack == 2 and back.scaling == pol.scaling
+    obs = export.random_road_observations(20, 3, seed=1)
+    for t in range(20):
+        start = np.full(3, t == 0)
+        np.testing.assert_array_equal(back.predict(obs[t], episode_start=start)[0],
+                                      pol.predict(obs[t], episode_start=start)[0])
 
 
 def test_rig_model_on_the_road_is_refused_in_one_line(zoo_ppo):
