@@ -655,13 +655,16 @@ def run(study: Study, address: str | None = None) -> int:
     try:
         results = make_tuner(study, concurrent).fit()
         rows = collect(study, results)
+        configs = config_stats(rows)
+        pid = pid_reference(study)
+        render(study, rows, configs, pid)
+        best = write_results(study, rows, configs, pid)
+        print(f"sweep: results {study.dir / 'results.json'}" + (f"; best config {best}" if best else ""))
+        sys.stdout.flush()
     finally:
+        # the results are on disk and printed first: Ray's own teardown has been seen to crash the
+        # driver (SIGSEGV after "Driver shutdown complete", once in three loaded suite runs)
         ray.shutdown()
-    configs = config_stats(rows)
-    pid = pid_reference(study)
-    render(study, rows, configs, pid)
-    best = write_results(study, rows, configs, pid)
-    print(f"sweep: results {study.dir / 'results.json'}" + (f"; best config {best}" if best else ""))
     if best is None:
         print(f"train.py: error: no trial of {len(rows)} reported a result "
               f"(first error: {next((t.error for t in rows if t.error), 'none')})", file=sys.stderr)
