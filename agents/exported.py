@@ -1,9 +1,10 @@
 """Torch-free policy file: export an SB3 actor (PPO, SAC, TD3, TQC) to ``.npz`` and run it with numpy.
 
-File format (numpy ``.npz``, no pickles; ``FORMAT_VERSION`` = 3, version-1 and -2 files still load):
+File format (numpy ``.npz``, no pickles; ``FORMAT_VERSION`` = 3, or 4 for a file that needs
+``mean_clip``; version-1 and -2 files still load):
 
 =====================  =========================================================
-``format_version``     int, 3 (2: the same without ``frame_stack``; 1: also without ``output_map``)
+``format_version``     int, 3 (4: with ``mean_clip``; 2: without ``frame_stack``; 1: also without ``output_map``)
 ``activation``         str, ``tanh`` or ``relu`` (hidden layers; the output layer is linear)
 ``n_layers``           int L, number of Linear layers including the output layer
 ``W{k}``, ``b{k}``     float32 (out, in) and (out,), k = 0 … L−1, y = W x + b
@@ -24,6 +25,9 @@ File format (numpy ``.npz``, no pickles; ``FORMAT_VERSION`` = 3, version-1 and -
                        the last k normalized observations, oldest first (SB3's ``VecFrameStack`` over
                        ``VecNormalize``); at an episode start the older slots hold the mean (0 once
                        normalized), so ``W0`` has k × (observation size) inputs
+``mean_clip``          float c > 0 (version 4 only): the ``tanh`` map takes tanh(clip(y, −c, c)) (SB3's
+                       gSDE SAC and TQC clip their mean with a Hardtanh, ``clip_mean``); written
+                       only when set, so a loader that does not know it refuses the file
 ``metadata``           str, JSON: training config, package versions, run name, algorithm
 =====================  =========================================================
 
@@ -46,7 +50,8 @@ from mrb_gym.envs.road import OBS_DIM as ROAD_OBS_DIM
 from .scaling import ActionScaling, is_normalized_box
 
 FORMAT_VERSION = 3
-READABLE_VERSIONS = (1, 2, 3)
+MEAN_CLIP_VERSION = 4  # the version of a file with a finite mean_clip
+READABLE_VERSIONS = (1, 2, 3, 4)
 OUTPUT_MAPS = ("clip", "tanh", "amps")
 _ACTIVATIONS = {"tanh": np.tanh, "relu": lambda x: np.maximum(x, 0.0)}
 
@@ -72,15 +77,22 @@ class ExportedPolicy:
         ``clip``, ``tanh`` or ``amps``: network output to A (module docstring).
     frame_stack : int
         How many consecutive observations the network sees (module docstring); 1: stateless.
+    mean_clip : float
+        c of the ``tanh`` map's tanh(clip(y, −c, c)) (gSDE SAC/TQC's ``clip_mean``); inf: no clip.
     """
 
     def __init__(self, weights: list[tuple[NDArray, NDArray]], activation: str, obs_mean: NDArray,
                  obs_var: NDArray, obs_clip: float, obs_epsilon: float, scaling: ActionScaling,
                  metadata: dict | None = None, name: str = "ppo", output_map: str = "clip",
-                 frame_stack: int = 1) -> None:
+                 frame_stack: int = 1, mean_clip: float = np.inf) -> None:
         if output_map not in OUTPUT_MAPS:
             raise ValueError(f"unknown output_map {output_map!r}; expected one of {', '.join(OUTPUT_MAPS)}")
         self.output_map = output_map
+        if not (isinstance(mean_clip, (int, float, np.floating)) and mean_clip > 0):  # NaN fails too
+            raise ValueError(f"mean_clip must be a number > 0 (inf: none), got {mean_clip!r}")
+        if np.isfinite(mean_clip) and output_map != "tanh":
+            raise ValueError(f"mean_clip applies to the tanh output map only, not {output_map!r}")
+        self.mean_clip = float(mean_clip)
         if isinstance(frame_stack, bool) or not isinstance(frame_stack, (int, np.integer)) or frame_stack < 1:
             raise ValueError(f"frame_stack must be an integer >= 1, got {frame_stack!r}")
         self.frame_stack = int(frame_stack)
@@ -147,7 +159,10 @@ class ExportedPolicy:
         """A from the network output ``y`` through ``output_map`` (float32, as SB3 computes it)."""
         if self.output_map == "amps":
             return np.clip(y, np.float32(self.scaling.low), np.float32(self.scaling.high)).astype(np.float32)
-        return self.scaling.to_amps(np.tanh(y) if self.output_map == "tanh" else y)
+        if self.output_map == "tanh":
+            c = np.float32(self.mean_clip)
+            return self.scaling.to_amps(np.tanh(np.clip(y, -c, c) if np.isfinite(c) else y))
+        return self.scaling.to_amps(y)
 
     def save(self, path: str | Path) -> Path:
         """Write the policy file (see module docstring); returns the path."""
@@ -155,9 +170,12 @@ class ExportedPolicy:
         p.parent.mkdir(parents=True, exist_ok=True)
         arrays: dict[str, Any] = {f"W{k}": W for k, (W, _) in enumerate(self.weights)}
         arrays.update({f"b{k}": b for k, (_, b) in enumerate(self.weights)})
+        if np.isfinite(self.mean_clip):
+            arrays["mean_clip"] = np.float64(self.mean_clip)
+        version = MEAN_CLIP_VERSION if "mean_clip" in arrays else FORMAT_VERSION
         with open(p, "wb") as f:  # a file object: np.savez would otherwise append ".npz"
             np.savez_compressed(
-                f, format_version=np.int64(FORMAT_VERSION), activation=np.str_(self.activation),
+                f, format_version=np.int64(version), activation=np.str_(self.activation),
                 n_layers=np.int64(len(self.weights)), obs_mean=self.obs_mean, obs_var=self.obs_var,
                 obs_clip=np.float64(self.obs_clip), obs_epsilon=np.float64(self.obs_epsilon),
                 action_low_A=np.float64(self.scaling.low), action_high_A=np.float64(self.scaling.high),
@@ -202,9 +220,11 @@ def from_sb3(model: Any, obs_norm: Any = None, scaling: ActionScaling | None = N
         The [-1, 1] -> A map of a Box(-1, 1) model (default [0, 8] A); for an ampere-box model it
         is the box itself and must not be given.
     """
+    import torch.nn as nn
     from stable_baselines3.common.torch_layers import FlattenExtractor
 
     pol, space = model.policy, model.action_space
+    mean_clip = np.inf
     if getattr(space, "shape", None) != (1,):
         raise ValueError(f"from_sb3: expected a (1,) Box action space (coil current), got {space}")
     normalized = is_normalized_box(space)
@@ -225,10 +245,16 @@ def from_sb3(model: Any, obs_norm: Any = None, scaling: ActionScaling | None = N
     else:
         if not isinstance(actor.features_extractor, FlattenExtractor):
             raise ValueError("from_sb3: only the default flatten features extractor is supported")
-        if getattr(actor, "use_sde", False):
-            raise ValueError("from_sb3: gSDE actors (use_sde=True) are not supported")
         if hasattr(actor, "latent_pi"):  # SAC, TQC: tanh(mu(latent_pi(x)))
-            layers, act_name, _ = _mlp_layers(list(actor.latent_pi) + [actor.mu], "actor")
+            mu = actor.mu
+            if getattr(actor, "use_sde", False) and isinstance(mu, nn.Sequential):
+                # gSDE: mu = Sequential(Linear, Hardtanh(−clip_mean, clip_mean)); its mean is clipped
+                # before the tanh (SB3's TanhBijector of the Gaussian's mean)
+                clip = mu[-1] if len(mu) == 2 else None
+                if not (isinstance(clip, nn.Hardtanh) and clip.min_val == -clip.max_val > -np.inf):
+                    raise ValueError(f"from_sb3: a gSDE actor's mean must be Linear + symmetric Hardtanh, got {mu}")
+                mu, mean_clip = mu[0], float(clip.max_val)
+            layers, act_name, _ = _mlp_layers(list(actor.latent_pi) + [mu], "actor")
         else:  # TD3: mu(x) ends in Tanh
             layers, act_name, final_tanh = _mlp_layers(actor.mu, "actor")
             if not final_tanh:
@@ -248,7 +274,8 @@ def from_sb3(model: Any, obs_norm: Any = None, scaling: ActionScaling | None = N
         mean, var, clip, eps = np.zeros(d), np.ones(d), np.inf, 0.0
     meta = {"algo": type(model).__name__, **(metadata or {})}
     return ExportedPolicy(layers, act_name or "tanh", mean, var, clip, eps, scaling, meta,
-                          name=meta.get("name", "ppo"), output_map=output_map, frame_stack=frame_stack)
+                          name=meta.get("name", "ppo"), output_map=output_map, frame_stack=frame_stack,
+                          mean_clip=mean_clip)
 
 
 def _check_layers(p: Path, weights: list, obs_dim: int) -> None:
@@ -262,6 +289,23 @@ def _check_layers(p: Path, weights: list, obs_dim: int) -> None:
         width = W.shape[0]
     if width != 1:
         raise ValueError(f"{p}: the output layer has {width} outputs; expected 1 (coil current)")
+
+
+def _versioned_fields(p: Path, d: dict) -> tuple[str, int, float]:
+    """(output_map, frame_stack, mean_clip) of a file, with the defaults of the versions before each
+    field; a file of a version that has the field but lacks it is refused (ValueError naming it)."""
+    version = int(d["format_version"])
+    if version not in READABLE_VERSIONS:
+        raise ValueError(f"{p}: format_version {version}, this loader reads {READABLE_VERSIONS}")
+    values = []
+    for key, since, default in (("output_map", 2, "clip"), ("frame_stack", 3, 1), ("mean_clip", MEAN_CLIP_VERSION, np.inf)):
+        if version >= since and key not in d:
+            raise ValueError(f"{p}: a format_version {version} file needs {key}")
+        values.append(d[key].item() if version >= since else default)
+    output_map, frame_stack, mean_clip = str(values[0]), int(values[1]), float(values[2])
+    if not mean_clip > 0:
+        raise ValueError(f"{p}: mean_clip must be > 0, got {mean_clip}")
+    return output_map, frame_stack, mean_clip
 
 
 def load_policy(path: str | Path) -> ExportedPolicy:
@@ -279,15 +323,7 @@ def load_policy(path: str | Path) -> ExportedPolicy:
     missing = [k for k in need if k not in d]
     if missing:
         raise ValueError(f"{p}: not a policy export, missing {missing}")
-    version = int(d["format_version"])
-    if version not in READABLE_VERSIONS:
-        raise ValueError(f"{p}: format_version {version}, this loader reads {READABLE_VERSIONS}")
-    if version >= 2 and "output_map" not in d:
-        raise ValueError(f"{p}: a format_version {version} file needs output_map")
-    output_map = str(d["output_map"]) if version >= 2 else "clip"
-    if version >= 3 and "frame_stack" not in d:
-        raise ValueError(f"{p}: a format_version {version} file needs frame_stack")
-    frame_stack = int(d["frame_stack"]) if version >= 3 else 1
+    output_map, frame_stack, mean_clip = _versioned_fields(p, d)
     if frame_stack < 1:
         raise ValueError(f"{p}: frame_stack must be >= 1, got {frame_stack}")
     if output_map not in OUTPUT_MAPS:
@@ -313,7 +349,7 @@ def load_policy(path: str | Path) -> ExportedPolicy:
         raise ValueError(f"{p}: {e}") from None
     return ExportedPolicy(weights, str(d["activation"]), d["obs_mean"], d["obs_var"], float(d["obs_clip"]),
                           float(d["obs_epsilon"]), scaling, meta, name=meta.get("name", "ppo"), output_map=output_map,
-                          frame_stack=frame_stack)
+                          frame_stack=frame_stack, mean_clip=mean_clip)
 
 
 #: The pretrained policies shipped in the repo, one per built-in preset (``python train.py

@@ -401,7 +401,8 @@ def test_frame_stack_semantics_without_sb3():
 
 
 
-def _untrained(algo: str, box: str, net_arch=(16, 16), norm_obs: bool = True, **kw):
+def _untrained(algo: str, box: str, net_arch=(16, 16), norm_obs: bool = True, scale: bool = True,
+               policy_extra: dict | None = None, **kw):
     """An untrained PPO/SAC/TD3/TQC on the rig env's observation, its last layer scaled up so the
     actions span the box (both ends of the clip or the tanh are exercised).  ``box``: "amps" (the
     env's Box(0, 8) A), "amps6" (Box(0, 6) A through gymnasium's RescaleAction: a driver with
@@ -427,10 +428,12 @@ def _untrained(algo: str, box: str, net_arch=(16, 16), norm_obs: bool = True, **
         rng = np.random.default_rng(7)
         norm.obs_rms.mean, norm.obs_rms.var = rng.uniform(-0.5, 0.5, ob.OBS_DIM), rng.uniform(0.01, 2.0, ob.OBS_DIM)
     norm.training = False
-    model = cls("MlpPolicy", norm, policy_kwargs={"net_arch": list(net_arch)}, device="cpu", seed=7, **kw)
-    if not kw:
-        last = {"PPO": lambda: model.policy.action_net, "TD3": lambda: model.actor.mu[-2]}.get(
-            algo, lambda: model.actor.mu)()
+    model = cls("MlpPolicy", norm, policy_kwargs={"net_arch": list(net_arch), **(policy_extra or {})}, device="cpu",
+                seed=7, **kw)
+    if scale:
+        mu = getattr(getattr(model, "actor", None), "mu", None)
+        last = {"PPO": lambda: model.policy.action_net, "TD3": lambda: mu[-2]}.get(
+            algo, lambda: mu[0] if isinstance(mu, torch.nn.Sequential) else mu)()  # gSDE: Linear + Hardtanh
         with torch.no_grad():
             last.weight.mul_(3000.0 if algo == "PPO" else 30.0)  # PPO's action_net starts at gain 0.01
     return model, norm
@@ -466,6 +469,31 @@ def test_every_actor_exports_as_sb3_acts(algo, box, tmp_path):
     assert exp.metadata["algo"] == algo and exp.activation == ("relu" if squashed else "tanh") and exp.name == "x"
 
 
+@pytest.mark.parametrize("clip_mean", [2.0, 0.0])
+@pytest.mark.parametrize("box", ["amps", "normalized"])
+@pytest.mark.parametrize("algo", ["SAC", "TQC"])
+def test_gsde_actors_export_with_their_clipped_mean(algo, box, clip_mean, tmp_path):
+    """gSDE SAC and TQC: SB3 clips the Gaussian's mean with a Hardtanh(±clip_mean) before the tanh.
+    The export keeps the clip (a version-4 file with ``mean_clip``; clip_mean 0 means none, and a
+    version-3 file), and acts as SB3Policy does where the clip binds."""
+    model, norm = _untrained(algo, box, use_sde=True, policy_extra={"clip_mean": clip_mean})
+    scaling = ActionScaling(-0.5, 8.5) if box == "normalized" else None
+    lo, hi = (-0.5, 8.5) if box == "normalized" else (0.0, 8.0)
+    exp = _parity(model, norm, scaling, tmp_path, lo, hi)
+    with np.load(tmp_path / "x.npz") as z:
+        assert int(z["format_version"]) == (4 if clip_mean else 3) and ("mean_clip" in z.files) == bool(clip_mean)
+    assert exp.mean_clip == (clip_mean if clip_mean else np.inf)
+    if clip_mean:  # the clip binds on some observations: without it the export would differ there
+        y = exp.net_action(_random_obs(4000, seed=8))
+        assert (np.abs(y) > clip_mean).mean() > 0.1
+        # a version-4 file without its mean_clip is refused, not run unclipped
+        with np.load(tmp_path / "x.npz") as z:
+            d = {k: z[k] for k in z.files if k != "mean_clip"}
+        np.savez(tmp_path / "bad.npz", **d)
+        with pytest.raises(ValueError, match="needs mean_clip"):
+            load_policy(tmp_path / "bad.npz")
+
+
 def test_export_of_a_linear_policy_and_of_raw_observations(tmp_path):
     """No hidden layer (net_arch []), and a VecNormalize of rewards only (``norm_obs=False``: the
     identity normalization); the name defaults to "ppo" without metadata."""
@@ -488,7 +516,8 @@ def test_export_refuses_what_the_format_cannot_hold():
     from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize
 
     model, norm = _untrained("SAC", "amps", use_sde=True)
-    with pytest.raises(ValueError, match="gSDE actors"):
+    model.actor.mu = torch.nn.Sequential(model.actor.mu[0], torch.nn.Hardtanh(-1.0, 2.0))
+    with pytest.raises(ValueError, match="symmetric Hardtanh"):
         from_sb3(model, norm)
     for mu, what in (([0, 1, 2, 3, 4], "must end in Tanh"),  # mu without its Tanh
                      ([0, 1, 2, 3, 4, 3], "must end in Tanh"),  # ending in ReLU, as many activations as layers

@@ -24,7 +24,7 @@ MRBrakeRig-v0: &rig
   train_freq: 2                # env steps between updates: the gradient steps are the cost, not the env
   gradient_steps: 1            # gradient steps per update
   ent_coef: auto               # learned entropy coefficient (target entropy -1 for the 1-D action)
-  use_sde: false               # plain Gaussian + tanh (gSDE's clipped mean is not exported)
+  use_sde: false               # plain Gaussian + tanh; gSDE (exported since session 8) scored no better (docs/clients.md)
   # 2 x 64 ReLU actor and critics: a 1-D action from 8 observations; SB3's default 2 x 256 costs
   # ~1.6x the CPU per gradient step here for no need shown yet.  agents.export writes the actor
   policy_kwargs: "dict(net_arch=[64, 64])"
