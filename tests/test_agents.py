@@ -507,7 +507,7 @@ def test_export_of_a_linear_policy_and_of_raw_observations(tmp_path):
 
 
 def test_export_refuses_what_the_format_cannot_hold():
-    """Refused by name, not exported wrong: a gSDE SAC (its clipped mean), a TD3 actor that does not
+    """Refused by name, not exported wrong: a gSDE mean clip that is not symmetric, a TD3 actor that does not
     end in Tanh, mixed or unsupported activations, a squashed PPO, a foreign features extractor, a
     scaling for an ampere model, a 2-D action, statistics that do not fill the stacked input."""
     import gymnasium as gym
