@@ -90,7 +90,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
     from . import exported
-    from .sb3_policy import SB3Policy, is_road_model, road_parts
+    from .sb3_policy import SB3Policy, is_road_model, load_model, road_parts
 
     torch.set_num_threads(1)
     try:
@@ -101,15 +101,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         vn = None if a.vecnormalize == "none" else a.vecnormalize
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", UserWarning)
-            if is_road_model(a.model):
+            loaded = load_model(Path(a.model))  # read once: its observation size says which task
+            if is_road_model(loaded[0]):
                 from mrb_gym.road_presets import get_road_preset
 
                 # the default map of a bare Box(-1, 1) zip: the registered road id's preset's driver
                 i_max = float(np.max(get_road_preset("vehicle").brake.i_max))
-                model, algo, norm, scaling, k = road_parts(a.model, i_max, vn)
+                model, algo, norm, scaling, k = road_parts(a.model, i_max, vn, loaded=loaded)
                 ref = None
             else:
-                ref = SB3Policy.load(a.model, vn)
+                ref = SB3Policy.load(a.model, vn, loaded=loaded)
                 model, algo, norm, scaling, k = ref.model, ref.algo, ref.obs_norm, ref.scaling, 1
         for w in caught:
             print(f"{PROG}: warning: {w.message}", file=sys.stderr)

@@ -257,15 +257,11 @@ class SB3Policy:
     @staticmethod
     def check_spaces(model: Any, where: str) -> None:
         """ValueError unless ``model`` acts in a (1,) Box on the 8-entry MR-brake observation."""
-        space, obs_space = model.action_space, model.observation_space
-        if getattr(space, "shape", None) != (1,) or not hasattr(space, "low"):
-            raise ValueError(f"{where}: expected a model acting in a (1,) Box (coil current), got {space}")
-        if getattr(obs_space, "shape", None) != (ob.OBS_DIM,):
-            from mrb_gym.envs.road import OBS_DIM as ROAD_DIM
-
-            shape = getattr(obs_space, "shape", None) or (0,)
-            hint = "; a road model scores with --suite road" if len(shape) == 1 and shape[0] % ROAD_DIM == 0 else ""
-            raise ValueError(f"{where}: trained on observations of shape {getattr(obs_space, 'shape', None)}; "
+        _check_action_space(model, where)
+        shape = getattr(model.observation_space, "shape", None)
+        if shape != (ob.OBS_DIM,):
+            hint = "; a road model scores with --suite road" if is_road_model(model) else ""
+            raise ValueError(f"{where}: trained on observations of shape {shape}; "
                              f"MR-brake observations have shape ({ob.OBS_DIM},){hint}")
 
     def reset(self) -> None:
@@ -291,7 +287,8 @@ class SB3Policy:
 
     @classmethod
     def load(cls, model_path: str | Path, vecnormalize_path: str | Path | None = "auto",
-             scaling: ActionScaling | None = None, name: str | None = None) -> SB3Policy:
+             scaling: ActionScaling | None = None, name: str | None = None,
+             loaded: tuple[Any, str] | None = None) -> SB3Policy:
         """Load an SB3 model zip and its VecNormalize statistics.
 
         Parameters
@@ -306,6 +303,8 @@ class SB3Policy:
             ``action_scaling.json`` beside the model (``ActionScaling.beside``), or [0, 8] A.
         name : str, optional
             Label; default ``<algo>:<file stem>``.
+        loaded : (model, algorithm), optional
+            The model already read from ``model_path`` (``load_model``), so it is not read twice.
 
         Raises
         ------
@@ -314,13 +313,13 @@ class SB3Policy:
             a model for other observation or action spaces.
         """
         mp = Path(model_path)
-        model, algo = _load_model(mp)
+        model, algo = loaded or load_model(mp)
         cls.check_spaces(model, str(mp))
         norm, scaling, _ = _found_beside(mp, model, vecnormalize_path, scaling)
         return cls(model, norm, scaling, name or f"{algo.lower()}:{mp.stem}")
 
 
-def _load_model(mp: Path) -> tuple[Any, str]:
+def load_model(mp: Path) -> tuple[Any, str]:
     """(model, algorithm name) of an SB3 zip; ValueError naming the file if it is not one we read."""
     algo = detect_algo(read_zip_data(mp), mp)
     cls_ = algo_class(algo)
@@ -367,17 +366,24 @@ def _found_beside(mp: Path, model: Any, vecnormalize_path: "str | Path | None", 
     return norm, scaling, cfg
 
 
-def road_parts(model_path: str | Path, i_max: float, vecnormalize_path: "str | Path | None" = "auto"
-               ) -> tuple[Any, str, Any, ActionScaling | None, int]:
+def _check_action_space(model: Any, where: str) -> None:
+    """ValueError unless ``model`` acts in a (1,) Box: one coil current."""
+    space = model.action_space
+    if getattr(space, "shape", None) != (1,) or not hasattr(space, "low"):
+        raise ValueError(f"{where}: expected a model acting in a (1,) Box (coil current), got {space}")
+
+
+def road_parts(model_path: str | Path, i_max: float, vecnormalize_path: "str | Path | None" = "auto",
+               loaded: tuple[Any, str] | None = None) -> tuple[Any, str, Any, ActionScaling | None, int]:
     """(model, algorithm, VecNormalize or None, action scaling or None, frame stack k) of an SB3 model
-    trained on ``MRBrakeRoad-v0``: what :func:`load_road` exports (see there)."""
+    trained on ``MRBrakeRoad-v0``: what :func:`load_road` exports (see there); ``loaded`` as for
+    :meth:`SB3Policy.load`."""
     from mrb_gym.envs.road import OBS_DIM as ROAD_DIM
 
     mp = Path(model_path)
-    model, algo = _load_model(mp)
+    model, algo = loaded or load_model(mp)
+    _check_action_space(model, str(mp))
     space, shape = model.action_space, getattr(model.observation_space, "shape", None)
-    if getattr(space, "shape", None) != (1,) or not hasattr(space, "low"):
-        raise ValueError(f"{mp}: expected a model acting in a (1,) Box (coil current), got {space}")
     if shape is None or len(shape) != 1 or shape[0] % ROAD_DIM:
         raise ValueError(f"{mp}: trained on observations of shape {shape}; road observations have "
                          f"shape ({ROAD_DIM},), or ({ROAD_DIM}·k,) for a stack of k")
@@ -390,12 +396,10 @@ def road_parts(model_path: str | Path, i_max: float, vecnormalize_path: "str | P
     return model, algo, norm, (scaling if is_normalized_box(space) else None), k
 
 
-def is_road_model(model_path: str | Path) -> bool:
-    """Whether an SB3 zip was trained on road observations (7·k entries) rather than the rig's 8."""
+def is_road_model(model: Any) -> bool:
+    """Whether an SB3 model was trained on road observations (7·k entries) rather than the rig's 8."""
     from mrb_gym.envs.road import OBS_DIM as ROAD_DIM
 
-    mp = Path(model_path)
-    model, _ = _load_model(mp)
     shape = getattr(model.observation_space, "shape", None) or ()
     return len(shape) == 1 and shape[0] != ob.OBS_DIM and shape[0] % ROAD_DIM == 0
 
