@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import faulthandler
 import io
 import json
 import math
@@ -651,6 +652,9 @@ def run(study: Study, address: str | None = None) -> int:
     """Run (or resume) the study, print the tables and write the results; 0 if any trial reported."""
     import ray
 
+    # a crash in native code (Ray's gRPC threads) prints every thread's Python stack, not just "-11"
+    with contextlib.suppress(io.UnsupportedOperation, ValueError):  # a stderr with no file descriptor
+        faulthandler.enable()
     concurrent = connect(address, study)
     try:
         results = make_tuner(study, concurrent).fit()
@@ -684,7 +688,25 @@ def main(args: train.Args) -> int:
             raise SweepError(f"--sweep takes everything from the sweep file: drop --{extra[0]} "
                              "(set it in [fixed] or sweep.train_args)")
         study = load_study(args.sweep)
-        return run(study, args.address)
+        rc = run(study, args.address)
     except SweepError as e:
         print(f"train.py: error: {str(e).splitlines()[0]}", file=sys.stderr)
         return 2
+    exit_without_teardown(rc)
+
+
+def exit_without_teardown(rc: int) -> None:
+    """Exit with ``rc`` once Ray is disconnected, skipping the interpreter's finalization.
+
+    Once Ray has logged "Driver shutdown complete", its native code has been seen to crash the
+    driver (SIGSEGV, exit -11, once in three suite runs under load; ray-project/ray#34508), in
+    ``ray.shutdown()`` or in the interpreter's teardown after it (faulthandler tells which).  The
+    results are written and printed by then and nothing of the driver's own needs finalizing, so
+    it flushes and leaves with ``os._exit``: that removes a crash in the teardown.
+    """
+    import logging
+
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
