@@ -594,7 +594,7 @@ def test_reward_config_fields_are_checked():
 
     RewardConfig(error_scale=1.0, shaping_gamma=1.0, slew_weight=0.0)
     for kw in (dict(error_scale=0.0), dict(iae_scale=0.0), dict(shaping_gamma=1.5), dict(slew_weight=True),
-               dict(current_weight=float("nan")), dict(stall_penalty=float("inf")), dict(shaping_decel=-1.0),
+               dict(current_weight=float("nan")), dict(stall_penalty=float("inf")), dict(shaping_decel=-1.0), dict(shaping_hold=-0.5),
                dict(stall_speed="1")):
         with pytest.raises(ValueError, match="RewardConfig"):
             RewardConfig(**kw)

@@ -87,14 +87,18 @@ def test_saturated_shape_is_still_available_and_validated():
         RewardConfig(iae_scale=0.0)
 
 
+@pytest.mark.parametrize("a,tau", [(12.0, 0.0), (12.0, 0.5), (0.0, 0.5)], ids=["e2", "e2+hold", "hold"])
 @pytest.mark.parametrize("preset", ["paper", "rig"])
-def test_shaping_changes_a_return_only_by_the_potentials_of_its_ends(preset):
-    # train.py's default reward: Φ = −e²/(2a) added as Φ(s') − Φ(s) (shaping_gamma 1).  Over an episode
-    # it must telescope to Φ(s_T) − Φ(s_0) (Φ = 0 after a stall), so it cannot change the ranking.
+def test_shaping_changes_a_return_only_by_the_potentials_of_its_ends(preset, a, tau):
+    # train.py's default reward: Φ = −(e²/(2a) + τ|e|) added as Φ(s') − Φ(s) (shaping_gamma 1).  Over an
+    # episode it must telescope to Φ(s_T) − Φ(s_0) (Φ = 0 after a stall), so it cannot change the ranking.
     sc = PAPER_TESTS["paper-10kg-500rpm"]
-    a = 12.0  # rad/s²
     plain_env = MRBrakeEnv(preset=preset, scenario=sc)
-    shaped_env = MRBrakeEnv(preset=preset, scenario=sc, reward=RewardConfig(shaping_decel=a))
+    shaped_env = MRBrakeEnv(preset=preset, scenario=sc, reward=RewardConfig(shaping_decel=a, shaping_hold=tau))
+
+    def phi(e):  # rad, minus the IAE still to come (a in rad/s², tau in s)
+        return -(e * e / (2 * a) if a else 0.0) - tau * abs(e)
+
     shaped_env.reset(seed=2)
     e0 = shaped_env.sim.state.omega - shaped_env.sim.target  # rad/s, at the start of the episode
     assert e0 > 50.0
@@ -105,12 +109,12 @@ def test_shaping_changes_a_return_only_by_the_potentials_of_its_ends(preset):
         assert term0 == term1
         stalls += term1
         e_end = 0.0 if term1 else shaped_env.sim.state.omega - shaped_env.sim.target
-        assert ret1 - ret0 == pytest.approx(-(e_end ** 2) / (2 * a) + e0 ** 2 / (2 * a), rel=1e-9, abs=1e-6)
+        assert ret1 - ret0 == pytest.approx(phi(e_end) - phi(e0), rel=1e-9, abs=1e-6)
         plain.append(ret0)
         shaped.append(ret1)
     assert stalls == 1  # constant 8 A stalls: the Φ = 0 after a stall is in the sum
     # in other units of return (iae_scale 2 rad per unit) the shaping scales with the IAE
-    half = MRBrakeEnv(preset=preset, scenario=sc, reward=RewardConfig(shaping_decel=a, iae_scale=2.0))
+    half = MRBrakeEnv(preset=preset, scenario=sc, reward=RewardConfig(shaping_decel=a, shaping_hold=tau, iae_scale=2.0))
     ret1, slew, _ = episode(shaped_env, PaperPID(), seed=2)
     ret2, _, _ = episode(half, PaperPID(), seed=2)
     assert ret2 == pytest.approx((ret1 + slew) / 2 - slew, rel=1e-9, abs=1e-9)  # the slew term does not scale

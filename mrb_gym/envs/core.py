@@ -78,14 +78,18 @@ class RewardConfig:
     stall_speed: float = 1.0  # rad/s; below it (with a target above 5 rad/s) the wheel is lost
     stall_penalty: float = 100.0  # -, one-off penalty on a stall (kind "saturated" only)
     # Potential-based shaping (Ng, Harada & Russell 1999), off by default: adds
-    # shaping_gamma Φ(s') − Φ(s) with Φ = −e²/(2 a) / iae_scale, e = ω − ω_d in rad/s and
-    # a = shaping_decel in rad/s² (Φ is minus the IAE still to come at a steady deceleration a),
-    # and Φ = 0 after a stall.  It leaves the optimal policy unchanged for a learner that
-    # discounts with shaping_gamma, and with shaping_gamma = 1 it changes a return only by
-    # Φ(s_T) − Φ(s_0).  What it buys: during a full-current braking the IAE reward and the
-    # shaping nearly cancel, so the large braking-phase returns no longer drown the small
-    # hold-phase advantages that decide whether a policy beats the PID (train.py uses it).
-    shaping_decel: float = 0.0  # rad/s²; 0: no shaping
+    # shaping_gamma Φ(s') − Φ(s) with Φ = −(e²/(2 a) + τ_h |e|) / iae_scale, e = ω − ω_d in rad/s,
+    # a = shaping_decel in rad/s² and τ_h = shaping_hold in s (Φ is minus the IAE still to come:
+    # e²/(2a) of a steady deceleration a far from the target, τ_h |e| of an error that decays with
+    # time constant τ_h near it), and Φ = 0 after a stall.  It leaves the optimal policy unchanged
+    # for a learner that discounts with shaping_gamma, and with shaping_gamma = 1 it changes a
+    # return only by Φ(s_T) − Φ(s_0).  What it buys: during a full-current braking the IAE reward
+    # and the e² term nearly cancel, so the large braking-phase returns no longer drown the small
+    # hold-phase advantages that decide whether a policy beats the PID; the |e| term credits a step
+    # that shrinks a small hold error at once (τ_h |Δe|), where the IAE pays |e| dt a step and a
+    # discount of 0.995 sees ~2 s of it (train.py uses both).
+    shaping_decel: float = 0.0  # rad/s²; 0: no e² term
+    shaping_hold: float = 0.0  # s; 0: no |e| term
     shaping_gamma: float = 1.0  # -, the learner's discount
 
     def __post_init__(self) -> None:
@@ -102,11 +106,19 @@ class RewardConfig:
         if self.shaping_gamma > 1:
             raise ValueError(f"RewardConfig.shaping_gamma must be in [0, 1], got {self.shaping_gamma!r}")
 
+    @property
+    def shaped(self) -> bool:
+        """True if the reward carries potential-based shaping."""
+        return bool(self.shaping_decel or self.shaping_hold)
+
     def potential(self, err):
         """Φ of the shaping for error(s) ``err`` = ω − ω_d (rad/s); 0 when shaping is off."""
-        if not self.shaping_decel:
-            return 0.0 * err
-        return -(err * err) / (2.0 * self.shaping_decel * self.iae_scale)
+        phi = 0.0 * err
+        if self.shaping_decel:
+            phi = phi - err * err / (2.0 * self.shaping_decel)
+        if self.shaping_hold:
+            phi = phi - self.shaping_hold * abs(err)
+        return phi / self.iae_scale
 
 
 #: Keys of every env's info (single, vector and SB3 alike): true signals in SI units, the
@@ -518,9 +530,9 @@ class BatchSim:
         take their noise draw for their first reading); default all.
         """
         cfg = self.reward_cfg
-        phi0 = cfg.potential(self.state.omega - self.target) if cfg.shaping_decel else 0.0
+        phi0 = cfg.potential(self.state.omega - self.target) if cfg.shaped else 0.0
         r, stalled, u, err = self._step_one(action) if self.scalar else self._step_batch(action)
-        if cfg.shaping_decel:
+        if cfg.shaped:
             r = r + cfg.shaping_gamma * cfg.potential(err) * (1 - stalled) - phi0
         self.last_cmd = u
         self.prev_speed = self.meas.speed
