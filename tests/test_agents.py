@@ -297,6 +297,52 @@ def test_a_malformed_policy_file_is_refused_naming_the_problem(tmp_path):
     assert q.metadata == {} and np.all(np.isfinite(q.predict(np.ones(ob.OBS_DIM))[0]))
 
 
+
+def test_exported_policy_checks_its_arguments_and_its_file_fields(tmp_path):
+    """A policy built in code or read from a file refuses an unknown output map and a mean clip that
+    is not a number > 0 (NaN included), naming both; a finite clip > 0, below 1 too, is kept and binds."""
+    W, b = np.zeros((1, ob.OBS_DIM), np.float32), np.zeros(1, np.float32)
+    args = ([(W, b)], "tanh", np.zeros(ob.OBS_DIM), np.ones(ob.OBS_DIM), 10.0, 1e-8, ActionScaling(0.0, 8.0))
+    with pytest.raises(ValueError, match="unknown output_map 'softplus'; expected one of clip, tanh, amps"):
+        ExportedPolicy(*args, output_map="softplus")
+    for bad in (-1.0, 0.0, float("nan"), "1"):
+        with pytest.raises(ValueError, match="mean_clip must be a number > 0"):
+            ExportedPolicy(*args, output_map="tanh", mean_clip=bad)
+    with pytest.raises(ValueError, match="mean_clip applies to the tanh output map only, not 'clip'"):
+        ExportedPolicy(*args, output_map="clip", mean_clip=2.0)
+    with pytest.raises(ValueError, match="frame_stack must be an integer >= 1, got 0"):
+        ExportedPolicy(*args, frame_stack=0)
+    with pytest.raises(ValueError, match=r"unknown activation 'sigmoid'; expected one of \['relu', 'tanh'\]"):
+        ExportedPolicy(*args[:1], "sigmoid", *args[2:])
+    # the actor computes in float32, as torch does (parity with SB3 ~1e-7), whatever dtype it is given
+    wide = ExportedPolicy([(W.astype(np.float64), b.astype(np.float64))], *args[1:])
+    assert all(w.dtype == np.float32 and c.dtype == np.float32 for w, c in wide.weights)
+    pol = _linear_policy(1e3, "tanh")
+    clipped = ExportedPolicy(pol.weights, "tanh", pol.obs_mean, pol.obs_var, 10.0, 1e-8, pol.scaling,
+                             output_map="tanh", mean_clip=0.5)
+    obs = np.zeros((2, ob.OBS_DIM), np.float32)
+    obs[:, ob.ERROR] = [-5.0, 5.0]
+    expect = pol.scaling.to_amps(np.tanh(np.float32([[-0.5], [0.5]])))
+    np.testing.assert_allclose(load_policy(clipped.save(tmp_path / "c.npz")).predict(obs)[0], expect, rtol=1e-6)
+    base = dict(np.load(tmp_path / "c.npz", allow_pickle=False))
+    for change, msg in ((dict(mean_clip=np.float64(0.0)), "mean_clip must be > 0, got 0.0"),
+                        (dict(mean_clip=np.float64(np.nan)), "mean_clip must be > 0, got nan"),
+                        (dict(format_version=np.int64(99)), r"format_version 99, this loader reads \(1, 2, 3, 4\)")):
+        with open(tmp_path / "bad.npz", "wb") as f:
+            np.savez(f, **{**base, **change})
+        with pytest.raises(ValueError, match=msg):
+            load_policy(tmp_path / "bad.npz")
+
+
+@pytest.mark.parametrize("output_map", ["clip", "tanh", "amps"])
+def test_exported_actions_are_float32_for_any_input_dtype(output_map):
+    # SB3's predict returns float32; so must the export, whatever dtype the observation has
+    pol = _linear_policy(1.0, output_map)
+    for dtype in (np.float32, np.float64):
+        a, _ = pol.predict(np.ones((3, ob.OBS_DIM), dtype))
+        assert a.dtype == np.float32 and a.shape == (3, 1)
+        assert pol.predict(np.ones(ob.OBS_DIM, dtype))[0].dtype == np.float32
+
 @pytest.fixture(scope="module")
 def stacked():
     """A briefly trained PPO on VecFrameStack(VecNormalize(road sims), 3) with 40-step episodes,
@@ -354,7 +400,7 @@ def test_frame_stack_is_checked_and_old_files_load_as_one_frame(stacked, trained
             ExportedPolicy([(np.zeros((1, 7)), np.zeros(1))], "tanh", np.zeros(7), np.ones(7), 5.0, 1e-8,
                            ActionScaling(), frame_stack=bad)
     exp = from_sb3(model, norm, norm.venv.scaling, frame_stack=3)
-    with pytest.raises(ValueError, match=r"episode_start must have shape \(2,\)"):
+    with pytest.raises(ValueError, match=r"episode_start must have shape \(2,\), got \(3,\)"):
         exp.predict(np.zeros((2, 7)))
         exp.predict(np.zeros((2, 7)), episode_start=np.ones(3, dtype=bool))
     # a format-3 file that lost its frame_stack, and a version-2 file (one frame, as shipped before)
@@ -394,6 +440,17 @@ def test_frame_stack_semantics_without_sb3():
     np.testing.assert_allclose(a1, expect(o[0], o[1]), atol=1e-6)
     a2, _ = pol.predict(o[2], episode_start=np.array([True, False]))  # row 0 restarts, row 1 goes on
     np.testing.assert_allclose(a2, expect(np.stack([mean, o[1][1]]), o[2]), atol=1e-6)
+    # episode_start as 0/1 numbers (a list, floats) is a mask as bools are, not row indices
+    for flags in ([0, 1], np.array([0.0, 1.0])):
+        twin = ExportedPolicy(pol.weights, "tanh", mean, var, 5.0, 1e-8, ActionScaling(), frame_stack=k)
+        twin.predict(o[1])
+        b2, _ = twin.predict(o[2], episode_start=flags)  # row 1 restarts, row 0 goes on
+        np.testing.assert_allclose(b2, expect(np.stack([o[1][0], mean]), o[2]), atol=1e-6)
+    # one observation of shape (d,) takes a scalar episode_start
+    one = ExportedPolicy(pol.weights, "tanh", mean, var, 5.0, 1e-8, ActionScaling(), frame_stack=k)
+    one.predict(o[0][0])
+    c1, _ = one.predict(o[1][0], episode_start=np.bool_(True))
+    np.testing.assert_allclose(c1, expect(mean[None], o[1][:1])[0], atol=1e-6)
     assert not np.allclose(a1, expect(np.tile(mean, (2, 1)), o[1]), atol=1e-3)  # the history matters
     pol.reset()
     a3, _ = pol.predict(o[3])
