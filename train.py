@@ -489,9 +489,10 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict,
     return PaperTestEval()
 
 
-def plot_learning_curve(curves: dict[str, list[dict]], pid: dict, path: Path) -> None:
+def plot_learning_curve(curves: dict[str, list[dict]], pid: dict, path: Path, ymax: float | None = None) -> None:
     """PNG of the paper-test mean IAE (rad) against env steps, one line per ``{label: evaluations}``
-    (a run's own, or several runs': ``scripts/plot_learning_curves.py``), with the paper PID's as a line."""
+    (a run's own, or several runs': ``scripts/plot_learning_curves.py``), with the paper PID's as a line;
+    ``ymax`` (rad): the axis' top, default 1.6x the PID's."""
     from mrb_gym.plotting import _plt
 
     plt = _plt()
@@ -502,7 +503,8 @@ def plot_learning_curve(curves: dict[str, list[dict]], pid: dict, path: Path) ->
     ax.set_xlabel("env steps")
     ax.set_ylabel("mean IAE, six paper tests [rad]")
     lowest = min(e["mean_iae"] for h in curves.values() for e in h)
-    ax.set_ylim(min(lowest, pid["mean_iae"]) * 0.97, pid["mean_iae"] * 1.6)
+    ax.set_ylim(min(lowest, pid["mean_iae"]) * 0.97 if ymax is None else min(lowest, pid["mean_iae"]) - 0.1 * (ymax - lowest),
+                pid["mean_iae"] * 1.6 if ymax is None else ymax)
     ax.legend(fontsize=7 if len(curves) > 2 else None)
     ax.grid(alpha=0.3)
     fig.tight_layout()

@@ -84,10 +84,13 @@ def test_learning_curves_of_several_runs_on_one_axis(run_dir, tmp_path, capsys):
     out = tmp_path / "curves.png"
     assert plc.main([str(run_dir), str(run_dir), "--label", "a", "--label", "b", "--out", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert plc.main([str(run_dir), "--ymax", "1e4", "--out", str(tmp_path / "top.png")]) == 0
+    assert (tmp_path / "top.png").is_file()
     capsys.readouterr()
     for argv, msg in (([str(tmp_path), "--out", str(tmp_path / "x.png")], "no evaluations.json"),
                       ([str(run_dir), "--label", "a", "--label", "b", "--out", str(tmp_path / "x.png")],
-                       "--label given 2 times for 1 runs")):
+                       "--label given 2 times for 1 runs"),
+                      ([str(run_dir), "--ymax", "1", "--out", str(tmp_path / "x.png")], "--ymax 1 rad is not above")):
         with pytest.raises(SystemExit) as e:
             plc.main(argv)
         err = capsys.readouterr().err.strip().splitlines()
