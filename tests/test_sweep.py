@@ -237,7 +237,8 @@ def test_study_is_killed_resumed_and_reports(tmp_path, ray_head, stale):
     best = train.load_config(r["best_config"])
     assert best["ppo"]["learning_rate"] == r["trials"][0]["params"]["ppo.learning_rate"]
     assert best["train"]["total_timesteps"] == 2048
-    train.check(train.parse_args(["--config", r["best_config"]]))
+    # (into a fresh --out: a user's checkout may hold a run of that name under runs/)
+    train.check(train.parse_args(["--config", r["best_config"], "--out", str(tmp_path / "check")]))
 
 
 @needs_ray
