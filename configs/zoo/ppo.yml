@@ -17,11 +17,12 @@ MRBrakeRig-v0: &rig
   # <run>/MRBrakeRig-v0/vecnormalize.pkl; evaluate.py finds them there); returns clipped at ±100, not
   # SB3's ±10, so a stall's charge (hundreds of rad of IAE) is not cut off
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0, clip_reward: 100.0}
-  # the env's reward (minus the charged IAE) plus potential-based shaping Φ = −e²/(2a), a = 12 rad/s²:
-  # it ranks policies as the IAE does and takes the braking's large predictable returns out of the
-  # advantages, so the hold, where the PID is beaten, is not drowned out (docs/training.md)
+  # the env's reward (minus the charged IAE) plus potential-based shaping Φ = −(e²/(2a) + τ_h|e|),
+  # a = 12 rad/s², τ_h = 0.5 s: it ranks policies as the IAE does, takes the braking's large predictable
+  # returns out of the advantages and pays a step that shrinks a hold error at once, so the hold, where
+  # the PID is beaten, is not drowned out (docs/training.md, rounds 1 and 7)
   env_kwargs:
-    reward: {shaping_decel: 12.0, shaping_gamma: 1.0}
+    reward: {shaping_decel: 12.0, shaping_gamma: 1.0, shaping_hold: 0.5}
   n_envs: 16                   # parallel DummyVecEnv copies; 16 x n_steps samples per update
   n_timesteps: !!float 1.2e6   # env steps, as configs/ppo.toml
   policy: MlpPolicy
