@@ -6,7 +6,7 @@
 #
 # SAC's actor is tanh-squashed and SB3 rescales it onto the env's Box(0, 8 A) (evaluate.py and
 # agents.export apply the same map).  Times: dt = 0.01 s, a paper test is 2000 steps.  First values,
-# to be retuned once the env's IAE-like reward lands (issue 10); figures in docs/clients.md.
+# not yet retuned: SAC does not beat the PID with them (figures in docs/clients.md).
 
 MRBrakeRig-v0: &rig
   normalize: true              # VecNormalize on observations and returns; statistics saved to
@@ -14,6 +14,10 @@ MRBrakeRig-v0: &rig
   n_envs: 1                    # one env: SAC's cost is the gradient steps, not the env
   n_timesteps: !!float 1e5     # env steps (50 episodes); with train_freq 2: 50k gradient steps, ~10 min
                                # of one core (~12 ms of CPU per gradient step here, docs/clients.md)
+  # the env's reward plus train.py's potential-based shaping (docs/training.md): 329 rad of paper-test
+  # IAE against 540 without it (docs/clients.md), still far from the PID's 258
+  env_kwargs:
+    reward: {shaping_decel: 12.0, shaping_gamma: 1.0, shaping_hold: 0.5}
   policy: MlpPolicy
   learning_rate: !!float 3e-4  # Adam step for actor, critics and the entropy coefficient
   buffer_size: 300000          # replay buffer, transitions: holds the whole run
