@@ -256,3 +256,27 @@ def test_road_training_smoke_run_ships_a_frame_stacked_policy(tmp_path, capsys):
     (run / "stale.txt").write_text("an earlier run's file")
     train.main(argv + ["--force"])
     assert not (run / "stale.txt").exists() and (run / "road_vehicle.npz").is_file()
+
+
+def test_the_paper_config_is_the_default_but_for_its_marked_values(tmp_path):
+    """configs/ppo_paper.toml (docs/training.md round 7) loads and checks as train.py's config, and
+    differs from configs/ppo.toml exactly in the values its comments mark PAPER."""
+    paper_file = train.DEFAULT_CONFIG.with_name("ppo_paper.toml")
+    args = train.parse_args(["--config", str(paper_file), "--out", str(tmp_path)])
+    train.check(args)
+    paper, rig = train.load_config(paper_file), train.load_config(train.DEFAULT_CONFIG)
+    changed = {(sec, k) for sec in rig for k in rig[sec] if paper[sec].get(k) != rig[sec][k]}
+    marked = {(sec, line.split("=")[0].strip()) for sec, line in _lines_by_section(paper_file) if "# PAPER" in line}
+    assert changed == marked == {("env", "preset"), ("reward", "shaping_hold"), ("ppo", "use_sde"),
+                                 ("policy", "log_std_init"), ("train", "total_timesteps")}
+    assert set(paper) == set(rig) and all(set(paper[s]) == set(rig[s]) for s in rig)
+    assert paper["env"]["preset"] == "paper" and paper["ppo"]["use_sde"] is False
+
+
+def _lines_by_section(path):
+    sec = None
+    for line in path.read_text().splitlines():
+        if line.startswith("[") and line.rstrip().endswith("]"):
+            sec = line.strip("[] \n").split(".")[0]
+        elif sec and "=" in line and not line.lstrip().startswith("#"):
+            yield sec, line
