@@ -201,7 +201,7 @@ def _zoo_i_max(model_path: Path, cfg: dict) -> float:
     if env_id in mrb_gym.ROAD_ENV_IDS:
         from mrb_gym.road_presets import get_road_preset
 
-        return float(np.max(get_road_preset(kwargs.get("preset", "vehicle")).brake.i_max))
+        return get_road_preset(kwargs.get("preset", "vehicle")).i_max
     return float(np.max(get_params(kwargs.get("params") or kwargs.get("preset", "paper")).i_max))
 
 

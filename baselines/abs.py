@@ -115,7 +115,7 @@ class ABSRule(RoadController):
     def for_preset(cls, preset: "str | RoadPreset", dt: float | None = None) -> "ABSRule":
         """The searched thresholds and ramps of ``ABS_GAINS`` for a built-in preset (else the vehicle's)."""
         p = get_road_preset(preset)
-        return cls(i_max=float(np.max(p.brake.i_max)), dt=dt or p.dt, **ABS_GAINS.get(p.name, ABS_GAINS["vehicle"]))
+        return cls(i_max=p.i_max, dt=dt or p.dt, **ABS_GAINS.get(p.name, ABS_GAINS["vehicle"]))
 
     def memory(self) -> dict[str, float]:
         return {"_phase": APPLY, "_u": 0.0, "_aw": 0.0, "_peak": self.i_max}
@@ -225,7 +225,7 @@ class SlipPI(RoadController):
     def for_preset(cls, preset: "str | RoadPreset", dt: float | None = None) -> "SlipPI":
         p = get_road_preset(preset)
         kp, ki, _, v_d, lam, m0 = design_slip_pi(p)
-        i_max = float(np.max(p.brake.i_max))
+        i_max = p.i_max
         # the rig's brake cannot hold dry asphalt's peak (31 N·m > 7.1): start saturated, at i_max
         return cls(kp, ki, lam, v_d, min(m0, i_max), i_max, dt or p.dt)
 
@@ -258,7 +258,7 @@ class WheelSpeedPID(RoadController):
     @classmethod
     def for_preset(cls, preset: "str | RoadPreset", dt: float | None = None) -> "WheelSpeedPID":
         p = get_road_preset(preset)
-        return cls(float(p.vehicle.wheel_radius), float(np.max(p.brake.i_max)), dt or p.dt)
+        return cls(float(p.vehicle.wheel_radius), p.i_max, dt or p.dt)
 
     def reset(self) -> None:
         self.pid.reset()
@@ -279,7 +279,7 @@ def make_road_policy(spec: str, preset: "str | RoadPreset" = "vehicle", dt: floa
     ``.zip`` trained on ``MRBrakeRoad-v0`` (``agents.sb3_policy.load_road``, labelled ``<algo>:<stem>``)."""
     p = get_road_preset(preset)
     if spec == "no-abs":
-        return spec, NoABS(float(np.max(p.brake.i_max)))
+        return spec, NoABS(p.i_max)
     if spec == "abs-rule":
         return spec, ABSRule.for_preset(p, dt)
     if spec == "slip-pi":
@@ -300,7 +300,7 @@ def make_road_policy(spec: str, preset: "str | RoadPreset" = "vehicle", dt: floa
         if path.suffix == ".zip":  # an SB3 model (train.py's road run, the zoo's): scored as its export
             from agents.sb3_policy import load_road
 
-            pol = load_road(path, float(np.max(p.brake.i_max)))
+            pol = load_road(path, p.i_max)
             return pol.label, pol
         pol = exported.load_policy(path)
     except (OSError, KeyError, ValueError) as e:

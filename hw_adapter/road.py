@@ -331,7 +331,7 @@ def resolve_road_run(preset_spec: str | None, scenario_spec: str | None, policy_
         _, pol = make_policy(policy_spec, p, dt=period)
     except ValueError as e:
         raise ValueError(f"--road --policy: {str(e).splitlines()[0]}") from None
-    i_max = float(np.max(p.brake.i_max))
+    i_max = p.i_max
     return RoadRun(p, sc, i_max, pol, road_limit_defaults(p, sc, i_max, period))
 
 

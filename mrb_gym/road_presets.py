@@ -63,6 +63,11 @@ class RoadPreset:
             if not 0 < lo <= hi:
                 raise ValueError(f"RoadPreset.{nm} must be 0 < low <= high, got {(lo, hi)}")
 
+    @property
+    def i_max(self) -> float:
+        """A, the brake driver's current limit (the largest, if the brake's parameters are a batch)."""
+        return float(np.max(self.brake.i_max))
+
     def with_mass(self, mass: float) -> "RoadPreset":
         return replace(self, vehicle=replace(self.vehicle, mass=mass))
 

@@ -19,7 +19,7 @@ from mrb_gym.road_presets import get_road_preset
 
 def objective(params: dict, preset: str) -> float:
     p = get_road_preset(preset)
-    return suite_score(ABSRule(i_max=float(np.max(p.brake.i_max)), dt=p.dt, **params), preset)["score"]
+    return suite_score(ABSRule(i_max=p.i_max, dt=p.dt, **params), preset)["score"]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -161,7 +161,7 @@ class RoadSim:
         self.reward_cfg = reward or RoadReward()
         p = self.preset
         self.dt, self.substeps, self.v_stop = p.dt, p.substeps, p.v_stop
-        self.i_max = float(np.max(p.brake.i_max))
+        self.i_max = p.i_max
         max_dead = float(np.max(p.brake.dead_time)) * (1.0 + (self.randomization.dead_time if self.randomization else 0))
         self.max_dead = max_dead
         self.scenarios: list[RoadScenario] = [None] * n  # type: ignore[list-item]
