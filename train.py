@@ -503,8 +503,11 @@ def plot_learning_curve(curves: dict[str, list[dict]], pid: dict, path: Path, ym
     ax.set_xlabel("env steps")
     ax.set_ylabel("mean IAE, six paper tests [rad]")
     lowest = min(e["mean_iae"] for h in curves.values() for e in h)
-    ax.set_ylim(min(lowest, pid["mean_iae"]) * 0.97 if ymax is None else min(lowest, pid["mean_iae"]) - 0.1 * (ymax - lowest),
-                pid["mean_iae"] * 1.6 if ymax is None else ymax)
+    low = min(lowest, pid["mean_iae"])
+    if ymax is None:
+        ax.set_ylim(low * 0.97, pid["mean_iae"] * 1.6)
+    else:  # a tenth of the span below the lowest point
+        ax.set_ylim(low - 0.1 * (ymax - lowest), ymax)
     ax.legend(fontsize=7 if len(curves) > 2 else None)
     ax.grid(alpha=0.3)
     fig.tight_layout()

@@ -33,11 +33,15 @@ PROG = "python -m agents.export"
 TOLERANCE = 1e-5  # A: float32 inference differs from torch's by ~1e-7 A; anything larger is a bug
 
 
+def _over_box(low: np.ndarray, high: np.ndarray, shape: tuple, seed: int) -> np.ndarray:
+    """float32 draws of ``shape`` (…, len(low)) uniform over [low − 1, high + 1]: the box, 1 beyond
+    each end (the normalization clip is exercised too)."""
+    return np.random.default_rng(seed).uniform(low - 1.0, high + 1.0, shape).astype(np.float32)
+
+
 def random_observations(n: int, seed: int = 0) -> np.ndarray:
-    """(n, 8) float32 observations uniform over the observation box, 1 beyond each end (the
-    normalization clip is exercised too)."""
-    rng = np.random.default_rng(seed)
-    return rng.uniform(ob.LOW - 1.0, ob.HIGH + 1.0, (n, ob.OBS_DIM)).astype(np.float32)
+    """(n, 8) float32 observations over the observation box, 1 beyond each end."""
+    return _over_box(ob.LOW, ob.HIGH, (n, ob.OBS_DIM), seed)
 
 
 def parity(reference, exported, obs: np.ndarray) -> float:
@@ -48,12 +52,11 @@ def parity(reference, exported, obs: np.ndarray) -> float:
 
 
 def random_road_observations(steps: int, rows: int, seed: int = 0) -> np.ndarray:
-    """(steps, rows, 7) float32 road observations uniform over the road observation box, 1 beyond
-    each end: ``rows`` episodes of ``steps`` periods."""
+    """(steps, rows, 7) float32 road observations over the road observation box, 1 beyond each
+    end: ``rows`` episodes of ``steps`` periods."""
     from mrb_gym.envs.road import HIGH, LOW
 
-    rng = np.random.default_rng(seed)
-    return rng.uniform(LOW - 1.0, HIGH + 1.0, (steps, rows, LOW.size)).astype(np.float32)
+    return _over_box(LOW, HIGH, (steps, rows, LOW.size), seed)
 
 
 def road_parity(model, norm, scaling, exported, obs: np.ndarray, k: int) -> float:
@@ -106,7 +109,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 from mrb_gym.road_presets import get_road_preset
 
                 # the default map of a bare Box(-1, 1) zip: the registered road id's preset's driver
-                i_max = float(np.max(get_road_preset("vehicle").brake.i_max))
+                i_max = get_road_preset("vehicle").i_max
                 model, algo, norm, scaling, k = road_parts(a.model, i_max, vn, loaded=loaded)
                 ref = None
             else:
