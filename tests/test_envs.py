@@ -391,7 +391,10 @@ THICK = Scenario("thick-fluid", 127.5, (0.0,), (60.0,), 10.0, 20.0, overrides=((
     dict(scenario=STAIRS, substeps=2, reward=mrb_gym.envs.core.RewardConfig(shaping_decel=12.0, current_weight=0.02)),
     dict(scenario=STAIRS, preset="rig", randomize=True),
     dict(scenario=THICK, preset="rig", randomize=True),
-], ids=["saturated+current+slew", "stairs+substeps+shaping", "stairs-rig-randomized", "override-rig-randomized"])
+    dict(scenario="paper-10kg-300rpm", preset="rig", reward=mrb_gym.envs.core.RewardConfig(
+        undershoot_weight=3.0, shaping_hold=0.5)),
+], ids=["saturated+current+slew", "stairs+substeps+shaping", "stairs-rig-randomized", "override-rig-randomized",
+        "undershoot+hold"])
 @pytest.mark.parametrize("policy", ["random", "full"])
 def test_batched_step_equals_scalar_step_for_every_setting(kwargs, policy):
     stairs = kwargs["scenario"] is STAIRS
@@ -407,7 +410,7 @@ def test_batched_step_equals_scalar_step_for_every_setting(kwargs, policy):
     if stairs:
         assert i1["target"] == 35.0 or t1  # the targets switched on the way (0.5 s, 1.2 s)
     if policy == "full" and kwargs["scenario"] == "paper-10kg-300rpm":
-        assert t1  # the stall and its penalty are in the comparison
+        assert t1  # the stall and its penalty (with the undershoot term's, for the rest) are in the comparison
 
 
 def test_vector_sub_envs_that_end_apart_each_follow_their_single_env():

@@ -130,3 +130,27 @@ def test_current_weight_charges_the_square_of_the_relative_current():
     assert not term0 and not term1
     # 2000 steps at 4 A of 8 A: 0.1 × 0.5² each
     assert ret1 - ret0 == pytest.approx(-0.1 * 0.25 * 2000, rel=1e-9)
+
+
+@pytest.mark.parametrize("pol", [PaperPID(), Constant(8.0)], ids=["pid-dips", "8A-stalls"])
+def test_undershoot_weight_charges_the_area_below_the_band_and_a_stall_for_the_rest(pol):
+    # RewardConfig.undershoot_weight w: the return loses w·∫max(0, (1 − b)ω_d − ω) dt more (rad), the
+    # dip below the target's band; on a stall its last value is charged for the rest of the test.
+    sc = PAPER_TESTS["paper-10kg-300rpm"]
+    w, band = 3.0, 0.01
+    plain = MRBrakeEnv(preset="rig", scenario=sc)
+    weighted = MRBrakeEnv(preset="rig", scenario=sc, reward=RewardConfig(undershoot_weight=w, undershoot_band=band))
+    ret0, _, term0 = episode(plain, pol, seed=5)
+    ret1, _, term1 = episode(weighted, pol, seed=5)
+    tr = rollout.run(pol, sc, preset="rig", seed=5)
+    assert term0 == term1 == tr.stalled
+    below = np.maximum(0.0, (1 - band) * sc.final_target - tr.speed)
+    area = float(below.sum() * 0.01)  # rad
+    if tr.stalled:
+        area += float(below[-1]) * (sc.duration - tr.t[-1])
+    assert area > 1.0  # the rig PID dips ~4 % below 31.4 rad/s; the stall ends 31 rad/s below it
+    assert ret1 - ret0 == pytest.approx(-w * area, rel=1e-9, abs=1e-6)
+    with pytest.raises(ValueError, match="undershoot_band"):
+        RewardConfig(undershoot_weight=1.0, undershoot_band=1.0)
+    with pytest.raises(ValueError, match="undershoot_weight"):
+        RewardConfig(undershoot_weight=-1.0)

@@ -58,11 +58,16 @@ class RewardConfig:
     charged IAE (``mrb_gym.metrics.charged_iae``) in units of ``iae_scale``, less a chattering term::
 
         r_k = −|ω_k − ω_d,k| dt / iae_scale − slew_weight |u_k − u_(k−1)| / i_max − current_weight (u_k/i_max)²
+              − undershoot_weight max(0, (1 − undershoot_band) ω_d,k − ω_k) dt / iae_scale
 
     on the true speed after each step, and on a stall (the episode ends) once more
-    ``−|ω − ω_d| (T − t) / iae_scale``: the final error for the rest of the test's duration T,
-    exactly as ``charged_iae`` charges it, so stalling never pays.  With the defaults the return
-    is −IAE in rad, minus at most ~0.1 of chattering cost over a 20 s test.
+    ``−|ω − ω_d| (T − t) / iae_scale`` (and the undershoot term's final value for that time): the
+    final error for the rest of the test's duration T, exactly as ``charged_iae`` charges it, so
+    stalling never pays.  With the defaults the return is −IAE in rad, minus at most ~0.1 of
+    chattering cost over a 20 s test.  ``undershoot_weight`` w (default 0) charges the error below
+    (1 − undershoot_band) ω_d w more times (in both kinds): the return is then minus an IAE in which a
+    dip below the target's band costs 1 + w times its area, a price on the undershoot target of the
+    evaluation (configs/ppo.toml, docs/training.md round 8).
 
     ``kind="saturated"`` is the earlier shape: ``−min(|ω − ω_d| / error_scale, 1)`` per step plus
     the same slew and current terms, and ``−stall_penalty`` once on a stall.  Its return does not
@@ -91,6 +96,8 @@ class RewardConfig:
     shaping_decel: float = 0.0  # rad/s²; 0: no e² term
     shaping_hold: float = 0.0  # s; 0: no |e| term
     shaping_gamma: float = 1.0  # -, the learner's discount
+    undershoot_weight: float = 0.0  # -, extra IAE weight of the speed below (1 − undershoot_band) ω_d; 0: off
+    undershoot_band: float = 0.01  # -, fraction of the target below which the extra weight applies
 
     def __post_init__(self) -> None:
         if self.kind not in REWARD_KINDS:
@@ -105,6 +112,8 @@ class RewardConfig:
             raise ValueError("RewardConfig.error_scale and iae_scale must be > 0")
         if self.shaping_gamma > 1:
             raise ValueError(f"RewardConfig.shaping_gamma must be in [0, 1], got {self.shaping_gamma!r}")
+        if self.undershoot_band >= 1:
+            raise ValueError(f"RewardConfig.undershoot_band must be in [0, 1), got {self.undershoot_band!r}")
 
     @property
     def shaped(self) -> bool:
@@ -264,6 +273,7 @@ class BatchSim:
                                               self.sensors.current_noise))
         self.reward_cfg = reward or RewardConfig()
         self._neg_k_iae = -(self.dt / self.reward_cfg.iae_scale)  # reward per rad/s of error (kind "iae")
+        self._under = 1.0 - self.reward_cfg.undershoot_band  # -, the undershoot term's edge, of the target
         self._slew = self.reward_cfg.slew_weight / self.i_max  # reward per A of command change
         max_dt = float(np.max(self.nominal.dead_time))
         if self.fixed_scenario is not None:  # a scenario may override the dead time: the delay line must hold it
@@ -561,6 +571,10 @@ class BatchSim:
             r -= self._slew * abs(u - self.last_cmd)
         if cfg.current_weight:
             r -= cfg.current_weight * (u / self.i_max) ** 2
+        if cfg.undershoot_weight:  # the weighted part of the IAE below the target's band
+            below = cfg.undershoot_weight * max(0.0, self._under * self.target - w)
+            r += below * self._neg_k_iae
+            ae += below  # a stall charges it for the rest of the test as well
         if stalled:  # the episode ends: charge the final error for the rest of the test (charged_iae)
             r -= ae * -self._neg_k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty
         return r, stalled, u, err
@@ -585,6 +599,10 @@ class BatchSim:
             r -= self._slew * np.abs(u - self.last_cmd)
         if cfg.current_weight:
             r -= cfg.current_weight * (u / self.i_max) ** 2
+        if cfg.undershoot_weight:  # the weighted part of the IAE below the target's band
+            below = cfg.undershoot_weight * np.maximum(0.0, self._under * self.target - w)
+            r = r + below * self._neg_k_iae
+            ae = ae + below  # a stall charges it for the rest of the test as well
         if stalled.any():
             r -= stalled * (ae * -self._neg_k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty)
         return r, stalled, u, err
