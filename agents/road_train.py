@@ -22,11 +22,12 @@ ROAD_SECTIONS = {"task", "env", "reward", "ppo", "policy", "normalize", "train"}
 DEFAULT_ROAD_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "ppo_road.toml"
 #: (section, key) -> (lo, hi) for the counts and rates (ints where lo is an int).
 ROAD_RANGES = {("env", "n_envs"): (1, 4096), ("env", "max_episode_steps"): (1, 360_000),
-               ("env", "frame_stack"): (1, 64), ("ppo", "n_steps"): (1, None), ("ppo", "batch_size"): (1, None),
+               ("env", "frame_stack"): (1, 64), ("env", "low_start_share"): (0.0, 1.0),
+               ("ppo", "n_steps"): (1, None), ("ppo", "batch_size"): (1, None),
                ("ppo", "n_epochs"): (1, None), ("ppo", "learning_rate"): (0.0, None), ("ppo", "gamma"): (0.0, 1.0),
                ("ppo", "gae_lambda"): (0.0, 1.0), ("train", "total_timesteps"): (1, None),
                ("train", "wall_budget_s"): (0.0, None), ("train", "eval_freq"): (1, None)}
-_OPTIONAL = {("env", "frame_stack")}  # older road configs without it run one frame
+_OPTIONAL = {("env", "frame_stack"), ("env", "low_start_share")}  # older road configs: one frame, no low starts
 
 
 def is_road_config(path: "str | Path") -> bool:
@@ -82,13 +83,15 @@ def make_road_env(cfg: dict, seed: int):
     from agents.scaling import NormalizedActionVecEnv
     from agents.vec_env import make_road_sb3_vec_env
     from mrb_gym.envs.road import RoadRandomization, RoadReward
+    from mrb_gym.road_presets import RoadSampler
 
     e = cfg["env"]
     rnd = e["randomize"]
     rnd = RoadRandomization(**rnd) if isinstance(rnd, dict) else bool(rnd)
     venv = make_road_sb3_vec_env(int(e["n_envs"]), seed=seed, max_episode_steps=int(e["max_episode_steps"]),
                                  preset=e["preset"], surface="random", randomize=rnd, noise=bool(e["noise"]),
-                                 reward=RoadReward(**cfg["reward"]))
+                                 reward=RoadReward(**cfg["reward"]),
+                                 sampler=RoadSampler(low_start_share=float(e.get("low_start_share", 0.0))))
     venv = NormalizedActionVecEnv(venv)
     nz = cfg["normalize"]
     return VecNormalize(venv, norm_obs=nz["norm_obs"], norm_reward=nz["norm_reward"], clip_obs=nz["clip_obs"],

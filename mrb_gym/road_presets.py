@@ -180,12 +180,34 @@ def road_suite(preset: "str | RoadPreset" = "vehicle") -> list[RoadScenario]:
 @dataclass(frozen=True)
 class RoadSampler:
     """Random stops: a surface (uniform over the six), with probability ``change_prob`` a second
-    one starting at U(0.1, 0.7) of the first's ideal distance; v0 and mass uniform in the preset's ranges."""
+    one starting at U(0.1, 0.7) of the first's ideal distance; v0 and mass uniform in the preset's ranges.
+
+    With probability ``low_start_share`` a stop starts instead at v0 ~ U(``low_start_v``, the
+    preset's lowest speed): the end of a stop, which training stops cut after a few seconds never
+    reach on a low-friction surface (an ice stop from 6 m/s loses ~2.5 m/s in 5 s), so the policy
+    sees the last metres of such stops too.  0 (the default) draws exactly as before.
+    """
 
     change_prob: float = 0.3  # -, share of stops with a surface change
+    low_start_share: float = 0.0  # -, share of stops that start below the preset's speed range
+    low_start_v: float = 1.5  # m/s, the lowest such start
+
+    def __post_init__(self) -> None:
+        for name in ("change_prob", "low_start_share"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
+                raise ValueError(f"RoadSampler.{name} must be a number in [0, 1], got {v!r}")
+        if isinstance(self.low_start_v, bool) or not isinstance(self.low_start_v, (int, float)) \
+                or not math.isfinite(self.low_start_v) or self.low_start_v <= 0:
+            raise ValueError(f"RoadSampler.low_start_v must be a number > 0 (m/s), got {self.low_start_v!r}")
 
     def sample(self, rng: np.random.Generator, preset: RoadPreset) -> RoadScenario:
         v0 = float(rng.uniform(*preset.speed_range))
+        if self.low_start_share and rng.random() < self.low_start_share:
+            if not self.low_start_v < preset.speed_range[0]:
+                raise ValueError(f"RoadSampler.low_start_v = {self.low_start_v} m/s must be below the preset's "
+                                 f"lowest speed {preset.speed_range[0]} m/s")
+            v0 = float(rng.uniform(self.low_start_v, preset.speed_range[0]))
         mass = float(rng.uniform(*preset.mass_range))
         a = SURFACE_NAMES[int(rng.integers(len(SURFACE_NAMES)))]
         if rng.random() < self.change_prob:

@@ -338,3 +338,30 @@ def test_road_sb3_vec_env_seeding_and_bad_cap():
     for bad in (0, -1, 2.5):
         with pytest.raises(ValueError, match="max_episode_steps"):
             make_road_sb3_vec_env(2, max_episode_steps=bad)
+
+
+def test_low_starts_reach_below_the_speed_range_and_share_zero_draws_as_before():
+    # RoadSampler.low_start_share: that share of the random stops starts below the preset's speed
+    # range (training sees the end of a slow stop); 0 must leave the draws as they were.
+    from mrb_gym.road_presets import RoadSampler
+
+    p = get_road_preset("vehicle")
+    lo, hi = p.speed_range
+
+    def draws(sampler, n=400):
+        rng = np.random.default_rng(7)
+        return [sampler.sample(rng, p) for _ in range(n)]
+
+    before, same = draws(RoadSampler()), draws(RoadSampler(low_start_share=0.0))
+    assert [s.name for s in before] == [s.name for s in same]
+    assert all(lo <= s.v0 <= hi for s in before)
+    v0 = np.array([s.v0 for s in draws(RoadSampler(low_start_share=0.25, low_start_v=1.5))])
+    low = v0 < lo
+    assert 0.18 < low.mean() < 0.32  # ~25 % of 400 (binomial σ 2.2 %)
+    assert v0[low].min() >= 1.5 and v0[~low].max() <= hi
+    for kw, needle in [(dict(low_start_share=1.5), "low_start_share"), (dict(low_start_v=0.0), "low_start_v"),
+                       (dict(change_prob=-0.1), "change_prob")]:
+        with pytest.raises(ValueError, match=needle):
+            RoadSampler(**kw)
+    with pytest.raises(ValueError, match="below the preset's lowest speed"):
+        draws(RoadSampler(low_start_share=1.0, low_start_v=10.0), 1)
