@@ -200,6 +200,22 @@ def test_bad_config_or_preset_is_one_line_exit_2(argv, msg, capsys):
     assert e.value.code == 2 and msg in err and err.count("\n") == 1 and "Traceback" not in err
 
 
+def test_road_config_low_start_share_reaches_the_training_sims():
+    # [env] low_start_share (RoadSampler.low_start_share) is what the training sims draw with: at 1 every
+    # stop starts below the preset's speed range; the shipped config leaves it at 0 (draws as before)
+    from agents.road_train import DEFAULT_ROAD_CONFIG, load_road_config, make_road_env
+    from mrb_gym.road_presets import get_road_preset
+
+    cfg = load_road_config(DEFAULT_ROAD_CONFIG)
+    assert cfg["env"]["low_start_share"] == 0.0
+    lo = get_road_preset(cfg["env"]["preset"]).speed_range[0]
+    for share, below in ((1.0, True), (0.0, False)):
+        cfg["env"]["low_start_share"], cfg["env"]["n_envs"] = share, 16
+        env = make_road_env(cfg, 0)
+        env.reset()
+        assert all((sc.v0 < lo) == below for sc in env.venv.venv.sim.scenarios)
+
+
 def test_road_training_smoke_run_ships_a_frame_stacked_policy(tmp_path, capsys):
     """`train.py --config configs/ppo_road.toml`, shortened: PPO from scratch on the road sims; the
     best export is a frame-stacked numpy policy that loads back and acts like the saved SB3 model."""
