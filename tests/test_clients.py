@@ -285,7 +285,10 @@ def test_other_actors_load_and_export(algo, tmp_path, capsys):
     last = {"PPO": lambda: model.policy.action_net, "TQC": lambda: model.actor.mu,
             "TD3": lambda: model.actor.mu[-2]}[algo]()
     with torch.no_grad():
-        last.weight.mul_(3000.0 if algo == "PPO" else 30.0)  # PPO's action_net starts at gain 0.01
+        # PPO's action_net starts at gain 0.01.  ×10 makes the squashed actors span 0-8 A (ptp 7.98 A); at ×30
+        # the pre-tanh sums grew so large that float32 rounding alone reached the 1e-5 A parity tolerance
+        # on some CPUs (1.0014e-5 at 4.3 A on one, below it on another): the test measured the BLAS, not the export
+        last.weight.mul_(3000.0 if algo == "PPO" else 10.0)
     run = tmp_path / algo.lower() / f"{ENV}_1"
     (run / ENV).mkdir(parents=True)
     model.save(run / f"{ENV}.zip")
