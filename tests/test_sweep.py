@@ -135,22 +135,34 @@ LOCAL_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
 
 
 @pytest.fixture(scope="module")
-def ray_head():
-    """A one-node Ray cluster on this machine (``ray start --head``), as a cluster's head runs it."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    head = subprocess.Popen(["ray", "start", "--head", "--block", f"--port={port}", "--num-cpus=2",
-                             "--include-dashboard=false", "--disable-usage-stats"], env=os.environ | LOCAL_ENV,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True)
-    t0 = time.monotonic()
-    while head.poll() is None and time.monotonic() - t0 < 300:  # until its GCS accepts connections
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+def ray_head(tmp_path_factory):
+    """A one-node Ray cluster on this machine (``ray start --head``), as a cluster's head runs it.
+
+    Started up to three times, each on a fresh port: on a loaded machine a start has exited with 1
+    (its port, picked free here, or one of the ports Ray picks itself, taken in between), and a
+    cluster that does not come up is the machine's state, not the sweep's; the last attempt's output
+    is in the failure message."""
+    log = tmp_path_factory.mktemp("ray") / "head.log"
+    for _attempt in range(3):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        with open(log, "w") as out:
+            head = subprocess.Popen(["ray", "start", "--head", "--block", f"--port={port}", "--num-cpus=2",
+                                     "--include-dashboard=false", "--disable-usage-stats"],
+                                    env=os.environ | LOCAL_ENV, stdout=out, stderr=subprocess.STDOUT,
+                                    start_new_session=True)
+        t0 = time.monotonic()
+        while head.poll() is None and time.monotonic() - t0 < 300:  # until its GCS accepts connections
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                time.sleep(0.5)
+        if head.poll() is None:
             break
-        except OSError:
-            time.sleep(0.5)
-    assert head.poll() is None, f"ray start --head exited with {head.returncode}"
+    tail = "\n".join(log.read_text(errors="replace").splitlines()[-15:])
+    assert head.poll() is None, f"ray start --head exited with {head.returncode} three times; last output:\n{tail}"
     yield f"127.0.0.1:{port}"
     # its own process group: the head and the Ray processes it started (SIGTERM would drain for 30 s)
     os.killpg(head.pid, signal.SIGKILL)
