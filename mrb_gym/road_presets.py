@@ -19,6 +19,7 @@ import numpy as np
 from . import presets
 from .plant.params import PlantParams, _positive
 from .plant.road import SURFACE_NAMES, VehicleParams, surface
+from .validation import check_number
 
 ROAD_PRESET_NAMES = ("vehicle", "rig")
 
@@ -194,12 +195,8 @@ class RoadSampler:
 
     def __post_init__(self) -> None:
         for name in ("change_prob", "low_start_share"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
-                raise ValueError(f"RoadSampler.{name} must be a number in [0, 1], got {v!r}")
-        if isinstance(self.low_start_v, bool) or not isinstance(self.low_start_v, (int, float)) \
-                or not math.isfinite(self.low_start_v) or self.low_start_v <= 0:
-            raise ValueError(f"RoadSampler.low_start_v must be a number > 0 (m/s), got {self.low_start_v!r}")
+            check_number(f"RoadSampler.{name}", getattr(self, name), 0.0, 1.0)
+        check_number("RoadSampler.low_start_v", self.low_start_v, 0.0, lo_open=True, unit="m/s")
 
     def sample(self, rng: np.random.Generator, preset: RoadPreset) -> RoadScenario:
         v0 = float(rng.uniform(*preset.speed_range))
