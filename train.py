@@ -7,9 +7,11 @@
     python train.py --config configs/ppo.toml --n-envs 32
 
 Writes ``OUT/<run_name>/``: ``model.zip`` + ``vecnormalize.pkl`` (final), ``best_model.zip`` +
-``best_vecnormalize.pkl`` (lowest IAE on the paper's six tests), ``ppo_mrbrake.npz`` (the best model,
+``best_vecnormalize.pkl`` (lowest IAE on the paper's six tests, or with ``train.select_on =
+"validation"`` the highest gain share on the validation suite), ``ppo_mrbrake.npz`` (the best model,
 exported: ``agents.exported.load_policy``), ``checkpoints/``, ``tb/`` (TensorBoard), ``config.json``,
-``versions.json``, ``evaluations.json`` (paper-test IAE per evaluation, with the paper PID's) and
+``versions.json``, ``evaluations.json`` (paper-test IAE per evaluation, with the paper PID's, and the
+validation suite's gain share and worst dip) and
 ``learning_curve.png`` (that IAE against env steps) and ``action_scaling.json`` (the policy's
 [-1, 1] -> A map, which ``SB3Policy.load`` applies to the run's ``.zip`` models).
 """
@@ -53,6 +55,9 @@ class Args:
     tensorboard: bool = field(default=True, metadata={"help": "write TensorBoard logs to RUN/tb"})
     eval_freq: int | None = field(default=None, metadata={"help": "env steps between evaluations (config: train.eval_freq; 0: off)"})
     checkpoint_freq: int | None = field(default=None, metadata={"help": "env steps between checkpoints (config: train.checkpoint_freq; 0: off)"})
+    validation_episodes: int | None = field(default=None, metadata={
+        "help": "random scenarios of the validation suite judged at every evaluation (config: "
+                "train.validation_episodes; 0: off)"})
     force: bool = field(default=False, metadata={
         "help": "replace an existing run directory OUT/<run_name> (its files are deleted first); "
                 "without it an existing, non-empty run directory is an error"})
@@ -100,6 +105,8 @@ RANGES: dict[tuple[str, str], tuple[str | None, int | float, int | float | None]
     ("train", "total_timesteps"): ("--total-timesteps", 1, None),
     ("train", "eval_freq"): ("--eval-freq", 0, None),
     ("train", "checkpoint_freq"): ("--checkpoint-freq", 0, None),
+    ("train", "validation_episodes"): ("--validation-episodes", 0, 1000),
+    ("train", "validation_seed"): (None, 0, None),
     ("ppo", "n_steps"): (None, 1, None),
     ("ppo", "batch_size"): (None, 2, None),
     ("ppo", "n_epochs"): (None, 1, None),
@@ -117,7 +124,9 @@ RANGES: dict[tuple[str, str], tuple[str | None, int | float, int | float | None]
 
 #: Keys of the default config that the code reads with a default of its own.
 _OPTIONAL = {"dagger_rounds", "explore_std", "hold_weight", "round_epochs", "teacher_params",
-             "freeze_obs_after_bc", "warm_start"}
+             "freeze_obs_after_bc", "warm_start", "validation_episodes", "validation_seed", "select_on"}
+#: ``train.select_on``: what picks the shipped checkpoint (``make_eval_callback``).
+SELECT_ON = ("paper", "validation")
 #: Keys that take a number or a ``"lin_<number>"`` schedule (``schedule``).
 _SCHEDULES = {("ppo", "learning_rate"), ("ppo", "clip_range"), ("bc", "ppo_learning_rate")}
 
@@ -194,6 +203,11 @@ def check_config(cfg: dict, source: str = "config") -> None:
                 flag, lo, hi = RANGES[(sec, k)]
                 label = f"{flag} ({sec}.{k})" if flag else f"{sec}.{k}"
                 (check_int if isinstance(lo, int) else check_number)(label, v, lo, hi)
+    tr = cfg["train"]
+    if tr.get("select_on", "paper") not in SELECT_ON:
+        raise ValueError(f"train.select_on must be one of {list(SELECT_ON)}, got {tr['select_on']!r}")
+    if tr.get("select_on") == "validation" and not tr.get("validation_episodes"):
+        raise ValueError("train.select_on = 'validation' needs train.validation_episodes >= 1 (or --validation-episodes)")
     if cfg["policy"]["activation"] not in ("tanh", "relu"):
         raise ValueError(f"policy.activation must be 'tanh' or 'relu', got {cfg['policy']['activation']!r}")
     n, presets = cfg["env"]["n_envs"], train_presets(cfg)
@@ -213,7 +227,8 @@ def resolve_config(args: Args) -> dict[str, dict[str, Any]]:
     cfg = load_config(args.config)
     for sec, key, val in (("train", "total_timesteps", args.total_timesteps), ("env", "n_envs", args.n_envs),
                           ("train", "warm_start", args.warm_start),
-                          ("train", "eval_freq", args.eval_freq), ("train", "checkpoint_freq", args.checkpoint_freq)):
+                          ("train", "eval_freq", args.eval_freq), ("train", "checkpoint_freq", args.checkpoint_freq),
+                          ("train", "validation_episodes", args.validation_episodes)):
         if val is not None:
             cfg[sec][key] = val
     if args.preset:
@@ -226,6 +241,10 @@ def resolve_config(args: Args) -> dict[str, dict[str, Any]]:
     cfg["train"]["warm_start"] = ws
     return cfg
 
+
+#: Seed of the validation suite: not one of the suites the docs report (0-3), so selecting on it
+#: does not tune on a reported figure.
+VALIDATION_SEED = 100
 
 #: ``--warm-start`` values: none (PPO from scratch, the default) or a teacher to clone first.
 WARM_STARTS = ("none", "lead-pi", "pid")
@@ -324,6 +343,49 @@ def evaluate_paper_tests(policy, presets: tuple[str, ...] = ("paper", "rig"), se
     out["mean_iae"] = float(np.mean([v for k, v in out.items() if "/" in k]))
     out["stalls"] = float(stalls)
     return out
+
+
+def validation_references(presets: tuple[str, ...], seed: int, episodes: int) -> dict[str, dict]:
+    """Per preset: the validation suite (``episodes`` random scenarios of suite ``seed``: the training
+    sampler's distribution, loads 5-20 kg included) with the paper PID's charged IAE and the
+    time-optimal bound's IAE (rad; None where full current cannot hold the target) on each."""
+    from baselines.pid import PaperPID
+    from mrb_gym.rollout import run_suite
+    from mrb_gym.scenarios import resolve_suite
+    from mrb_gym.targets import bound_iae
+
+    scs = resolve_suite("random", seed=seed, episodes=episodes)
+    refs = {}
+    for preset in presets:
+        bounds = []
+        for sc in scs:
+            try:
+                bounds.append(bound_iae(sc, preset))
+            except ValueError:
+                bounds.append(None)
+        refs[preset] = {"scenarios": scs, "bound": bounds,
+                        "pid": [tr.charged_iae for tr in run_suite(PaperPID(), scs, preset=preset, seed=seed)]}
+    return refs
+
+
+def evaluate_validation(policy, refs: dict[str, dict], seed: int) -> dict[str, float]:
+    """``policy`` on the validation suite of ``validation_references``: ``val_share`` (the share of
+    the achievable gain over the paper PID, ``metrics.mean_gain_share``, mean over the presets),
+    ``val_mean_iae`` (rad, charged), ``val_worst_dip`` (the largest fall below the target after
+    first reaching it, a fraction of the target) and ``val_dips_over_1pct`` (scenarios above 1 %)."""
+    from mrb_gym.metrics import mean_gain_share, trace_metrics
+    from mrb_gym.rollout import run_suite
+
+    shares, iae, dips = [], [], []
+    for preset, r in refs.items():
+        trs = run_suite(policy, r["scenarios"], preset=preset, seed=seed)
+        got = [tr.charged_iae for tr in trs]
+        shares.append(mean_gain_share(got, r["pid"], r["bound"]))
+        iae += got
+        dips += [(trace_metrics(tr)["excursion_below"] or 0.0) / sc.final_target for sc, tr in zip(r["scenarios"], trs)]
+    known = [g for g in shares if g is not None]
+    return {"val_share": float(np.mean(known)) if known else float("nan"), "val_mean_iae": float(np.mean(iae)),
+            "val_worst_dip": float(max(dips)), "val_dips_over_1pct": float(sum(d > 0.01 for d in dips))}
 
 
 def make_teacher(name: str, bc: dict, i_max: float, presets: tuple[str, ...] = ("rig",)):
@@ -439,7 +501,9 @@ def warm_start(model, env, cfg: dict, seed: int) -> dict[str, float]:
 
 
 def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict, on_eval=None):
-    """Every ``eval_freq`` env steps: export the actor, run the paper tests, keep the best (lowest mean IAE).
+    """Every ``eval_freq`` env steps: export the actor, run the paper tests (and, with
+    ``train.validation_episodes``, the validation suite), keep the best: the lowest paper-test mean
+    IAE, or with ``train.select_on = "validation"`` the highest validation gain share.
 
     ``on_eval(result, improved)``, if given, is called after each evaluation's files are written
     (the sweep reports to Ray Tune through it)."""
@@ -452,10 +516,15 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict,
         def __init__(self) -> None:
             super().__init__()
             self.best = np.inf
+            self.best_res: dict = {}  # the evaluation of the kept checkpoint
             self.history: list[dict] = []
             self._next = eval_freq
             # the bar to clear: the paper PID on the same tests, presets and seeds
             self.pid = evaluate_paper_tests(PaperPID(), train_presets(metadata["config"]))
+            tr = metadata["config"]["train"]
+            self.val_seed, self.select_on = int(tr.get("validation_seed", VALIDATION_SEED)), tr.get("select_on", "paper")
+            n_val = int(tr.get("validation_episodes", 0))
+            self.val = validation_references(train_presets(metadata["config"]), self.val_seed, n_val) if n_val else None
 
         def _on_step(self) -> bool:
             if self.num_timesteps >= self._next:
@@ -470,6 +539,12 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict,
             score = res["mean_iae"] + 1e4 * res["stalls"]
             res["timesteps"] = self.num_timesteps
             res["tests_below_pid"] = float(sum(res[k] < v for k, v in self.pid.items() if "/" in k))
+            if self.val is not None:
+                res.update(evaluate_validation(pol, self.val, self.val_seed))
+                self.logger.record("eval/val_share", res["val_share"])
+                self.logger.record("eval/val_worst_dip_pct", 100.0 * res["val_worst_dip"])
+                if self.select_on == "validation":  # higher share is better; a NaN share never wins
+                    score = -res["val_share"] if np.isfinite(res["val_share"]) else np.inf
             self.history.append(res)
             self.logger.record("eval/mean_iae", res["mean_iae"])
             self.logger.record("eval/pid_mean_iae", self.pid["mean_iae"])
@@ -477,7 +552,7 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict,
             self.logger.record("eval/stalls", res["stalls"])
             improved = score < self.best
             if improved:
-                self.best = score
+                self.best, self.best_res = score, res
                 self.model.save(run_dir / "best_model.zip")
                 train_env.save(str(run_dir / "best_vecnormalize.pkl"))
                 pol.save(run_dir / "ppo_mrbrake.npz")
@@ -595,11 +670,14 @@ def train(args: Args, on_eval=None) -> Path:
         from_sb3(model, env, env.venv.scaling, metadata).save(run_dir / "ppo_mrbrake.npz")
     summary = {"wall_time_s": wall, "total_timesteps": int(model.num_timesteps),
                "steps_per_s": model.num_timesteps / wall,
-               "best_mean_iae": None if evalcb is None else float(evalcb.best),
+               "best_mean_iae": None if evalcb is None else evalcb.best_res.get("mean_iae"),
+               "best_val_share": None if evalcb is None else evalcb.best_res.get("val_share"),
+               "selected_on": None if evalcb is None else evalcb.select_on,
                "pid_mean_iae": None if evalcb is None else evalcb.pid["mean_iae"], **bc_info}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     print(f"trained {model.num_timesteps} steps in {wall:.1f} s ({summary['steps_per_s']:.0f} steps/s); "
-          f"run dir {run_dir}; best paper-test mean IAE {summary['best_mean_iae']}")
+          f"run dir {run_dir}; best paper-test mean IAE {summary['best_mean_iae']}"
+          + ("" if summary["best_val_share"] is None else f", its validation gain share {summary['best_val_share']:.3f}"))
     return run_dir
 
 

@@ -39,6 +39,7 @@ storage = "{(tmp_path / 'store').as_posix()}"
 total_timesteps = 2048
 eval_freq = 1024
 checkpoint_freq = 0
+validation_episodes = 0
 [fixed.env]
 n_envs = 4
 

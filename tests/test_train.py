@@ -13,7 +13,7 @@ from agents.sb3_policy import SB3Policy
 from mrb_gym.envs import observation as ob
 
 SMOKE = ["--total-timesteps", "4096", "--n-envs", "8", "--eval-freq", "2048", "--checkpoint-freq", "2048",
-         "--no-progress-bar"]
+         "--no-progress-bar", "--validation-episodes", "2"]
 
 
 
@@ -53,6 +53,60 @@ def test_smoke_run_writes_everything(run_dir):
     assert {"torch", "stable_baselines3", "gymnasium", "numpy", "mrb_gym"} <= set(v)
     evals = json.loads((run_dir / "evaluations.json").read_text())
     assert len(evals) >= 2 and all(np.isfinite(e["mean_iae"]) for e in evals)
+    assert all(np.isfinite(e["val_mean_iae"]) and 0.0 <= e["val_worst_dip"] for e in evals)
+
+
+def test_validation_suite_scores_the_policy_and_can_pick_the_shipped_one(tmp_path, smoke):
+    """train.validation_episodes: every evaluation judges the exported policy on random scenarios of
+    the training distribution (suite train.validation_seed) against the paper PID and the bound;
+    with select_on = "validation" the shipped file is the evaluation with the highest gain share."""
+    from mrb_gym.metrics import mean_gain_share, trace_metrics
+    from mrb_gym.rollout import run_suite
+    from mrb_gym.scenarios import resolve_suite
+    from mrb_gym.targets import bound_iae
+
+    text = train.DEFAULT_CONFIG.read_text()
+    text, n = re.subn(r'^select_on = [^#\n]*', 'select_on = "validation" ', text, count=1, flags=re.M)
+    assert n == 1
+    cfg = tmp_path / "val.toml"
+    cfg.write_text(text)
+    # the last --config is the one argparse keeps
+    run = train.train(train.parse_args(smoke + ["--config", str(cfg), "--out", str(tmp_path), "--seed", "2",
+                                               "--no-tensorboard", "--total-timesteps", "6144", "--validation-episodes", "3"]))
+    evals = json.loads((run / "evaluations.json").read_text())
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["selected_on"] == "validation"
+    assert summary["best_val_share"] == max(e["val_share"] for e in evals)
+    # the shipped file, judged again by hand on the same suite, has the figures its evaluation recorded
+    pol = load_policy(run / "ppo_mrbrake.npz")
+    scs = resolve_suite("random", seed=train.VALIDATION_SEED, episodes=3)
+    pid = make_pid_iae(scs)
+    trs = run_suite(pol, scs, preset="rig", seed=train.VALIDATION_SEED)
+    share = mean_gain_share([t.charged_iae for t in trs], pid, [bound_iae(s, "rig") for s in scs])
+    assert share == pytest.approx(summary["best_val_share"], rel=1e-9)
+    dip = max((trace_metrics(t)["excursion_below"] or 0.0) / s.final_target for s, t in zip(scs, trs))
+    best = [e for e in evals if e["val_share"] == summary["best_val_share"]][0]
+    assert dip == pytest.approx(best["val_worst_dip"], rel=1e-9)
+
+
+def make_pid_iae(scs):
+    from baselines.pid import PaperPID
+    from mrb_gym.rollout import run_suite
+
+    return [t.charged_iae for t in run_suite(PaperPID(), scs, preset="rig", seed=train.VALIDATION_SEED)]
+
+
+def test_validation_settings_are_checked(tmp_path):
+    base = train.load_config(train.DEFAULT_CONFIG)
+    for change, msg in ((("select_on", "best"), "train.select_on must be one of"),
+                        (("validation_episodes", 0), "needs train.validation_episodes >= 1"),
+                        (("validation_seed", -1), "train.validation_seed must be")):
+        cfg = json.loads(json.dumps(base))
+        cfg["train"]["select_on"] = "validation"
+        cfg["train"][change[0]] = change[1]
+        cfg["train"]["seed"] = 0
+        with pytest.raises(ValueError, match=msg):
+            train.check_config(cfg)
 
 
 def test_default_training_explores_with_gsde_and_the_warm_start_without(run_dir, tmp_path, smoke):
