@@ -347,42 +347,46 @@ def evaluate_paper_tests(policy, presets: tuple[str, ...] = ("paper", "rig"), se
 
 def validation_references(presets: tuple[str, ...], seed: int, episodes: int) -> dict[str, dict]:
     """Per preset: the validation suite (``episodes`` random scenarios of suite ``seed``: the training
-    sampler's distribution, loads 5-20 kg included) with the paper PID's charged IAE and the
-    time-optimal bound's IAE (rad; None where full current cannot hold the target) on each."""
-    from baselines.pid import PaperPID
+    sampler's distribution, loads 5-20 kg included), the paper PID's charged IAE on each (rad) and
+    the time-optimal bound of each (an error string where full current cannot hold the target), in
+    the form ``targets.suite_gain_shares`` takes, so the share is evaluate.py's."""
+    from mrb_gym.bounds import time_optimal
+    from mrb_gym.policy import make_policy
     from mrb_gym.rollout import run_suite
     from mrb_gym.scenarios import resolve_suite
-    from mrb_gym.targets import bound_iae
 
     scs = resolve_suite("random", seed=seed, episodes=episodes)
     refs = {}
     for preset in presets:
-        bounds = []
+        bounds: dict = {}
         for sc in scs:
             try:
-                bounds.append(bound_iae(sc, preset))
-            except ValueError:
-                bounds.append(None)
-        refs[preset] = {"scenarios": scs, "bound": bounds,
-                        "pid": [tr.charged_iae for tr in run_suite(PaperPID(), scs, preset=preset, seed=seed)]}
+                bounds[sc.name] = time_optimal(sc, preset)
+            except ValueError as e:
+                bounds[sc.name] = str(e)
+        pid = make_policy("pid", preset)[1]  # the reference evaluate.py's share uses
+        refs[preset] = {"scenarios": scs, "bounds": bounds,
+                        "pid": {sc.name: tr.charged_iae for sc, tr in zip(scs, run_suite(pid, scs, preset=preset, seed=seed))}}
     return refs
 
 
 def evaluate_validation(policy, refs: dict[str, dict], seed: int) -> dict[str, float]:
     """``policy`` on the validation suite of ``validation_references``: ``val_share`` (the share of
-    the achievable gain over the paper PID, ``metrics.mean_gain_share``, mean over the presets),
+    the achievable gain over the paper PID, ``targets.suite_gain_shares``, mean over the presets),
     ``val_mean_iae`` (rad, charged), ``val_worst_dip`` (the largest fall below the target after
     first reaching it, a fraction of the target) and ``val_dips_over_1pct`` (scenarios above 1 %)."""
-    from mrb_gym.metrics import mean_gain_share, trace_metrics
+    from mrb_gym.metrics import trace_metrics
     from mrb_gym.rollout import run_suite
+    from mrb_gym.targets import suite_gain_shares
 
     shares, iae, dips = [], [], []
     for preset, r in refs.items():
-        trs = run_suite(policy, r["scenarios"], preset=preset, seed=seed)
-        got = [tr.charged_iae for tr in trs]
-        shares.append(mean_gain_share(got, r["pid"], r["bound"]))
-        iae += got
-        dips += [(trace_metrics(tr)["excursion_below"] or 0.0) / sc.final_target for sc, tr in zip(r["scenarios"], trs)]
+        scs = r["scenarios"]
+        trs = run_suite(policy, scs, preset=preset, seed=seed)
+        got = {sc.name: tr.charged_iae for sc, tr in zip(scs, trs)}
+        shares.append(suite_gain_shares({"policy": got, "pid": r["pid"]}, scs, preset, r["bounds"], seed=seed)["policy"])
+        iae += got.values()
+        dips += [(trace_metrics(tr)["excursion_below"] or 0.0) / sc.final_target for sc, tr in zip(scs, trs)]
     known = [g for g in shares if g is not None]
     return {"val_share": float(np.mean(known)) if known else float("nan"), "val_mean_iae": float(np.mean(iae)),
             "val_worst_dip": float(max(dips)), "val_dips_over_1pct": float(sum(d > 0.01 for d in dips))}

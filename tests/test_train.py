@@ -60,10 +60,11 @@ def test_validation_suite_scores_the_policy_and_can_pick_the_shipped_one(tmp_pat
     """train.validation_episodes: every evaluation judges the exported policy on random scenarios of
     the training distribution (suite train.validation_seed) against the paper PID and the bound;
     with select_on = "validation" the shipped file is the evaluation with the highest gain share."""
-    from mrb_gym.metrics import mean_gain_share, trace_metrics
+    from mrb_gym.bounds import time_optimal
+    from mrb_gym.metrics import trace_metrics
     from mrb_gym.rollout import run_suite
     from mrb_gym.scenarios import resolve_suite
-    from mrb_gym.targets import bound_iae
+    from mrb_gym.targets import suite_gain_shares
 
     text = train.DEFAULT_CONFIG.read_text()
     text, n = re.subn(r'^select_on = [^#\n]*', 'select_on = "validation" ', text, count=1, flags=re.M)
@@ -77,23 +78,17 @@ def test_validation_suite_scores_the_policy_and_can_pick_the_shipped_one(tmp_pat
     summary = json.loads((run / "summary.json").read_text())
     assert summary["selected_on"] == "validation"
     assert summary["best_val_share"] == max(e["val_share"] for e in evals)
-    # the shipped file, judged again by hand on the same suite, has the figures its evaluation recorded
+    # the shipped file, judged again on the same suite by evaluate.py's rule (its own PID roll-outs),
+    # has the figures its evaluation recorded
     pol = load_policy(run / "ppo_mrbrake.npz")
     scs = resolve_suite("random", seed=train.VALIDATION_SEED, episodes=3)
-    pid = make_pid_iae(scs)
     trs = run_suite(pol, scs, preset="rig", seed=train.VALIDATION_SEED)
-    share = mean_gain_share([t.charged_iae for t in trs], pid, [bound_iae(s, "rig") for s in scs])
+    share = suite_gain_shares({"p": {s.name: t.charged_iae for s, t in zip(scs, trs)}}, scs, "rig",
+                              {s.name: time_optimal(s, "rig") for s in scs}, seed=train.VALIDATION_SEED)["p"]
     assert share == pytest.approx(summary["best_val_share"], rel=1e-9)
     dip = max((trace_metrics(t)["excursion_below"] or 0.0) / s.final_target for s, t in zip(scs, trs))
     best = [e for e in evals if e["val_share"] == summary["best_val_share"]][0]
     assert dip == pytest.approx(best["val_worst_dip"], rel=1e-9)
-
-
-def make_pid_iae(scs):
-    from baselines.pid import PaperPID
-    from mrb_gym.rollout import run_suite
-
-    return [t.charged_iae for t in run_suite(PaperPID(), scs, preset="rig", seed=train.VALIDATION_SEED)]
 
 
 def test_validation_settings_are_checked(tmp_path):
