@@ -107,6 +107,7 @@ RANGES: dict[tuple[str, str], tuple[str | None, int | float, int | float | None]
     ("train", "checkpoint_freq"): ("--checkpoint-freq", 0, None),
     ("train", "validation_episodes"): ("--validation-episodes", 0, 1000),
     ("train", "validation_seed"): (None, 0, None),
+    ("train", "select_max_dip"): (None, 0.0, 1.0),
     ("ppo", "n_steps"): (None, 1, None),
     ("ppo", "batch_size"): (None, 2, None),
     ("ppo", "n_epochs"): (None, 1, None),
@@ -124,7 +125,8 @@ RANGES: dict[tuple[str, str], tuple[str | None, int | float, int | float | None]
 
 #: Keys of the default config that the code reads with a default of its own.
 _OPTIONAL = {"dagger_rounds", "explore_std", "hold_weight", "round_epochs", "teacher_params",
-             "freeze_obs_after_bc", "warm_start", "validation_episodes", "validation_seed", "select_on"}
+             "freeze_obs_after_bc", "warm_start", "validation_episodes", "validation_seed", "select_on",
+             "accel_filter", "load_distribution", "select_max_dip"}
 #: ``train.select_on``: what picks the shipped checkpoint (``make_eval_callback``).
 SELECT_ON = ("paper", "validation")
 #: Keys that take a number or a ``"lin_<number>"`` schedule (``schedule``).
@@ -187,6 +189,7 @@ def _check_entry(sec: str, k: str, v: Any, like: Any, source: str) -> None:
 def check_config(cfg: dict, source: str = "config") -> None:
     """Keys (unknown ones named, with the nearest valid key), types (those of the default
     config) and ranges (``RANGES``) of a resolved config; ValueError with one line."""
+    from mrb_gym.scenarios import LOAD_DISTRIBUTIONS
     from mrb_gym.validation import check_int, check_keys, check_number
 
     default = load_config(DEFAULT_CONFIG)
@@ -203,6 +206,15 @@ def check_config(cfg: dict, source: str = "config") -> None:
                 flag, lo, hi = RANGES[(sec, k)]
                 label = f"{flag} ({sec}.{k})" if flag else f"{sec}.{k}"
                 (check_int if isinstance(lo, int) else check_number)(label, v, lo, hi)
+    env = cfg["env"]
+    if "accel_filter" in env:
+        check_number("env.accel_filter", env["accel_filter"], 0.0, 1.0, lo_open=True)
+    dist = env.get("load_distribution", "uniform")
+    if dist not in LOAD_DISTRIBUTIONS:
+        raise ValueError(f"env.load_distribution must be one of {list(LOAD_DISTRIBUTIONS)}, got {dist!r}")
+    if dist != "uniform" and env["scenario"] != "random":
+        raise ValueError(f"env.load_distribution = {dist!r} applies to scenario = 'random' only, "
+                         f"not {env['scenario']!r}")
     tr = cfg["train"]
     if tr.get("select_on", "paper") not in SELECT_ON:
         raise ValueError(f"train.select_on must be one of {list(SELECT_ON)}, got {tr['select_on']!r}")
@@ -267,6 +279,11 @@ def warm_start_teacher(cfg: dict) -> str | None:
     return None if ws == "none" else ws
 
 
+def accel_filter(cfg: dict) -> float:
+    """β of the policy's deceleration filter (``env.accel_filter``; 1: the raw entry)."""
+    return float(cfg["env"].get("accel_filter", 1.0))
+
+
 def train_presets(cfg: dict) -> tuple[str, ...]:
     """The presets (names or parameter files) the sims run on, which are also the ones judged."""
     pr = cfg["env"]["preset"]
@@ -302,8 +319,9 @@ def make_env(cfg: dict, seed: int):
 
     from agents.mixed import ConcatVecEnv
     from agents.scaling import ActionScaling, NormalizedActionVecEnv
-    from agents.vec_env import make_sb3_vec_env
+    from agents.vec_env import DecelFilterVecEnv, make_sb3_vec_env
     from mrb_gym.envs.core import Randomization, RewardConfig
+    from mrb_gym.scenarios import RandomScenarioSampler
 
     e = cfg["env"]
     presets = [e["preset"]] if isinstance(e["preset"], str) else list(e["preset"])
@@ -313,10 +331,14 @@ def make_env(cfg: dict, seed: int):
     rnd = e["randomize"]
     rnd = Randomization(**rnd) if isinstance(rnd, dict) else bool(rnd)
     reward = RewardConfig(**cfg["reward"])
+    dist = e.get("load_distribution", "uniform")
+    sampler = None if dist == "uniform" else RandomScenarioSampler(load_distribution=dist)
     subs = [make_sb3_vec_env(n // len(presets), seed=seed + 1000 * k, preset=pr, scenario=e["scenario"], randomize=rnd,
-                             noise=bool(e["noise"]), reward=reward)
+                             noise=bool(e["noise"]), reward=reward, sampler=sampler)
             for k, pr in enumerate(presets)]
     venv = subs[0] if len(subs) == 1 else ConcatVecEnv(subs)
+    if accel_filter(cfg) < 1.0:  # the policy's preprocessing, exported with it (agents.exported)
+        venv = DecelFilterVecEnv(venv, accel_filter(cfg))
     # the network's [-1, 1] spans the driver's 0..i_max plus a margin at each end, which the
     # driver clips: full braking (and off) are then whole regions of the action, not one edge
     # that the Gaussian's deterministic mean must reach exactly (without it the mean braked at 6.5-7.8 A)
@@ -504,10 +526,25 @@ def warm_start(model, env, cfg: dict, seed: int) -> dict[str, float]:
     return {"bc_samples": float(len(X)), "bc_final_mse": float(loss.detach()), "bc_rounds": float(rounds)}
 
 
+def selection_score(res: dict, select_on: str = "paper", max_dip: float = 1.0) -> float:
+    """The evaluation ``res`` as a score to minimise when picking the shipped checkpoint.
+
+    ``"paper"``: the paper-test mean IAE (rad), a stall counted as 10⁴ rad.  ``"validation"``: minus
+    the validation gain share (a NaN share never wins), and an evaluation whose worst validation dip
+    exceeds ``max_dip`` (fraction of the target) ranks below every one within it.
+    """
+    if select_on == "paper":
+        return res["mean_iae"] + 1e4 * res["stalls"]
+    if not np.isfinite(res["val_share"]):
+        return np.inf
+    return -res["val_share"] + (1e6 if res["val_worst_dip"] > max_dip else 0.0)  # shares are far below 1e6
+
+
 def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict, on_eval=None):
     """Every ``eval_freq`` env steps: export the actor, run the paper tests (and, with
     ``train.validation_episodes``, the validation suite), keep the best: the lowest paper-test mean
-    IAE, or with ``train.select_on = "validation"`` the highest validation gain share.
+    IAE, or with ``train.select_on = "validation"`` the highest validation gain share (among the
+    evaluations whose worst validation dip is within ``train.select_max_dip``, if any are).
 
     ``on_eval(result, improved)``, if given, is called after each evaluation's files are written
     (the sweep reports to Ray Tune through it)."""
@@ -527,6 +564,7 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict,
             self.pid = evaluate_paper_tests(PaperPID(), train_presets(metadata["config"]))
             tr = metadata["config"]["train"]
             self.val_seed, self.select_on = int(tr.get("validation_seed", VALIDATION_SEED)), tr.get("select_on", "paper")
+            self.max_dip = float(tr.get("select_max_dip", 1.0))  # fraction of the target
             n_val = int(tr.get("validation_episodes", 0))
             self.val = validation_references(train_presets(metadata["config"]), self.val_seed, n_val) if n_val else None
 
@@ -538,17 +576,15 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict,
 
         def evaluate(self) -> None:
             # the exported numpy policy is what ships, so it is what gets judged (and it is faster)
-            pol = from_sb3(self.model, train_env, train_env.venv.scaling, metadata)
+            pol = from_sb3(self.model, train_env, train_env.venv.scaling, metadata, accel_filter=accel_filter(metadata["config"]))
             res = evaluate_paper_tests(pol, train_presets(metadata["config"]))
-            score = res["mean_iae"] + 1e4 * res["stalls"]
             res["timesteps"] = self.num_timesteps
             res["tests_below_pid"] = float(sum(res[k] < v for k, v in self.pid.items() if "/" in k))
             if self.val is not None:
                 res.update(evaluate_validation(pol, self.val, self.val_seed))
                 self.logger.record("eval/val_share", res["val_share"])
                 self.logger.record("eval/val_worst_dip_pct", 100.0 * res["val_worst_dip"])
-                if self.select_on == "validation":  # higher share is better; a NaN share never wins
-                    score = -res["val_share"] if np.isfinite(res["val_share"]) else np.inf
+            score = selection_score(res, self.select_on, self.max_dip)
             self.history.append(res)
             self.logger.record("eval/mean_iae", res["mean_iae"])
             self.logger.record("eval/pid_mean_iae", self.pid["mean_iae"])
@@ -671,7 +707,7 @@ def train(args: Args, on_eval=None) -> Path:
     if evalcb is not None:
         evalcb.evaluate()  # the final model competes for "best" too
     else:
-        from_sb3(model, env, env.venv.scaling, metadata).save(run_dir / "ppo_mrbrake.npz")
+        from_sb3(model, env, env.venv.scaling, metadata, accel_filter=accel_filter(cfg)).save(run_dir / "ppo_mrbrake.npz")
     summary = {"wall_time_s": wall, "total_timesteps": int(model.num_timesteps),
                "steps_per_s": model.num_timesteps / wall,
                "best_mean_iae": None if evalcb is None else evalcb.best_res.get("mean_iae"),

@@ -119,7 +119,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{PROG}: warning: {w.message}", file=sys.stderr)
         meta = {"name": algo.lower() if ref is None else ref.name.split(":")[0], "source": str(a.model),
                 "algo": algo, "versions": _versions()}
-        pol = exported.from_sb3(model, norm, scaling, meta, frame_stack=k)
+        pol = exported.from_sb3(model, norm, scaling, meta, frame_stack=k,
+                                accel_filter=1.0 if ref is None else ref.accel_filter)
         out = pol.save(a.out)
     except (ValueError, OSError) as e:
         print(f"{PROG}: error: {str(e).splitlines()[0]}", file=sys.stderr)

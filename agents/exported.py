@@ -1,10 +1,11 @@
 """Torch-free policy file: export an SB3 actor (PPO, SAC, TD3, TQC) to ``.npz`` and run it with numpy.
 
 File format (numpy ``.npz``, no pickles; ``FORMAT_VERSION`` = 3, or 4 for a file that needs
-``mean_clip``; version-1 and -2 files still load):
+``mean_clip``, or 5 for one that needs ``accel_filter``; version-1 and -2 files still load):
 
 =====================  =========================================================
-``format_version``     int, 3 (4: with ``mean_clip``; 2: without ``frame_stack``; 1: also without ``output_map``)
+``format_version``     int, 3 (4: with ``mean_clip``; 5: with ``accel_filter``; 2: without ``frame_stack``;
+                       1: also without ``output_map``)
 ``activation``         str, ``tanh`` or ``relu`` (hidden layers; the output layer is linear)
 ``n_layers``           int L, number of Linear layers including the output layer
 ``W{k}``, ``b{k}``     float32 (out, in) and (out,), k = 0 … L−1, y = W x + b
@@ -28,11 +29,16 @@ File format (numpy ``.npz``, no pickles; ``FORMAT_VERSION`` = 3, or 4 for a file
 ``mean_clip``          float c > 0 (version 4 only): the ``tanh`` map takes tanh(clip(y, −c, c)) (SB3's
                        gSDE SAC and TQC clip their mean with a Hardtanh, ``clip_mean``); written
                        only when set, so a loader that does not know it refuses the file
+``accel_filter``       float β in (0, 1) (version 5 only; may come with ``mean_clip``): the raw deceleration
+                       entry of a rig observation is filtered, a_f ← a_f + β (a − a_f) from a_f = a at an
+                       episode's first observation (``mrb_gym.envs.observation.DecelFilter``, train.py's
+                       ``env.accel_filter``), before the normalization; written only when set
 ``metadata``           str, JSON: training config, package versions, run name, algorithm
 =====================  =========================================================
 
 A policy with ``frame_stack`` > 1 keeps the last k observations of each row between ``predict``
-calls and clears a row on its ``episode_start`` (or all rows on ``reset``).
+calls and clears a row on its ``episode_start`` (or all rows on ``reset``); one with an
+``accel_filter`` keeps each row's filtered deceleration the same way.
 """
 from __future__ import annotations
 
@@ -51,7 +57,8 @@ from .scaling import ActionScaling, is_normalized_box
 
 FORMAT_VERSION = 3
 MEAN_CLIP_VERSION = 4  # the version of a file with a finite mean_clip
-READABLE_VERSIONS = (1, 2, 3, 4)
+ACCEL_FILTER_VERSION = 5  # the version of a file with an accel_filter below 1
+READABLE_VERSIONS = (1, 2, 3, 4, 5)
 OUTPUT_MAPS = ("clip", "tanh", "amps")
 _ACTIVATIONS = {"tanh": np.tanh, "relu": lambda x: np.maximum(x, 0.0)}
 
@@ -79,12 +86,14 @@ class ExportedPolicy:
         How many consecutive observations the network sees (module docstring); 1: stateless.
     mean_clip : float
         c of the ``tanh`` map's tanh(clip(y, −c, c)) (gSDE SAC/TQC's ``clip_mean``); inf: no clip.
+    accel_filter : float
+        β of the deceleration filter in (0, 1] (module docstring); 1: the raw entry.  Rig policies only.
     """
 
     def __init__(self, weights: list[tuple[NDArray, NDArray]], activation: str, obs_mean: NDArray,
                  obs_var: NDArray, obs_clip: float, obs_epsilon: float, scaling: ActionScaling,
                  metadata: dict | None = None, name: str = "ppo", output_map: str = "clip",
-                 frame_stack: int = 1, mean_clip: float = np.inf) -> None:
+                 frame_stack: int = 1, mean_clip: float = np.inf, accel_filter: float = 1.0) -> None:
         if output_map not in OUTPUT_MAPS:
             raise ValueError(f"unknown output_map {output_map!r}; expected one of {', '.join(OUTPUT_MAPS)}")
         self.output_map = output_map
@@ -111,10 +120,16 @@ class ExportedPolicy:
         self._mean_k = np.tile(self.obs_mean, self.frame_stack)
         self._inv_std = np.tile(1.0 / np.sqrt(self.obs_var + self.obs_epsilon), self.frame_stack)
         self.scaling, self.metadata, self.name = scaling, metadata or {}, name
+        self._filter = ob.DecelFilter(accel_filter)  # raises naming a bad β
+        self.accel_filter = self._filter.beta
+        if self.accel_filter < 1.0 and self.obs_mean.size != ob.OBS_DIM:
+            raise ValueError(f"accel_filter applies to the rig's {ob.OBS_DIM}-entry observation, "
+                             f"not to {self.obs_mean.size} entries")
 
     def reset(self) -> None:
-        """Forget the stacked observations (a stateless policy has none)."""
+        """Forget the stacked observations and the filtered deceleration (a stateless policy has none)."""
         self._frames = None
+        self._filter.reset()
 
     def _stack(self, o2: NDArray, episode_start: NDArray | None) -> NDArray:
         """Push this period's observations (n, d) into each row's last k; returns (n, k·d)."""
@@ -150,6 +165,8 @@ class ExportedPolicy:
         d = len(self.obs_mean)  # 8 on the rig task, 7 on the road task
         if o2.ndim != 2 or o2.shape[1] != d:
             raise ValueError(f"{self.name}: observation must have shape ({d},) or (n, {d}), got {o.shape}")
+        if self.accel_filter < 1.0:
+            o2 = self._filter(o2, episode_start)
         if self.frame_stack > 1:
             o2 = self._stack(o2, episode_start)
         a = self.to_amps(self.net_action(o2))
@@ -172,7 +189,10 @@ class ExportedPolicy:
         arrays.update({f"b{k}": b for k, (_, b) in enumerate(self.weights)})
         if np.isfinite(self.mean_clip):
             arrays["mean_clip"] = np.float64(self.mean_clip)
-        version = MEAN_CLIP_VERSION if "mean_clip" in arrays else FORMAT_VERSION
+        if self.accel_filter < 1.0:
+            arrays["accel_filter"] = np.float64(self.accel_filter)
+        version = (ACCEL_FILTER_VERSION if "accel_filter" in arrays else
+                   MEAN_CLIP_VERSION if "mean_clip" in arrays else FORMAT_VERSION)
         with open(p, "wb") as f:  # a file object: np.savez would otherwise append ".npz"
             np.savez_compressed(
                 f, format_version=np.int64(version), activation=np.str_(self.activation),
@@ -206,7 +226,7 @@ def _mlp_layers(modules: Any, where: str) -> tuple[list[tuple[NDArray, NDArray]]
 
 
 def from_sb3(model: Any, obs_norm: Any = None, scaling: ActionScaling | None = None,
-             metadata: dict | None = None, frame_stack: int = 1) -> ExportedPolicy:
+             metadata: dict | None = None, frame_stack: int = 1, accel_filter: float = 1.0) -> ExportedPolicy:
     """Extract the deterministic actor of an SB3 PPO, SAC, TD3 or TQC ``MlpPolicy``.
 
     Parameters
@@ -219,6 +239,8 @@ def from_sb3(model: Any, obs_norm: Any = None, scaling: ActionScaling | None = N
     scaling : ActionScaling, optional
         The [-1, 1] -> A map of a Box(-1, 1) model (default [0, 8] A); for an ampere-box model it
         is the box itself and must not be given.
+    frame_stack, accel_filter : int, float
+        The observation preprocessing the model was trained behind (``ExportedPolicy``).
     """
     import torch.nn as nn
     from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -275,7 +297,7 @@ def from_sb3(model: Any, obs_norm: Any = None, scaling: ActionScaling | None = N
     meta = {"algo": type(model).__name__, **(metadata or {})}
     return ExportedPolicy(layers, act_name or "tanh", mean, var, clip, eps, scaling, meta,
                           name=meta.get("name", "ppo"), output_map=output_map, frame_stack=frame_stack,
-                          mean_clip=mean_clip)
+                          mean_clip=mean_clip, accel_filter=accel_filter)
 
 
 def _check_layers(p: Path, weights: list, obs_dim: int) -> None:
@@ -291,21 +313,26 @@ def _check_layers(p: Path, weights: list, obs_dim: int) -> None:
         raise ValueError(f"{p}: the output layer has {width} outputs; expected 1 (coil current)")
 
 
-def _versioned_fields(p: Path, d: dict) -> tuple[str, int, float]:
-    """(output_map, frame_stack, mean_clip) of a file, with the defaults of the versions before each
-    field; a file of a version that has the field but lacks it is refused (ValueError naming it)."""
+def _versioned_fields(p: Path, d: dict) -> tuple[str, int, float, float]:
+    """(output_map, frame_stack, mean_clip, accel_filter) of a file, with the defaults of the
+    versions before each field; a file of a version that needs a field but lacks it is refused
+    (ValueError naming it).  ``mean_clip`` is required in version 4 and optional in 5."""
     version = int(d["format_version"])
     if version not in READABLE_VERSIONS:
         raise ValueError(f"{p}: format_version {version}, this loader reads {READABLE_VERSIONS}")
     values = []
-    for key, since, default in (("output_map", 2, "clip"), ("frame_stack", 3, 1), ("mean_clip", MEAN_CLIP_VERSION, np.inf)):
-        if version >= since and key not in d:
+    for key, since, needed, default in (("output_map", 2, True, "clip"), ("frame_stack", 3, True, 1),
+                                        ("mean_clip", MEAN_CLIP_VERSION, version == MEAN_CLIP_VERSION, np.inf),
+                                        ("accel_filter", ACCEL_FILTER_VERSION, True, 1.0)):
+        if version >= since and needed and key not in d:
             raise ValueError(f"{p}: a format_version {version} file needs {key}")
-        values.append(d[key].item() if version >= since else default)
-    output_map, frame_stack, mean_clip = str(values[0]), int(values[1]), float(values[2])
+        values.append(d[key].item() if version >= since and key in d else default)
+    output_map, frame_stack, mean_clip, beta = str(values[0]), int(values[1]), float(values[2]), float(values[3])
     if not mean_clip > 0:
         raise ValueError(f"{p}: mean_clip must be > 0, got {mean_clip}")
-    return output_map, frame_stack, mean_clip
+    if not 0.0 < beta <= 1.0:
+        raise ValueError(f"{p}: accel_filter must be in (0, 1], got {beta}")
+    return output_map, frame_stack, mean_clip, beta
 
 
 def load_policy(path: str | Path) -> ExportedPolicy:
@@ -323,7 +350,7 @@ def load_policy(path: str | Path) -> ExportedPolicy:
     missing = [k for k in need if k not in d]
     if missing:
         raise ValueError(f"{p}: not a policy export, missing {missing}")
-    output_map, frame_stack, mean_clip = _versioned_fields(p, d)
+    output_map, frame_stack, mean_clip, accel_filter = _versioned_fields(p, d)
     if frame_stack < 1:
         raise ValueError(f"{p}: frame_stack must be >= 1, got {frame_stack}")
     if output_map not in OUTPUT_MAPS:
@@ -347,9 +374,13 @@ def load_policy(path: str | Path) -> ExportedPolicy:
         scaling = ActionScaling(float(d["action_low_A"]), float(d["action_high_A"]))
     except ValueError as e:
         raise ValueError(f"{p}: {e}") from None
-    return ExportedPolicy(weights, str(d["activation"]), d["obs_mean"], d["obs_var"], float(d["obs_clip"]),
-                          float(d["obs_epsilon"]), scaling, meta, name=meta.get("name", "ppo"), output_map=output_map,
-                          frame_stack=frame_stack, mean_clip=mean_clip)
+    try:
+        return ExportedPolicy(weights, str(d["activation"]), d["obs_mean"], d["obs_var"], float(d["obs_clip"]),
+                              float(d["obs_epsilon"]), scaling, meta, name=meta.get("name", "ppo"),
+                              output_map=output_map, frame_stack=frame_stack, mean_clip=mean_clip,
+                              accel_filter=accel_filter)
+    except ValueError as e:  # a field that contradicts another (a road file with an accel_filter)
+        raise ValueError(f"{p}: {e}") from None
 
 
 #: The pretrained policies shipped in the repo, one per built-in preset (``python train.py

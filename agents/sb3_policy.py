@@ -240,10 +240,13 @@ class SB3Policy:
         must be None for a model acting in amperes.
     name : str
         Shown by evaluate.py.
+    accel_filter : float
+        β of the deceleration filter the model was trained behind (train.py's ``env.accel_filter``,
+        ``mrb_gym.envs.observation.DecelFilter``); 1: the raw entry.
     """
 
     def __init__(self, model: Any, obs_norm: Any = None, scaling: ActionScaling | None = None,
-                 name: str = "ppo-sb3") -> None:
+                 name: str = "ppo-sb3", accel_filter: float = 1.0) -> None:
         space = model.action_space
         self.check_spaces(model, name)
         self.normalized = is_normalized_box(space)
@@ -253,6 +256,8 @@ class SB3Policy:
         self.label = name  # evaluate.py's column (mrb_gym.policy.make_policy)
         self.scaling = (scaling or ActionScaling()) if self.normalized else None
         self.algo = type(model).__name__
+        self._filter = ob.DecelFilter(accel_filter)
+        self.accel_filter = self._filter.beta
 
     @staticmethod
     def check_spaces(model: Any, where: str) -> None:
@@ -265,7 +270,8 @@ class SB3Policy:
                              f"MR-brake observations have shape ({ob.OBS_DIM},){hint}")
 
     def reset(self) -> None:
-        """Stateless (an MLP): nothing to clear."""
+        """Forget the filtered deceleration (an MLP is otherwise stateless)."""
+        self._filter.reset()
 
     def normalize(self, obs: NDArray) -> NDArray[np.float32]:
         """Observation (n, 8) as the network sees it."""
@@ -280,6 +286,8 @@ class SB3Policy:
         o2 = o.reshape(1, -1) if single else o
         if o2.shape[1:] != (ob.OBS_DIM,):
             raise ValueError(f"{self.name}: observation must have shape (8,) or (n, 8), got {o.shape}")
+        if self.accel_filter < 1.0:
+            o2 = self._filter(o2, episode_start)
         y, _ = self.model.predict(self.normalize(o2), deterministic=deterministic)
         y = np.asarray(y, dtype=np.float32).reshape(-1, 1)
         a = self.scaling.to_amps(y) if self.scaling is not None else y  # else SB3 mapped it onto the box
@@ -316,7 +324,25 @@ class SB3Policy:
         model, algo = loaded or load_model(mp)
         cls.check_spaces(model, str(mp))
         norm, scaling, _ = _found_beside(mp, model, vecnormalize_path, scaling)
-        return cls(model, norm, scaling, name or f"{algo.lower()}:{mp.stem}")
+        return cls(model, norm, scaling, name or f"{algo.lower()}:{mp.stem}", accel_filter=train_py_accel_filter(mp))
+
+
+def train_py_accel_filter(mp: Path) -> float:
+    """β of ``env.accel_filter`` in the ``config.json`` of the train.py run that holds the model at
+    ``mp`` (its run directory, or the ``checkpoints/`` in it); 1.0 with no such file or key."""
+    run = mp.parent.parent if mp.parent.name == "checkpoints" else mp.parent
+    p = run / "config.json"
+    if not p.is_file():
+        return 1.0
+    try:
+        cfg = json.loads(p.read_text())
+        beta = cfg["config"]["env"].get("accel_filter", 1.0) if isinstance(cfg.get("config"), dict) else 1.0
+    except (ValueError, KeyError, AttributeError, TypeError) as e:
+        raise ValueError(f"{p}: not a readable train.py run config ({type(e).__name__}: {e})") from None
+    try:
+        return ob.DecelFilter(beta).beta
+    except ValueError as e:
+        raise ValueError(f"{p}: env.{e}") from None
 
 
 def load_model(mp: Path) -> tuple[Any, str]:

@@ -154,3 +154,29 @@ def make_road_sb3_vec_env(num_envs: int = 16, seed: int | None = None, max_episo
             return obs, r.astype(np.float32), done, infos
 
     return RoadSB3VecEnv()
+
+
+def DecelFilterVecEnv(venv: Any, beta: float):
+    """Wrap a rig SB3 ``VecEnv`` so its observations' deceleration entry is filtered with β
+    (``mrb_gym.envs.observation.DecelFilter``), as the exported policy with ``accel_filter = β``
+    filters it: each row starts again at an episode's first observation (SB3's same-step
+    autoreset), and ``terminal_observation`` is filtered as the row's next step would have been."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class _Wrapper(VecEnvWrapper):
+        def __init__(self) -> None:
+            super().__init__(venv)
+            self.accel_filter = ob.DecelFilter(beta)
+
+        def reset(self):
+            self.accel_filter.reset()
+            return self.accel_filter(self.venv.reset())
+
+        def step_wait(self):
+            obs, rew, done, infos = self.venv.step_wait()
+            for i in np.flatnonzero(done):
+                if "terminal_observation" in infos[i]:
+                    infos[i]["terminal_observation"] = self.accel_filter.terminal(i, infos[i]["terminal_observation"])
+            return self.accel_filter(obs, done), rew, done, infos
+
+    return _Wrapper()

@@ -176,6 +176,10 @@ PAPER_TABLES = {
 }
 
 
+#: ``RandomScenarioSampler.load_distribution`` values.
+LOAD_DISTRIBUTIONS = ("uniform", "log-uniform")
+
+
 @dataclass(frozen=True)
 class RandomScenarioSampler:
     """Seeded sampler of sudden-braking tests beyond the paper's six (for training and suites)."""
@@ -186,10 +190,24 @@ class RandomScenarioSampler:
     duration: float = 20.0  # s
     multistep_prob: float = 0.0  # chance of a multi-step profile instead of a single step
     max_steps: int = 3
+    # "uniform" in load_range, or "log-uniform" (uniform in log m: as many 5-10 kg draws as 10-20
+    # kg ones, where uniform gives a third; the light loads dip most, docs/training.md round 9)
+    load_distribution: str = "uniform"
+
+    def __post_init__(self) -> None:
+        if self.load_distribution not in LOAD_DISTRIBUTIONS:
+            raise ValueError(f"load_distribution must be one of {list(LOAD_DISTRIBUTIONS)}, "
+                             f"got {self.load_distribution!r}")
+        lo, hi = self.load_range
+        if not 0.0 < lo <= hi:
+            raise ValueError(f"load_range must be 0 < low <= high (kg), got {self.load_range!r}")
 
     def sample(self, rng: np.random.Generator, name: str = "random") -> Scenario:
         w0 = float(rng.uniform(*self.omega0_range))
-        load = float(rng.uniform(*self.load_range))
+        if self.load_distribution == "log-uniform":
+            load = float(np.exp(rng.uniform(*np.log(self.load_range))))
+        else:
+            load = float(rng.uniform(*self.load_range))
         if rng.uniform() < self.multistep_prob:
             k = int(rng.integers(2, self.max_steps + 1))
             times = (0.0,) + tuple(sorted(float(t) for t in rng.uniform(4.0, self.duration - 4.0, k - 1)))

@@ -327,7 +327,7 @@ def test_exported_policy_checks_its_arguments_and_its_file_fields(tmp_path):
     base = dict(np.load(tmp_path / "c.npz", allow_pickle=False))
     for change, msg in ((dict(mean_clip=np.float64(0.0)), "mean_clip must be > 0, got 0.0"),
                         (dict(mean_clip=np.float64(np.nan)), "mean_clip must be > 0, got nan"),
-                        (dict(format_version=np.int64(99)), r"format_version 99, this loader reads \(1, 2, 3, 4\)")):
+                        (dict(format_version=np.int64(99)), r"format_version 99, this loader reads \(1, 2, 3, 4, 5\)")):
         with open(tmp_path / "bad.npz", "wb") as f:
             np.savez(f, **{**base, **change})
         with pytest.raises(ValueError, match=msg):
@@ -405,19 +405,23 @@ def test_frame_stack_is_checked_and_old_files_load_as_one_frame(stacked, trained
         exp.predict(np.zeros((2, 7)), episode_start=np.ones(3, dtype=bool))
     # a format-3 file that lost its frame_stack, and a version-2 file (one frame, as shipped before)
     p = exp.save(tmp_path / "fs.npz")
-    with np.load(p) as z:
-        d = {k: z[k] for k in z.files}
-    np.savez(tmp_path / "nofs.npz", **{k: v for k, v in d.items() if k != "frame_stack"})
     with pytest.raises(ValueError, match="needs frame_stack"):
-        load_policy(tmp_path / "nofs.npz")
-    np.savez(tmp_path / "wrongk.npz", **{**d, "frame_stack": np.int64(2)})
+        load_policy(_edited(p, tmp_path / "nofs.npz", drop="frame_stack"))
     with pytest.raises(ValueError, match="layer 0 has shapes"):
-        load_policy(tmp_path / "wrongk.npz")
+        load_policy(_edited(p, tmp_path / "wrongk.npz", frame_stack=np.int64(2)))
     m1, env1 = trained
     with np.load(from_sb3(m1, env1).save(tmp_path / "one.npz")) as z:
         d1 = {k: z[k] for k in z.files if k != "frame_stack"}
     np.savez(tmp_path / "v2.npz", **{**d1, "format_version": np.int64(2)})
     assert load_policy(tmp_path / "v2.npz").frame_stack == 1
+
+
+def _edited(src, dst, drop: str | None = None, **fields):
+    """A copy of policy file ``src`` at ``dst`` without field ``drop`` and with ``fields`` set."""
+    with np.load(src) as z:
+        d = {k: z[k] for k in z.files if k != drop}
+    np.savez(dst, **{**d, **fields})
+    return dst
 
 
 def test_frame_stack_semantics_without_sb3():
@@ -614,3 +618,107 @@ def test_export_refuses_what_the_format_cannot_hold():
     ppo = PPO("MlpPolicy", stacked, policy_kwargs={"net_arch": [8]}, device="cpu")
     with pytest.raises(ValueError, match="1 × 8 normalized entries do not fill the model's 16 inputs"):
         from_sb3(ppo, stacked.venv)  # two stacked observations exported as one
+
+
+def test_decel_filter_semantics():
+    """β = 1 is the raw entry; β < 1 is a first-order filter of the deceleration entry only, each
+    row starting at its own entry on an episode's first observation; bad β refused."""
+    rng = np.random.default_rng(3)
+    o = rng.normal(size=(5, 2, ob.OBS_DIM)).astype(np.float32)  # 5 periods, 2 rows
+    raw = ob.DecelFilter(1.0)
+    for t in range(5):
+        np.testing.assert_array_equal(raw(o[t]), o[t])
+    f = ob.DecelFilter(0.25)
+    out = [f(o[0])] + [f(o[t], episode_start=np.array([t == 3, False])) for t in range(1, 5)]
+    ref = [o[0][:, ob.ACCEL].astype(np.float64)]
+    for t in range(1, 5):
+        nxt = ref[-1] + 0.25 * (o[t][:, ob.ACCEL] - ref[-1])
+        if t == 3:
+            nxt[0] = o[t][0, ob.ACCEL]  # row 0 starts a new episode here
+        ref.append(nxt)
+    for t in range(5):
+        np.testing.assert_allclose(out[t][:, ob.ACCEL], ref[t], rtol=1e-6)
+        others = [k for k in range(ob.OBS_DIM) if k != ob.ACCEL]
+        np.testing.assert_array_equal(out[t][:, others], o[t][:, others])
+    # a step in the raw entry: 1 - 0.75^k of it after k periods (the 3-period lag of β = 0.25)
+    g = ob.DecelFilter(0.25)
+    step = np.zeros((1, ob.OBS_DIM), np.float32)
+    g(step)
+    step[0, ob.ACCEL] = 1.0
+    got = [float(g(step)[0, ob.ACCEL]) for _ in range(4)]
+    np.testing.assert_allclose(got, [1 - 0.75 ** k for k in range(1, 5)], rtol=1e-6)
+    for bad in (0.0, -0.1, 1.5, float("nan"), True, "0.25"):
+        with pytest.raises(ValueError, match=r"accel_filter must be a number in \(0, 1\]"):
+            ob.DecelFilter(bad)
+    with pytest.raises(ValueError, match=r"episode_start must have shape \(2,\)"):
+        f(o[0], episode_start=np.ones(3, dtype=bool))
+
+
+@pytest.fixture(scope="module")
+def filtered():
+    """A briefly trained PPO behind DecelFilterVecEnv(β = 0.25) on 60-step episodes (several
+    autoresets in a few hundred steps), as train.py's env.accel_filter builds it."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from agents.vec_env import DecelFilterVecEnv, make_sb3_vec_env
+
+    torch.set_num_threads(1)
+    raw = make_sb3_vec_env(3, seed=4, preset="rig", scenario="random", max_episode_steps=60)
+    norm = VecNormalize(NormalizedActionVecEnv(DecelFilterVecEnv(raw, 0.25)), clip_obs=5.0)
+    model = PPO("MlpPolicy", norm, n_steps=64, batch_size=96, n_epochs=2, seed=4, device="cpu")
+    model.learn(384)
+    norm.training = False
+    return model, norm
+
+
+def test_filtered_export_follows_sb3_across_autoresets(filtered, tmp_path):
+    """The exported policy with accel_filter, fed the env's raw observations, acts as SB3 does on
+    the filtered, normalized ones it was trained on, step for step through autoresets; the
+    filter is in the file (version 5), and SB3Policy applies it too."""
+    from agents.vec_env import make_sb3_vec_env
+
+    model, norm = filtered
+    wrapped = norm.venv.venv  # DecelFilterVecEnv over the sim
+    scaling = norm.venv.scaling
+    exp = load_policy(from_sb3(model, norm, scaling, frame_stack=1, accel_filter=0.25).save(tmp_path / "f.npz"))
+    with np.load(tmp_path / "f.npz") as z:
+        assert int(z["format_version"]) == 5 and float(z["accel_filter"]) == 0.25
+    assert exp.accel_filter == 0.25
+    sb3 = SB3Policy(model, norm, scaling, accel_filter=0.25)
+    # the raw env in lockstep with the wrapped one (same seed, same actions)
+    raw = make_sb3_vec_env(3, seed=4, preset="rig", scenario="random", max_episode_steps=60)
+    wrapped.seed(9), raw.seed(9)
+    fobs, robs = wrapped.reset(), raw.reset()
+    start, worst, worst_sb3, ends, lagged = np.ones(3, dtype=bool), 0.0, 0.0, 0, 0
+    for _ in range(200):
+        a, _ = model.predict(norm.normalize_obs(fobs), deterministic=True)
+        ref = scaling.to_amps(np.clip(a, -1, 1))
+        b, _ = exp.predict(robs, episode_start=start)
+        c, _ = sb3.predict(robs, episode_start=start)
+        worst = max(worst, float(np.max(np.abs(ref - b))))
+        worst_sb3 = max(worst_sb3, float(np.max(np.abs(ref - c))))
+        lagged += int(np.any(np.abs(fobs[:, ob.ACCEL] - robs[:, ob.ACCEL]) > 1e-3))
+        wrapped.step_async(ref), raw.step_async(ref)
+        (fobs, _, done, _), (robs, _, rdone, _) = wrapped.step_wait(), raw.step_wait()
+        assert np.array_equal(done, rdone)
+        start = done.copy()
+        ends += int(done.sum())
+    assert ends >= 6 and worst < 1e-5 and worst_sb3 < 1e-5
+    assert lagged > 100  # the filter changed what the network saw: not a raw-vs-raw comparison
+
+
+def test_accel_filter_fields_are_checked(filtered, tmp_path):
+    model, norm = filtered
+    p = from_sb3(model, norm, norm.venv.scaling, accel_filter=0.25).save(tmp_path / "f.npz")
+    with pytest.raises(ValueError, match="a format_version 5 file needs accel_filter"):
+        load_policy(_edited(p, tmp_path / "lost.npz", drop="accel_filter"))
+    with pytest.raises(ValueError, match=r"zero.npz: accel_filter must be in \(0, 1\], got 0"):
+        load_policy(_edited(p, tmp_path / "zero.npz", accel_filter=np.float64(0.0)))
+    # no filter: the file stays version 3, without the field
+    with np.load(from_sb3(model, norm, norm.venv.scaling).save(tmp_path / "raw.npz")) as z:
+        assert int(z["format_version"]) == 3 and "accel_filter" not in z.files
+    with pytest.raises(ValueError, match="accel_filter applies to the rig's 8-entry observation, not to 7"):
+        ExportedPolicy([(np.zeros((1, 7)), np.zeros(1))], "tanh", np.zeros(7), np.ones(7), 5.0, 1e-8,
+                       ActionScaling(), accel_filter=0.5)

@@ -38,9 +38,12 @@ def _one_line_exit_2(main, argv, capsys, tool: str) -> str:
 ROAD_CONFIG = train.DEFAULT_CONFIG.with_name("ppo_road.toml")
 
 
-def _config(tmp: Path, name: str, pattern: str, repl: str, base: Path = train.DEFAULT_CONFIG) -> str:
-    text, n = re.subn(pattern, repl, base.read_text(), count=1, flags=re.MULTILINE)
-    assert n == 1, pattern
+def _config(tmp: Path, name: str, *edits: str, base: Path = train.DEFAULT_CONFIG) -> str:
+    """``base`` with each (regex, replacement) pair of ``edits`` applied once, written to ``tmp/name``."""
+    text = base.read_text()
+    for pattern, repl in zip(edits[::2], edits[1::2]):
+        text, n = re.subn(pattern, repl, text, count=1, flags=re.MULTILINE)
+        assert n == 1, pattern
     f = tmp / name
     f.write_text(text)
     return str(f)

@@ -592,6 +592,27 @@ def test_batchsim_arguments_are_checked_and_dicts_work():
         assert seen <= steps and seen
 
 
+def test_log_uniform_loads_fill_the_light_end_and_bad_samplers_are_refused():
+    """load_distribution = "log-uniform": the median load is the geometric mean of the range
+    (10 kg in 5-20 kg, where uniform gives 12.5 kg) and half the draws fall below it; the default
+    stream is unchanged (the reported suites stay the same scenarios)."""
+    from mrb_gym.scenarios import RandomScenarioSampler, suite
+
+    rng = np.random.default_rng(0)
+    logu = RandomScenarioSampler(load_distribution="log-uniform")
+    m = np.array([logu.sample(rng).load_mass for _ in range(4000)])
+    assert 5.0 <= m.min() and m.max() <= 20.0
+    assert abs(np.median(m) - 10.0) < 0.5 and 0.46 < np.mean(m < 10.0) < 0.54
+    u = np.array([s.load_mass for s in suite(7, 4000)])
+    assert abs(np.median(u) - 12.5) < 0.5 and 0.30 < np.mean(u < 10.0) < 0.37
+    assert suite(7, 5) == suite(7, 5, RandomScenarioSampler(load_distribution="uniform"))
+    for kw, msg in ((dict(load_distribution="normal"), "load_distribution must be one of"),
+                    (dict(load_range=(0.0, 20.0)), "load_range must be 0 < low <= high"),
+                    (dict(load_range=(20.0, 5.0)), "load_range must be")):
+        with pytest.raises(ValueError, match=msg):
+            RandomScenarioSampler(**kw)
+
+
 def test_reward_config_fields_are_checked():
     from mrb_gym.envs.core import RewardConfig
 

@@ -91,11 +91,32 @@ def test_validation_suite_scores_the_policy_and_can_pick_the_shipped_one(tmp_pat
     assert dip == pytest.approx(best["val_worst_dip"], rel=1e-9)
 
 
+def test_selection_rule_with_a_dip_limit():
+    """select_on = "validation" with select_max_dip: any evaluation within the dip limit beats any
+    outside it, the highest share wins within each group, a NaN share never wins; "paper" ranks by
+    the paper-test IAE with stalls last."""
+    evals = [dict(mean_iae=250.0, stalls=0, val_share=0.90, val_worst_dip=0.030),
+             dict(mean_iae=249.0, stalls=0, val_share=0.80, val_worst_dip=0.008),
+             dict(mean_iae=248.0, stalls=1, val_share=0.85, val_worst_dip=0.009),
+             dict(mean_iae=251.0, stalls=0, val_share=float("nan"), val_worst_dip=0.0)]
+
+    def pick(**kw):
+        return min(range(len(evals)), key=lambda k: train.selection_score(evals[k], **kw))
+
+    assert pick(select_on="paper") == 1
+    assert pick(select_on="validation") == 0  # no limit: the highest share
+    assert pick(select_on="validation", max_dip=0.01) == 2  # the best share within 1 %
+    assert pick(select_on="validation", max_dip=0.001) == 0  # none within: the highest share again
+    assert train.selection_score(evals[3], "validation") == np.inf
+
+
 def test_validation_settings_are_checked(tmp_path):
     base = train.load_config(train.DEFAULT_CONFIG)
     for change, msg in ((("select_on", "best"), "train.select_on must be one of"),
                         (("validation_episodes", 0), "needs train.validation_episodes >= 1"),
-                        (("validation_seed", -1), "train.validation_seed must be")):
+                        (("validation_seed", -1), "train.validation_seed must be"),
+                        (("select_max_dip", -0.01), "train.select_max_dip must be a number in \\[0, 1\\]"),
+                        (("select_max_dip", 2.0), "train.select_max_dip must be")):
         cfg = json.loads(json.dumps(base))
         cfg["train"]["select_on"] = "validation"
         cfg["train"][change[0]] = change[1]
@@ -154,6 +175,34 @@ def test_reload_and_evaluate(run_dir):
     assert np.max(np.abs(sb3.predict(obs)[0] - exp.predict(obs)[0])) < 1e-5
     res = train.evaluate_paper_tests(exp, presets=("rig",))
     assert np.isfinite(res["mean_iae"]) and res["mean_iae"] > 0
+
+
+def test_filtered_deceleration_and_log_uniform_loads_reach_training_and_the_exports(tmp_path, smoke):
+    """env.accel_filter and env.load_distribution: the sims draw log-uniform loads, the network is
+    trained behind the filter, and both the exported file and the run's SB3 zip (as evaluate.py
+    loads it) carry the filter, so they act alike on the env's raw observations."""
+    from mrb_gym.rollout import run_suite
+    from mrb_gym.scenarios import PAPER_TESTS
+
+    text = train.DEFAULT_CONFIG.read_text()
+    for key, val in (("accel_filter", "0.25"), ("load_distribution", '"log-uniform"')):
+        text, n = re.subn(rf"^{key} = [^#\n]*", f"{key} = {val} ", text, count=1, flags=re.M)
+        assert n == 1, key
+    cfg_path = tmp_path / "filtered.toml"
+    cfg_path.write_text(text)
+    cfg = train.load_config(cfg_path)
+    env = train.make_env(cfg | {"env": cfg["env"] | {"n_envs": 2}}, seed=0)
+    wrapper = env.venv.venv  # VecNormalize > NormalizedActionVecEnv > DecelFilterVecEnv > sims
+    assert wrapper.accel_filter.beta == 0.25
+    assert wrapper.venv.sim.sampler.load_distribution == "log-uniform"
+    run = train.train(train.parse_args(smoke + ["--config", str(cfg_path), "--out", str(tmp_path), "--seed", "3",
+                                               "--no-tensorboard", "--validation-episodes", "0"]))
+    exp = load_policy(run / "ppo_mrbrake.npz")
+    sb3 = SB3Policy.load(run / "best_model.zip")
+    assert exp.accel_filter == 0.25 and sb3.accel_filter == 0.25
+    test = [PAPER_TESTS["paper-10kg-300rpm"]]
+    a, b = run_suite(exp, test, preset="rig", seed=0)[0], run_suite(sb3, test, preset="rig", seed=0)[0]
+    np.testing.assert_allclose(a.command, b.command, atol=1e-4)
 
 
 def test_same_seed_same_result(run_dir, tmp_path, smoke):

@@ -146,3 +146,60 @@ class ObservationTracker:
         self.prev_speed = speed
         return build_observation(speed, prev, target, last_cmd, current, torque, self.integral,
                                  self.dt, self.i_scale)
+
+
+class DecelFilter:
+    """First-order filter of the observation's deceleration entry, row by row:
+    a_f ← a_f + β (a − a_f), with a_f = a at an episode's first observation.
+
+    The raw entry is one period's difference of a quantized, noisy speed: on the rig preset it
+    scatters by about 8.7 rad/s² around a deceleration of 6-21 rad/s², which hides how hard the
+    wheel decelerates, and that is what the release from full braking must follow
+    (docs/training.md, round 9); β = 0.25 brings the scatter to about 1.7 rad/s² at a lag of
+    (1 − β)/β = 3 periods.  β = 1 is the raw entry.  A policy preprocessing (``agents.exported``'s
+    ``accel_filter``, train.py's ``env.accel_filter``), not part of the env's observation, so the
+    env, the vector env and the rig loop give the same observation to every policy.
+    """
+
+    def __init__(self, beta: float) -> None:
+        if isinstance(beta, bool) or not isinstance(beta, (int, float, np.floating)) or not 0.0 < beta <= 1.0:
+            raise ValueError(f"accel_filter must be a number in (0, 1] (1: no filter), got {beta!r}")
+        self.beta = float(beta)
+        self._f: NDArray | None = None  # (n,) filtered entries, in the observation's scale
+
+    def reset(self) -> None:
+        """Forget every row (the next call starts each row's filter at its observation)."""
+        self._f = None
+
+    def _advance(self, raw: NDArray, start: NDArray | None) -> NDArray:
+        """This call's filtered entries (n,), without storing them."""
+        if self._f is None or self._f.shape != raw.shape:
+            return raw.copy()
+        f = self._f + self.beta * (raw - self._f)
+        if start is not None:
+            f[start] = raw[start]
+        return f
+
+    def __call__(self, obs: NDArray, episode_start: NDArray | None = None) -> NDArray:
+        """A copy of observations (n, 8) with the deceleration entry filtered; rows marked in
+        ``episode_start`` (n,) bool begin again at their own entry."""
+        o = np.array(obs, dtype=np.float64 if np.asarray(obs).dtype == np.float64 else np.float32)
+        if o.ndim != 2 or o.shape[1] != OBS_DIM:
+            raise ValueError(f"accel_filter: observations must have shape (n, {OBS_DIM}), got {np.shape(obs)}")
+        start = None
+        if episode_start is not None:
+            start = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if start.shape != (o.shape[0],):
+                raise ValueError(f"accel_filter: episode_start must have shape ({o.shape[0]},), "
+                                 f"got {np.shape(episode_start)}")
+        self._f = self._advance(o[:, ACCEL].astype(np.float64), start)
+        o[:, ACCEL] = self._f
+        return o
+
+    def terminal(self, row: int, obs: NDArray) -> NDArray:
+        """Row ``row``'s last observation (8,) of an episode that has just ended, filtered as its
+        next call would have filtered it; the state is not changed (SB3's ``terminal_observation``)."""
+        o = np.array(obs, dtype=np.float32)
+        if self._f is not None:
+            o[ACCEL] = self._f[row] + self.beta * (float(o[ACCEL]) - self._f[row])
+        return o
