@@ -543,9 +543,7 @@ def config_stats(rows: list[TrialRow]) -> list[dict[str, Any]]:
 
 def pid_reference(study: Study) -> float:
     """Mean paper-test IAE (rad) of the paper PID under the study's presets (same tests, same metric)."""
-    from baselines.pid import PaperPID
-
-    return train.evaluate_paper_tests(PaperPID(), train.train_presets(study.base_config()))["mean_iae"]
+    return train.evaluate_paper_tests("pid", train.train_presets(study.base_config()))["mean_iae"]
 
 
 def _fmt(v: Any) -> str:

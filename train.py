@@ -352,14 +352,18 @@ def make_env(cfg: dict, seed: int):
 
 def evaluate_paper_tests(policy, presets: tuple[str, ...] = ("paper", "rig"), seed: int = 0) -> dict[str, float]:
     """Charged IAE (rad, ∫|ω − ω_d| dt, a stall charged to the end) of ``policy`` on the paper's six
-    tests under each preset (``mrb_gym.rollout.run_suite``'s seeding), plus the number of stalls."""
+    tests under each preset (``mrb_gym.rollout.run_suite``'s seeding), plus the number of stalls.
+    ``policy`` may be a ``make_policy`` name (``"pid"``): it is then designed for each preset, as
+    evaluate.py designs it (the paper PID at that preset's i_max)."""
+    from mrb_gym.policy import make_policy
     from mrb_gym.rollout import run_suite
     from mrb_gym.scenarios import PAPER_TESTS
 
     out: dict[str, float] = {}
     stalls = 0
     for preset in presets:
-        for tr in run_suite(policy, list(PAPER_TESTS.values()), preset=preset, seed=seed):
+        pol = make_policy(policy, preset)[1] if isinstance(policy, str) else policy
+        for tr in run_suite(pol, list(PAPER_TESTS.values()), preset=preset, seed=seed):
             out[f"{preset}/{tr.scenario}"] = tr.charged_iae
             stalls += int(tr.stalled)
     out["mean_iae"] = float(np.mean([v for k, v in out.items() if "/" in k]))
@@ -551,7 +555,6 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict,
     from stable_baselines3.common.callbacks import BaseCallback
 
     from agents.exported import from_sb3
-    from baselines.pid import PaperPID
 
     class PaperTestEval(BaseCallback):
         def __init__(self) -> None:
@@ -561,7 +564,7 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict,
             self.history: list[dict] = []
             self._next = eval_freq
             # the bar to clear: the paper PID on the same tests, presets and seeds
-            self.pid = evaluate_paper_tests(PaperPID(), train_presets(metadata["config"]))
+            self.pid = evaluate_paper_tests("pid", train_presets(metadata["config"]))
             tr = metadata["config"]["train"]
             self.val_seed, self.select_on = int(tr.get("validation_seed", VALIDATION_SEED)), tr.get("select_on", "paper")
             self.max_dip = float(tr.get("select_max_dip", 1.0))  # fraction of the target

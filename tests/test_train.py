@@ -91,6 +91,18 @@ def test_validation_suite_scores_the_policy_and_can_pick_the_shipped_one(tmp_pat
     assert dip == pytest.approx(best["val_worst_dip"], rel=1e-9)
 
 
+def test_the_runs_pid_reference_is_evaluate_pys(run_dir):
+    """The bar a run records (summary.json's pid_mean_iae) is the paper PID's mean IAE on the six
+    paper tests as evaluate.py computes it for the training preset (one design path, not two)."""
+    import evaluate
+    from mrb_gym.scenarios import PAPER_TESTS
+
+    ev = evaluate.evaluate(["pid"], list(PAPER_TESTS.values()), "rig", "paper", bound=False, progress=False)
+    iae = [r["metrics"]["iae"] for r in ev.results]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert len(iae) == 6 and summary["pid_mean_iae"] == pytest.approx(float(np.mean(iae)), rel=1e-12)
+
+
 def test_selection_rule_with_a_dip_limit():
     """select_on = "validation" with select_max_dip: any evaluation within the dip limit beats any
     outside it, the highest share wins within each group, a NaN share never wins; "paper" ranks by
