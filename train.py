@@ -534,14 +534,16 @@ def selection_score(res: dict, select_on: str = "paper", max_dip: float = 1.0) -
     """The evaluation ``res`` as a score to minimise when picking the shipped checkpoint.
 
     ``"paper"``: the paper-test mean IAE (rad), a stall counted as 10⁴ rad.  ``"validation"``: minus
-    the validation gain share (a NaN share never wins), and an evaluation whose worst validation dip
-    exceeds ``max_dip`` (fraction of the target) ranks below every one within it.
+    the validation gain share (a NaN share never wins); an evaluation that beats the PID (share > 0)
+    with its worst validation dip within ``max_dip`` (fraction of the target) ranks above every other
+    one.  (Without the share > 0 a run's first evaluations, which brake too little to dip, would win.)
     """
     if select_on == "paper":
         return res["mean_iae"] + 1e4 * res["stalls"]
     if not np.isfinite(res["val_share"]):
         return np.inf
-    return -res["val_share"] + (1e6 if res["val_worst_dip"] > max_dip else 0.0)  # shares are far below 1e6
+    feasible = res["val_worst_dip"] <= max_dip and res["val_share"] > 0.0
+    return -res["val_share"] + (0.0 if feasible else 1e6)  # shares are far below 1e6
 
 
 def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict, on_eval=None):

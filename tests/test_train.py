@@ -104,13 +104,15 @@ def test_the_runs_pid_reference_is_evaluate_pys(run_dir):
 
 
 def test_selection_rule_with_a_dip_limit():
-    """select_on = "validation" with select_max_dip: any evaluation within the dip limit beats any
-    outside it, the highest share wins within each group, a NaN share never wins; "paper" ranks by
-    the paper-test IAE with stalls last."""
+    """select_on = "validation" with select_max_dip: an evaluation that beats the PID within the dip
+    limit beats any other, the highest share wins within each group, a NaN share never wins, and a
+    policy worse than the PID is no candidate however small its dips; "paper" ranks by the
+    paper-test IAE with stalls last."""
     evals = [dict(mean_iae=250.0, stalls=0, val_share=0.90, val_worst_dip=0.030),
              dict(mean_iae=249.0, stalls=0, val_share=0.80, val_worst_dip=0.008),
              dict(mean_iae=248.0, stalls=1, val_share=0.85, val_worst_dip=0.009),
-             dict(mean_iae=251.0, stalls=0, val_share=float("nan"), val_worst_dip=0.0)]
+             dict(mean_iae=251.0, stalls=0, val_share=float("nan"), val_worst_dip=0.0),
+             dict(mean_iae=262.0, stalls=0, val_share=-0.05, val_worst_dip=0.001)]  # brakes too little to dip
 
     def pick(**kw):
         return min(range(len(evals)), key=lambda k: train.selection_score(evals[k], **kw))
@@ -118,7 +120,7 @@ def test_selection_rule_with_a_dip_limit():
     assert pick(select_on="paper") == 1
     assert pick(select_on="validation") == 0  # no limit: the highest share
     assert pick(select_on="validation", max_dip=0.01) == 2  # the best share within 1 %
-    assert pick(select_on="validation", max_dip=0.001) == 0  # none within: the highest share again
+    assert pick(select_on="validation", max_dip=0.005) == 0  # none that beats the PID within: the highest share
     assert train.selection_score(evals[3], "validation") == np.inf
 
 
