@@ -28,7 +28,6 @@ from baselines.tuned import analysis_rows, format_analysis
 from mrb_gym import metrics, presets, rollout, targets
 from mrb_gym import policy as policy_mod
 from mrb_gym import scenarios as scenario_lookup
-from mrb_gym.bounds import time_optimal
 from mrb_gym.plant.params import PlantParams
 from mrb_gym.scenarios import PAPER_TABLES, Scenario
 from mrb_gym.validation import OneLineParser, check_inside, check_int, check_output_file, check_writable
@@ -189,11 +188,8 @@ def evaluate(policy_specs: Sequence[str] | None, scenarios: list[Scenario], pres
             ev.results.append({"policy": lbl, "scenario": sc.name, "stalled": bool(tr.terminated),
                                "metrics": metrics.trace_metrics(tr, ref, duration=sc.duration)})
     if bound:
-        for sc in tqdm(scenarios, desc="bounds", unit="sc", disable=not progress, file=sys.stderr):
-            try:
-                ev.bounds[sc.name] = time_optimal(sc, params)
-            except ValueError as e:
-                ev.bounds[sc.name] = str(e)
+        ev.bounds = targets.suite_bounds(tqdm(scenarios, desc="bounds", unit="sc", disable=not progress,
+                                              file=sys.stderr), params)
         iae = {lbl: {r["scenario"]: r["metrics"]["iae"] for r in ev.results if r["policy"] == lbl} for lbl in pols}
         ev.gain = targets.suite_gain_shares(iae, scenarios, params, ev.bounds, seed=seed, dt=DT)
     return ev

@@ -376,22 +376,16 @@ def validation_references(presets: tuple[str, ...], seed: int, episodes: int) ->
     sampler's distribution, loads 5-20 kg included), the paper PID's charged IAE on each (rad) and
     the time-optimal bound of each (an error string where full current cannot hold the target), in
     the form ``targets.suite_gain_shares`` takes, so the share is evaluate.py's."""
-    from mrb_gym.bounds import time_optimal
     from mrb_gym.policy import make_policy
     from mrb_gym.rollout import run_suite
     from mrb_gym.scenarios import resolve_suite
+    from mrb_gym.targets import suite_bounds
 
     scs = resolve_suite("random", seed=seed, episodes=episodes)
     refs = {}
     for preset in presets:
-        bounds: dict = {}
-        for sc in scs:
-            try:
-                bounds[sc.name] = time_optimal(sc, preset)
-            except ValueError as e:
-                bounds[sc.name] = str(e)
         pid = make_policy("pid", preset)[1]  # the reference evaluate.py's share uses
-        refs[preset] = {"scenarios": scs, "bounds": bounds,
+        refs[preset] = {"scenarios": scs, "bounds": suite_bounds(scs, preset),
                         "pid": {sc.name: tr.charged_iae for sc, tr in zip(scs, run_suite(pid, scs, preset=preset, seed=seed))}}
     return refs
 

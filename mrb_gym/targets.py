@@ -102,6 +102,19 @@ def paper_test_rows(policy, preset: str) -> list[TestRow]:
     return rows
 
 
+def suite_bounds(scenarios, preset) -> dict:
+    """scenario name -> its ``mrb_gym.bounds.time_optimal`` result, or the error string where there
+    is no bound (full current cannot hold the target, a multi-step profile): what
+    ``suite_gain_shares`` takes as ``bounds``."""
+    out: dict = {}
+    for sc in scenarios:
+        try:
+            out[sc.name] = time_optimal(sc, preset)
+        except ValueError as e:
+            out[sc.name] = str(e)
+    return out
+
+
 def suite_gain_shares(iae: dict[str, dict[str, float]], scenarios, preset, bounds: dict, seed: int = 0,
                       dt: float = 0.01) -> dict[str, float | None]:
     """Per policy, the share of the achievable gain averaged over a suite (``metrics.mean_gain_share``).
