@@ -97,24 +97,34 @@ def _pid():
     return make_policy("pid", "rig", dt=1 / RATE)[1]
 
 
-def test_the_simulated_rig_runs_the_real_loop_like_the_env(tmp_path):
+def _lowdip():
+    from agents.exported import PRETRAINED, load_policy
+
+    return load_policy(PRETRAINED["rig"].with_name("ppo_mrbrake_rig_lowdip.npz"))
+
+
+@pytest.mark.parametrize("make,ideal", [(_pid, True), (_lowdip, False)], ids=["pid", "filtered-ppo"])
+def test_the_simulated_rig_runs_the_real_loop_like_the_env(tmp_path, make, ideal):
     """The loop on the in-process rig (emulator plant and firmware, default map, virtual clock):
-    every tick on time, and the PID's speed and torque as the env's roll-out of the same test."""
+    every tick on time, and the speed and torque as the env's roll-out of the same test, for the
+    PID and for a policy that keeps state of its own (the filtered deceleration of the low-dip file).
+    That policy's hold answers the sensor noise (its RMS speed moves by 0.4-0.8 % between ideal and
+    noisy sensors, the PID's by 0.05 %), so it runs with the rig's sensor noise, as the env does."""
     from hw_adapter.log import compare, control_rows
     from hw_adapter.simrig import SimRig
     from mrb_gym.metrics import paper_rms
     from mrb_gym.rollout import run as sim_run
 
-    rig = SimRig(preset="rig", scenario="paper-10kg-300rpm", seed=0, ideal_sensors=True)
+    rig = SimRig(preset="rig", scenario="paper-10kg-300rpm", seed=0, ideal_sensors=ideal)
     rig.connect()
-    res, cols = _run(tmp_path, rig, _pid(), rig.clock, duration=20.0, scenario="paper-10kg-300rpm",
+    res, cols = _run(tmp_path, rig, make(), rig.clock, duration=20.0, scenario="paper-10kg-300rpm",
                      limits=Limits(i_max=rig.emu.i_max))
     assert res.outcome == "ok" and res.ticks == 2000 and res.safe_stop_acked
     ok = control_rows(cols)
     assert ok.sum() == 2000 and not cols["missed"][ok].any()
     # the tick's write was acknowledged a wake-up, a read and a write after the deadline
     assert np.allclose(cols["latency_ms"][ok], 0.05 + 0.2 + 0.2)
-    tr = sim_run(_pid(), PAPER_TESTS["paper-10kg-300rpm"], preset="rig", seed=0, dt=1 / RATE)
+    tr = sim_run(make(), PAPER_TESTS["paper-10kg-300rpm"], preset="rig", seed=0, dt=1 / RATE)
     c = compare(paper_rms(cols["t"][ok], cols["speed"][ok], cols["torque"][ok], cols["target"][ok]),
                 paper_rms(tr.t, tr.speed_measured, tr.torque_measured, tr.target))
     assert abs(c["dev_speed_pct"]) < 0.5 and abs(c["dev_torque_pct"]) < 3.0, c
