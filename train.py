@@ -189,7 +189,7 @@ def _check_entry(sec: str, k: str, v: Any, like: Any, source: str) -> None:
 def check_config(cfg: dict, source: str = "config") -> None:
     """Keys (unknown ones named, with the nearest valid key), types (those of the default
     config) and ranges (``RANGES``) of a resolved config; ValueError with one line."""
-    from mrb_gym.scenarios import LOAD_DISTRIBUTIONS
+    from mrb_gym.scenarios import RandomScenarioSampler
     from mrb_gym.validation import check_int, check_keys, check_number
 
     default = load_config(DEFAULT_CONFIG)
@@ -210,8 +210,10 @@ def check_config(cfg: dict, source: str = "config") -> None:
     if "accel_filter" in env:
         check_number("env.accel_filter", env["accel_filter"], 0.0, 1.0, lo_open=True)
     dist = env.get("load_distribution", "uniform")
-    if dist not in LOAD_DISTRIBUTIONS:
-        raise ValueError(f"env.load_distribution must be one of {list(LOAD_DISTRIBUTIONS)}, got {dist!r}")
+    try:  # the sampler's own check, named as the config's key
+        RandomScenarioSampler(load_distribution=dist)
+    except ValueError as e:
+        raise ValueError(f"env.{e}") from None
     if dist != "uniform" and env["scenario"] != "random":
         raise ValueError(f"env.load_distribution = {dist!r} applies to scenario = 'random' only, "
                          f"not {env['scenario']!r}")
@@ -337,8 +339,9 @@ def make_env(cfg: dict, seed: int):
                              noise=bool(e["noise"]), reward=reward, sampler=sampler)
             for k, pr in enumerate(presets)]
     venv = subs[0] if len(subs) == 1 else ConcatVecEnv(subs)
-    if accel_filter(cfg) < 1.0:  # the policy's preprocessing, exported with it (agents.exported)
-        venv = DecelFilterVecEnv(venv, accel_filter(cfg))
+    beta = accel_filter(cfg)
+    if beta < 1.0:  # the policy's preprocessing, exported with it (agents.exported)
+        venv = DecelFilterVecEnv(venv, beta)
     # the network's [-1, 1] spans the driver's 0..i_max plus a margin at each end, which the
     # driver clips: full braking (and off) are then whole regions of the action, not one edge
     # that the Gaussian's deterministic mean must reach exactly (without it the mean braked at 6.5-7.8 A)

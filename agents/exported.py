@@ -121,10 +121,14 @@ class ExportedPolicy:
         self._inv_std = np.tile(1.0 / np.sqrt(self.obs_var + self.obs_epsilon), self.frame_stack)
         self.scaling, self.metadata, self.name = scaling, metadata or {}, name
         self._filter = ob.DecelFilter(accel_filter)  # raises naming a bad β
-        self.accel_filter = self._filter.beta
         if self.accel_filter < 1.0 and self.obs_mean.size != ob.OBS_DIM:
             raise ValueError(f"accel_filter applies to the rig's {ob.OBS_DIM}-entry observation, "
                              f"not to {self.obs_mean.size} entries")
+
+    @property
+    def accel_filter(self) -> float:
+        """β of the deceleration filter (1: the raw entry)."""
+        return self._filter.beta
 
     def reset(self) -> None:
         """Forget the stacked observations and the filtered deceleration (a stateless policy has none)."""

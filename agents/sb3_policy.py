@@ -257,7 +257,6 @@ class SB3Policy:
         self.scaling = (scaling or ActionScaling()) if self.normalized else None
         self.algo = type(model).__name__
         self._filter = ob.DecelFilter(accel_filter)
-        self.accel_filter = self._filter.beta
 
     @staticmethod
     def check_spaces(model: Any, where: str) -> None:
@@ -268,6 +267,11 @@ class SB3Policy:
             hint = "; a road model scores with --suite road" if is_road_model(model) else ""
             raise ValueError(f"{where}: trained on observations of shape {shape}; "
                              f"MR-brake observations have shape ({ob.OBS_DIM},){hint}")
+
+    @property
+    def accel_filter(self) -> float:
+        """β of the deceleration filter the model was trained behind (1: the raw entry)."""
+        return self._filter.beta
 
     def reset(self) -> None:
         """Forget the filtered deceleration (an MLP is otherwise stateless)."""
