@@ -5,6 +5,8 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import pickle
+import secrets
 import signal
 import socket
 import subprocess
@@ -130,8 +132,23 @@ def _trial_states(study_dir: Path) -> dict[str, str]:
     return states
 
 
-# Ray on loopback only (its "local" mode; by default it listens on the machine's network address)
-LOCAL_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
+def _proposed(study_dir: Path) -> int:
+    """How many trials the searcher had proposed at its newest save (0 before its first)."""
+    from ray.tune.search import SearchGenerator
+
+    counts = [0]
+    for f in study_dir.glob(SearchGenerator.CKPT_FILE_TMPL.format("*")):
+        try:
+            counts.append(pickle.loads(f.read_bytes())["counter"])
+        except (OSError, EOFError, pickle.UnpicklingError):  # being replaced
+            continue
+    return max(counts)
+
+
+# Ray on loopback only (its "local" mode; by default it listens on the machine's network address), with a
+# cluster token as docs/sweep.md asks (Ray 2.61's `ray start` refuses to start a head without one; older Rays
+# ignore the variable); the head and the driver share it
+LOCAL_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_AUTH_TOKEN": secrets.token_hex(32),
              "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
 
 
@@ -180,6 +197,19 @@ def _driver(sweep_file: Path, *flags: str, state_every_s: float | None = None) -
 
 
 @needs_ray
+@pytest.mark.timeout(300)
+def test_a_driver_without_the_cluster_token_is_told_so(tmp_path, ray_head):
+    f = tiny(tmp_path, "notoken", "[space.ppo]\nlearning_rate = { loguniform = [1e-5, 1e-3] }\n")
+    kw = _driver(f, "--address", ray_head)
+    kw["env"] = kw["env"] | {"RAY_AUTH_TOKEN": "0" * 64, "HOME": str(tmp_path)}  # a wrong token, no ~/.ray
+    res = subprocess.run(**kw, capture_output=True, check=False, timeout=240)
+    assert res.returncode == 2, res.stdout[-2000:] + res.stderr[-2000:]
+    err = res.stderr.strip().splitlines()[-1]
+    assert err.startswith(f"train.py: error: cannot join the Ray cluster at {ray_head}") and "token" in err.lower()
+    assert not sweep.load_study(f).dir.exists() or not any(sweep.load_study(f).dir.glob("experiment_state-*"))
+
+
+@needs_ray
 @pytest.mark.timeout(900)
 @pytest.mark.parametrize("stale", [False, True], ids=["consistent", "searcher-one-save-behind"])
 def test_study_is_killed_resumed_and_reports(tmp_path, ray_head, stale):
@@ -198,7 +228,9 @@ def test_study_is_killed_resumed_and_reports(tmp_path, ray_head, stale):
     try:
         while time.monotonic() - t0 < 600 and proc.poll() is None:
             states = _trial_states(study.dir)
-            if sorted(states.values()) == ["RUNNING", "TERMINATED"]:
+            # "consistent": the searcher's save that follows the trial list's has the running trial in it
+            # too (on a loaded machine the kill can otherwise land between the two writes)
+            if sorted(states.values()) == ["RUNNING", "TERMINATED"] and (stale or _proposed(study.dir) == 2):
                 break
             if list(states.values()) == ["RUNNING"] and not early:
                 saved = [p for p in study.dir.glob("search*state-*") if p.stat().st_size > 0]
