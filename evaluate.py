@@ -36,6 +36,7 @@ ROOT = Path(__file__).resolve().parent
 PRETRAINED_GLOB = "agents/pretrained/*.npz"
 BUILTIN = ("pid", "pid-tuned")
 DT = 0.01  # s, control period of every roll-out (the env's default)
+EPISODES = 10  # scenarios of the random suite by default
 
 
 class EvalError(Exception):
@@ -82,8 +83,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "statistics found beside it, docs/clients.md) (repeatable); default: pid, pid-tuned and pretrained")
     ap.add_argument("--suite", default="paper", help="paper (the six tests), random, road (docs/road.md), or a scenario JSON file")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random suite and of the sensor noise")
-    ap.add_argument("--episodes", type=int, default=10, help="scenarios in the random suite")
-    ap.add_argument("--preset", default="paper", help="paper, rig, or a plant parameter .json file")
+    ap.add_argument("--episodes", type=int, default=None, help=f"scenarios in the random suite (default {EPISODES})")
+    ap.add_argument("--preset", default=None,
+                    help="paper, rig, or a plant parameter .json file (default paper); with --suite road: vehicle or "
+                         "rig (default vehicle)")
     ap.add_argument("--json", metavar="PATH", help="write the results as JSON (its directory is created if missing)")
     ap.add_argument("--plots", metavar="DIR", default="plots", help="directory for the PNG plots (default plots/)")
     ap.add_argument("--no-plots", action="store_true", help="write no plots")
@@ -102,9 +105,16 @@ def resolve_suite(spec: str, seed: int, episodes: int) -> list[Scenario]:
 
 
 def check_inputs(a: argparse.Namespace) -> None:
-    """The flags that need no roll-out, checked before any: counts, seed, output paths."""
+    """The flags that need no roll-out, checked before any: counts, seed, output paths; fills in the defaults
+    that depend on the suite (``--preset``, ``--episodes``)."""
     try:
         check_int("--seed", a.seed, 0)
+        if a.episodes is not None and a.suite != "random":  # silently ignored, a user would read the wrong suite
+            raise ValueError(f"--episodes applies to --suite random only (this is --suite {a.suite})")
+        if a.preset is None:
+            a.preset = "vehicle" if a.suite == "road" else "paper"
+        if a.episodes is None:
+            a.episodes = EPISODES
         if a.json:
             check_output_file(a.json, "--json")
         if not a.no_plots:

@@ -275,8 +275,6 @@ def write_plots(ev: RoadEvaluation, directory: Path) -> list[Path]:
 def main(policies: Sequence[str] | None, preset: str, seed: int, json_path: str | None, plots: str | None) -> int:
     """``evaluate.py --suite road``: tables on stdout, optional JSON and plots; errors are one line, exit 2."""
     try:
-        if preset == "paper":  # evaluate.py's default preset: the road's default is the vehicle
-            preset = "vehicle"
         ev = run_suite(policies, preset, seed, progress=True)
         print(format_tables(ev))
         if json_path:
