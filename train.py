@@ -108,6 +108,7 @@ RANGES: dict[tuple[str, str], tuple[str | None, int | float, int | float | None]
     ("train", "validation_episodes"): ("--validation-episodes", 0, 1000),
     ("train", "validation_seed"): (None, 0, None),
     ("train", "select_max_dip"): (None, 0.0, 1.0),
+    ("train", "policy_ema"): (None, 0.0, 0.9999),
     ("ppo", "n_steps"): (None, 1, None),
     ("ppo", "batch_size"): (None, 2, None),
     ("ppo", "n_epochs"): (None, 1, None),
@@ -126,7 +127,7 @@ RANGES: dict[tuple[str, str], tuple[str | None, int | float, int | float | None]
 #: Keys of the default config that the code reads with a default of its own.
 _OPTIONAL = {"dagger_rounds", "explore_std", "hold_weight", "round_epochs", "teacher_params",
              "freeze_obs_after_bc", "warm_start", "validation_episodes", "validation_seed", "select_on",
-             "accel_filter", "load_distribution", "select_max_dip"}
+             "accel_filter", "load_distribution", "select_max_dip", "policy_ema"}
 #: ``train.select_on``: what picks the shipped checkpoint (``make_eval_callback``).
 SELECT_ON = ("paper", "validation")
 #: Keys that take a number or a ``"lin_<number>"`` schedule (``schedule``).
@@ -543,14 +544,17 @@ def selection_score(res: dict, select_on: str = "paper", max_dip: float = 1.0) -
     return -res["val_share"] + (0.0 if feasible else 1e6)  # shares are far below 1e6
 
 
-def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict, on_eval=None):
+def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict, on_eval=None, average=None):
     """Every ``eval_freq`` env steps: export the actor, run the paper tests (and, with
     ``train.validation_episodes``, the validation suite), keep the best: the lowest paper-test mean
     IAE, or with ``train.select_on = "validation"`` the highest validation gain share (among the
     evaluations whose worst validation dip is within ``train.select_max_dip``, if any are).
 
     ``on_eval(result, improved)``, if given, is called after each evaluation's files are written
-    (the sweep reports to Ray Tune through it)."""
+    (the sweep reports to Ray Tune through it).  ``average`` (an ``agents.averaging.PolicyAverage``):
+    the averaged weights are judged and, if kept, saved and exported instead of the raw ones."""
+    from contextlib import nullcontext
+
     from stable_baselines3.common.callbacks import BaseCallback
 
     from agents.exported import from_sb3
@@ -577,6 +581,10 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict,
             return True
 
         def evaluate(self) -> None:
+            with nullcontext() if average is None else average.applied(self.model.policy):
+                self._evaluate()
+
+        def _evaluate(self) -> None:
             # the exported numpy policy is what ships, so it is what gets judged (and it is faster)
             pol = from_sb3(self.model, train_env, train_env.venv.scaling, metadata, accel_filter=accel_filter(metadata["config"]))
             res = evaluate_paper_tests(pol, train_presets(metadata["config"]))
@@ -634,6 +642,8 @@ def plot_learning_curve(curves: dict[str, list[dict]], pid: dict, path: Path, ym
 
 def train(args: Args, on_eval=None) -> Path:
     """Run one training; returns the run directory (``on_eval``: see ``make_eval_callback``)."""
+    from contextlib import nullcontext
+
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
@@ -681,9 +691,15 @@ def train(args: Args, on_eval=None) -> Path:
 
         env.obs_rms = frozen_running_mean_std(env.obs_rms)
     callbacks = []
+    average = None
+    if float(cfg["train"].get("policy_ema", 0.0)) > 0:
+        from agents.averaging import PolicyAverage, average_callback
+
+        average = PolicyAverage(model.policy, float(cfg["train"]["policy_ema"]))
+        callbacks.append(average_callback(average))
     evalcb = None
     if int(cfg["train"]["eval_freq"]) > 0:
-        evalcb = make_eval_callback(run_dir, env, int(cfg["train"]["eval_freq"]), metadata, on_eval)
+        evalcb = make_eval_callback(run_dir, env, int(cfg["train"]["eval_freq"]), metadata, on_eval, average)
         callbacks.append(evalcb)
     if int(cfg["train"]["checkpoint_freq"]) > 0:
         callbacks.append(CheckpointCallback(max(int(cfg["train"]["checkpoint_freq"]) // n_envs, 1),
@@ -704,12 +720,15 @@ def train(args: Args, on_eval=None) -> Path:
     model.learn(total - warm, callback=CallbackList(callbacks), progress_bar=args.progress_bar,
                 tb_log_name="ppo", reset_num_timesteps=not warm)
     wall = time.perf_counter() - t0
-    model.save(run_dir / "model.zip")
+    model.save(run_dir / "model.zip")  # the raw weights (the ones that learn on, if training goes on)
     env.save(str(run_dir / "vecnormalize.pkl"))
+    if average is not None:
+        average.sync(model)  # the last update came after the last rollout
     if evalcb is not None:
         evalcb.evaluate()  # the final model competes for "best" too
     else:
-        from_sb3(model, env, env.venv.scaling, metadata, accel_filter=accel_filter(cfg)).save(run_dir / "ppo_mrbrake.npz")
+        with nullcontext() if average is None else average.applied(model.policy):
+            from_sb3(model, env, env.venv.scaling, metadata, accel_filter=accel_filter(cfg)).save(run_dir / "ppo_mrbrake.npz")
     summary = {"wall_time_s": wall, "total_timesteps": int(model.num_timesteps),
                "steps_per_s": model.num_timesteps / wall,
                "best_mean_iae": None if evalcb is None else evalcb.best_res.get("mean_iae"),
