@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import time
 import tomllib
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +27,10 @@ ROAD_RANGES = {("env", "n_envs"): (1, 4096), ("env", "max_episode_steps"): (1, 3
                ("ppo", "n_steps"): (1, None), ("ppo", "batch_size"): (1, None),
                ("ppo", "n_epochs"): (1, None), ("ppo", "learning_rate"): (0.0, None), ("ppo", "gamma"): (0.0, 1.0),
                ("ppo", "gae_lambda"): (0.0, 1.0), ("train", "total_timesteps"): (1, None),
-               ("train", "wall_budget_s"): (0.0, None), ("train", "eval_freq"): (1, None)}
-_OPTIONAL = {("env", "frame_stack"), ("env", "low_start_share")}  # older road configs: one frame, no low starts
+               ("train", "wall_budget_s"): (0.0, None), ("train", "eval_freq"): (1, None),
+               ("train", "policy_ema"): (0.0, 0.9999)}
+#: older road configs: one frame, no low starts, no weight average
+_OPTIONAL = {("env", "frame_stack"), ("env", "low_start_share"), ("train", "policy_ema")}
 
 
 def is_road_config(path: "str | Path") -> bool:
@@ -147,6 +150,12 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
                                    activation_fn=act, log_std_init=float(pol["log_std_init"])), **cfg["ppo"])
     tr = cfg["train"]
     budget = float(tr["wall_budget_s"])
+    callbacks, average = [], None
+    if float(tr.get("policy_ema", 0.0)) > 0:  # judge and ship an average of the weights (agents/averaging.py)
+        from agents.averaging import PolicyAverage, average_callback
+
+        average = PolicyAverage(model.policy, float(tr["policy_ema"]))
+        callbacks.append(average_callback(average))
     t0 = time.perf_counter()
 
     class SuiteEval(BaseCallback):
@@ -163,6 +172,10 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
             return time.perf_counter() - t0 < budget
 
         def evaluate(self) -> None:
+            with nullcontext() if average is None else average.applied(self.model.policy):
+                self._evaluate()
+
+        def _evaluate(self) -> None:
             exp = from_sb3(self.model, norm, norm.venv.scaling, metadata, frame_stack=k)
             res = suite_score(exp, preset)
             res.update(timesteps=int(self.num_timesteps), wall_s=time.perf_counter() - t0)
@@ -176,8 +189,10 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
             (run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
 
     cb = SuiteEval()
-    model.learn(int(tr["total_timesteps"]), callback=cb, progress_bar=progress_bar)
+    model.learn(int(tr["total_timesteps"]), callback=[*callbacks, cb], progress_bar=progress_bar)
     wall = time.perf_counter() - t0
+    if average is not None:
+        average.sync(model)  # an update after the last rollout
     cb.evaluate()  # the final model competes for "best" too
     model.save(run_dir / "model.zip")
     norm.save(str(run_dir / "vecnormalize.pkl"))

@@ -106,3 +106,28 @@ def test_a_run_with_policy_ema_ships_the_average(tmp_path):
     a = run_suite(load_policy(plain / "ppo_mrbrake.npz"), test, preset="rig", seed=0)[0]
     b = run_suite(raw, test, preset="rig", seed=0)[0]
     np.testing.assert_allclose(a.command, b.command, atol=1e-4)  # training itself is unchanged by the average
+
+
+def test_a_road_run_with_policy_ema_ships_the_average(tmp_path):
+    """configs/ppo_road.toml takes the same key: the road export is the averaged actor, model.zip the raw one."""
+    from stable_baselines3 import PPO
+
+    text = (train.DEFAULT_CONFIG.parent / "ppo_road.toml").read_text()
+    for key, val in (("n_envs", "4"), ("n_steps", "64"), ("batch_size", "128"), ("eval_freq", "100000"),
+                     ("policy_ema", "0.9")):
+        text, n = re.subn(rf"^{key} = [^#\n]*", f"{key} = {val} ", text, count=1, flags=re.M)
+        assert n == 1, key
+    cfg = tmp_path / "road.toml"
+    cfg.write_text(text)
+    train.main(["--config", str(cfg), "--total-timesteps", "768", "--out", str(tmp_path), "--seed", "2",
+                "--no-progress-bar"])
+    run = tmp_path / "ppo_road-vehicle_s2"
+    pol = load_policy(run / "road_vehicle.npz")  # only the final evaluation: 3 updates averaged
+    raw = PPO.load(run / "model.zip", device="cpu").policy.action_net.weight.detach().numpy()
+    best = PPO.load(run / "best_model.zip", device="cpu").policy.action_net.weight.detach().numpy()
+    assert pol.weights[-1][0].shape == raw.shape and not np.allclose(pol.weights[-1][0], raw)
+    np.testing.assert_allclose(pol.weights[-1][0], best, rtol=1e-6)  # the best zip holds the same average
+    bad = text.replace("policy_ema = 0.9 ", "policy_ema = 1.5 ")
+    cfg.write_text(bad)
+    with pytest.raises(SystemExit):
+        train.main(["--config", str(cfg), "--out", str(tmp_path / "bad"), "--no-progress-bar"])
