@@ -92,6 +92,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
     import torch
 
+    from mrb_gym.validation import check_output_file
+
     from . import exported
     from .sb3_policy import SB3Policy, is_road_model, load_model, road_parts
 
@@ -101,6 +103,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(f"--samples must be >= 1, got {a.samples}")
         if not (a.tolerance > 0):
             raise ValueError(f"--tolerance must be > 0 A, got {a.tolerance}")
+        check_output_file(a.out, "--out")  # before the model is read: a bad path costs nothing
         vn = None if a.vecnormalize == "none" else a.vecnormalize
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", UserWarning)

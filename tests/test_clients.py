@@ -209,6 +209,11 @@ def test_malformed_and_foreign_zips_exit_2_with_one_line(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("python -m agents.export: error:"), err
     assert not (tmp_path / "x.npz").exists()
+    # an --out that cannot be written is named before the model is read
+    for out, words in ((tmp_path, "it is a directory"), (pendulum / "y.npz", "cannot write --out")):
+        assert export.main([str(pendulum), "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and words in err[0] and "observations" not in err[0], err
 
 
 def test_export_parity_failure_exits_1_and_removes_the_file(zoo_sac, tmp_path, capsys):
