@@ -553,10 +553,9 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict,
     ``on_eval(result, improved)``, if given, is called after each evaluation's files are written
     (the sweep reports to Ray Tune through it).  ``average`` (an ``agents.averaging.PolicyAverage``):
     the averaged weights are judged and, if kept, saved and exported instead of the raw ones."""
-    from contextlib import nullcontext
-
     from stable_baselines3.common.callbacks import BaseCallback
 
+    from agents.averaging import averaged
     from agents.exported import from_sb3
 
     class PaperTestEval(BaseCallback):
@@ -581,7 +580,7 @@ def make_eval_callback(run_dir: Path, train_env, eval_freq: int, metadata: dict,
             return True
 
         def evaluate(self) -> None:
-            with nullcontext() if average is None else average.applied(self.model.policy):
+            with averaged(average, self.model.policy):
                 self._evaluate()
 
         def _evaluate(self) -> None:
@@ -642,13 +641,12 @@ def plot_learning_curve(curves: dict[str, list[dict]], pid: dict, path: Path, ym
 
 def train(args: Args, on_eval=None) -> Path:
     """Run one training; returns the run directory (``on_eval``: see ``make_eval_callback``)."""
-    from contextlib import nullcontext
-
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.utils import set_random_seed
 
+    from agents.averaging import PolicyAverage, average_callback, averaged
     from agents.exported import from_sb3
 
     torch.set_num_threads(1)  # 2 shared cores; also part of run-to-run reproducibility
@@ -693,8 +691,6 @@ def train(args: Args, on_eval=None) -> Path:
     callbacks = []
     average = None
     if float(cfg["train"].get("policy_ema", 0.0)) > 0:
-        from agents.averaging import PolicyAverage, average_callback
-
         average = PolicyAverage(model.policy, float(cfg["train"]["policy_ema"]))
         callbacks.append(average_callback(average))
     evalcb = None
@@ -727,7 +723,7 @@ def train(args: Args, on_eval=None) -> Path:
     if evalcb is not None:
         evalcb.evaluate()  # the final model competes for "best" too
     else:
-        with nullcontext() if average is None else average.applied(model.policy):
+        with averaged(average, model.policy):
             from_sb3(model, env, env.venv.scaling, metadata, accel_filter=accel_filter(cfg)).save(run_dir / "ppo_mrbrake.npz")
     summary = {"wall_time_s": wall, "total_timesteps": int(model.num_timesteps),
                "steps_per_s": model.num_timesteps / wall,

@@ -12,8 +12,8 @@ average of a short run.
 """
 from __future__ import annotations
 
-from contextlib import contextmanager
-from typing import Any, Iterator
+from contextlib import contextmanager, nullcontext
+from typing import Any, ContextManager, Iterator
 
 
 class PolicyAverage:
@@ -58,6 +58,11 @@ class PolicyAverage:
             yield module
         finally:
             module.load_state_dict(own, strict=False)
+
+
+def averaged(average: PolicyAverage | None, module: Any) -> ContextManager[Any]:
+    """``average.applied(module)``, or ``module`` as it is when there is no average (``policy_ema = 0``)."""
+    return nullcontext(module) if average is None else average.applied(module)
 
 
 def average_callback(avg: PolicyAverage):

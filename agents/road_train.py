@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import time
 import tomllib
-from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -125,6 +124,7 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import set_random_seed
 
+    from agents.averaging import PolicyAverage, average_callback, averaged
     from agents.exported import from_sb3
 
     torch.set_num_threads(1)
@@ -152,8 +152,6 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
     budget = float(tr["wall_budget_s"])
     callbacks, average = [], None
     if float(tr.get("policy_ema", 0.0)) > 0:  # judge and ship an average of the weights (agents/averaging.py)
-        from agents.averaging import PolicyAverage, average_callback
-
         average = PolicyAverage(model.policy, float(tr["policy_ema"]))
         callbacks.append(average_callback(average))
     t0 = time.perf_counter()
@@ -172,7 +170,7 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
             return time.perf_counter() - t0 < budget
 
         def evaluate(self) -> None:
-            with nullcontext() if average is None else average.applied(self.model.policy):
+            with averaged(average, self.model.policy):
                 self._evaluate()
 
         def _evaluate(self) -> None:
