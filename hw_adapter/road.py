@@ -68,6 +68,10 @@ class RoadPlant:
         self.preset = road_preset(preset, dt)
         self.scenario = scenario if isinstance(scenario, RoadScenario) else road_scenario(scenario, self.preset)
         self.sim = RoadSim(1, preset=self.preset, surface=self.scenario, noise=noise, scalar=True)
+        # one step now loads the compiled plant kernels (0.4-1 s at their first call in a process),
+        # so the emulator's first served tick is on time; reset() starts the stop afresh
+        self.sim.reset(np.random.default_rng(0))
+        self.sim.step(np.zeros(1), np.random.default_rng(0))
         self.i_max = self.sim.i_max  # A
         self.params = self.preset.brake  # the brake's PlantParams (its sensors' torque arm, i_max)
         self.torque_arm = float(self.params.sensors.torque_arm)  # m

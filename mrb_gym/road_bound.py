@@ -20,10 +20,12 @@ is the best of these over the switching time t1 (each t1 gives a valid bound).
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .plant import dynamics as D
 from .plant.params import GRAVITY
@@ -38,10 +40,12 @@ class StopBound:
     time: float  # s, the ideal stop's duration (to v_stop)
 
 
-def _coeffs(mu_peak: float, v: VehicleParams) -> tuple[float, float]:
-    f = mu_peak + float(v.rolling_resistance)
-    den = 1.0 - f * float(v.load_transfer)
-    return f * GRAVITY / den, float(v.drag_coefficient) / (float(v.mass) * den)
+def _coeffs(mu_peak, v: VehicleParams) -> tuple:
+    """(A m/s², B 1/m) of the ideal deceleration A + B v² at peak friction ``mu_peak`` (floats, or
+    arrays broadcasting with ``v``'s fields)."""
+    f = mu_peak + v.rolling_resistance
+    den = 1.0 - f * v.load_transfer
+    return f * GRAVITY / den, v.drag_coefficient / (v.mass * den)
 
 
 def _segment(e0: float, a: float, b: float, length: float, e_stop: float) -> tuple[float, float, bool]:
@@ -164,49 +168,61 @@ def segment_coefficients(scenarios, vehicle: VehicleParams, n_seg: int) -> tuple
     ``vehicle`` fields may be arrays of shape (n,), one row per scenario."""
     n = len(scenarios)
     start = np.full((n_seg, n), np.inf)
-    a, b = np.zeros((n_seg, n)), np.zeros((n_seg, n))
+    mu = np.zeros((n_seg, n))
     for j, sc in enumerate(scenarios):
         segs = sc.segments()
         if len(segs) > n_seg:
             raise ValueError(f"road scenario {sc.name!r} has {len(segs)} surfaces; at most {n_seg} supported")
-        vj = VehicleParams(**{f: (getattr(vehicle, f)[j] if isinstance(getattr(vehicle, f), np.ndarray)
-                                  else getattr(vehicle, f)) for f in vehicle.__dataclass_fields__})
         for k in range(n_seg):
             s0, name = segs[min(k, len(segs) - 1)]
             if k < len(segs):
                 start[k, j] = s0
-            a[k, j], b[k, j] = _coeffs(surface(name).peak()[1], vj)
+            mu[k, j] = _peak_mu(name)
     start[0] = 0.0
-    return start, a, b
+    a, b = _coeffs(mu, vehicle)  # the vehicle's fields broadcast over the rows (n,)
+    return start, np.broadcast_to(a, mu.shape).copy(), np.broadcast_to(b, mu.shape).copy()
+
+
+@functools.lru_cache(maxsize=None)
+def _peak_mu(name: str) -> float:
+    """-, peak friction of the named surface (a reset computes it for every row it starts)."""
+    return float(surface(name).peak()[1])
 
 
 def stop_position(v, x, start, a, b, v_stop: float):
-    """m, ideal stop position from speeds ``v`` (n,) m/s at positions ``x`` (n,) m: the vectorized
-    ``ideal_from`` over ``segment_coefficients``' arrays."""
-    v = np.asarray(v, dtype=float)
-    e = 0.5 * v * v
-    es = 0.5 * v_stop * v_stop
-    pos = np.asarray(x, dtype=float).copy()
-    out = np.where(v <= v_stop, pos, np.nan)
+    """m, ideal stop position from speeds ``v`` (n,) m/s at positions ``x`` (n,) m: ``ideal_from``
+    for every row of ``segment_coefficients``' arrays (compiled: the road env calls it every step)."""
+    v, x = np.asarray(v, dtype=float), np.asarray(x, dtype=float)
+    return _stop_position(v, x, start, a, b, float(v_stop))
+
+
+@njit(cache=True, error_model="numpy")
+def _stop_position(v, x, start, a, b, v_stop):
+    out = np.empty(v.shape[0])
+    for j in range(v.shape[0]):
+        out[j] = stop_row(v[j], x[j], start, a, b, j, v_stop)
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def stop_row(v, x, start, a, b, j, v_stop):
+    """m, ``stop_position`` of column ``j`` from speed ``v`` m/s at position ``x`` m (compiled code's entry)."""
+    if v <= v_stop:
+        return x
+    e, es, pos = 0.5 * v * v, 0.5 * v_stop * v_stop, x
     n_seg = start.shape[0]
     for k in range(n_seg):
-        end = start[k + 1] if k + 1 < n_seg else np.full_like(pos, np.inf)
-        live = np.isnan(out) & (end > pos)
-        if not live.any():
+        end = start[k + 1, j] if k + 1 < n_seg else np.inf
+        if not end > pos:
             continue
-        ak, bk = a[k], b[k]
-        lin = bk < 1e-12
-        kk = np.where(lin, 0.0, ak / (2.0 * np.where(lin, 1.0, bk)))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            d_stop = np.where(lin, (e - es) / ak, np.log((e + kk) / (es + kk)) / (2.0 * np.where(lin, 1.0, bk)))
-        p0 = np.maximum(pos, start[k])
-        with np.errstate(invalid="ignore"):
-            length = end - p0
-        stops = live & (d_stop <= length)
-        out = np.where(stops, p0 + d_stop, out)
-        go = live & ~stops
-        with np.errstate(invalid="ignore", over="ignore"):
-            e_end = np.where(lin, e - ak * length, (e + kk) * np.exp(-2.0 * bk * np.where(go, length, 0.0)) - kk)
-        e = np.where(go, e_end, e)
-        pos = np.where(go, end, pos)
-    return out
+        ak, bk = a[k, j], b[k, j]
+        lin = bk < 1e-12  # no drag: the kinetic energy falls linearly with distance
+        kk = 0.0 if lin else ak / (2.0 * bk)
+        d_stop = (e - es) / ak if lin else np.log((e + kk) / (es + kk)) / (2.0 * bk)
+        p0 = max(pos, start[k, j])
+        length = end - p0
+        if d_stop <= length:
+            return p0 + d_stop
+        e = e - ak * length if lin else (e + kk) * np.exp(-2.0 * bk * length) - kk
+        pos = end
+    return np.nan

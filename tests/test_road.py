@@ -13,6 +13,7 @@ from gymnasium.utils.env_checker import check_env
 import mrb_gym  # noqa: F401  (registers the ids)
 from mrb_gym import road_bound, road_eval
 from mrb_gym.envs.road import MRBrakeRoadEnv, MRBrakeRoadVectorEnv
+from mrb_gym.plant import dynamics as D
 from mrb_gym.plant import road as R
 from mrb_gym.plant.params import GRAVITY
 from mrb_gym.policy import ROAD_POLICY_NAMES, make_policy
@@ -88,6 +89,57 @@ def test_energy_bookkeeping_of_a_stop(load_transfer):
     books = st.w_brake + st.w_tyre + st.w_resist
     assert books == pytest.approx(lost, rel=0.01)
     assert min(st.w_brake, st.w_tyre, st.w_resist) > 0.01 * lost  # every account carries a real share
+
+
+def test_each_row_of_a_batch_steps_as_a_single_stop_with_its_own_parameters():
+    # the compiled batch kernel runs the single stop's kernel per row: a row must see its own
+    # brake, vehicle and surface figures (an indexing slip would mix rows), load transfer on
+    p = get_road_preset("vehicle")
+    rng = np.random.default_rng(3)
+    n = 4
+    names = ["dry-asphalt", "snow", "dry-cobblestone", "ice"]
+    f = {k: rng.uniform(0.7, 1.3, n) for k in ("tau_sat", "tau_coil", "tau_mag", "dead_time", "wheel_inertia",
+                                                "relaxation_length", "mass")}
+    brake = p.brake.replace(**{k: float(p.brake.__dict__[k]) * f[k] for k in ("tau_sat", "tau_coil", "tau_mag",
+                                                                              "dead_time")})
+    veh = R.VehicleParams(**{**p.vehicle.__dict__, "load_transfer": 0.1,
+                             **{k: float(p.vehicle.__dict__[k]) * f[k] for k in ("wheel_inertia",
+                                                                                 "relaxation_length", "mass")}})
+    road = R.stack_surfaces([R.surface(x) for x in names])
+    v0 = np.array([25.0, 12.0, 18.0, 8.0])
+    dead = float(np.max(brake.dead_time))
+    batch = R.initial_state(brake, veh, v0, n, dt=p.dt, max_dead_time=dead)
+    rows = []
+    for k in range(n):
+        b_k = p.brake.replace(**{q: float(brake.__dict__[q][k]) for q in ("tau_sat", "tau_coil", "tau_mag",
+                                                                         "dead_time")})
+        v_k = R.VehicleParams(**{q: (float(x[k]) if isinstance(x, np.ndarray) else x) for q, x in veh.__dict__.items()})
+        rows.append((b_k, v_k, R.surface(names[k]), R.initial_state(b_k, v_k, float(v0[k]), None, dt=p.dt,
+                                                                      max_dead_time=dead)))
+    for _ in range(300):
+        u = rng.uniform(0.0, float(p.brake.i_max), n)
+        batch = R.step(batch, brake, veh, road, u, p.dt, p.substeps)
+        rows = [(b, v, s, R.step(st, b, v, s, float(u[k]), p.dt, p.substeps)) for k, (b, v, s, st) in enumerate(rows)]
+    for name in ("v", "x", "slip", "omega", "i_coil", "m_mag", "theta", "torque", "w_brake", "w_tyre"):
+        np.testing.assert_allclose(getattr(batch, name), [getattr(r[3], name) for r in rows], rtol=1e-9, atol=1e-12,
+                                   err_msg=name)
+    assert len({round(float(x), 3) for x in batch.v}) == n  # the rows did differ
+
+
+def test_the_compiled_field_torque_is_the_brakes_for_both_field_models():
+    p = get_road_preset("vehicle").brake
+    t = D.table_from_yield(p)
+    banded = t.replace(table_torque=tuple(tuple(x * (1.0 + 0.1 * j) for x in row)  # a curve per speed band
+                                          for j, row in enumerate(t.table_torque)))
+    for b in (p, banded):
+        for m in (0.0, 0.7, 2.5, 6.0):
+            for w in (0.0, 30.0, 80.0, 200.0):  # rad/s, across the table's speed bands
+                c = D.period_constants(b, 0.01, 10)
+                gain, k = D.field_constants(c)
+                cur, tab = (np.asarray(b.table_current, float), np.asarray(b.table_torque, float)) \
+                    if b.field_model == "table" else R._NO_TABLE
+                got = R._field_k(m, 45.0, w, gain, k, b.derate_per_k, b.theta_ref, b.field_model == "table", cur, tab)
+                assert got == pytest.approx(float(D.field_torque(m, 45.0, w, b)), rel=1e-12)
 
 
 def test_ideal_stop_is_the_closed_form_without_resistances():

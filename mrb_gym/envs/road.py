@@ -11,6 +11,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
+from numba import njit
 from numpy.typing import NDArray
 
 from .. import road_bound
@@ -60,14 +61,31 @@ def build_road_observation(wheel_speed, prev_wheel_speed, accel, last_cmd, curre
         ``[ω_m r/30, (Δω_m/dt) r/10, a_m/10, u_prev/i_max, i_m/i_max, v̂/30, λ̂]`` clipped to [LOW, HIGH],
         λ̂ = (v̂ − ω_m r)/max(v̂, ω_m r, 0.1 m/s).
     """
-    r = wheel_radius
-    wr = wheel_speed * r
-    vh = speed_estimate
-    slip = (vh - wr) / np.maximum(np.maximum(vh, wr), SLIP_SPEED_FLOOR)
-    o = np.stack([wr / SPEED_SCALE, (wheel_speed - prev_wheel_speed) * r / (dt * ACCEL_SCALE),
-                  accel / ACCEL_SCALE, last_cmd / i_max, current / i_max,
-                  vh / SPEED_SCALE, slip], axis=-1).astype(np.float32)
-    return np.clip(o, LOW, HIGH)
+    cols = [np.asarray(x, dtype=float) for x in (wheel_speed, prev_wheel_speed, accel, last_cmd, current,
+                                                 speed_estimate, wheel_radius)]
+    shape = np.broadcast_shapes(*(c.shape for c in cols))
+    out = np.empty(shape + (OBS_DIM,), dtype=np.float32)
+    # writable, C-ordered (n,) arrays: numba's dispatch is fast for those alone
+    _observe_n(out.reshape(-1, OBS_DIM), *((c if c.shape == shape else np.broadcast_to(c, shape).copy()).reshape(-1)
+                                           for c in cols), float(dt), float(i_max))
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _observe_row(o, k, ws, prev_ws, acc, last_cmd, cur, vh, r, dt, i_max):
+    """Row ``k`` of the observation (float32, clipped to [LOW, HIGH]) from one wheel's readings."""
+    wr = ws * r
+    slip = (vh - wr) / max(max(vh, wr), SLIP_SPEED_FLOOR)
+    vals = (wr / SPEED_SCALE, (ws - prev_ws) * r / (dt * ACCEL_SCALE), acc / ACCEL_SCALE, last_cmd / i_max,
+            cur / i_max, vh / SPEED_SCALE, slip)
+    for j in range(OBS_DIM):
+        o[k, j] = min(max(np.float32(vals[j]), LOW[j]), HIGH[j])
+
+
+@njit(cache=True, error_model="numpy")
+def _observe_n(o, ws, prev_ws, acc, last_cmd, cur, vh, r, dt, i_max):
+    for k in range(o.shape[0]):
+        _observe_row(o, k, ws[k], prev_ws[k], acc[k], last_cmd[k], cur[k], vh[k], r[k], dt, i_max)
 
 
 class RoadObservationTracker:
@@ -76,6 +94,10 @@ class RoadObservationTracker:
 
     def __init__(self, dt: float, i_max: float, wheel_radius: float) -> None:
         self.dt, self.i_max, self.wheel_radius = float(dt), float(i_max), float(wheel_radius)
+        # load the compiled observation kernel now: its first call in a process takes 0.4-1 s, which
+        # a real-time loop's first tick must not pay
+        self.reset()
+        self(0.0, 0.0, 0.0, 0.0, 0.0)
         self.reset()
 
     def reset(self) -> None:
@@ -166,6 +188,10 @@ class RoadSim:
         self.max_dead = max_dead
         self.scenarios: list[RoadScenario] = [None] * n  # type: ignore[list-item]
         self.state: R.RoadState | None = None
+        sens, cfg = p.sensors, self.reward_cfg
+        self._account_constants = (float(self.v_stop), float(self.dt), float(cfg.lock_ratio), float(cfg.lock_weight),
+                                   float(cfg.distance_scale), float(sens.wheel_speed_noise), float(sens.accel_noise),
+                                   float(sens.speed_noise), float(p.brake.sensors.current_noise))
 
     # -- episode start ----------------------------------------------------------------------------
     def _scenario(self, rng: np.random.Generator, k: int = 0) -> RoadScenario:
@@ -212,7 +238,7 @@ class RoadSim:
             self._varr[name][ii] = val
         for name, val in bfields.items():
             self._barr[name][ii] = val
-        self.vehicle = replace(self.vehicle, **{k: a for k, a in self._varr.items()})
+        # self.vehicle holds the arrays of self._varr, rewritten in place above
         self.brake = self.preset.brake._replace_unchecked(**self._barr)
         fresh = R.initial_state(self.preset.brake, self.preset.vehicle, v0, len(ii), dt=self.dt,
                                 max_dead_time=self.max_dead)
@@ -244,11 +270,15 @@ class RoadSim:
         self.t, self.last_cmd, self.steps = z.copy(), z.copy(), np.zeros(n, dtype=np.int64)
         self.scale_err, self.bias = z.copy(), z.copy()
         self.seg_start, self.seg_a, self.seg_b = (np.zeros((N_SEGMENTS, n)) for _ in range(3))
-        self.c = np.zeros((3, n))
+        self.c = np.zeros((3, n))  # Burckhardt c1, c2, c3 per row
+        self.road = None  # built from the rows of self.c by _sync_surface
         self.next_change = np.full(n, np.inf)
         self.seg_idx = np.zeros(n, dtype=np.int64)
         self.potential, self.x0_ideal, self.stop_distance = z.copy(), z.copy(), np.full(n, np.nan)
-        self.meas_w, self.prev_w, self.meas_a, self.meas_v, self.meas_i = (z.copy() for _ in range(5))
+        self.locked = np.zeros(n, dtype=bool)
+        self._meas = np.zeros((5, n))  # rows: ω_m, previous ω_m, a_m, v̂, i_m (``_account_row``)
+        self.meas_w, self.prev_w, self.meas_a, self.meas_v, self.meas_i = self._meas
+        self._no_noise = np.zeros((4, n))
         self._start_rows(np.arange(n), scs, scale_err, bias)
 
     def _row(self, name: str, k: int) -> float:
@@ -290,81 +320,140 @@ class RoadSim:
         return np.atleast_1d(np.asarray(v, dtype=float))
 
     def _sync_surface(self) -> None:
+        """After new parameters or a new surface: the step's constants are computed again."""
+        self._constants = None
+        self._radius = np.broadcast_to(np.asarray(self.vehicle.wheel_radius, dtype=float), (self.n,)).copy()
         if self.scalar:
             self.road = R.Burckhardt(float(self.c[0, 0]), float(self.c[1, 0]), float(self.c[2, 0]))
-        else:
+        elif self.road is None:  # once: its fields are the rows of self.c, rewritten in place
             self.road = R.Burckhardt(self.c[0], self.c[1], self.c[2])
 
     # -- one control period -----------------------------------------------------------------------
     def observe(self) -> np.ndarray:
-        o = build_road_observation(self.meas_w, self.prev_w, self.meas_a, self.last_cmd, self.meas_i, self.meas_v,
-                                   self.vehicle.wheel_radius, self.dt, self.i_max)
+        o = np.empty((self.n, OBS_DIM), dtype=np.float32)
+        _observe_n(o, self.meas_w, self.prev_w, self.meas_a, self.last_cmd, self.meas_i, self.meas_v, self._radius,
+                   self.dt, self.i_max)
         return o[0] if self.scalar else o
 
     def step(self, action, rng: np.random.Generator):
         """Apply coil-current commands (A, checked finite); returns (reward, terminated), arrays (n,)."""
-        cfg = self.reward_cfg
-        u = np.clip(np.asarray(action, dtype=float).reshape(self.n), 0.0, self.i_max)
+        if self.scalar:
+            r, d = self.step1(float(np.asarray(action, dtype=float).reshape(-1)[0]), rng)
+            return np.array([r]), np.array([d])
+        n = self.n
         st0 = self.state
-        cmd = float(u[0]) if self.scalar else u
-        self.state = st = R.step(st0, self.brake, self.vehicle, self.road, cmd, self.dt, self.substeps)
-        self.t = self.t + self.dt
+        u = np.clip(np.asarray(action, dtype=float).reshape(n), 0.0, self.i_max)
+        st = self._plant_step(u)
+        self.t = self.t + self.dt  # new arrays: the last info's keep their values
         self.steps = self.steps + 1
-        v0, v, x0, x = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (st0.v, st.v, st0.x, st.x))
-        w = self._field("omega")
-        # surface changes (at most one per period: a period covers < 0.3 m)
-        crossed = x >= self.next_change
+        z = rng.standard_normal((4, n)) if self.noise else self._no_noise
+        rew, done, locked, meas, stop = np.empty(n), np.empty(n, dtype=bool), np.empty(n, dtype=bool), \
+            np.empty((5, n)), self.stop_distance.copy()
+        _account_n(st0.v, st.v, st0.x, st.x, st.omega, st.i_coil, self._radius, self.seg_start, self.seg_a,
+                   self.seg_b, self.potential, stop, locked, self._meas, meas, self.scale_err, self.bias, z, rew, done,
+                   *self._account_constants)
+        self.stop_distance, self.locked, self.last_cmd = stop, locked, u
+        self._meas = meas
+        self.meas_w, self.prev_w, self.meas_a, self.meas_v, self.meas_i = meas
+        crossed = st.x >= self.next_change
         if crossed.any():
-            for k in np.flatnonzero(crossed):
-                sc = self.scenarios[k]
-                self.seg_idx[k] += 1
-                s = R.surface(sc.surfaces[self.seg_idx[k]])
-                self.c[:, k] = (s.c1, s.c2, s.c3)
-                j = self.seg_idx[k]
-                self.next_change[k] = sc.changes[j] if j < len(sc.changes) else np.inf
-            self._sync_surface()
-        done = v <= self.v_stop
-        frac = np.where(done, (v0 - self.v_stop) / np.maximum(v0 - v, 1e-12), 1.0)
-        x_stop = x0 + np.clip(frac, 0.0, 1.0) * (x - x0)
-        pot = road_bound.stop_position(v, x, self.seg_start, self.seg_a, self.seg_b, self.v_stop)
-        pot = np.where(done, x_stop, pot)
-        r_w = np.asarray(self.vehicle.wheel_radius, dtype=float)
-        locked = (w * r_w < cfg.lock_ratio * v) & (v > self.v_stop)
-        rew = -(pot - self.potential) / cfg.distance_scale - cfg.lock_weight * self.dt * locked
-        self.potential = pot
-        self.stop_distance = np.where(done, x_stop, self.stop_distance)
-        self.locked = locked
-        # sensors
-        sens = self.preset.sensors
-        self.last_cmd = u.copy()
-        self.prev_w = self.meas_w
-        i = self._field("i_coil")
-        if self.noise:
-            z = rng.standard_normal((4, self.n))
-            self.meas_w = w + sens.wheel_speed_noise * z[0]
-            self.meas_a = (v - v0) / self.dt + self.bias + sens.accel_noise * z[1]
-            self.meas_v = v * (1.0 + self.scale_err) + sens.speed_noise * z[2]
-            self.meas_i = i + float(self.preset.brake.sensors.current_noise) * z[3]
-        else:
-            self.meas_w, self.meas_a, self.meas_v, self.meas_i = w, (v - v0) / self.dt, v.copy(), i
-        self.meas_v = np.maximum(self.meas_v, 0.0)
+            self._cross(np.flatnonzero(crossed))
         return rew, done
+
+    def step1(self, cmd: float, rng: np.random.Generator) -> tuple[float, bool]:
+        """``step`` for the single stop (``scalar=True``) in Python floats: (reward, terminated)."""
+        u = min(max(cmd, 0.0), self.i_max)
+        st0 = self.state
+        st = self._plant_step(u)
+        z = rng.standard_normal((4, 1)) if self.noise else self._no_noise
+        rew, done, locked, pot, stop, *meas = _account1(
+            0, st0.v, st.v, st0.x, st.x, st.omega, st.i_coil, self._radius[0], self.seg_start, self.seg_a, self.seg_b,
+            self.potential[0], self.meas_w[0], self.scale_err[0], self.bias[0], z, *self._account_constants)
+        # the (1,) arrays are updated in place: the single env's info holds floats, never these
+        self.t[0] += self.dt
+        self.steps[0] += 1
+        self.last_cmd[0], self.potential[0], self.locked[0] = u, pot, locked
+        if done:
+            self.stop_distance[0] = stop
+        self._meas[:, 0] = meas
+        if st.x >= self.next_change[0]:
+            self._cross((0,))
+        return rew, done
+
+    def _plant_step(self, u) -> R.RoadState:
+        if self._constants is None:  # new parameters or a new surface since the last step
+            self._constants = R.step_constants(self.brake, self.vehicle, self.road, self.dt, self.substeps,
+                                               None if self.scalar else self.n)
+        self.state = R.step(self.state, self.brake, self.vehicle, self.road, u, self.dt, self.substeps,
+                            self._constants)
+        return self.state
+
+    def _cross(self, rows) -> None:
+        """Rows whose tyre has crossed onto the next surface (at most one change per period: a
+        period covers < 0.3 m)."""
+        for k in rows:
+            sc = self.scenarios[k]
+            self.seg_idx[k] += 1
+            srf = R.surface(sc.surfaces[self.seg_idx[k]])
+            self.c[:, k] = (srf.c1, srf.c2, srf.c3)
+            j = self.seg_idx[k]
+            self.next_change[k] = sc.changes[j] if j < len(sc.changes) else np.inf
+        self._sync_surface()
 
     def info(self) -> dict:
         """True physical signals (SI) for logging and metrics; the policy never sees these."""
         st = self.state
-        mu = R._mu(st.slip, self.road, np if not self.scalar else R.D._ScalarOps)
-        d = {"vehicle_speed": st.v, "wheel_speed": st.omega,
-             "slip": R.kinematic_slip(st.v, st.omega, self.vehicle), "distance": st.x, "mu": mu,
-             "tyre_slip": st.slip, "time": self.t, "current": st.i_coil, "command": self.last_cmd,
-             "torque": st.torque, "temperature": st.theta, "stop_distance": self.stop_distance,
-             "ideal_distance": self.x0_ideal}
-        if self.scalar:
-            d = {k: float(np.asarray(v).reshape(-1)[0]) for k, v in d.items()}
-            if math.isnan(d["stop_distance"]):
-                del d["stop_distance"]  # only once stopped (and NaN would break equality checks)
+        if self.scalar:  # Python floats (the single env's info, every step)
+            rd, r = self.road, float(self._radius[0])
+            wr, a = st.omega * r, abs(st.slip)
+            mu = rd.c1 * (1.0 - math.exp(-rd.c2 * a)) - rd.c3 * a
+            d = {"vehicle_speed": st.v, "wheel_speed": st.omega,
+                 "slip": (st.v - wr) / max(st.v, wr, float(self.vehicle.slip_eps)), "distance": st.x,
+                 "mu": -mu if st.slip < 0.0 else mu, "tyre_slip": st.slip, "time": float(self.t[0]),
+                 "current": st.i_coil, "command": float(self.last_cmd[0]), "torque": st.torque,
+                 "temperature": st.theta, "ideal_distance": float(self.x0_ideal[0])}
+            if not math.isnan(self.stop_distance[0]):  # only once stopped (NaN would break equality checks)
+                d["stop_distance"] = float(self.stop_distance[0])
             d["surface"] = self.scenarios[0].surfaces[int(self.seg_idx[0])]
-        return d
+            return d
+        return {"vehicle_speed": st.v, "wheel_speed": st.omega, "slip": R.kinematic_slip(st.v, st.omega, self.vehicle),
+                "distance": st.x, "mu": R._mu(st.slip, self.road, np), "tyre_slip": st.slip, "time": self.t,
+                "current": st.i_coil, "command": self.last_cmd, "torque": st.torque, "temperature": st.theta,
+                "stop_distance": self.stop_distance, "ideal_distance": self.x0_ideal}
+
+
+@njit(cache=True, error_model="numpy")
+def _account1(k, v0, v, x0, x, w, i, radius, seg_start, seg_a, seg_b, pot0, meas_w0, scale_err, bias, z, v_stop, dt,
+              lock_ratio, lock_weight, distance_scale, sw, sa, sv, si):
+    """Row ``k`` after its plant step from (v0 m/s, x0 m) to (v, x, ω rad/s, i A): (reward,
+    stopped, locked, ideal stop position m, stop position m or NaN, and the sensor readings ω_m,
+    previous ω_m, a_m, v̂, i_m from the standard normals ``z[:, k]``).  The reward is the ideal
+    stop position's change (potential-based: the return telescopes to the stop's excess distance)
+    and the lock penalty."""
+    d = v <= v_stop
+    x_stop = np.nan
+    if d:  # the stop position, interpolated within the period
+        x_stop = x0 + min(max((v0 - v_stop) / max(v0 - v, 1e-12), 0.0), 1.0) * (x - x0)
+        pot = x_stop
+    else:
+        pot = road_bound.stop_row(v, x, seg_start, seg_a, seg_b, k, v_stop)
+    lk = (w * radius < lock_ratio * v) and (v > v_stop)
+    rew = -(pot - pot0) / distance_scale - lock_weight * dt * lk
+    return (rew, d, lk, pot, x_stop, w + sw * z[0, k], meas_w0, (v - v0) / dt + bias + sa * z[1, k],
+            max(v * (1.0 + scale_err) + sv * z[2, k], 0.0), i + si * z[3, k])
+
+
+@njit(cache=True, error_model="numpy")
+def _account_n(v0, v, x0, x, w, i, radius, seg_start, seg_a, seg_b, potential, stop, locked, meas0, meas, scale_err,
+               bias, z, rew, done, *consts):
+    """``_account1`` for every row, into the arrays (n,) and the readings' rows ``meas`` (5, n)."""
+    for k in range(v.shape[0]):
+        o = _account1(k, v0[k], v[k], x0[k], x[k], w[k], i[k], radius[k], seg_start, seg_a, seg_b, potential[k],
+                      meas0[0, k], scale_err[k], bias[k], z, *consts)
+        rew[k], done[k], locked[k], potential[k] = o[0], o[1], o[2], o[3]
+        if o[1]:
+            stop[k] = o[4]
+        meas[0, k], meas[1, k], meas[2, k], meas[3, k], meas[4, k] = o[5], o[6], o[7], o[8], o[9]
 
 
 class MRBrakeRoadEnv(gym.Env):
@@ -438,8 +527,8 @@ class MRBrakeRoadEnv(gym.Env):
         return self.sim.observe(), info
 
     def step(self, action):
-        r, done = self.sim.step(check_scalar_action(action), self.np_random)
-        return self.sim.observe(), float(r[0]), bool(done[0]), False, self.sim.info()
+        r, done = self.sim.step1(check_scalar_action(action), self.np_random)
+        return self.sim.observe(), r, done, False, self.sim.info()
 
 
 class MRBrakeRoadVectorEnv(VectorEnv):

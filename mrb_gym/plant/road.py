@@ -28,6 +28,7 @@ from dataclasses import dataclass, fields
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from . import dynamics as D
 from .params import GRAVITY, PlantParams, Scalar, _positive
@@ -169,8 +170,31 @@ def _mu(lam, s: Burckhardt, xp):
     return xp.where(lam < 0.0, -mag, mag)
 
 
+def step_constants(brake: PlantParams, vehicle: VehicleParams, road: Burckhardt, dt: float, substeps: int,
+                   n: int | None = None) -> tuple:
+    """``step``'s per-stop constants (the period constants, the vehicle's and the surface's figures)
+    packed for the compiled substeps: floats for one stop (``n`` None), arrays (n,) for n stops.
+    Valid while the three parameter objects are unchanged (a new surface needs new constants)."""
+    c = D.period_constants(brake, dt, substeps)
+    fgain, fk = D.field_constants(c)
+    V = vehicle
+    table = brake.field_model == "table"
+    cur, tab = (np.asarray(brake.table_current, dtype=float), np.asarray(brake.table_torque, dtype=float)) \
+        if table else _NO_TABLE
+    chi = V.load_transfer
+    transfer = isinstance(chi, np.ndarray) or chi != 0.0  # as plain floats: one formula for every row
+    args = (c[3], c[4], c[5], c[6], fgain, fk, brake.derate_per_k, brake.theta_ref, V.wheel_radius,
+            1.0 / V.wheel_inertia, V.mass, 1.0 / V.relaxation_length, V.rolling_resistance, V.drag_coefficient,
+            chi, V.slip_eps, road.c1, road.c2, road.c3)
+    if n is None:
+        args = tuple(float(x) for x in args)
+    else:
+        args = tuple(_column(x, n) for x in args)
+    return c, args, (dt / substeps, substeps, transfer, table, cur, tab)
+
+
 def step(state: RoadState, brake: PlantParams, vehicle: VehicleParams, road: Burckhardt, i_cmd: Scalar,
-         dt: float, substeps: int = 10) -> RoadState:
+         dt: float, substeps: int = 10, constants: tuple | None = None) -> RoadState:
     """Advance the wheel, the vehicle and the brake by one control period.
 
     Parameters
@@ -190,65 +214,116 @@ def step(state: RoadState, brake: PlantParams, vehicle: VehicleParams, road: Bur
         Control period in s (one dead-time sample per period).
     substeps : int
         Heun substeps of the mechanics (the actuator chain is exact per substep).
+    constants : tuple, optional
+        ``step_constants(brake, vehicle, road, dt, substeps, n)``, for a loop that steps the same
+        parameters many times (the env); computed here when None.
 
     Returns
     -------
     RoadState
         The state at t + dt.
     """
-    xp = D._ops(state.v)
-    c = D.period_constants(brake, dt, substeps)
-    e_i, e_m, g, vg = c[3], c[4], c[5], c[6]
-    fgain, fk = D.field_constants(c)
-    hist, u_d = D.delayed_command(state.u_hist, brake, i_cmd, dt, c, xp)
-    V = vehicle
-    r, inv_j, m_ = V.wheel_radius, 1.0 / V.wheel_inertia, V.mass
-    inv_sig, crr, kd, chi, eps, grav = 1.0 / V.relaxation_length, V.rolling_resistance, \
-        V.drag_coefficient, V.load_transfer, V.slip_eps, GRAVITY
-    inv_m = 1.0 / m_
+    s = state
+    xp = D._ops(s.v)
+    scalar = xp is D._ScalarOps
+    c, args, tail = constants or step_constants(brake, vehicle, road, dt, substeps, None if scalar else len(s.v))
+    hist, u_d = D.delayed_command(s.u_hist, brake, i_cmd, dt, c, xp)
+    vg = c[6]
+    t_f0 = s.torque - vg * s.omega  # field torque at the start of the period
+    if scalar:
+        v, x, lam, w, i, m, wb, wt, wr, t_f = _period(s.v, s.x, s.slip, s.omega, s.i_coil, s.m_mag, s.theta,
+                                                      s.w_brake, s.w_tyre, s.w_resist, t_f0, u_d, *args, *tail)
+    else:
+        n = len(s.v)
+        v, x, lam, w, i, m, wb, wt, wr, t_f = _period_n(
+            s.v, s.x, s.slip, s.omega, s.i_coil, s.m_mag, s.theta, s.w_brake, s.w_tyre, s.w_resist,
+            _column(t_f0, n), _column(u_d, n), *args, *tail)
+    torque = t_f + vg * w
+    th = D.thermal_step(s.theta, (wb - s.w_brake) / dt, brake, dt)
+    return RoadState(v, x, lam, w, i, m, th, torque, hist, wb, wt, wr)
 
-    g_rr, fz0 = crr * grav, m_ * grav
-    transfer = isinstance(chi, np.ndarray) or chi != 0.0
 
-    def rates(v, w, lam, t_field):
-        mu = _mu(lam, road, xp)
-        drag = kd * v * v
-        if transfer:
-            acc = ((mu + crr) * grav + drag * inv_m) / (1.0 - (mu + crr) * chi)  # m/s², deceleration
-            fz = m_ * (grav + chi * acc)
-        else:
-            acc = mu * grav + (g_rr + drag * inv_m)
-            fz = fz0
-        fx = mu * fz
-        tb = t_field + vg * w
-        wr = w * r
-        slip_v = v - wr
-        dlam = (slip_v - xp.maximum(xp.maximum(v, wr), eps) * lam) * inv_sig
-        return -acc, (fx * r - tb) * inv_j, dlam, tb * w, fx * slip_v, (crr * fz + drag) * v
+# -- the substep loop, compiled: one scalar kernel, which the batch kernel runs per row -----------
+_NO_TABLE = (np.zeros(1), np.zeros((1, 1)))  # the kernels' table arguments when the field model is not "table"
 
-    h = dt / substeps
-    v, x, lam, w = state.v, state.x, state.slip, state.omega
-    i, m, th = state.i_coil, state.m_mag, state.theta
-    wb, wt, wr = state.w_brake, state.w_tyre, state.w_resist
-    t_f0 = state.torque - vg * w  # field torque at the start of the period
+
+def _column(x, n: int) -> np.ndarray:
+    """``x`` (a float or an array of shape (n,)) as a writable, C-ordered float array (n,): numba
+    dispatches those fast (a read-only broadcast view costs ~8 µs a call)."""
+    if not isinstance(x, np.ndarray):
+        return np.full(n, x, dtype=float)
+    a = np.asarray(x, dtype=float)
+    return a if a.shape == (n,) and a.flags.c_contiguous and a.flags.writeable else np.array(np.broadcast_to(a, (n,)))  # the kernels' table arguments when the field model is not "table"
+
+
+@njit(cache=True, error_model="numpy")
+def _field_k(m, th, w, fgain, fk, der, th_ref, table, cur, tab):
+    """N·m, ``dynamics._field`` for one wheel (the tanh curve, or Fig. 4's table by speed band)."""
+    derate = max(1.0 - der * (th - th_ref), 0.0)
+    if table:
+        band = min(max(np.rint(w * D.RPM / 200.0) - 1.0, 0.0), tab.shape[0] - 1.0)
+        return np.interp(m, cur, tab[int(band)]) * derate
+    return fgain * np.tanh(fk * m) * derate
+
+
+@njit(cache=True, error_model="numpy")
+def _rates(v, w, lam, t_field, vg, r, inv_j, mass, inv_sig, crr, kd, chi, eps, c1, c2, c3, transfer):
+    a = abs(lam)
+    mu = c1 * (1.0 - np.exp(-c2 * a)) - c3 * a
+    if lam < 0.0:
+        mu = -mu
+    drag = kd * v * v
+    if transfer:
+        acc = ((mu + crr) * GRAVITY + drag * (1.0 / mass)) / (1.0 - (mu + crr) * chi)  # m/s², deceleration
+        fz = mass * (GRAVITY + chi * acc)
+    else:
+        acc = mu * GRAVITY + (crr * GRAVITY + drag * (1.0 / mass))
+        fz = mass * GRAVITY
+    fx = mu * fz
+    tb = t_field + vg * w
+    wr = w * r
+    slip_v = v - wr
+    dlam = (slip_v - max(max(v, wr), eps) * lam) * inv_sig
+    return -acc, (fx * r - tb) * inv_j, dlam, tb * w, fx * slip_v, (crr * fz + drag) * v
+
+
+@njit(cache=True, error_model="numpy")
+def _period(v, x, lam, w, i, m, th, wb, wt, wr, t_f0, u_d, e_i, e_m, g, vg, fgain, fk, der, th_ref,
+            r, inv_j, mass, inv_sig, crr, kd, chi, eps, c1, c2, c3, h, substeps, transfer, table, cur, tab):
+    """One control period of one wheel: ``substeps`` Heun steps of the mechanics, the lags exact."""
     for _ in range(substeps):
-        i, m1 = D.lag_substep(u_d, i, m, e_i, e_m, g)
-        dv1, dw1, dl1, pb1, pt1, pr1 = rates(v, w, lam, t_f0)
-        vp = xp.maximum(v + h * dv1, 0.0)
-        wp = xp.maximum(w + h * dw1, 0.0)
-        t_f1 = D.field_fast(m1, th, wp, brake, xp, fgain, fk)
-        dv2, dw2, dl2, pb2, pt2, pr2 = rates(vp, wp, lam + h * dl1, t_f1)
+        di = i - u_d  # dynamics.lag_substep
+        i, m1 = u_d + di * e_i, u_d + di * g + (m - u_d) * e_m
+        dv1, dw1, dl1, pb1, pt1, pr1 = _rates(v, w, lam, t_f0, vg, r, inv_j, mass, inv_sig, crr, kd, chi, eps,
+                                              c1, c2, c3, transfer)
+        vp = max(v + h * dv1, 0.0)
+        wp = max(w + h * dw1, 0.0)
+        t_f1 = _field_k(m1, th, wp, fgain, fk, der, th_ref, table, cur, tab)
+        dv2, dw2, dl2, pb2, pt2, pr2 = _rates(vp, wp, lam + h * dl1, t_f1, vg, r, inv_j, mass, inv_sig, crr, kd,
+                                              chi, eps, c1, c2, c3, transfer)
         x = x + 0.5 * h * (v + vp)
-        v = xp.maximum(v + 0.5 * h * (dv1 + dv2), 0.0)
-        w = xp.maximum(w + 0.5 * h * (dw1 + dw2), 0.0)
+        v = max(v + 0.5 * h * (dv1 + dv2), 0.0)
+        w = max(w + 0.5 * h * (dw1 + dw2), 0.0)
         lam = lam + 0.5 * h * (dl1 + dl2)
         wb = wb + 0.5 * h * (pb1 + pb2)
         wt = wt + 0.5 * h * (pt1 + pt2)
         wr = wr + 0.5 * h * (pr1 + pr2)
         m, t_f0 = m1, t_f1
-    torque = t_f0 + vg * w
-    th = D.thermal_step(th, (wb - state.w_brake) / dt, brake, dt)
-    return RoadState(v, x, lam, w, i, m, th, torque, hist, wb, wt, wr)
+    return v, x, lam, w, i, m, wb, wt, wr, t_f0
+
+
+@njit(cache=True, error_model="numpy")
+def _period_n(v, x, lam, w, i, m, th, wb, wt, wr, t_f0, u_d, e_i, e_m, g, vg, fgain, fk, der, th_ref,
+              r, inv_j, mass, inv_sig, crr, kd, chi, eps, c1, c2, c3, h, substeps, transfer, table, cur, tab):
+    """``_period`` for n wheels (every argument but the last six of shape (n,)): rows of a (10, n) array."""
+    out = np.empty((10, v.shape[0]))
+    for k in range(v.shape[0]):
+        o = _period(v[k], x[k], lam[k], w[k], i[k], m[k], th[k], wb[k], wt[k], wr[k], t_f0[k], u_d[k], e_i[k],
+                    e_m[k], g[k], vg[k], fgain[k], fk[k], der[k], th_ref[k], r[k], inv_j[k], mass[k], inv_sig[k],
+                    crr[k], kd[k], chi[k], eps[k], c1[k], c2[k], c3[k], h, substeps, transfer, table, cur, tab)
+        for j in range(10):
+            out[j, k] = o[j]
+    return out
 
 
 def kinematic_slip(v: Scalar, omega: Scalar, vehicle: VehicleParams) -> Scalar:
@@ -277,4 +352,4 @@ def lock_torque(road: Burckhardt, vehicle: VehicleParams, v: float = 0.0) -> flo
 
 
 __all__ = ["Burckhardt", "SURFACES", "SURFACE_NAMES", "surface", "stack_surfaces", "VehicleParams", "RoadState",
-           "initial_state", "step", "kinematic_slip", "kinetic_energy", "normal_load", "lock_torque"]
+           "initial_state", "step", "step_constants", "kinematic_slip", "kinetic_energy", "normal_load", "lock_torque"]
