@@ -126,17 +126,19 @@ def test_each_row_of_a_batch_steps_as_a_single_stop_with_its_own_parameters():
     assert len({round(float(x), 3) for x in batch.v}) == n  # the rows did differ
 
 
-def test_the_road_brakes_coil_and_magnetic_lags_are_the_rigs():
-    # the compiled road substeps write the actuator chain out; it must stay dynamics' own: the same
-    # commands through the rig's plant step give the same coil current and magnetic state
+def test_the_road_brakes_lags_and_thermal_state_are_the_rigs():
+    # the compiled road step writes the actuator chain and the thermal step out; they must stay
+    # dynamics' own: the same commands through the rig's plant step give the same coil current and
+    # magnetic state, and the temperature follows dynamics.thermal_step with the period's brake work
     p = get_road_preset("vehicle")
     rng = np.random.default_rng(7)
     road = R.initial_state(p.brake, p.vehicle, 20.0, None, dt=p.dt)
     rig = D.initial_state(p.brake, 50.0, None, dt=p.dt)
     for _ in range(200):
         u = float(rng.uniform(-1.0, float(p.brake.i_max) + 1.0))  # past both clip limits too
-        road = R.step(road, p.brake, p.vehicle, R.surface("wet-asphalt"), u, p.dt, p.substeps)
+        prev, road = road, R.step(road, p.brake, p.vehicle, R.surface("wet-asphalt"), u, p.dt, p.substeps)
         rig = D.step(rig, p.brake, u, p.dt, p.substeps)
+        assert road.theta == D.thermal_step(prev.theta, (road.w_brake - prev.w_brake) / p.dt, p.brake, p.dt)
         assert (road.i_coil, road.m_mag) == pytest.approx((rig.i_coil, rig.m_mag), rel=1e-13, abs=1e-15)
 
 

@@ -30,6 +30,11 @@ LOW = np.array([0.0, -50.0, -5.0, 0.0, -1.0, 0.0, -1.0], dtype=np.float32)
 HIGH = np.array([2.0, 50.0, 5.0, 1.0, 2.0, 2.0, 1.0], dtype=np.float32)
 MAX_EPISODE_STEPS = 6000  # 60 s at dt = 0.01 s (the longest suite stop, ice from 20 m/s, takes 24 s)
 N_SEGMENTS = 2  # surfaces per road (one change)
+# rows of RoadSim's per-row float block: time s, last command A, ideal stop position m, stop
+# position m (NaN until stopped), speed-estimate scale error, accelerometer bias m/s², wheel radius
+# m, position of the next surface change m, then the five readings (ω_m, previous ω_m, a_m, v̂, i_m)
+_T, _CMD, _POT, _STOP, _SCALE, _BIAS, _RADIUS, _NEXT, _MEAS = range(9)
+_MEM_ROWS = _MEAS + 5
 
 
 def build_road_observation(wheel_speed, prev_wheel_speed, accel, last_cmd, current, speed_estimate,
@@ -267,16 +272,20 @@ class RoadSim:
             self.brake = self.preset.brake._replace_unchecked(**self._barr) if bfields else self.preset.brake
             self.state = R.initial_state(self.brake, self.vehicle, v0, n, dt=self.dt, max_dead_time=self.max_dead)
         z = np.zeros(n)
-        self.t, self.last_cmd, self.steps = z.copy(), z.copy(), np.zeros(n, dtype=np.int64)
-        self.scale_err, self.bias = z.copy(), z.copy()
+        # the per-row floats in one block (the single stop's compiled step writes them in place;
+        # the vector env's step replaces t, last_cmd, stop_distance and the readings by new arrays)
+        self._mem = m = np.zeros((_MEM_ROWS, n))
+        m[_STOP], m[_NEXT] = np.nan, np.inf
+        self.t, self.last_cmd, self.potential, self.stop_distance = m[_T], m[_CMD], m[_POT], m[_STOP]
+        self.scale_err, self.bias, self._radius, self.next_change = m[_SCALE], m[_BIAS], m[_RADIUS], m[_NEXT]
+        self._meas = m[_MEAS:_MEAS + 5]  # rows: ω_m, previous ω_m, a_m, v̂, i_m (``_account1``)
+        self.steps = np.zeros(n, dtype=np.int64)
         self.seg_start, self.seg_a, self.seg_b = (np.zeros((N_SEGMENTS, n)) for _ in range(3))
         self.c = np.zeros((3, n))  # Burckhardt c1, c2, c3 per row
         self.road = None  # built from the rows of self.c by _sync_surface
-        self.next_change = np.full(n, np.inf)
         self.seg_idx = np.zeros(n, dtype=np.int64)
-        self.potential, self.x0_ideal, self.stop_distance = z.copy(), z.copy(), np.full(n, np.nan)
+        self.x0_ideal = z.copy()
         self.locked = np.zeros(n, dtype=bool)
-        self._meas = np.zeros((5, n))  # rows: ω_m, previous ω_m, a_m, v̂, i_m (``_account_row``)
         self.meas_w, self.prev_w, self.meas_a, self.meas_v, self.meas_i = self._meas
         self._no_noise = np.zeros((4, n))
         self._start_rows(np.arange(n), scs, scale_err, bias)
@@ -322,7 +331,7 @@ class RoadSim:
     def _sync_surface(self) -> None:
         """After new parameters or a new surface: the step's constants are computed again."""
         self._constants = None
-        self._radius = np.broadcast_to(np.asarray(self.vehicle.wheel_radius, dtype=float), (self.n,)).copy()
+        self._radius[:] = self.vehicle.wheel_radius  # m
         if self.scalar:
             self.road = R.Burckhardt(float(self.c[0, 0]), float(self.c[1, 0]), float(self.c[2, 0]))
         elif self.road is None:  # once: its fields are the rows of self.c, rewritten in place
@@ -361,22 +370,23 @@ class RoadSim:
         return rew, done
 
     def step1(self, cmd: float, rng: np.random.Generator) -> tuple[float, bool]:
-        """``step`` for the single stop (``scalar=True``) in Python floats: (reward, terminated)."""
+        """``step`` for the single stop (``scalar=True``) in Python floats: (reward, terminated).
+        One compiled call: the plant step (``plant.road.step``'s own kernel, after its delay line)
+        and then the reward and readings (``_account1``), written into the row block in place."""
         u = min(max(cmd, 0.0), self.i_max)
-        st0 = self.state
-        st = self._plant_step(u)
+        s = self.state
+        if self._constants is None:
+            self._constants = R.step_constants(self.brake, self.vehicle, self.road, self.dt, self.substeps)
+        c, P, tail = self._constants
+        hist, u_d = R.D.delayed_command(s.u_hist, self.brake, u, self.dt, c, R.D._ScalarOps)
         z = rng.standard_normal((4, 1)) if self.noise else self._no_noise
-        rew, done, locked, pot, stop, *meas = _account1(
-            0, st0.v, st.v, st0.x, st.x, st.omega, st.i_coil, self._radius[0], self.seg_start, self.seg_a, self.seg_b,
-            self.potential[0], self.meas_w[0], self.scale_err[0], self.bias[0], z, *self._account_constants)
-        # the (1,) arrays are updated in place: the single env's info holds floats, never these
-        self.t[0] += self.dt
+        v, x, lam, w, i, m, th, torque, wb, wt, wr, rew, done, locked, crossed = _step_and_account1(
+            s.v, s.x, s.slip, s.omega, s.i_coil, s.m_mag, s.theta, s.torque, s.w_brake, s.w_tyre, s.w_resist, u_d,
+            P, *tail, u, self._mem, self.seg_start, self.seg_a, self.seg_b, z, *self._account_constants)
+        self.state = R.RoadState(v, x, lam, w, i, m, th, torque, hist, wb, wt, wr)
         self.steps[0] += 1
-        self.last_cmd[0], self.potential[0], self.locked[0] = u, pot, locked
-        if done:
-            self.stop_distance[0] = stop
-        self._meas[:, 0] = meas
-        if st.x >= self.next_change[0]:
+        self.locked[0] = locked
+        if crossed:
             self._cross((0,))
         return rew, done
 
@@ -441,6 +451,25 @@ def _account1(k, v0, v, x0, x, w, i, radius, seg_start, seg_a, seg_b, pot0, meas
     rew = -(pot - pot0) / distance_scale - lock_weight * dt * lk
     return (rew, d, lk, pot, x_stop, w + sw * z[0, k], meas_w0, (v - v0) / dt + bias + sa * z[1, k],
             max(v * (1.0 + scale_err) + sv * z[2, k], 0.0), i + si * z[3, k])
+
+
+@njit(cache=True, error_model="numpy")
+def _step_and_account1(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, h, substeps, transfer, table, cur, tab,
+                       dt, u, mem, seg_start, seg_a, seg_b, z, *consts):
+    """The single stop's period: ``plant.road.step1`` and ``_account1``, the row block ``mem``
+    (``_MEM_ROWS``) updated in place; returns the new state's floats, reward, stopped, locked and
+    whether the tyre crossed onto the next surface."""
+    o = R.step1(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, 0, h, substeps, transfer, table, cur, tab, dt)
+    rew, d, lk, pot, x_stop, m0, m1, m2, m3, m4 = _account1(
+        0, v, o[0], x, o[1], o[3], o[4], mem[_RADIUS, 0], seg_start, seg_a, seg_b, mem[_POT, 0], mem[_MEAS, 0],
+        mem[_SCALE, 0], mem[_BIAS, 0], z, *consts)
+    mem[_T, 0] += dt
+    mem[_CMD, 0] = u
+    mem[_POT, 0] = pot
+    if d:
+        mem[_STOP, 0] = x_stop
+    mem[_MEAS, 0], mem[_MEAS + 1, 0], mem[_MEAS + 2, 0], mem[_MEAS + 3, 0], mem[_MEAS + 4, 0] = m0, m1, m2, m3, m4
+    return o + (rew, d, lk, o[1] >= mem[_NEXT, 0])
 
 
 @njit(cache=True, error_model="numpy")

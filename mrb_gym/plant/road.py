@@ -172,25 +172,33 @@ def _mu(lam, s: Burckhardt, xp):
 
 def step_constants(brake: PlantParams, vehicle: VehicleParams, road: Burckhardt, dt: float, substeps: int,
                    n: int | None = None) -> tuple:
-    """``step``'s per-stop constants (the period constants, the vehicle's and the surface's figures)
-    packed for the compiled substeps: floats for one stop (``n`` None), arrays (n,) for n stops.
-    Valid while the three parameter objects are unchanged (a new surface needs new constants)."""
+    """``step``'s per-stop constants (the period constants, the vehicle's, the surface's and the
+    thermal figures) packed for the compiled step: ``(period constants, P, tail)`` with ``P`` of
+    shape (22, n) (n = 1 for one stop, ``n`` None), rows in ``_P_ROWS``' order.  Valid while the
+    three parameter objects are unchanged (a new surface needs new constants)."""
     c = D.period_constants(brake, dt, substeps)
     fgain, fk = D.field_constants(c)
-    V = vehicle
-    table = brake.field_model == "table"
-    cur, tab = (np.asarray(brake.table_current, dtype=float), np.asarray(brake.table_torque, dtype=float)) \
+    V, b = vehicle, brake
+    table = b.field_model == "table"
+    cur, tab = (np.asarray(b.table_current, dtype=float), np.asarray(b.table_torque, dtype=float)) \
         if table else _NO_TABLE
     chi = V.load_transfer
     transfer = isinstance(chi, np.ndarray) or chi != 0.0  # as plain floats: one formula for every row
-    args = (c[3], c[4], c[5], c[6], fgain, fk, brake.derate_per_k, brake.theta_ref, V.wheel_radius,
-            1.0 / V.wheel_inertia, V.mass, 1.0 / V.relaxation_length, V.rolling_resistance, V.drag_coefficient,
-            chi, V.slip_eps, road.c1, road.c2, road.c3)
-    if n is None:
-        args = tuple(float(x) for x in args)
-    else:
-        args = tuple(_column(x, n) for x in args)
-    return c, args, (dt / substeps, substeps, transfer, table, cur, tab)
+    rows = (c[3], c[4], c[5], c[6], fgain, fk, b.derate_per_k, b.theta_ref, V.wheel_radius, 1.0 / V.wheel_inertia,
+            V.mass, 1.0 / V.relaxation_length, V.rolling_resistance, V.drag_coefficient, chi, V.slip_eps,
+            road.c1, road.c2, road.c3, b.theta_ambient, b.thermal_resistance, b.heat_capacity)
+    P = np.empty((len(_P_ROWS), 1 if n is None else n))
+    for j, x in enumerate(rows):
+        P[j] = x
+    return c, P, (dt / substeps, substeps, transfer, table, cur, tab, dt)
+
+
+#: rows of ``step_constants``' P: the lags' e_i, e_m, g; T_μ's gain N·m·s/rad; the field's
+#: gain·τ_sat N·m and k_H α_i 1/A; derating 1/K and its reference °C; the wheel's r m, 1/J 1/(kg m²);
+#: the mass kg; 1/σ 1/m; c_rr; the drag coefficient kg/m; χ; ε m/s; Burckhardt's c1, c2, c3; the
+#: ambient °C, thermal resistance K/W and heat capacity J/K
+_P_ROWS = ("e_i", "e_m", "g", "vg", "fgain", "fk", "der", "th_ref", "r", "inv_j", "mass", "inv_sig", "crr", "kd",
+           "chi", "eps", "c1", "c2", "c3", "th_amb", "r_th", "c_th")
 
 
 def step(state: RoadState, brake: PlantParams, vehicle: VehicleParams, road: Burckhardt, i_cmd: Scalar,
@@ -226,20 +234,17 @@ def step(state: RoadState, brake: PlantParams, vehicle: VehicleParams, road: Bur
     s = state
     xp = D._ops(s.v)
     scalar = xp is D._ScalarOps
-    c, args, tail = constants or step_constants(brake, vehicle, road, dt, substeps, None if scalar else len(s.v))
+    c, P, tail = constants or step_constants(brake, vehicle, road, dt, substeps, None if scalar else len(s.v))
     hist, u_d = D.delayed_command(s.u_hist, brake, i_cmd, dt, c, xp)
-    vg = c[6]
-    t_f0 = s.torque - vg * s.omega  # field torque at the start of the period
     if scalar:
-        v, x, lam, w, i, m, wb, wt, wr, t_f = _period(s.v, s.x, s.slip, s.omega, s.i_coil, s.m_mag, s.theta,
-                                                      s.w_brake, s.w_tyre, s.w_resist, t_f0, u_d, *args, *tail)
+        v, x, lam, w, i, m, th, torque, wb, wt, wr = step1(s.v, s.x, s.slip, s.omega, s.i_coil, s.m_mag, s.theta,
+                                                           s.torque, s.w_brake, s.w_tyre, s.w_resist, u_d, P, 0,
+                                                           *tail)
     else:
         n = len(s.v)
-        v, x, lam, w, i, m, wb, wt, wr, t_f = _period_n(
-            s.v, s.x, s.slip, s.omega, s.i_coil, s.m_mag, s.theta, s.w_brake, s.w_tyre, s.w_resist,
-            _column(t_f0, n), _column(u_d, n), *args, *tail)
-    torque = t_f + vg * w
-    th = D.thermal_step(s.theta, (wb - s.w_brake) / dt, brake, dt)
+        v, x, lam, w, i, m, th, torque, wb, wt, wr = _step_n(
+            s.v, s.x, s.slip, s.omega, s.i_coil, s.m_mag, s.theta, s.torque, s.w_brake, s.w_tyre, s.w_resist,
+            _column(u_d, n), P, *tail)
     return RoadState(v, x, lam, w, i, m, th, torque, hist, wb, wt, wr)
 
 
@@ -253,7 +258,7 @@ def _column(x, n: int) -> np.ndarray:
     if not isinstance(x, np.ndarray):
         return np.full(n, x, dtype=float)
     a = np.asarray(x, dtype=float)
-    return a if a.shape == (n,) and a.flags.c_contiguous and a.flags.writeable else np.array(np.broadcast_to(a, (n,)))  # the kernels' table arguments when the field model is not "table"
+    return a if a.shape == (n,) and a.flags.c_contiguous and a.flags.writeable else np.array(np.broadcast_to(a, (n,)))
 
 
 @njit(cache=True, error_model="numpy")
@@ -313,15 +318,27 @@ def _period(v, x, lam, w, i, m, th, wb, wt, wr, t_f0, u_d, e_i, e_m, g, vg, fgai
 
 
 @njit(cache=True, error_model="numpy")
-def _period_n(v, x, lam, w, i, m, th, wb, wt, wr, t_f0, u_d, e_i, e_m, g, vg, fgain, fk, der, th_ref,
-              r, inv_j, mass, inv_sig, crr, kd, chi, eps, c1, c2, c3, h, substeps, transfer, table, cur, tab):
-    """``_period`` for n wheels (every argument but the last six of shape (n,)): rows of a (10, n) array."""
-    out = np.empty((10, v.shape[0]))
+def step1(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, k, h, substeps, transfer, table, cur, tab, dt):
+    """One wheel's control period (compiled): the state's floats in ``RoadState`` order (the delay
+    line aside) after the period-average delayed command ``u_d`` A, with column ``k`` of
+    ``step_constants``' P; the fluid temperature as ``dynamics.thermal_step``."""
+    vg = P[3, k]
+    v1, x1, lam1, w1, i1, m1, wb1, wt1, wr1, t_f = _period(
+        v, x, lam, w, i, m, th, wb, wt, wr, torque - vg * w, u_d, P[0, k], P[1, k], P[2, k], vg, P[4, k], P[5, k],
+        P[6, k], P[7, k], P[8, k], P[9, k], P[10, k], P[11, k], P[12, k], P[13, k], P[14, k], P[15, k], P[16, k],
+        P[17, k], P[18, k], h, substeps, transfer, table, cur, tab)
+    th1 = th + dt * ((wb1 - wb) / dt - (th - P[19, k]) / P[20, k]) / P[21, k]
+    return v1, x1, lam1, w1, i1, m1, th1, t_f + vg * w1, wb1, wt1, wr1
+
+
+@njit(cache=True, error_model="numpy")
+def _step_n(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, h, substeps, transfer, table, cur, tab, dt):
+    """``step1`` for n wheels (the state and ``u_d`` of shape (n,)): rows of an (11, n) array."""
+    out = np.empty((11, v.shape[0]))
     for k in range(v.shape[0]):
-        o = _period(v[k], x[k], lam[k], w[k], i[k], m[k], th[k], wb[k], wt[k], wr[k], t_f0[k], u_d[k], e_i[k],
-                    e_m[k], g[k], vg[k], fgain[k], fk[k], der[k], th_ref[k], r[k], inv_j[k], mass[k], inv_sig[k],
-                    crr[k], kd[k], chi[k], eps[k], c1[k], c2[k], c3[k], h, substeps, transfer, table, cur, tab)
-        for j in range(10):
+        o = step1(v[k], x[k], lam[k], w[k], i[k], m[k], th[k], torque[k], wb[k], wt[k], wr[k], u_d[k], P, k, h,
+                  substeps, transfer, table, cur, tab, dt)
+        for j in range(11):
             out[j, k] = o[j]
     return out
 
