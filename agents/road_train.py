@@ -29,7 +29,9 @@ ROAD_RANGES = {("env", "n_envs"): (1, 4096), ("env", "max_episode_steps"): (1, 3
                ("train", "wall_budget_s"): (0.0, None), ("train", "eval_freq"): (1, None),
                ("train", "policy_ema"): (0.0, 0.9999)}
 #: older road configs: one frame, no low starts, no weight average
-_OPTIONAL = {("env", "frame_stack"), ("env", "low_start_share"), ("train", "policy_ema")}
+_OPTIONAL = {("env", "frame_stack"), ("env", "low_start_share"), ("train", "policy_ema"), ("train", "select_on")}
+#: ``train.select_on``: what ranks the evaluations (the lowest ``score`` or ``target_score`` ships)
+ROAD_SELECT_ON = ("score", "targets")
 
 
 def is_road_config(path: "str | Path") -> bool:
@@ -76,6 +78,9 @@ def check_road_config(cfg: dict, source: str) -> None:
             if (sec, k) in ROAD_RANGES:
                 lo, hi = ROAD_RANGES[(sec, k)]
                 (check_int if isinstance(lo, int) else check_number)(f"{sec}.{k}", v, lo, hi)
+    sel = cfg["train"].get("select_on", "score")
+    if sel not in ROAD_SELECT_ON:
+        raise ValueError(f"{source}: train.select_on must be one of {list(ROAD_SELECT_ON)}, got {sel!r}")
 
 
 def make_road_env(cfg: dict, seed: int):
@@ -100,20 +105,53 @@ def make_road_env(cfg: dict, seed: int):
                         clip_reward=nz["clip_reward"], gamma=cfg["ppo"]["gamma"])
 
 
-def suite_score(policy, preset: str, seed: int = 0) -> dict[str, float]:
-    """Mean and worst stop distance / bound over the road suite, the longest lock-up (s), the score."""
+def suite_score(policy, preset: str, seed: int = 0, classical: dict | None = None) -> dict[str, float]:
+    """Mean and worst stop distance / bound over the road suite, the longest lock-up (s), the score
+    (mean ratio + longest lock-up).  With ``classical`` (``classical_distances``): also the gap share,
+    the worst stop over the better of abs-rule and slip-pi, and ``target_score``, which ranks by the
+    issue's targets: 1 − gap share, plus 10 per unit of excess over the 1.10 (bound) and 1.02
+    (classical) limits and over 0.1 s of lock-up."""
     from mrb_gym import road_bound, road_eval
     from mrb_gym.road_presets import get_road_preset, road_suite
 
     p = get_road_preset(preset)
     scs = road_suite(p)
-    ratios, locks = [], []
+    ratios, locks, dists = [], [], []
     for sc, tr in zip(scs, road_eval.run_batch(policy, scs, p, seed=seed)):
         m = road_eval.road_metrics(tr, road_bound.brake_bound(sc, p), road_bound.ideal_stop(sc, p), sc.v0, p.dt)
         ratios.append(m["distance_ratio"] if m["stopped"] else 10.0)
         locks.append(m["longest_lock"])
-    return {"mean_ratio": float(np.mean(ratios)), "worst_ratio": float(np.max(ratios)),
-            "longest_lock": float(np.max(locks)), "score": float(np.mean(ratios) + np.max(locks))}
+        dists.append(m["stop_distance"] if m["stopped"] else 10.0 * m["bound_distance"])
+    out = {"mean_ratio": float(np.mean(ratios)), "worst_ratio": float(np.max(ratios)),
+           "longest_lock": float(np.max(locks)), "score": float(np.mean(ratios) + np.max(locks))}
+    if classical is not None:
+        d, best, rule_pi, bound = (np.array(x) for x in (dists, classical["best"], classical["rule_pi"],
+                                                          classical["bound"]))
+        gap = best - bound
+        share = float(np.mean(np.where(gap > 1e-9, (best - d) / np.where(gap > 1e-9, gap, 1.0), 0.0)))
+        vs = float(np.max(d / rule_pi))
+        out.update(gap_share=share, vs_classical=vs,
+                   target_score=target_score(share, out["worst_ratio"], vs, out["longest_lock"]))
+    return out
+
+
+def target_score(gap_share: float, worst_ratio: float, vs_classical: float, longest_lock: float) -> float:
+    """Lower is better: 1 − gap share, plus 10 per unit over issue 11's limits (worst stop 1.10 × the
+    bound, 1.02 × the better of abs-rule and slip-pi, 0.1 s of lock-up), so a run inside the limits
+    ranks by the gap it takes and one outside them pays for the excess (0.01 over costs 0.1 of share)."""
+    return 1.0 - gap_share + 10.0 * (max(worst_ratio - 1.10, 0.0) + max(vs_classical - 1.02, 0.0)
+                                     + max(longest_lock - 0.1, 0.0))
+
+
+def classical_distances(preset: str, seed: int = 0) -> dict[str, list[float]]:
+    """Per road-suite scenario (m): the shortest classical stop (``road_eval.CLASSICAL``: the gap
+    share's reference), the shorter of abs-rule's and slip-pi's (the 2 % target's), and the bound."""
+    from mrb_gym import road_eval
+
+    ev = road_eval.run_suite(list(road_eval.CLASSICAL), preset, seed)
+    return {"best": [min(ev.distance(c, sc.name) for c in road_eval.CLASSICAL) for sc in ev.scenarios],
+            "rule_pi": [min(ev.distance(c, sc.name) for c in ("abs-rule", "slip-pi")) for sc in ev.scenarios],
+            "bound": [ev.bounds[sc.name]["bound_distance"] for sc in ev.scenarios]}
 
 
 def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar: bool = False) -> Path:
@@ -154,6 +192,8 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
     if float(tr.get("policy_ema", 0.0)) > 0:  # judge and ship an average of the weights (agents/averaging.py)
         average = PolicyAverage(model.policy, float(tr["policy_ema"]))
         callbacks.append(average_callback(average))
+    key = "target_score" if tr.get("select_on", "score") == "targets" else "score"
+    classical = classical_distances(preset) if key == "target_score" else None
     t0 = time.perf_counter()
 
     class SuiteEval(BaseCallback):
@@ -175,12 +215,12 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
 
         def _evaluate(self) -> None:
             exp = from_sb3(self.model, norm, norm.venv.scaling, metadata, frame_stack=k)
-            res = suite_score(exp, preset)
+            res = suite_score(exp, preset, classical=classical)
             res.update(timesteps=int(self.num_timesteps), wall_s=time.perf_counter() - t0)
             self.history.append(res)
             print(f"[road] {res}", flush=True)
-            if res["score"] < self.best:
-                self.best = res["score"]
+            if res[key] < self.best:
+                self.best = res[key]
                 exp.save(run_dir / f"road_{preset}.npz")
                 self.model.save(run_dir / "best_model.zip")
                 norm.save(str(run_dir / "best_vecnormalize.pkl"))

@@ -328,13 +328,49 @@ def test_road_config_low_start_share_reaches_the_training_sims():
         assert all((sc.v0 < lo) == below for sc in env.venv.venv.sim.scenarios)
 
 
+def test_road_selection_on_the_targets_measures_what_the_benchmark_reports():
+    # train.select_on = "targets" ranks evaluations by the figures benchmarks/road_targets.py prints:
+    # the gap share and the worst stop against the better of abs-rule and slip-pi must be its own
+    import importlib.util
+
+    from agents.road_train import classical_distances, suite_score
+    from mrb_gym import road_eval
+    from mrb_gym.policy import make_policy
+    from mrb_gym.road_presets import get_road_preset
+
+    p = get_road_preset("vehicle")
+    _, pol = make_policy("abs-pid", p, dt=p.dt)
+    res = suite_score(pol, "vehicle", classical=classical_distances("vehicle"))
+    spec = importlib.util.spec_from_file_location("road_targets", train.DEFAULT_CONFIG.parents[1] / "benchmarks"
+                                                  / "road_targets.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    ev = road_eval.run_suite(list(road_eval.CLASSICAL) + ["abs-pid"], "vehicle", 0)
+    figs = {name: fig for name, fig, _ in bench.targets(ev, "abs-pid")}
+    assert res["gap_share"] == pytest.approx(figs["gap share >= 0.5"], abs=1e-9)
+    assert res["vs_classical"] == pytest.approx(figs["worst stop / best(abs-rule, slip-pi) <= 1.02"], rel=1e-12)
+    assert res["worst_ratio"] == pytest.approx(figs["worst stop / bound <= 1.10"], rel=1e-12)
+
+
+def test_road_target_score_ranks_inside_the_limits_by_the_gap_and_charges_the_excess():
+    from agents.road_train import target_score
+
+    inside = target_score(0.45, 1.08, 1.015, 0.1)
+    assert inside == pytest.approx(0.55)
+    assert target_score(0.50, 1.08, 1.015, 0.1) < inside  # more of the gap, same limits: better
+    assert target_score(0.55, 1.15, 1.015, 0.1) > inside  # 0.05 over the 1.10 bound limit costs 0.5
+    assert target_score(0.55, 1.08, 1.035, 0.1) > inside  # 1.5 % over the 2 % limit costs 0.15
+    assert target_score(0.45, 1.08, 1.015, 0.16) == pytest.approx(inside + 0.6)  # 0.06 s of lock-up over
+
+
 def test_road_training_smoke_run_ships_a_frame_stacked_policy(tmp_path, capsys):
     """`train.py --config configs/ppo_road.toml`, shortened: PPO from scratch on the road sims; the
     best export is a frame-stacked numpy policy that loads back and acts like the saved SB3 model."""
     from stable_baselines3 import PPO
 
     text = (train.DEFAULT_CONFIG.parent / "ppo_road.toml").read_text()
-    for key, val in (("n_envs", "4"), ("n_steps", "64"), ("batch_size", "128"), ("eval_freq", "256")):
+    for key, val in (("n_envs", "4"), ("n_steps", "64"), ("batch_size", "128"), ("eval_freq", "256"),
+                     ("select_on", '"targets"')):
         text, n = re.subn(rf"^{key} = [^#\n]*", f"{key} = {val} ", text, count=1, flags=re.M)
         assert n == 1, key
     cfg = tmp_path / "road.toml"
@@ -351,6 +387,9 @@ def test_road_training_smoke_run_ships_a_frame_stacked_policy(tmp_path, capsys):
     assert k == 4 and pol.frame_stack == k and pol.weights[0][0].shape[1] == 4 * 7
     evals = json.loads((run / "evaluations.json").read_text())
     assert len(evals) >= 2 and all(np.isfinite(e["mean_ratio"]) and e["mean_ratio"] >= 1.0 for e in evals)
+    # select_on = "targets": the shipped export is the evaluation with the lowest target score
+    best = min(evals, key=lambda e: e["target_score"])
+    assert json.loads((run / "summary.json").read_text())["best_score"] == pytest.approx(best["target_score"])
     # the export acts as the SB3 model it came from, on a stacked first observation (3 mean frames + obs)
     model = PPO.load(run / "best_model.zip", device="cpu")
     import pickle
