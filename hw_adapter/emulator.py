@@ -358,7 +358,13 @@ def _rig_sim(preset, scenario, dt: float, noise: bool, ideal_sensors: bool):
         p = get_params(preset)
         preset = dataclasses.replace(p, sensors=dataclasses.replace(
             p.sensors, speed_quant=0.0, speed_noise=0.0, torque_noise=0.0, current_noise=0.0))
-    return BatchSim(1, preset=preset, scenario=scenario, scalar=True, dt=dt, noise=noise)
+    sim = BatchSim(1, preset=preset, scenario=scenario, scalar=True, dt=dt, noise=noise)
+    # a step of a throwaway copy loads the compiled plant kernel now (0.4-1 s at its first call in
+    # a process), so the first tick the emulator serves is on time
+    warm = BatchSim(1, preset=preset, scenario=scenario, scalar=True, dt=dt, noise=False)
+    warm.reset(np.random.default_rng(0))
+    warm.step(0.0, np.random.default_rng(0))
+    return sim
 
 
 def check_road_map(m: rm.RegisterMap, road: bool) -> None:

@@ -22,6 +22,8 @@ import math
 from typing import NamedTuple, Sequence
 
 import numpy as np
+from numba import njit, types
+from numba.extending import overload
 
 from .params import TABLE_BANDS_RPM, PlantParams, Scalar
 
@@ -163,9 +165,18 @@ def _period_constants(p: PlantParams, dt: float, substeps: int) -> tuple:
     if cache is not None and key in cache:
         return cache[key]
     out = _constants(p, dt, substeps)
+    if p._scalar:  # entry 16: the compiled step's constants as one array (a fast call for n = 1)
+        out = out + (None, _kernel_constants(out, p))
     if cache is not None:
         cache[key] = out if p._scalar else _packed(out)
     return out if cache is None else cache[key]
+
+
+def _kernel_constants(c: tuple, p: PlantParams) -> np.ndarray:
+    """``step1``'s constants after the state and ``u_d`` (e_i ... c_th) of scalar parameters, as an array."""
+    return np.array([c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11], c[12], c[13], p.derate_per_k,
+                     p.theta_ref, p.drive_speed, p.drive_stiffness, p.theta_ambient, p.thermal_resistance,
+                     p.heat_capacity], dtype=float)
 
 
 def _per_sim(c: tuple) -> tuple:
@@ -266,22 +277,97 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
     p = params
     xp = _ArrayOps if isinstance(state.omega, np.ndarray) else _ScalarOps  # _ops, inlined (hot path)
     c = p._cache.get((dt, substeps)) or _period_constants(p, dt, substeps)
-    d, j0, j1, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul = c[:14]
     hist, u_d = delayed_command(state.u_hist, p, i_cmd, dt, c, xp)
+    # the period after the delay line is compiled (``step1``); the constants go in as they are
+    # cached (floats, or the per-sim rows BatchSim rewrites in place at resets)
+    table = p.field_model == "table"
+    cur, tab = (np.asarray(p.table_current, dtype=float), np.asarray(p.table_torque, dtype=float)) if table \
+        else NO_TABLE
+    s = state
+    if xp is _ScalarOps:
+        w, i, m, th, torque = _step1_packed(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, c[16], dt / substeps,
+                                            substeps, table, cur, tab, dt)
+    else:
+        w, i, m, th, torque = _step_n(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, c[3], c[4], c[5], c[6],
+                                      c[7], c[8], c[9], c[10], c[11], c[12], c[13], p.derate_per_k, p.theta_ref,
+                                      p.drive_speed, p.drive_stiffness, p.theta_ambient, p.thermal_resistance,
+                                      p.heat_capacity, dt / substeps, substeps, table, cur, tab, dt)
+    return PlantState(w, i, m, th, torque, hist)
 
-    h = dt / substeps
-    w, i, m, th = state.omega, state.i_coil, state.m_mag, state.theta
-    t_f0 = state.torque - vg * w  # field torque at the start of the period
+
+# -- the period, compiled: one plant's kernel, which the batch kernel runs per sim ----------------
+NO_TABLE = (np.zeros(1), np.zeros((1, 1)))  # the kernels' table arguments when the field model is not "table"
+
+
+def _at(x, k):
+    """``x[k]`` for an array (n,), ``x`` for a float or a 0-d array (the kernels take any of them
+    for every constant)."""
+    return x[k] if np.ndim(x) == 1 else x[()] if isinstance(x, np.ndarray) else x
+
+
+@overload(_at)
+def _at_compiled(x, k):
+    if isinstance(x, types.Array):
+        if x.ndim == 0:
+            return lambda x, k: x[()]
+        return lambda x, k: x[k]
+    return lambda x, k: x
+
+
+@njit(cache=True, error_model="numpy")
+def field_k(m, th, w, fgain, fk, der, th_ref, table, cur, tab):
+    """N·m, ``field_torque`` for one plant (compiled): the tanh curve, or Fig. 4's table by speed band."""
+    derate = max(1.0 - der * (th - th_ref), 0.0)
+    if table:
+        band = min(max(np.rint(w * RPM / 200.0) - 1.0, 0.0), tab.shape[0] - 1.0)
+        return np.interp(m, cur, tab[int(band)]) * derate
+    return fgain * np.tanh(fk * m) * derate
+
+
+@njit(cache=True, error_model="numpy")
+def step1(w, i, m, th, torque, u_d, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul, der, th_ref,
+          w_nl, k_s, th_amb, r_th, c_th, h, substeps, table, cur, tab, dt):
+    """One plant's control period after the delay line (compiled): ``substeps`` Heun steps of the
+    mechanics with the lags exact (``lag_substep``), then ``thermal_step``; (ω, i, m, θ, T_brake)."""
+    t_f0 = torque - vg * w  # field torque at the start of the period
     for _ in range(substeps):
-        i, m1 = lag_substep(u_d, i, m, e_i, e_m, g)
-        t_f1 = _field(m1, th, w, p, xp, fgain, fk)
-        k1 = (_drive(w, p, xp, t_lim0, slope) - t_f0 - lin * w - coul) * inv_j
-        wp = xp.maximum(w + h * k1, 0.0)
-        k2 = (_drive(wp, p, xp, t_lim0, slope) - t_f1 - lin * wp - coul) * inv_j
-        w = xp.maximum(w + 0.5 * h * (k1 + k2), 0.0)
+        di = i - u_d
+        i, m1 = u_d + di * e_i, u_d + di * g + (m - u_d) * e_m
+        t_f1 = field_k(m1, th, w, fgain, fk, der, th_ref, table, cur, tab)
+        x = w_nl - w  # the drive (``_drive``) at ω and at the predictor
+        lim = t_lim0 + slope * abs(x)
+        k1 = (min(max(k_s * x, -lim), lim) - t_f0 - lin * w - coul) * inv_j
+        wp = max(w + h * k1, 0.0)
+        x = w_nl - wp
+        lim = t_lim0 + slope * abs(x)
+        k2 = (min(max(k_s * x, -lim), lim) - t_f1 - lin * wp - coul) * inv_j
+        w = max(w + 0.5 * h * (k1 + k2), 0.0)
         m, t_f0 = m1, t_f1
     torque = t_f0 + vg * w
-    return PlantState(w, i, m, thermal_step(th, torque * w, p, dt), torque, hist)
+    return w, i, m, th + dt * (torque * w - (th - th_amb) / r_th) / c_th, torque
+
+
+@njit(cache=True, error_model="numpy")
+def _step1_packed(w, i, m, th, torque, u_d, K, h, substeps, table, cur, tab, dt):
+    """``step1`` with its constants from ``_kernel_constants``' array ``K``."""
+    return step1(w, i, m, th, torque, u_d, K[0], K[1], K[2], K[3], K[4], K[5], K[6], K[7], K[8], K[9], K[10], K[11],
+                 K[12], K[13], K[14], K[15], K[16], K[17], h, substeps, table, cur, tab, dt)
+
+
+@njit(cache=True, error_model="numpy")
+def _step_n(w, i, m, th, torque, u_d, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul, der, th_ref,
+            w_nl, k_s, th_amb, r_th, c_th, h, substeps, table, cur, tab, dt):
+    """``step1`` for n plants (state (n,); each constant a float or (n,)): five arrays (n,)."""
+    n = w.shape[0]
+    out = np.empty((5, n))
+    for k in range(n):
+        o = step1(w[k], i[k], m[k], th[k], torque[k], _at(u_d, k), _at(e_i, k), _at(e_m, k), _at(g, k), _at(vg, k),
+                  _at(lin, k), _at(inv_j, k), _at(t_lim0, k), _at(slope, k), _at(fgain, k), _at(fk, k),
+                  _at(coul, k), _at(der, k), _at(th_ref, k), _at(w_nl, k), _at(k_s, k), _at(th_amb, k),
+                  _at(r_th, k), _at(c_th, k), h, substeps, table, cur, tab, dt)
+        for j in range(5):
+            out[j, k] = o[j]
+    return out[0], out[1], out[2], out[3], out[4]
 
 
 # -- the actuator chain and the thermal state, shared with mrb_gym.plant.road ------------------

@@ -181,7 +181,7 @@ def step_constants(brake: PlantParams, vehicle: VehicleParams, road: Burckhardt,
     V, b = vehicle, brake
     table = b.field_model == "table"
     cur, tab = (np.asarray(b.table_current, dtype=float), np.asarray(b.table_torque, dtype=float)) \
-        if table else _NO_TABLE
+        if table else D.NO_TABLE
     chi = V.load_transfer
     transfer = isinstance(chi, np.ndarray) or chi != 0.0  # as plain floats: one formula for every row
     rows = (c[3], c[4], c[5], c[6], fgain, fk, b.derate_per_k, b.theta_ref, V.wheel_radius, 1.0 / V.wheel_inertia,
@@ -249,7 +249,6 @@ def step(state: RoadState, brake: PlantParams, vehicle: VehicleParams, road: Bur
 
 
 # -- the substep loop, compiled: one scalar kernel, which the batch kernel runs per row -----------
-_NO_TABLE = (np.zeros(1), np.zeros((1, 1)))  # the kernels' table arguments when the field model is not "table"
 
 
 def _column(x, n: int) -> np.ndarray:
@@ -259,16 +258,6 @@ def _column(x, n: int) -> np.ndarray:
         return np.full(n, x, dtype=float)
     a = np.asarray(x, dtype=float)
     return a if a.shape == (n,) and a.flags.c_contiguous and a.flags.writeable else np.array(np.broadcast_to(a, (n,)))
-
-
-@njit(cache=True, error_model="numpy")
-def _field_k(m, th, w, fgain, fk, der, th_ref, table, cur, tab):
-    """N·m, ``dynamics._field`` for one wheel (the tanh curve, or Fig. 4's table by speed band)."""
-    derate = max(1.0 - der * (th - th_ref), 0.0)
-    if table:
-        band = min(max(np.rint(w * D.RPM / 200.0) - 1.0, 0.0), tab.shape[0] - 1.0)
-        return np.interp(m, cur, tab[int(band)]) * derate
-    return fgain * np.tanh(fk * m) * derate
 
 
 @njit(cache=True, error_model="numpy")
@@ -303,7 +292,7 @@ def _period(v, x, lam, w, i, m, th, wb, wt, wr, t_f0, u_d, e_i, e_m, g, vg, fgai
                                               c1, c2, c3, transfer)
         vp = max(v + h * dv1, 0.0)
         wp = max(w + h * dw1, 0.0)
-        t_f1 = _field_k(m1, th, wp, fgain, fk, der, th_ref, table, cur, tab)
+        t_f1 = D.field_k(m1, th, wp, fgain, fk, der, th_ref, table, cur, tab)
         dv2, dw2, dl2, pb2, pt2, pr2 = _rates(vp, wp, lam + h * dl1, t_f1, vg, r, inv_j, mass, inv_sig, crr, kd,
                                               chi, eps, c1, c2, c3, transfer)
         x = x + 0.5 * h * (v + vp)
