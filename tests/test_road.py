@@ -154,7 +154,7 @@ def test_the_compiled_field_torque_is_the_brakes_for_both_field_models():
                 gain, k = D.field_constants(c)
                 cur, tab = (np.asarray(b.table_current, float), np.asarray(b.table_torque, float)) \
                     if b.field_model == "table" else D.NO_TABLE
-                got = D.field_k(m, 45.0, w, gain, k, b.derate_per_k, b.theta_ref, b.field_model == "table", cur, tab)
+                got = D.field_k(m, 45.0, w, gain, k, b.derate_per_k, b.theta_ref, cur, tab)
                 assert got == pytest.approx(float(D.field_torque(m, 45.0, w, b)), rel=1e-12)
 
 

@@ -454,12 +454,12 @@ def _account1(k, v0, v, x0, x, w, i, radius, seg_start, seg_a, seg_b, pot0, meas
 
 
 @njit(cache=True, error_model="numpy")
-def _step_and_account1(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, h, substeps, transfer, table, cur, tab,
+def _step_and_account1(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, h, substeps, transfer, cur, tab,
                        dt, u, mem, seg_start, seg_a, seg_b, z, *consts):
     """The single stop's period: ``plant.road.step1`` and ``_account1``, the row block ``mem``
     (``_MEM_ROWS``) updated in place; returns the new state's floats, reward, stopped, locked and
     whether the tyre crossed onto the next surface."""
-    o = R.step1(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, 0, h, substeps, transfer, table, cur, tab, dt)
+    o = R.step1(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, 0, h, substeps, transfer, cur, tab, dt)
     rew, d, lk, pot, x_stop, m0, m1, m2, m3, m4 = _account1(
         0, v, o[0], x, o[1], o[3], o[4], mem[_RADIUS, 0], seg_start, seg_a, seg_b, mem[_POT, 0], mem[_MEAS, 0],
         mem[_SCALE, 0], mem[_BIAS, 0], z, *consts)

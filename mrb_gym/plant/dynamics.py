@@ -286,17 +286,17 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
     s = state
     if xp is _ScalarOps:
         w, i, m, th, torque = _step1_packed(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, c[16], dt / substeps,
-                                            substeps, table, cur, tab, dt)
+                                            substeps, cur, tab, dt)
     else:
         w, i, m, th, torque = _step_n(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, c[3], c[4], c[5], c[6],
                                       c[7], c[8], c[9], c[10], c[11], c[12], c[13], p.derate_per_k, p.theta_ref,
                                       p.drive_speed, p.drive_stiffness, p.theta_ambient, p.thermal_resistance,
-                                      p.heat_capacity, dt / substeps, substeps, table, cur, tab, dt)
+                                      p.heat_capacity, dt / substeps, substeps, cur, tab, dt)
     return PlantState(w, i, m, th, torque, hist)
 
 
 # -- the period, compiled: one plant's kernel, which the batch kernel runs per sim ----------------
-NO_TABLE = (np.zeros(1), np.zeros((1, 1)))  # the kernels' table arguments when the field model is not "table"
+NO_TABLE = (None, None)  # the kernels' (current, torque) table arguments when the field model is not "table"
 
 
 def _at(x, k):
@@ -314,26 +314,27 @@ def _at_compiled(x, k):
     return lambda x, k: x
 
 
-@njit(cache=True, error_model="numpy")
-def field_k(m, th, w, fgain, fk, der, th_ref, table, cur, tab):
-    """N·m, ``field_torque`` for one plant (compiled): the tanh curve, or Fig. 4's table by speed band."""
+@njit(cache=True, error_model="numpy", inline="always")
+def field_k(m, th, w, fgain, fk, der, th_ref, cur, tab):
+    """N·m, ``field_torque`` for one plant (compiled): the tanh curve, or Fig. 4's table by speed band
+    when ``tab`` is an array (None: numba drops the table's branch, and with it the arrays' cost)."""
     derate = max(1.0 - der * (th - th_ref), 0.0)
-    if table:
+    if tab is not None:
         band = min(max(np.rint(w * RPM / 200.0) - 1.0, 0.0), tab.shape[0] - 1.0)
         return np.interp(m, cur, tab[int(band)]) * derate
     return fgain * np.tanh(fk * m) * derate
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def step1(w, i, m, th, torque, u_d, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul, der, th_ref,
-          w_nl, k_s, th_amb, r_th, c_th, h, substeps, table, cur, tab, dt):
+          w_nl, k_s, th_amb, r_th, c_th, h, substeps, cur, tab, dt):
     """One plant's control period after the delay line (compiled): ``substeps`` Heun steps of the
     mechanics with the lags exact (``lag_substep``), then ``thermal_step``; (ω, i, m, θ, T_brake)."""
     t_f0 = torque - vg * w  # field torque at the start of the period
     for _ in range(substeps):
         di = i - u_d
         i, m1 = u_d + di * e_i, u_d + di * g + (m - u_d) * e_m
-        t_f1 = field_k(m1, th, w, fgain, fk, der, th_ref, table, cur, tab)
+        t_f1 = field_k(m1, th, w, fgain, fk, der, th_ref, cur, tab)
         x = w_nl - w  # the drive (``_drive``) at ω and at the predictor
         lim = t_lim0 + slope * abs(x)
         k1 = (min(max(k_s * x, -lim), lim) - t_f0 - lin * w - coul) * inv_j
@@ -348,15 +349,15 @@ def step1(w, i, m, th, torque, u_d, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, 
 
 
 @njit(cache=True, error_model="numpy")
-def _step1_packed(w, i, m, th, torque, u_d, K, h, substeps, table, cur, tab, dt):
+def _step1_packed(w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt):
     """``step1`` with its constants from ``_kernel_constants``' array ``K``."""
     return step1(w, i, m, th, torque, u_d, K[0], K[1], K[2], K[3], K[4], K[5], K[6], K[7], K[8], K[9], K[10], K[11],
-                 K[12], K[13], K[14], K[15], K[16], K[17], h, substeps, table, cur, tab, dt)
+                 K[12], K[13], K[14], K[15], K[16], K[17], h, substeps, cur, tab, dt)
 
 
 @njit(cache=True, error_model="numpy")
 def _step_n(w, i, m, th, torque, u_d, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul, der, th_ref,
-            w_nl, k_s, th_amb, r_th, c_th, h, substeps, table, cur, tab, dt):
+            w_nl, k_s, th_amb, r_th, c_th, h, substeps, cur, tab, dt):
     """``step1`` for n plants (state (n,); each constant a float or (n,)): five arrays (n,)."""
     n = w.shape[0]
     out = np.empty((5, n))
@@ -364,7 +365,7 @@ def _step_n(w, i, m, th, torque, u_d, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope
         o = step1(w[k], i[k], m[k], th[k], torque[k], _at(u_d, k), _at(e_i, k), _at(e_m, k), _at(g, k), _at(vg, k),
                   _at(lin, k), _at(inv_j, k), _at(t_lim0, k), _at(slope, k), _at(fgain, k), _at(fk, k),
                   _at(coul, k), _at(der, k), _at(th_ref, k), _at(w_nl, k), _at(k_s, k), _at(th_amb, k),
-                  _at(r_th, k), _at(c_th, k), h, substeps, table, cur, tab, dt)
+                  _at(r_th, k), _at(c_th, k), h, substeps, cur, tab, dt)
         for j in range(5):
             out[j, k] = o[j]
     return out[0], out[1], out[2], out[3], out[4]

@@ -190,7 +190,7 @@ def step_constants(brake: PlantParams, vehicle: VehicleParams, road: Burckhardt,
     P = np.empty((len(_P_ROWS), 1 if n is None else n))
     for j, x in enumerate(rows):
         P[j] = x
-    return c, P, (dt / substeps, substeps, transfer, table, cur, tab, dt)
+    return c, P, (dt / substeps, substeps, transfer, cur, tab, dt)
 
 
 #: rows of ``step_constants``' P: the lags' e_i, e_m, g; T_μ's gain N·m·s/rad; the field's
@@ -283,7 +283,7 @@ def _rates(v, w, lam, t_field, vg, r, inv_j, mass, inv_sig, crr, kd, chi, eps, c
 
 @njit(cache=True, error_model="numpy")
 def _period(v, x, lam, w, i, m, th, wb, wt, wr, t_f0, u_d, e_i, e_m, g, vg, fgain, fk, der, th_ref,
-            r, inv_j, mass, inv_sig, crr, kd, chi, eps, c1, c2, c3, h, substeps, transfer, table, cur, tab):
+            r, inv_j, mass, inv_sig, crr, kd, chi, eps, c1, c2, c3, h, substeps, transfer, cur, tab):
     """One control period of one wheel: ``substeps`` Heun steps of the mechanics, the lags exact."""
     for _ in range(substeps):
         di = i - u_d  # dynamics.lag_substep
@@ -292,7 +292,7 @@ def _period(v, x, lam, w, i, m, th, wb, wt, wr, t_f0, u_d, e_i, e_m, g, vg, fgai
                                               c1, c2, c3, transfer)
         vp = max(v + h * dv1, 0.0)
         wp = max(w + h * dw1, 0.0)
-        t_f1 = D.field_k(m1, th, wp, fgain, fk, der, th_ref, table, cur, tab)
+        t_f1 = D.field_k(m1, th, wp, fgain, fk, der, th_ref, cur, tab)
         dv2, dw2, dl2, pb2, pt2, pr2 = _rates(vp, wp, lam + h * dl1, t_f1, vg, r, inv_j, mass, inv_sig, crr, kd,
                                               chi, eps, c1, c2, c3, transfer)
         x = x + 0.5 * h * (v + vp)
@@ -307,7 +307,7 @@ def _period(v, x, lam, w, i, m, th, wb, wt, wr, t_f0, u_d, e_i, e_m, g, vg, fgai
 
 
 @njit(cache=True, error_model="numpy")
-def step1(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, k, h, substeps, transfer, table, cur, tab, dt):
+def step1(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, k, h, substeps, transfer, cur, tab, dt):
     """One wheel's control period (compiled): the state's floats in ``RoadState`` order (the delay
     line aside) after the period-average delayed command ``u_d`` A, with column ``k`` of
     ``step_constants``' P; the fluid temperature as ``dynamics.thermal_step``."""
@@ -315,18 +315,18 @@ def step1(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, k, h, substeps, tr
     v1, x1, lam1, w1, i1, m1, wb1, wt1, wr1, t_f = _period(
         v, x, lam, w, i, m, th, wb, wt, wr, torque - vg * w, u_d, P[0, k], P[1, k], P[2, k], vg, P[4, k], P[5, k],
         P[6, k], P[7, k], P[8, k], P[9, k], P[10, k], P[11, k], P[12, k], P[13, k], P[14, k], P[15, k], P[16, k],
-        P[17, k], P[18, k], h, substeps, transfer, table, cur, tab)
+        P[17, k], P[18, k], h, substeps, transfer, cur, tab)
     th1 = th + dt * ((wb1 - wb) / dt - (th - P[19, k]) / P[20, k]) / P[21, k]
     return v1, x1, lam1, w1, i1, m1, th1, t_f + vg * w1, wb1, wt1, wr1
 
 
 @njit(cache=True, error_model="numpy")
-def _step_n(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, h, substeps, transfer, table, cur, tab, dt):
+def _step_n(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, h, substeps, transfer, cur, tab, dt):
     """``step1`` for n wheels (the state and ``u_d`` of shape (n,)): rows of an (11, n) array."""
     out = np.empty((11, v.shape[0]))
     for k in range(v.shape[0]):
         o = step1(v[k], x[k], lam[k], w[k], i[k], m[k], th[k], torque[k], wb[k], wt[k], wr[k], u_d[k], P, k, h,
-                  substeps, transfer, table, cur, tab, dt)
+                  substeps, transfer, cur, tab, dt)
         for j in range(11):
             out[j, k] = o[j]
     return out
