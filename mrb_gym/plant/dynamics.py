@@ -285,7 +285,8 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
         else NO_TABLE
     s = state
     if xp is _ScalarOps:
-        w, i, m, th, torque = _step1_packed(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, c[16], dt / substeps,
+        K = c[16] if len(c) > 16 else _kernel_constants(c, p)  # cached for scalar parameters
+        w, i, m, th, torque = _step1_packed(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, K, dt / substeps,
                                             substeps, cur, tab, dt)
     else:
         w, i, m, th, torque = _step_n(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, c[3], c[4], c[5], c[6],
