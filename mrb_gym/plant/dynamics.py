@@ -280,9 +280,7 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
     hist, u_d = delayed_command(state.u_hist, p, i_cmd, dt, c, xp)
     # the period after the delay line is compiled (``step1``); the constants go in as they are
     # cached (floats, or the per-sim rows BatchSim rewrites in place at resets)
-    table = p.field_model == "table"
-    cur, tab = (np.asarray(p.table_current, dtype=float), np.asarray(p.table_torque, dtype=float)) if table \
-        else NO_TABLE
+    cur, tab = table_arrays(p)
     s = state
     if xp is _ScalarOps:
         K = c[16] if len(c) > 16 else _kernel_constants(c, p)  # cached for scalar parameters
@@ -298,6 +296,13 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
 
 # -- the period, compiled: one plant's kernel, which the batch kernel runs per sim ----------------
 NO_TABLE = (None, None)  # the kernels' (current, torque) table arguments when the field model is not "table"
+
+
+def table_arrays(p: PlantParams) -> tuple:
+    """The kernels' (current A, torque N·m) table arguments: Fig. 4's table as arrays, or ``NO_TABLE``."""
+    if p.field_model != "table":
+        return NO_TABLE
+    return np.asarray(p.table_current, dtype=float), np.asarray(p.table_torque, dtype=float)
 
 
 def _at(x, k):
@@ -414,13 +419,8 @@ def thermal_step(theta: Scalar, power: Scalar, p: PlantParams, dt: float) -> Sca
 
 
 def field_constants(c: tuple) -> tuple:
-    """(field_gain·τ_sat N·m/Pa·Pa, k_H α_i 1/A) from ``period_constants``' tuple, for ``field_fast``."""
+    """(field_gain·τ_sat N·m/Pa·Pa, k_H α_i 1/A) from ``period_constants``' tuple, for the compiled ``field_k``."""
     return c[11], c[12]
-
-
-def field_fast(m: Scalar, theta: Scalar, omega: Scalar, p: PlantParams, xp, gain, k) -> Scalar:
-    """N·m, the field torque T_H as ``field_torque`` with precomputed constants (hot loops)."""
-    return _field(m, theta, omega, p, xp, gain, k)
 
 
 def table_from_yield(p: PlantParams, currents: Sequence[float] = tuple(range(9))) -> PlantParams:

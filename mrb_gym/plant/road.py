@@ -179,9 +179,7 @@ def step_constants(brake: PlantParams, vehicle: VehicleParams, road: Burckhardt,
     c = D.period_constants(brake, dt, substeps)
     fgain, fk = D.field_constants(c)
     V, b = vehicle, brake
-    table = b.field_model == "table"
-    cur, tab = (np.asarray(b.table_current, dtype=float), np.asarray(b.table_torque, dtype=float)) \
-        if table else D.NO_TABLE
+    cur, tab = D.table_arrays(b)
     chi = V.load_transfer
     transfer = isinstance(chi, np.ndarray) or chi != 0.0  # as plain floats: one formula for every row
     rows = (c[3], c[4], c[5], c[6], fgain, fk, b.derate_per_k, b.theta_ref, V.wheel_radius, 1.0 / V.wheel_inertia,
