@@ -147,8 +147,10 @@ def _proposed(study_dir: Path) -> int:
 
 # Ray on loopback only (its "local" mode; by default it listens on the machine's network address), with a
 # cluster token as docs/sweep.md asks (Ray 2.61's `ray start` refuses to start a head without one; older Rays
-# ignore the variable); the head and the driver share it
-LOCAL_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_AUTH_TOKEN": secrets.token_hex(32),
+# ignore the variable); the head and the driver share it. Ray starts its workers at nice 15: beside other
+# load on this machine they got ~3 % of a core and a 37 s study passed its 600 s timeout, so the tests run
+# them at nice 0 (docs/sweep.md, "Trials yield to other work")
+LOCAL_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_AUTH_TOKEN": secrets.token_hex(32), "RAY_worker_niceness": "0",
              "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
 
 
