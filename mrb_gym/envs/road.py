@@ -32,8 +32,9 @@ MAX_EPISODE_STEPS = 6000  # 60 s at dt = 0.01 s (the longest suite stop, ice fro
 N_SEGMENTS = 2  # surfaces per road (one change)
 # rows of RoadSim's per-row float block: time s, last command A, ideal stop position m, stop
 # position m (NaN until stopped), speed-estimate scale error, accelerometer bias m/s², wheel radius
-# m, position of the next surface change m, then the five readings (ω_m, previous ω_m, a_m, v̂, i_m)
-_T, _CMD, _POT, _STOP, _SCALE, _BIAS, _RADIUS, _NEXT, _MEAS = range(9)
+# m, position of the next surface change m, the reward's distance scale m (``RoadReward``), then the
+# five readings (ω_m, previous ω_m, a_m, v̂, i_m)
+_T, _CMD, _POT, _STOP, _SCALE, _BIAS, _RADIUS, _NEXT, _DSCALE, _MEAS = range(10)
 _MEM_ROWS = _MEAS + 5
 
 
@@ -124,21 +125,30 @@ class RoadObservationTracker:
 
 @dataclass(frozen=True)
 class RoadReward:
-    """r = −ΔX / distance_scale − lock_weight · dt · [ω r < lock_ratio · v] per period.
+    """r = −ΔX / D − lock_weight · dt · [ω r < lock_ratio · v] per period, D = distance_scale (m),
+    or with ``relative`` D = distance_scale · d_ideal / (1 m), d_ideal the stop's ideal distance.
 
     X is the ideal stopping position from the current (v, x) (``road_bound.stop_position``):
-    the return telescopes to −(stop distance − ideal distance)/distance_scale minus the lock
-    penalty, so it ranks policies by stopping distance exactly (potential-based shaping).
+    the return telescopes to −(stop distance − ideal distance)/D minus the lock penalty, so it
+    ranks policies by stopping distance exactly (potential-based shaping).  ``relative`` makes it
+    −(d/d_ideal − 1)/distance_scale: every stop weighs by its share of excess distance, as the
+    suite's figures (d/bound, the gap share) weigh it, not by its metres (with D = 1 m an ice stop
+    of 120 m outweighs a 3 m stop on dry cobblestone forty times); ``lock_weight`` then counts in
+    ideal stops per second of lock-up.
     """
 
-    distance_scale: float = 1.0  # m
+    distance_scale: float = 1.0  # m (with ``relative``: a number, the stop's ideal distance in m times it)
     lock_weight: float = 2.0  # m/s: metres of stopping distance one second of lock-up is worth
     lock_ratio: float = 0.05  # -, locked while the wheel's speed ω r is below this share of v
+    relative: bool = False  # divide each stop's distance term by its ideal distance as well
 
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+            if f.name == "relative":
+                if not isinstance(v, bool):
+                    raise ValueError(f"RoadReward.relative must be true or false, got {v!r}")
+            elif isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"RoadReward.{f.name} must be a finite number >= 0, got {v!r}")
         if self.distance_scale <= 0:
             raise ValueError("RoadReward.distance_scale must be > 0")
@@ -195,7 +205,7 @@ class RoadSim:
         self.state: R.RoadState | None = None
         sens, cfg = p.sensors, self.reward_cfg
         self._account_constants = (float(self.v_stop), float(self.dt), float(cfg.lock_ratio), float(cfg.lock_weight),
-                                   float(cfg.distance_scale), float(sens.wheel_speed_noise), float(sens.accel_noise),
+                                   float(sens.wheel_speed_noise), float(sens.accel_noise),
                                    float(sens.speed_noise), float(p.brake.sensors.current_noise))
 
     # -- episode start ----------------------------------------------------------------------------
@@ -278,6 +288,7 @@ class RoadSim:
         m[_STOP], m[_NEXT] = np.nan, np.inf
         self.t, self.last_cmd, self.potential, self.stop_distance = m[_T], m[_CMD], m[_POT], m[_STOP]
         self.scale_err, self.bias, self._radius, self.next_change = m[_SCALE], m[_BIAS], m[_RADIUS], m[_NEXT]
+        self._dscale = m[_DSCALE]
         self._meas = m[_MEAS:_MEAS + 5]  # rows: ω_m, previous ω_m, a_m, v̂, i_m (``_account1``)
         self.steps = np.zeros(n, dtype=np.int64)
         self.seg_start, self.seg_a, self.seg_b = (np.zeros((N_SEGMENTS, n)) for _ in range(3))
@@ -312,6 +323,8 @@ class RoadSim:
         v0 = np.array([sc.v0 for sc in scs])
         x0 = road_bound.stop_position(v0, np.zeros(len(ii)), st_, a_, b_, self.v_stop)
         self.potential[ii], self.x0_ideal[ii] = x0, x0
+        cfg = self.reward_cfg
+        self._dscale[ii] = cfg.distance_scale * (np.maximum(x0, 1e-3) if cfg.relative else 1.0)  # m
         self.stop_distance[ii] = np.nan
         self._sync_surface()
         w = self._field("omega")[ii]
@@ -359,7 +372,8 @@ class RoadSim:
         rew, done, locked, meas, stop = np.empty(n), np.empty(n, dtype=bool), np.empty(n, dtype=bool), \
             np.empty((5, n)), self.stop_distance.copy()
         _account_n(st0.v, st.v, st0.x, st.x, st.omega, st.i_coil, self._radius, self.seg_start, self.seg_a,
-                   self.seg_b, self.potential, stop, locked, self._meas, meas, self.scale_err, self.bias, z, rew, done,
+                   self.seg_b, self.potential, stop, locked, self._meas, meas, self.scale_err, self.bias, self._dscale,
+                   z, rew, done,
                    *self._account_constants)
         self.stop_distance, self.locked, self.last_cmd = stop, locked, u
         self._meas = meas
@@ -433,8 +447,8 @@ class RoadSim:
 
 
 @njit(cache=True, error_model="numpy")
-def _account1(k, v0, v, x0, x, w, i, radius, seg_start, seg_a, seg_b, pot0, meas_w0, scale_err, bias, z, v_stop, dt,
-              lock_ratio, lock_weight, distance_scale, sw, sa, sv, si):
+def _account1(k, v0, v, x0, x, w, i, radius, seg_start, seg_a, seg_b, pot0, meas_w0, scale_err, bias, distance_scale,
+              z, v_stop, dt, lock_ratio, lock_weight, sw, sa, sv, si):
     """Row ``k`` after its plant step from (v0 m/s, x0 m) to (v, x, ω rad/s, i A): (reward,
     stopped, locked, ideal stop position m, stop position m or NaN, and the sensor readings ω_m,
     previous ω_m, a_m, v̂, i_m from the standard normals ``z[:, k]``).  The reward is the ideal
@@ -462,7 +476,7 @@ def _step_and_account1(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, h, su
     o = R.step1(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, 0, h, substeps, transfer, cur, tab, dt)
     rew, d, lk, pot, x_stop, m0, m1, m2, m3, m4 = _account1(
         0, v, o[0], x, o[1], o[3], o[4], mem[_RADIUS, 0], seg_start, seg_a, seg_b, mem[_POT, 0], mem[_MEAS, 0],
-        mem[_SCALE, 0], mem[_BIAS, 0], z, *consts)
+        mem[_SCALE, 0], mem[_BIAS, 0], mem[_DSCALE, 0], z, *consts)
     mem[_T, 0] += dt
     mem[_CMD, 0] = u
     mem[_POT, 0] = pot
@@ -474,11 +488,11 @@ def _step_and_account1(v, x, lam, w, i, m, th, torque, wb, wt, wr, u_d, P, h, su
 
 @njit(cache=True, error_model="numpy")
 def _account_n(v0, v, x0, x, w, i, radius, seg_start, seg_a, seg_b, potential, stop, locked, meas0, meas, scale_err,
-               bias, z, rew, done, *consts):
+               bias, dscale, z, rew, done, *consts):
     """``_account1`` for every row, into the arrays (n,) and the readings' rows ``meas`` (5, n)."""
     for k in range(v.shape[0]):
         o = _account1(k, v0[k], v[k], x0[k], x[k], w[k], i[k], radius[k], seg_start, seg_a, seg_b, potential[k],
-                      meas0[0, k], scale_err[k], bias[k], z, *consts)
+                      meas0[0, k], scale_err[k], bias[k], dscale[k], z, *consts)
         rew[k], done[k], locked[k], potential[k] = o[0], o[1], o[2], o[3]
         if o[1]:
             stop[k] = o[4]

@@ -52,13 +52,17 @@ def measure(state: PlantState, sensors: SensorParams, noise: tuple | None = None
 # 12 M env-steps/s (measured, docs/results.md), this ~60 µs.  Each reading takes 4 uniforms
 # (u_1, u_2, v_1, v_2) and gives r_1 cos φ_1, r_1 sin φ_1, r_2 cos φ_2 with r_j = √(−2 ln(1 − u_j)),
 # φ_j = 2π v_j; float32 uniforms bound |z| by √(2 · 24 ln 2) ≈ 5.8 (a 7e-9 tail is lost).
+# ln(1 − u) is taken as np.log of 1 − u (exact in float32: u is a multiple of 2^-24), not np.log1p:
+# numpy's float32 log is SIMD, its log1p goes through float64 libm (104 against 18 µs at 2 × 4096).
 _TWO_PI = np.float32(2.0 * math.pi)
 _MINUS_TWO = np.float32(-2.0)
+_ONE = np.float32(1.0)
 
 
 def _box_muller(u: np.ndarray) -> np.ndarray:
     """(3, m) float64 normals from (4, m) float32 uniforms (rows u_1, u_2, v_1, v_2), in float32."""
-    r = np.log1p(-u[0:2])
+    r = np.subtract(_ONE, u[0:2])
+    np.log(r, out=r)
     r *= _MINUS_TWO
     np.sqrt(r, out=r)
     phi = u[2:4] * _TWO_PI
