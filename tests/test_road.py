@@ -302,6 +302,41 @@ def test_the_return_ranks_by_stopping_distance():
     assert ret == pytest.approx(-(info["stop_distance"] - info["ideal_distance"]) - 2.0 * t_lock, rel=1e-9)
 
 
+def test_the_relative_return_is_each_stops_excess_share():
+    """``RoadReward(relative=True)``: a stop's return is −(d/d_ideal − 1)/distance_scale − lock_weight ×
+    lock time, so a 3 m stop and a 120 m one weigh by their excess share; the batch's rows (one
+    per stop, each with its own ideal distance) return what single stops return."""
+    from mrb_gym.envs.road import RoadReward, RoadSim
+
+    p = get_road_preset("vehicle")
+    cfg = RoadReward(relative=True, distance_scale=0.5, lock_weight=0.3)
+    scs = [RoadScenario("dry-8", 8.0, ("dry-asphalt",)), RoadScenario("ice-14", 14.0, ("ice",))]
+    single = []
+    for sc in scs:
+        env = MRBrakeRoadEnv(surface=sc, noise=False, reward=cfg)
+        env.reset(seed=0)
+        ret, t_lock, done = 0.0, 0.0, False
+        while not done:
+            _, r, done, _, info = env.step(np.array([8.0], np.float32))
+            ret += r
+            v, wr = info["vehicle_speed"], info["wheel_speed"] * p.vehicle.wheel_radius
+            t_lock += p.dt * (wr < 0.05 * v and v > p.v_stop)
+        assert t_lock > 0.3  # full current locks both
+        excess = info["stop_distance"] / info["ideal_distance"] - 1.0
+        assert ret == pytest.approx(-excess / 0.5 - 0.3 * t_lock, rel=1e-9)
+        single.append(ret)
+    sim = RoadSim(2, preset=p, surface=scs, noise=False, reward=cfg)
+    sim.reset(np.random.default_rng(0))
+    ret, done = np.zeros(2), np.zeros(2, bool)
+    while not done.all():
+        r, d = sim.step(np.full(2, 8.0), np.random.default_rng(0))
+        ret += np.where(done, 0.0, r)
+        done |= d
+    np.testing.assert_allclose(ret, single, rtol=1e-9)
+    with pytest.raises(ValueError, match="relative must be true or false"):
+        RoadReward(relative=1)
+
+
 @pytest.mark.parametrize("kw,needle", [({"surface": "gravel"}, "unknown surface 'gravel'"),
                                        ({"surface": "ice", "v0": -3.0}, "v0 must be between"),
                                        ({"surface": "ice", "v0": "fast"}, "v0 must be an initial speed"),
