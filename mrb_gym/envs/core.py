@@ -12,6 +12,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from .. import presets
 from ..plant import dynamics
@@ -589,22 +590,10 @@ class BatchSim:
         self._quiet -= 1.0
         if self._quiet < 2.0:  # a target switch may be due within two steps: check exactly
             self._switch_targets()
-        w = self.state.omega
-        err = w - self.target
-        ae = np.abs(err)
-        iae = cfg.kind == "iae"
-        r = ae * self._neg_k_iae if iae else -np.minimum(ae * (1.0 / cfg.error_scale), 1.0)
-        stalled = (w < cfg.stall_speed) & self._live
-        if cfg.slew_weight:
-            r -= self._slew * np.abs(u - self.last_cmd)
-        if cfg.current_weight:
-            r -= cfg.current_weight * (u / self.i_max) ** 2
-        if cfg.undershoot_weight:  # the weighted part of the IAE below the target's band
-            below = cfg.undershoot_weight * np.maximum(0.0, self._under * self.target - w)
-            r = r + below * self._neg_k_iae
-            ae = ae + below  # a stall charges it for the rest of the test as well
-        if stalled.any():
-            r -= stalled * (ae * -self._neg_k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty)
+        r, stalled, err = _reward_n(self.state.omega, self.target, u, self.last_cmd, self._live, self.horizon,
+                                    self.steps, cfg.kind == "iae", self._neg_k_iae, 1.0 / cfg.error_scale, self._slew,
+                                    float(cfg.current_weight), self.i_max, float(cfg.undershoot_weight), self._under,
+                                    float(cfg.stall_speed), float(cfg.stall_penalty))
         return r, stalled, u, err
 
     # -- targets: the quantities that change only when a target does are kept with it ------
@@ -641,3 +630,31 @@ class BatchSim:
                 "target": self.target, "command": self.last_cmd, "time": self.t,
                 "speed_measured": self.meas.speed, "torque_measured": self.meas.torque,
                 "scenario": self.scenarios[0].name if self.scalar else self.names}  # never written in place
+
+
+@njit(cache=True, error_model="numpy")
+def _reward_n(w, target, u, last_cmd, live, horizon, steps, iae, neg_k_iae, inv_err_scale, slew, current_weight,
+              i_max, undershoot_weight, under, stall_speed, stall_penalty):
+    """``BatchSim._step_one``'s reward, stall flag and error (rad/s) for n sims after their step
+    (compiled: as numpy passes they took ~80 µs of a step at n = 4096); the same float operations
+    in the same order as the scalar path."""
+    n = w.shape[0]
+    r, stalled, err = np.empty(n), np.empty(n, dtype=np.bool_), np.empty(n)
+    for k in range(n):
+        e = w[k] - target[k]
+        ae = abs(e)
+        rk = ae * neg_k_iae if iae else -min(ae * inv_err_scale, 1.0)
+        st = w[k] < stall_speed and live[k]
+        if slew:
+            rk -= slew * abs(u[k] - last_cmd[k])
+        if current_weight:
+            x = u[k] / i_max
+            rk -= current_weight * (x * x)
+        if undershoot_weight:  # the weighted part of the IAE below the target's band
+            below = undershoot_weight * max(0.0, under * target[k] - w[k])
+            rk = rk + below * neg_k_iae
+            ae = ae + below  # a stall charges it for the rest of the test as well
+        if st:  # the episode ends: charge the final error for the rest of the test (charged_iae)
+            rk -= ae * -neg_k_iae * (horizon[k] - steps[k]) if iae else stall_penalty
+        r[k], stalled[k], err[k] = rk, st, e
+    return r, stalled, err

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 # Index of each entry of the observation vector, and the scale it is divided by.
@@ -28,7 +29,6 @@ INTEGRAL_MAX = 10.0  # rad
 LOW = np.array([0.0, 0.0, -20.0, -20.0, 0.0, -1.0, -2.0, -5.0], dtype=np.float32)
 HIGH = np.array([2.0, 2.0, 20.0, 20.0, 1.0, 2.0, 5.0, 5.0], dtype=np.float32)
 _LOW, _HIGH = LOW.tolist(), HIGH.tolist()  # as Python floats, for the n = 1 path
-_LOW_COL, _HIGH_COL = LOW[:, None], HIGH[:, None]  # as columns, for the (8, n) rows of a batch
 _ENTRIES = range(8)
 
 
@@ -47,8 +47,26 @@ def integrate_error(z, speed, target, last_cmd, i_scale: float, dt: float, band=
         return min(max(z + e * dt, -INTEGRAL_MAX), INTEGRAL_MAX)
     if band is None:
         band = np.maximum(BAND_REL * target, BAND_MIN)
-    live = (np.abs(e) <= band) & (last_cmd > lo) & (last_cmd < hi)
-    return np.where(live, np.clip(z + e * dt, -INTEGRAL_MAX, INTEGRAL_MAX), 0.0)
+    n = len(e)
+    return _integrate_n(_row(z, n), e, _row(band, n), _row(last_cmd, n), lo, hi, dt)
+
+
+def _row(x, n: int) -> np.ndarray:
+    """``x`` (a float or an array) as a float64 array (n,) for the compiled batch kernels."""
+    a = np.asarray(x, dtype=float)
+    return a if a.shape == (n,) else np.broadcast_to(a, (n,))
+
+
+@njit(cache=True, error_model="numpy")
+def _integrate_n(z, e, band, last_cmd, lo, hi, dt):
+    """``integrate_error``'s rule for n rigs (compiled: the batch's numpy passes took ~30 µs at n = 4096)."""
+    out = np.empty(e.shape[0])
+    for k in range(e.shape[0]):
+        if abs(e[k]) <= band[k] and lo < last_cmd[k] < hi:
+            out[k] = min(max(z[k] + e[k] * dt, -INTEGRAL_MAX), INTEGRAL_MAX)
+        else:
+            out[k] = 0.0
+    return out
 
 
 def build_observation(speed, prev_speed, target, last_cmd, current, torque, integral, dt: float,
@@ -92,23 +110,35 @@ def build_observation(speed, prev_speed, target, last_cmd, current, torque, inte
             elif vals[k] > _HIGH[k]:
                 vals[k] = _HIGH[k]
         return np.array(vals, dtype=np.float32)
-    # rows of an (8, n) float32 block are contiguous: fill, scale and clip there, then one
-    # transposing copy to (n, 8) (about half the cost of strided column writes)
-    rows = np.empty((OBS_DIM, len(speed)), dtype=np.float32)
-    rows[SPEED] = speed
-    rows[TARGET] = target
-    np.subtract(speed, target, out=rows[ERROR], casting="same_kind")
-    np.subtract(speed, prev_speed, out=rows[ACCEL], casting="same_kind")
-    rows[LAST_CMD] = last_cmd
-    rows[CURRENT] = current
-    rows[TORQUE] = torque
-    rows[INTEGRAL] = integral
-    rows *= _inv_scale(dt, i_scale)[:, None]
-    np.clip(rows, _LOW_COL, _HIGH_COL, out=rows)  # one pass (minimum then maximum took two)
+    # n rigs: compiled (the numpy passes took ~80 µs at n = 4096).  Each entry is the float64
+    # signal (or difference) cast to float32, times its float32 inverse scale, clipped: the float32
+    # arithmetic of the single env's float64 path may differ from it in the last bit.
+    n = len(speed)
+    obs = _observe_n(_row(speed, n), _row(prev_speed, n), _row(target, n), _row(last_cmd, n), _row(current, n),
+                     _row(torque, n), _row(integral, n), _inv_scale(dt, i_scale), LOW, HIGH)
     if out is None:
-        return rows.T.copy()
-    out[...] = rows.T
+        return obs
+    out[...] = obs
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def _observe_n(speed, prev, target, last_cmd, current, torque, integral, inv, low, high):
+    """(n, 8) float32 observations of n rigs (``build_observation``'s batch)."""
+    n = speed.shape[0]
+    o = np.empty((n, OBS_DIM), dtype=np.float32)
+    for k in range(n):
+        o[k, 0] = np.float32(speed[k]) * inv[0]
+        o[k, 1] = np.float32(target[k]) * inv[1]
+        o[k, 2] = np.float32(speed[k] - target[k]) * inv[2]
+        o[k, 3] = np.float32(speed[k] - prev[k]) * inv[3]
+        o[k, 4] = np.float32(last_cmd[k]) * inv[4]
+        o[k, 5] = np.float32(current[k]) * inv[5]
+        o[k, 6] = np.float32(torque[k]) * inv[6]
+        o[k, 7] = np.float32(integral[k]) * inv[7]
+        for j in range(OBS_DIM):
+            o[k, j] = min(max(o[k, j], low[j]), high[j])
+    return o
 
 
 def _inv_scale(dt: float, i_scale: float) -> NDArray[np.float32]:

@@ -22,7 +22,7 @@ import math
 from typing import NamedTuple, Sequence
 
 import numpy as np
-from numba import njit, types
+from numba import njit, prange, types
 from numba.extending import overload
 
 from .params import TABLE_BANDS_RPM, PlantParams, Scalar
@@ -287,10 +287,11 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
         w, i, m, th, torque = _step1_packed(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, K, dt / substeps,
                                             substeps, cur, tab, dt)
     else:
-        w, i, m, th, torque = _step_n(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, c[3], c[4], c[5], c[6],
-                                      c[7], c[8], c[9], c[10], c[11], c[12], c[13], p.derate_per_k, p.theta_ref,
-                                      p.drive_speed, p.drive_stiffness, p.theta_ambient, p.thermal_resistance,
-                                      p.heat_capacity, dt / substeps, substeps, cur, tab, dt)
+        K = (c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11], c[12], c[13], p.derate_per_k, p.theta_ref,
+             p.drive_speed, p.drive_stiffness, p.theta_ambient, p.thermal_resistance, p.heat_capacity)
+        kernel = _step_n_par if len(s.omega) >= PARALLEL_MIN else _step_n
+        w, i, m, th, torque = kernel(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, K, dt / substeps, substeps,
+                                     cur, tab, dt)
     return PlantState(w, i, m, th, torque, hist)
 
 
@@ -361,19 +362,38 @@ def _step1_packed(w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt):
                  K[12], K[13], K[14], K[15], K[16], K[17], h, substeps, cur, tab, dt)
 
 
+# Batches of at least PARALLEL_MIN plants step on all cores (numba's threads; NUMBA_NUM_THREADS=1
+# keeps one).  Below it the threads' start costs more than it saves (~4 µs a call, measured at
+# n = 1-256 on 2 cores; at n = 4096 the step took 87-138 µs on two threads against 151-161 µs on one).
+PARALLEL_MIN = 2048
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _step_row(k, out, w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt):
+    """Plant ``k`` of a batch: ``step1`` with each constant of ``K`` a float or an array (n,), into ``out[:, k]``."""
+    o = step1(w[k], i[k], m[k], th[k], torque[k], _at(u_d, k), _at(K[0], k), _at(K[1], k), _at(K[2], k),
+              _at(K[3], k), _at(K[4], k), _at(K[5], k), _at(K[6], k), _at(K[7], k), _at(K[8], k), _at(K[9], k),
+              _at(K[10], k), _at(K[11], k), _at(K[12], k), _at(K[13], k), _at(K[14], k), _at(K[15], k),
+              _at(K[16], k), _at(K[17], k), h, substeps, cur, tab, dt)
+    for j in range(5):
+        out[j, k] = o[j]
+
+
 @njit(cache=True, error_model="numpy")
-def _step_n(w, i, m, th, torque, u_d, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul, der, th_ref,
-            w_nl, k_s, th_amb, r_th, c_th, h, substeps, cur, tab, dt):
-    """``step1`` for n plants (state (n,); each constant a float or (n,)): five arrays (n,)."""
-    n = w.shape[0]
-    out = np.empty((5, n))
-    for k in range(n):
-        o = step1(w[k], i[k], m[k], th[k], torque[k], _at(u_d, k), _at(e_i, k), _at(e_m, k), _at(g, k), _at(vg, k),
-                  _at(lin, k), _at(inv_j, k), _at(t_lim0, k), _at(slope, k), _at(fgain, k), _at(fk, k),
-                  _at(coul, k), _at(der, k), _at(th_ref, k), _at(w_nl, k), _at(k_s, k), _at(th_amb, k),
-                  _at(r_th, k), _at(c_th, k), h, substeps, cur, tab, dt)
-        for j in range(5):
-            out[j, k] = o[j]
+def _step_n(w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt):
+    """``step1`` for n plants (state (n,)): five arrays (n,)."""
+    out = np.empty((5, w.shape[0]))
+    for k in range(w.shape[0]):
+        _step_row(k, out, w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt)
+    return out[0], out[1], out[2], out[3], out[4]
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def _step_n_par(w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt):
+    """``_step_n`` on all cores (the plants are independent: the same numbers)."""
+    out = np.empty((5, w.shape[0]))
+    for k in prange(w.shape[0]):
+        _step_row(k, out, w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt)
     return out[0], out[1], out[2], out[3], out[4]
 
 
