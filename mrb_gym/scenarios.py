@@ -32,13 +32,13 @@ _NOT_OVERRIDABLE = ("load_mass", "drive_speed", "sensors", "field_model", "table
 
 def check_overrides(overrides: "tuple | dict", where: str = "scenario") -> tuple:
     """Sorted ``(field, value)`` pairs of PlantParams overrides, each a numeric field with a
-    valid value (checked on the default parameters); ValueError naming the field otherwise."""
+valid value (checked on the default parameters); ValueError naming the field otherwise."""
+    if not overrides:  # the common case (every sampled scenario): nothing to check, nothing imported
+        return ()
     from dataclasses import fields
 
     from .plant.params import PlantParams
 
-    if not overrides:  # the common case (every sampled scenario): nothing to check, no PlantParams built
-        return ()
     pairs = dict(overrides)
     valid = sorted(f.name for f in fields(PlantParams) if f.name not in _NOT_OVERRIDABLE)
     out = []

@@ -266,6 +266,9 @@ class BatchSim:
         else:
             self.sampler = sampler
         self.randomization = (Randomization() if randomize is True else randomize) or None
+        if self.randomization is not None:  # (field names, their half-widths as a column)
+            items = list(self.randomization.items())
+            self._rand_fields = (tuple(k for k, _ in items), np.array([[v] for _, v in items]))
         sens = self.nominal.sensors
         self.noise = noise if noise is not None else True
         self.sensors = sens if self.noise else dataclasses.replace(
@@ -375,9 +378,13 @@ class BatchSim:
             self.scenarios[k] = sc
         m = len(ii)
         nom = self.nominal
-        # nominal × U(1 − r, 1 + r) per randomized field (the factors drawn in _draw's order)
-        vals = {f: float(getattr(nom, f)) * rng.uniform(1 - r, 1 + r, m)
-                for f, r in (self.randomization.items() if self.randomization is not None else ())}
+        # nominal × U(1 − r, 1 + r) per randomized field: one draw of (fields, m) factors, row by
+        # row (the same numbers as one call per field; for one env, _draw's order)
+        vals = {}
+        if self.randomization is not None:
+            names, r = self._rand_fields
+            u = rng.uniform(1.0 - r, 1.0 + r, (len(names), m))
+            vals = {f: float(getattr(nom, f)) * u[j] for j, f in enumerate(names)}
         mass = np.array([sc.load_mass for sc in scs])
         vals["inertia"] = vals.get("inertia", float(nom.inertia)) + (
             inertia_for_load(mass) - inertia_for_load(float(nom.load_mass)))
