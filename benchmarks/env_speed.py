@@ -7,7 +7,8 @@ and of gym.make("Pendulum-v1") (all with their registered wrappers, all stepping
 kind of pre-drawn random actions, so the sampler's cost, about 18 µs a call, does not blur the
 env cost; resets included), each id's ratio to Pendulum, and env-steps/s of the numpy vector env
 at n = 1, 64, 1024, 4096 for the cheapest id (MRBrake-v0) and for what training uses
-(MRBrakeRandomized-v0: noise and randomization on).  It imports mrb_gym from this checkout.
+(MRBrakeRandomized-v0: noise and randomization on), and at n = 4096 their ratio to gymnasium's
+numpy CartPole-v1 vector env in the same run.  It imports mrb_gym from this checkout.
 ``--best-of K`` adds each id's ratio of its best 1000-step chunk to Pendulum's over K interleaved
 rounds, a figure that holds on a machine busy with other work (the medians do not).
 Targets (2-core machine): every id's ratio >= 1; >= 12 M env-steps/s at n = 4096 with noise and
@@ -26,6 +27,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # time this checkout, not an installed copy
 import mrb_gym  # noqa: E402  (registers the ids)
+
+#: the vector envs' peer, timed in the same run: gymnasium's own numpy CartPole vector env (four
+#: states, one Euler step: a floor for any numpy vector env's per-step overhead on this machine)
+PEER_VECTOR = "CartPole-v1"
 
 
 def single_rate(env_id: str, seconds: float) -> float:
@@ -84,7 +89,10 @@ def vector_rate(env_id: str, n_envs: int, seconds: float) -> float:
     venv = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point")
     venv.reset(seed=0)
     rng = np.random.default_rng(0)
-    a = rng.uniform(0, 8, (n_envs, 1)).astype(np.float32)
+    if env_id == PEER_VECTOR:  # discrete: push left or right
+        a = rng.integers(0, 2, n_envs)
+    else:
+        a = rng.uniform(0, 8, (n_envs, 1)).astype(np.float32)
     for _ in range(20):
         venv.step(a)
     k, t0 = 0, time.perf_counter()
@@ -120,10 +128,12 @@ def main() -> None:
             print(f"single env  {i:22s} best of {a.best_of} chunks: ratio {r:.2f} (target >= 1)")
     frame = render_ms()
     print(f"render      MRBrake-v0 rgb_array, 2000 samples drawn   {frame:8.2f} ms/frame (target <= 20 ms)")
+    peer = float(np.median([vector_rate(PEER_VECTOR, 4096, a.seconds) for _ in range(a.repeats)]))
+    print(f"vector env  {PEER_VECTOR:22s} n =  4096  {peer / 1e6:8.2f} M env-steps/s   (gymnasium's numpy vector env)")
     for env_id in ("MRBrake-v0", "MRBrakeRandomized-v0"):
         for n in (1, 64, 1024, 4096):
             r = float(np.median([vector_rate(env_id, n, a.seconds) for _ in range(a.repeats if n == 4096 else 1)]))
-            extra = f"   (target >= 12 M at n = 4096: {r / 12e6:.2f}x)" if n == 4096 else ""
+            extra = f"   {r / peer:.3f}x {PEER_VECTOR}; target >= 12 M: {r / 12e6:.2f}x" if n == 4096 else ""
             print(f"vector env  {env_id:22s} n = {n:5d}  {r / 1e6:8.2f} M env-steps/s{extra}")
 
 if __name__ == "__main__":
