@@ -702,3 +702,30 @@ def test_a_low_target_above_5_rad_s_still_detects_a_stall():
                 ended = True
                 break
         assert ended
+
+
+def test_a_stop_to_standstill_is_not_a_stall():
+    """A target at or below 5 rad/s (a stop to standstill) may take the wheel to rest: the episode
+    runs to its time limit, where a live target ends it at the stall speed with the rest charged;
+    the same in the single env and in each row of the vector env."""
+    stop = Scenario("to-rest", 31.4, (0.0,), (0.0,), 10.0, 10.0)  # 300 rpm: 8 A stops the wheel
+    live = Scenario("to-fifteen", 31.4, (0.0,), (15.0,), 10.0, 10.0)
+    full = np.array([8.0], np.float32)
+    for sc, stalls in ((stop, False), (live, True)):
+        env = MRBrakeEnv(preset="paper", scenario=sc, noise=False)
+        env.reset(seed=0)
+        k, term, trunc = 0, False, False
+        while not (term or trunc):
+            _, r, term, trunc, info = env.step(full)
+            k += 1
+        assert term == stalls and trunc != stalls and info["speed"] < 1.0
+        assert k < 1000 if stalls else k == 1000
+    vec = MRBrakeVectorEnv(num_envs=2, preset="paper", scenario="paper", noise=False)
+    vec.reset(seed=0, options={"scenario": stop})
+    vec.sim.reset(vec._rng, np.array([False, True]), scenario=live)  # row 1: the live target
+    ended = np.zeros(2, bool)
+    for _ in range(999):
+        _, r, term, trunc, _ = vec.step(np.full((2, 1), 8.0, np.float32))
+        assert not term[0] and np.isfinite(r).all()
+        ended |= term
+    assert ended[1] and not ended[0]
