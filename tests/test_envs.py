@@ -729,3 +729,25 @@ def test_a_stop_to_standstill_is_not_a_stall():
         assert not term[0] and np.isfinite(r).all()
         ended |= term
     assert ended[1] and not ended[0]
+
+
+def _step_big_batch(_=None) -> float:
+    env = MRBrakeVectorEnv(num_envs=4096, preset="rig", scenario="random", randomize=True)
+    env.reset(seed=0)
+    for _ in range(5):
+        _, r, *_ = env.step(np.full((4096, 1), 4.0, np.float32))
+    return float(r.sum())
+
+
+@pytest.mark.timeout(200)
+def test_a_process_that_stepped_a_large_batch_can_still_fork():
+    """The compiled kernels run on the calling thread only: after a 4096-sim step a forked child
+    (multiprocessing's default start on Linux) steps the same batch to the same numbers. A kernel
+    on numba's OpenMP threads made every such child terminate ("fork() called from a process
+    already using GNU OpenMP") and the pool hang."""
+    import multiprocessing as mp
+
+    here = _step_big_batch()
+    with mp.get_context("fork").Pool(1) as pool:
+        res = pool.map_async(_step_big_batch, [0])
+        assert res.get(timeout=120) == [here]

@@ -114,39 +114,6 @@ def test_scalar_and_batched_steps_agree():
     np.testing.assert_allclose(sb.torque, [s.torque for s in ss], rtol=1e-12)
 
 
-@pytest.mark.parametrize("table", [False, True])
-def test_a_large_batch_steps_on_all_cores_to_the_same_numbers(table, monkeypatch):
-    """From PARALLEL_MIN plants the batch runs on numba's threads: each plant's numbers are those
-    of the one-core kernel, with per-sim constants (dead time, viscosity, inertia) and the table model."""
-    n = D.PARALLEL_MIN
-    p = presets.get_params("rig")
-    if table:
-        p = D.table_from_yield(p)
-    rng = np.random.default_rng(2)
-    pb = p.replace(dead_time=rng.uniform(0.02, 0.05, n), viscosity=rng.uniform(0.1, 0.4, n),
-                   inertia=rng.uniform(0.1, 0.3, n))
-    s0 = D.initial_state(pb, rng.uniform(60, 140, n), n, dt=DT, max_dead_time=0.06)
-    us = rng.uniform(-1, 9, (60, n))
-
-    def run():
-        s = s0
-        for u in us:
-            s = D.step(s, pb, u, DT)
-        return s
-
-    calls = []
-    par = D._step_n_par
-    monkeypatch.setattr(D, "_step_n_par", lambda *a: calls.append(1) or par(*a))
-    many = run()
-    assert len(calls) == len(us)  # every step of this batch ran on the threads
-    monkeypatch.setattr(D, "PARALLEL_MIN", n + 1)
-    one = run()
-    assert len(calls) == len(us)
-    for a, b in zip(many[:5], one[:5]):
-        np.testing.assert_array_equal(a, b)
-    assert np.ptp(many.omega) > 10.0 and np.all(many.torque > 0)  # the plants differ and brake
-
-
 def test_brake_cannot_reverse_the_wheel():
     p = presets.get_params("paper").replace(drive_torque=0.0, drive_torque_per_kg=0.0, drive_slip_slope=0.0,
                                             drive_speed=0.0)

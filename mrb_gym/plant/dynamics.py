@@ -22,7 +22,7 @@ import math
 from typing import NamedTuple, Sequence
 
 import numpy as np
-from numba import njit, prange, types
+from numba import njit, types
 from numba.extending import overload
 
 from .params import TABLE_BANDS_RPM, PlantParams, Scalar
@@ -289,9 +289,8 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
     else:
         K = (c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11], c[12], c[13], p.derate_per_k, p.theta_ref,
              p.drive_speed, p.drive_stiffness, p.theta_ambient, p.thermal_resistance, p.heat_capacity)
-        kernel = _step_n_par if len(s.omega) >= PARALLEL_MIN else _step_n
-        w, i, m, th, torque = kernel(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, K, dt / substeps, substeps,
-                                     cur, tab, dt)
+        w, i, m, th, torque = _step_n(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, K, dt / substeps, substeps,
+                                      cur, tab, dt)
     return PlantState(w, i, m, th, torque, hist)
 
 
@@ -362,38 +361,21 @@ def _step1_packed(w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt):
                  K[12], K[13], K[14], K[15], K[16], K[17], h, substeps, cur, tab, dt)
 
 
-# Batches of at least PARALLEL_MIN plants step on all cores (numba's threads; NUMBA_NUM_THREADS=1
-# keeps one).  Below it the threads' start costs more than it saves (~4 µs a call, measured at
-# n = 1-256 on 2 cores; at n = 4096 the step took 87-138 µs on two threads against 151-161 µs on one).
-PARALLEL_MIN = 2048
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _step_row(k, out, w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt):
-    """Plant ``k`` of a batch: ``step1`` with each constant of ``K`` a float or an array (n,), into ``out[:, k]``."""
-    o = step1(w[k], i[k], m[k], th[k], torque[k], _at(u_d, k), _at(K[0], k), _at(K[1], k), _at(K[2], k),
-              _at(K[3], k), _at(K[4], k), _at(K[5], k), _at(K[6], k), _at(K[7], k), _at(K[8], k), _at(K[9], k),
-              _at(K[10], k), _at(K[11], k), _at(K[12], k), _at(K[13], k), _at(K[14], k), _at(K[15], k),
-              _at(K[16], k), _at(K[17], k), h, substeps, cur, tab, dt)
-    for j in range(5):
-        out[j, k] = o[j]
-
-
+# One core: a ``prange`` version on numba's threads stepped n = 4096 plants in 87-138 µs instead of
+# 151-161 µs, but numba's OpenMP layer (the one pip's numba finds here) makes a process that has
+# run it unable to fork: the child is terminated ("fork() called from a process already using GNU
+# OpenMP"), and a multiprocessing pool hangs (docs/results.md, "The vector env's batch compiled").
 @njit(cache=True, error_model="numpy")
 def _step_n(w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt):
-    """``step1`` for n plants (state (n,)): five arrays (n,)."""
+    """``step1`` for n plants (state (n,); each constant of ``K`` a float or an array (n,)): five arrays (n,)."""
     out = np.empty((5, w.shape[0]))
     for k in range(w.shape[0]):
-        _step_row(k, out, w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt)
-    return out[0], out[1], out[2], out[3], out[4]
-
-
-@njit(cache=True, error_model="numpy", parallel=True)
-def _step_n_par(w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt):
-    """``_step_n`` on all cores (the plants are independent: the same numbers)."""
-    out = np.empty((5, w.shape[0]))
-    for k in prange(w.shape[0]):
-        _step_row(k, out, w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt)
+        o = step1(w[k], i[k], m[k], th[k], torque[k], _at(u_d, k), _at(K[0], k), _at(K[1], k), _at(K[2], k),
+                  _at(K[3], k), _at(K[4], k), _at(K[5], k), _at(K[6], k), _at(K[7], k), _at(K[8], k), _at(K[9], k),
+                  _at(K[10], k), _at(K[11], k), _at(K[12], k), _at(K[13], k), _at(K[14], k), _at(K[15], k),
+                  _at(K[16], k), _at(K[17], k), h, substeps, cur, tab, dt)
+        for j in range(5):
+            out[j, k] = o[j]
     return out[0], out[1], out[2], out[3], out[4]
 
 
