@@ -114,6 +114,22 @@ def test_scalar_and_batched_steps_agree():
     np.testing.assert_allclose(sb.torque, [s.torque for s in ss], rtol=1e-12)
 
 
+def test_the_table_the_step_reads_follows_every_copy_of_the_parameters():
+    """The table model's arrays are converted once per parameter object: a copy with another table
+    (checked or unchecked) steps with its own table, a copy of other fields with the same one."""
+    p = D.table_from_yield(presets.get_params("rig"))
+    doubled = tuple(tuple(2.0 * x for x in row) for row in p.table_torque)
+    for q in (p.replace(table_torque=doubled), p._replace_unchecked(table_torque=doubled)):
+        assert D.field_torque(4.0, p.theta_ref, 100.0, q) == pytest.approx(2.0 * D.field_torque(4.0, p.theta_ref, 100.0, p))
+        s, s0 = (D.initial_state(x, 100.0, dt=DT, max_dead_time=0.06) for x in (q, p))
+        for _ in range(30):  # past the dead time and the lags
+            s, s0 = D.step(s, q, 8.0, DT), D.step(s0, p, 8.0, DT)
+        assert s.torque > 1.5 * s0.torque
+    yield_model = p._replace_unchecked(field_model="yield")
+    assert D.table_arrays(yield_model) == D.NO_TABLE
+    assert D.table_arrays(p._replace_unchecked(inertia=0.3))[1] is D.table_arrays(p)[1]
+
+
 def test_brake_cannot_reverse_the_wheel():
     p = presets.get_params("paper").replace(drive_torque=0.0, drive_torque_per_kg=0.0, drive_slip_slope=0.0,
                                             drive_speed=0.0)

@@ -5,6 +5,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from ..plant.dynamics import as_row
+
 # Index of each entry of the observation vector, and the scale it is divided by.
 SPEED, TARGET, ERROR, ACCEL, LAST_CMD, CURRENT, TORQUE, INTEGRAL = range(8)
 NAMES = ("speed", "target", "error", "accel", "last_cmd", "current", "torque", "error_integral")
@@ -48,13 +50,7 @@ def integrate_error(z, speed, target, last_cmd, i_scale: float, dt: float, band=
     if band is None:
         band = np.maximum(BAND_REL * target, BAND_MIN)
     n = len(e)
-    return _integrate_n(_row(z, n), e, _row(band, n), _row(last_cmd, n), lo, hi, dt)
-
-
-def _row(x, n: int) -> np.ndarray:
-    """``x`` (a float or an array) as a float64 array (n,) for the compiled batch kernels."""
-    a = np.asarray(x, dtype=float)
-    return a if a.shape == (n,) else np.broadcast_to(a, (n,))
+    return _integrate_n(as_row(z, n), as_row(e, n), as_row(band, n), as_row(last_cmd, n), lo, hi, dt)
 
 
 @njit(cache=True, error_model="numpy")
@@ -114,8 +110,8 @@ def build_observation(speed, prev_speed, target, last_cmd, current, torque, inte
     # signal (or difference) cast to float32, times its float32 inverse scale, clipped: the float32
     # arithmetic of the single env's float64 path may differ from it in the last bit.
     n = len(speed)
-    obs = _observe_n(_row(speed, n), _row(prev_speed, n), _row(target, n), _row(last_cmd, n), _row(current, n),
-                     _row(torque, n), _row(integral, n), _inv_scale(dt, i_scale), LOW, HIGH)
+    obs = _observe_n(as_row(speed, n), as_row(prev_speed, n), as_row(target, n), as_row(last_cmd, n),
+                     as_row(current, n), as_row(torque, n), as_row(integral, n), _inv_scale(dt, i_scale), LOW, HIGH)
     if out is None:
         return obs
     out[...] = obs

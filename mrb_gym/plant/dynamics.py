@@ -125,8 +125,7 @@ def _field(m, theta, omega, p: PlantParams, xp, gain, k):
 
 def _table_torque(m: Scalar, omega: Scalar, p: PlantParams) -> Scalar:
     # Fig. 4: the speed band nearest the wheel speed picks one measured torque-current curve.
-    cur = np.asarray(p.table_current, dtype=float)
-    tab = np.asarray(p.table_torque, dtype=float)
+    cur, tab = p._table
     band = np.clip(np.rint(np.asarray(omega) * RPM / 200.0) - 1, 0, len(TABLE_BANDS_RPM) - 1).astype(int)
     mm = np.asarray(m, dtype=float)
     rows = np.stack([np.interp(mm, cur, tab[j]) for j in range(len(TABLE_BANDS_RPM))])
@@ -174,9 +173,7 @@ def _period_constants(p: PlantParams, dt: float, substeps: int) -> tuple:
 
 def _kernel_constants(c: tuple, p: PlantParams) -> np.ndarray:
     """``step1``'s constants after the state and ``u_d`` (e_i ... c_th) of scalar parameters, as an array."""
-    return np.array([c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11], c[12], c[13], p.derate_per_k,
-                     p.theta_ref, p.drive_speed, p.drive_stiffness, p.theta_ambient, p.thermal_resistance,
-                     p.heat_capacity], dtype=float)
+    return np.array(_kernel_args(c, p), dtype=float)
 
 
 def _per_sim(c: tuple) -> tuple:
@@ -287,10 +284,8 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
         w, i, m, th, torque = _step1_packed(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, K, dt / substeps,
                                             substeps, cur, tab, dt)
     else:
-        K = (c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11], c[12], c[13], p.derate_per_k, p.theta_ref,
-             p.drive_speed, p.drive_stiffness, p.theta_ambient, p.thermal_resistance, p.heat_capacity)
-        w, i, m, th, torque = _step_n(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, K, dt / substeps, substeps,
-                                      cur, tab, dt)
+        w, i, m, th, torque = _step_n(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, _kernel_args(c, p),
+                                      dt / substeps, substeps, cur, tab, dt)
     return PlantState(w, i, m, th, torque, hist)
 
 
@@ -299,10 +294,24 @@ NO_TABLE = (None, None)  # the kernels' (current, torque) table arguments when t
 
 
 def table_arrays(p: PlantParams) -> tuple:
-    """The kernels' (current A, torque N·m) table arguments: Fig. 4's table as arrays, or ``NO_TABLE``."""
-    if p.field_model != "table":
-        return NO_TABLE
-    return np.asarray(p.table_current, dtype=float), np.asarray(p.table_torque, dtype=float)
+    """The kernels' (current A, torque N·m) table arguments: Fig. 4's table as arrays, or ``NO_TABLE``
+    (converted once, when the parameters were made)."""
+    return p._table
+
+
+def as_row(x, n: int) -> np.ndarray:
+    """``x`` (a float or an array of shape (n,)) as a writable, C-ordered float array (n,), the form
+    the batch kernels take: numba dispatches those fast (a read-only broadcast view costs ~8 µs a call)."""
+    if not isinstance(x, np.ndarray):
+        return np.full(n, x, dtype=float)
+    a = np.asarray(x, dtype=float)
+    return a if a.shape == (n,) and a.flags.c_contiguous and a.flags.writeable else np.array(np.broadcast_to(a, (n,)))
+
+
+def _kernel_args(c: tuple, p: PlantParams) -> tuple:
+    """``step1``'s constants after the state and ``u_d`` (e_i ... c_th): floats, or arrays (n,) per sim."""
+    return (c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11], c[12], c[13], p.derate_per_k, p.theta_ref,
+            p.drive_speed, p.drive_stiffness, p.theta_ambient, p.thermal_resistance, p.heat_capacity)
 
 
 def _at(x, k):

@@ -64,6 +64,15 @@ def _finite(name: str, value: Any) -> None:
         raise ValueError(f"{name} must be finite, got {value!r}")
 
 
+def _table_of(p: "PlantParams") -> tuple:
+    """Fig. 4's table of ``p`` as float arrays (current A, torque N·m per speed band), or (None, None)
+    without the table model: converted once, not at every step (shared: read, never written; writable
+    arrays, as numba dispatches those ~0.3 µs faster than read-only ones)."""
+    if p.field_model != "table":
+        return (None, None)
+    return np.array(p.table_current, dtype=float), np.array(p.table_torque, dtype=float)
+
+
 @dataclass(frozen=True)
 class PlantParams:
     """Physical parameters of one rig (or, with array fields, a batch of rigs).
@@ -133,8 +142,7 @@ class PlantParams:
         if self.field_model not in ("yield", "table"):
             raise ValueError(f"PlantParams.field_model must be 'yield' or 'table', got {self.field_model!r}")
         if self.field_model == "table":
-            cur = np.asarray(self.table_current, dtype=float)
-            tab = np.asarray(self.table_torque, dtype=float)
+            cur, tab = _table_of(self)
             if cur.ndim != 1 or cur.size < 2 or np.any(np.diff(cur) <= 0):
                 raise ValueError("PlantParams.table_current must be an increasing grid of >= 2 currents")
             if tab.shape != (len(TABLE_BANDS_RPM), cur.size) or not np.all(np.isfinite(tab)):
@@ -145,6 +153,7 @@ class PlantParams:
         scalar = not any(isinstance(getattr(self, f.name), np.ndarray) for f in fields(self))
         object.__setattr__(self, "_scalar", scalar)
         object.__setattr__(self, "_cache", {})
+        object.__setattr__(self, "_table", _table_of(self))  # the step reads these every period
 
     # -- derived geometry (pure functions of the fields) -------------------
     @property
@@ -168,6 +177,8 @@ class PlantParams:
         q.__dict__.update(changes)
         q.__dict__["_scalar"] = not any(isinstance(v, np.ndarray) for v in q.__dict__.values())
         q.__dict__["_cache"] = {}
+        if changes.keys() & {"field_model", "table_current", "table_torque"}:
+            q.__dict__["_table"] = _table_of(q)
         return q
 
     # -- (de)serialisation: a parameter file loads wherever a preset does ---

@@ -242,20 +242,11 @@ def step(state: RoadState, brake: PlantParams, vehicle: VehicleParams, road: Bur
         n = len(s.v)
         v, x, lam, w, i, m, th, torque, wb, wt, wr = _step_n(
             s.v, s.x, s.slip, s.omega, s.i_coil, s.m_mag, s.theta, s.torque, s.w_brake, s.w_tyre, s.w_resist,
-            _column(u_d, n), P, *tail)
+            D.as_row(u_d, n), P, *tail)
     return RoadState(v, x, lam, w, i, m, th, torque, hist, wb, wt, wr)
 
 
 # -- the substep loop, compiled: one scalar kernel, which the batch kernel runs per row -----------
-
-
-def _column(x, n: int) -> np.ndarray:
-    """``x`` (a float or an array of shape (n,)) as a writable, C-ordered float array (n,): numba
-    dispatches those fast (a read-only broadcast view costs ~8 µs a call)."""
-    if not isinstance(x, np.ndarray):
-        return np.full(n, x, dtype=float)
-    a = np.asarray(x, dtype=float)
-    return a if a.shape == (n,) and a.flags.c_contiguous and a.flags.writeable else np.array(np.broadcast_to(a, (n,)))
 
 
 @njit(cache=True, error_model="numpy")
