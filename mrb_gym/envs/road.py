@@ -405,9 +405,9 @@ class RoadSim:
         return rew, done
 
     def _plant_step(self, u) -> R.RoadState:
+        """The batch's plant step (the single stop steps in ``step1``)."""
         if self._constants is None:  # new parameters or a new surface since the last step
-            self._constants = R.step_constants(self.brake, self.vehicle, self.road, self.dt, self.substeps,
-                                               None if self.scalar else self.n)
+            self._constants = R.step_constants(self.brake, self.vehicle, self.road, self.dt, self.substeps, self.n)
         self.state = R.step(self.state, self.brake, self.vehicle, self.road, u, self.dt, self.substeps,
                             self._constants)
         return self.state
