@@ -106,14 +106,20 @@ def make_sb3_vec_env(num_envs: int = 8, seed: int | None = None, max_episode_ste
 
 
 def make_road_sb3_vec_env(num_envs: int = 16, seed: int | None = None, max_episode_steps: int = ROAD_MAX_STEPS,
-                          **kwargs: Any):
+                          infos: bool = False, **kwargs: Any):
     """An SB3 ``VecEnv`` over one RoadSim: same-step autoreset; a stop ends as terminated, the
     ``max_episode_steps``-th period as truncated (``TimeLimit.truncated``, so PPO bootstraps there);
     infos carry ``terminal_observation`` and ``episode`` when a sub-env's episode ends.
 
+    ``infos=True``: every row's info holds the road env's keys too (``envs.road.ROAD_INFO_KEYS``,
+    ``stop_distance`` once stopped, the values of the period before a same-step reset).  Off by
+    default: building 64 dicts a period costs about three times the simulation's own step.
+
     The rows share one random stream (the RoadSim's): ``seed`` starts it, and ``VecEnv.seed(s)``
     restarts it from ``s`` at the next ``reset``.
     """
+    if not isinstance(infos, bool):
+        raise ValueError(f"infos must be true or false, got {infos!r}")
     from stable_baselines3.common.vec_env import VecEnv
 
     cap = _check_cap(max_episode_steps)
@@ -143,17 +149,28 @@ def make_road_sb3_vec_env(num_envs: int = 16, seed: int | None = None, max_episo
             done = term | trunc
             obs = self.sim.observe()
             self._ep_ret += r
-            infos: list[dict] = [{} for _ in range(self.num_envs)]
+            rows: list[dict] = [{} for _ in range(self.num_envs)] if not infos else _row_infos(self.sim, self.num_envs)
             if done.any():
                 for k in np.flatnonzero(done):
-                    infos[k] = {"terminal_observation": obs[k].copy(), "TimeLimit.truncated": bool(trunc[k]),
-                                "episode": {"r": float(self._ep_ret[k]), "l": int(self.sim.steps[k]), "t": 0.0}}
+                    rows[k].update({"terminal_observation": obs[k].copy(), "TimeLimit.truncated": bool(trunc[k]),
+                                    "episode": {"r": float(self._ep_ret[k]), "l": int(self.sim.steps[k]), "t": 0.0}})
                 self._ep_ret[done] = 0.0
                 self.sim.reset(self._rng, done)
                 obs = self.sim.observe()
-            return obs, r.astype(np.float32), done, infos
+            return obs, r.astype(np.float32), done, rows
 
     return RoadSB3VecEnv()
+
+
+def _row_infos(sim: RoadSim, n: int) -> list[dict]:
+    """The road sim's info split into one dict per row (``stop_distance`` only where stopped)."""
+    info = sim.info()
+    stopped = info.pop("_stop_distance")
+    stop = info.pop("stop_distance")
+    rows = [{k: v[i] for k, v in info.items()} for i in range(n)]
+    for i in np.flatnonzero(stopped):
+        rows[i]["stop_distance"] = float(stop[i])
+    return rows
 
 
 def DecelFilterVecEnv(venv: Any, beta: float):

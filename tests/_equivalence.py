@@ -32,3 +32,25 @@ def assert_vector_n1_follows_single(single, vec, seed: int, steps: int, info_key
         if stop_at_end and (t1 or tr1):
             break
     return t1, tr1, i1
+
+
+def assert_sub_envs_follow_singles(vec, singles, seeds, steps: int, action) -> int:
+    """``vec.reset(seed=seeds)`` and each single env reset with its seed, stepped with ``action(obs)``
+    for ``steps`` steps across autoresets: every sub-env's observations and rewards are its single
+    env's.  Returns the number of resets seen."""
+    o, _ = vec.reset(seed=list(seeds))
+    os_ = [e.reset(seed=s)[0] for e, s in zip(singles, seeds)]
+    ended, resets = [False] * len(singles), 0
+    for _ in range(steps):
+        acts = np.stack([action(x) for x in os_])
+        o, r, _, _, _ = vec.step(acts)
+        for i, e in enumerate(singles):
+            if ended[i]:  # the vector env's autoreset step: the single env starts its next episode
+                os_[i], _ = e.reset()
+                ended[i], resets = False, resets + 1
+            else:
+                os_[i], ri, ti, tri, _ = e.step(acts[i])
+                assert ri == pytest.approx(r[i], rel=1e-9, abs=1e-12)
+                ended[i] = ti or tri
+            np.testing.assert_allclose(os_[i], o[i], rtol=1e-5, atol=1e-6)
+    return resets

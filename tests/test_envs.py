@@ -6,7 +6,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-from _equivalence import assert_vector_n1_follows_single
+from _equivalence import assert_sub_envs_follow_singles, assert_vector_n1_follows_single
 from gymnasium.utils.env_checker import check_env
 
 import mrb_gym
@@ -79,23 +79,7 @@ def test_seed_list_gives_each_sub_env_the_single_env_stream():
     seeds = [1, 2, 3]
     vec = MRBrakeVectorEnv(num_envs=3, preset="rig", scenario="random", randomize=True)
     singles = [MRBrakeEnv(preset="rig", scenario="random", randomize=True) for _ in seeds]
-    o, _ = vec.reset(seed=seeds)
-    os_ = [e.reset(seed=s)[0] for e, s in zip(singles, seeds)]
-    ended = [False] * 3
-    resets = 0
-    for k in range(2500):  # across autoresets
-        acts = np.stack([_bang(x) for x in os_])
-        o, r, t, tr, _ = vec.step(acts)
-        for i, e in enumerate(singles):
-            if ended[i]:  # the vector env's autoreset step: the single env starts its next episode
-                os_[i], _ = e.reset()
-                ended[i] = False
-                resets += 1
-            else:
-                os_[i], ri, ti, tri, _ = e.step(acts[i])
-                assert ri == pytest.approx(r[i], rel=1e-9, abs=1e-12)
-                ended[i] = ti or tri
-            np.testing.assert_allclose(os_[i], o[i], rtol=1e-5, atol=1e-6)
+    resets = assert_sub_envs_follow_singles(vec, singles, seeds, 2500, _bang)  # across autoresets
     assert resets >= 3
     a, _ = MRBrakeVectorEnv(num_envs=3, scenario="random").reset(seed=[1, 2, 3])
     b, _ = MRBrakeVectorEnv(num_envs=3, scenario="random").reset(seed=[1, 99, 1000])

@@ -7,7 +7,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-from _equivalence import assert_vector_n1_follows_single
+from _equivalence import assert_sub_envs_follow_singles, assert_vector_n1_follows_single
 from gymnasium.utils.env_checker import check_env
 
 import mrb_gym  # noqa: F401  (registers the ids)
@@ -17,7 +17,7 @@ from mrb_gym.plant import dynamics as D
 from mrb_gym.plant import road as R
 from mrb_gym.plant.params import GRAVITY
 from mrb_gym.policy import ROAD_POLICY_NAMES, make_policy
-from mrb_gym.road_presets import ROAD_PRESETS, RoadScenario, get_road_preset, road_suite
+from mrb_gym.road_presets import ROAD_PRESETS, RoadScenario, get_road_preset, road_scenario, road_suite
 
 # Burckhardt's peaks as tabulated (e.g. Kiencke & Nielsen): (λ*, μ*)
 PEAKS = {"dry-asphalt": (0.17, 1.17), "wet-asphalt": (0.13, 0.80), "dry-cobblestone": (0.40, 1.00),
@@ -468,3 +468,123 @@ def test_low_starts_reach_below_the_speed_range_and_share_zero_draws_as_before()
             RoadSampler(**kw)
     with pytest.raises(ValueError, match="below the preset's lowest speed"):
         draws(RoadSampler(low_start_share=1.0, low_start_v=10.0), 1)
+
+
+def _slip_rule(o, i_max):
+    """Full current below 12 % estimated slip, none above: a stop with lock-ups and releases."""
+    from mrb_gym.envs.road import SLIP_EST
+
+    return np.array([i_max if o[SLIP_EST] < 0.12 else 0.0], np.float32)
+
+
+def test_road_n1_vector_equals_single_across_autoresets():
+    # noise and randomization on, random surfaces: through its NEXT_STEP autoresets (and the 300-step
+    # cap) the vector env stays on the single env's random stream, as MRBrake-v0's does
+    kw = dict(surface="random", randomize=True)
+    single = gym.make("MRBrakeRoad-v0", max_episode_steps=300, **kw)
+    vec = MRBrakeRoadVectorEnv(num_envs=1, max_episode_steps=300, **kw)
+    i_max = vec.sim.i_max
+    o1, i1 = single.reset(seed=11)
+    o2, i2 = vec.reset(seed=11)
+    np.testing.assert_array_equal(o1, o2[0])
+    ends, names = 0, set()
+    for k in range(1500):
+        a = _slip_rule(o1, i_max)
+        o1, r1, t1, tr1, i1 = single.step(a)
+        o2, r2, t2, tr2, i2 = vec.step(a[None])
+        np.testing.assert_allclose(o1, o2[0], rtol=1e-5, atol=1e-6)
+        assert r1 == pytest.approx(r2[0], rel=1e-9, abs=1e-12) and (t1, tr1) == (bool(t2[0]), bool(tr2[0]))
+        assert i1["vehicle_speed"] == pytest.approx(i2["vehicle_speed"][0], rel=1e-12)
+        assert (i1["scenario"], i1["surface"]) == (i2["scenario"][0], i2["surface"][0])
+        if t1 or tr1:
+            ends += 1
+            names.add(i1["scenario"])
+            o1, i1 = single.reset()
+            o2, r2, t2, tr2, i2 = vec.step(a[None])  # the autoreset step: first observation, reward 0
+            np.testing.assert_array_equal(o1, o2[0])
+            assert r2[0] == 0.0 and not (t2[0] or tr2[0]) and i1["scenario"] == i2["scenario"][0]
+    assert ends >= 4 and len(names) >= 3
+
+
+def test_road_seed_list_gives_each_sub_env_the_single_env_stream():
+    seeds = [1, 2, 3]
+    kw = dict(surface="random", randomize=True, max_episode_steps=200)
+    vec = MRBrakeRoadVectorEnv(num_envs=3, **kw)
+    singles = [gym.make("MRBrakeRoad-v0", **kw) for _ in seeds]
+    i_max = vec.sim.i_max
+    resets = assert_sub_envs_follow_singles(vec, singles, seeds, 700, lambda o: _slip_rule(o, i_max))
+    assert resets >= 6
+    a, ia = MRBrakeRoadVectorEnv(num_envs=3, surface="random").reset(seed=[1, 2, 3])
+    b, ib = MRBrakeRoadVectorEnv(num_envs=3, surface="random").reset(seed=[1, 99, 1000])
+    np.testing.assert_array_equal(a[0], b[0])
+    assert list(ia["scenario"][1:]) != list(ib["scenario"][1:])
+    with pytest.raises(ValueError, match="one per sub-env"):
+        vec.reset(seed=[1, 2])
+
+
+def test_road_reset_options_scenario_or_a_clear_error():
+    env = MRBrakeRoadEnv(surface="random")
+    _, info = env.reset(seed=0, options={"scenario": "snow-14"})
+    assert (info["scenario"], info["surface"], info["vehicle_speed"]) == ("snow-14", "snow", 14.0)
+    _, info = env.reset(options={"scenario": RoadScenario("mine", 9.0, ("wet-asphalt",))})
+    assert (info["scenario"], info["vehicle_speed"]) == ("mine", 9.0)
+    _, info = env.reset()
+    assert info["scenario"] != "mine"  # the option held for that episode only
+    with pytest.raises(ValueError, match=r"unknown reset option\(s\) \['surface'\]"):
+        env.reset(options={"surface": "ice"})
+    with pytest.raises(ValueError, match="road scenario 'mud-14'"):
+        env.reset(options={"scenario": "mud-14"})
+    with pytest.raises(ValueError, match="RoadScenario or a name"):
+        env.reset(options={"scenario": 14})
+    vec = MRBrakeRoadVectorEnv(num_envs=2, surface="random")
+    _, info = vec.reset(seed=0, options={"scenario": "dry-asphalt>ice-14"})
+    assert list(info["scenario"]) == ["dry-asphalt>ice-14"] * 2 and list(info["surface"]) == ["dry-asphalt"] * 2
+    with pytest.raises(ValueError, match="unknown reset option"):
+        vec.reset(options={"v0": 3.0})
+
+
+def test_road_step_before_reset_is_a_clear_error():
+    from gymnasium.error import ResetNeeded
+
+    with pytest.raises(ResetNeeded, match="call reset"):
+        MRBrakeRoadEnv().step(np.array([1.0], np.float32))
+    with pytest.raises(ResetNeeded, match="call reset"):
+        MRBrakeRoadVectorEnv(num_envs=2).step(np.ones((2, 1), np.float32))
+
+
+def test_road_info_keys_are_the_same_in_single_and_vector_envs():
+    from mrb_gym.envs.road import ROAD_INFO_KEYS
+
+    keys, change = set(ROAD_INFO_KEYS), road_scenario("dry-asphalt>ice-8")
+    env = MRBrakeRoadEnv(surface=change, noise=False)
+    _, i0 = env.reset(seed=0)
+    vec = MRBrakeRoadVectorEnv(num_envs=2, surface=change, noise=False)
+    _, v0 = vec.reset(seed=0)
+    assert set(i0) == keys and set(v0) == keys | {"stop_distance", "_stop_distance"}
+    assert not v0["_stop_distance"].any() and np.isnan(v0["stop_distance"]).all()
+    surfaces, done = [], False
+    while not done:
+        _, _, done, _, i1 = env.step(np.array([2.0], np.float32))
+        _, _, term, _, v1 = vec.step(np.full((2, 1), 2.0, np.float32))
+        surfaces.append(i1["surface"])
+        assert i1["surface"] == v1["surface"][0]
+    assert set(i1) == keys | {"stop_distance"} and term.all() and v1["_stop_distance"].all()
+    assert i1["stop_distance"] == pytest.approx(v1["stop_distance"][0], rel=1e-9)
+    assert surfaces[0] == "dry-asphalt" and surfaces[-1] == "ice"  # the surface under the tyre, as it changes
+    # the SB3 VecEnv (training's) asked for them: the same keys per row, the stop's at its end
+    from agents.vec_env import make_road_sb3_vec_env
+
+    sb3 = make_road_sb3_vec_env(2, seed=0, infos=True, surface=change, noise=False)
+    sb3.reset()
+    done = np.zeros(2, bool)
+    while not done.all():
+        sb3.step_async(np.full((2, 1), 2.0))
+        _, _, done, rows = sb3.step_wait()
+        assert all(set(row) >= keys for row in rows)
+    assert rows[0]["stop_distance"] == pytest.approx(i1["stop_distance"], rel=1e-9) and rows[0]["surface"] == "ice"
+    plain = make_road_sb3_vec_env(2, seed=0, surface=change, noise=False)  # the default: none, for speed
+    plain.reset()
+    plain.step_async(np.full((2, 1), 2.0))
+    assert plain.step_wait()[3] == [{}, {}]
+    with pytest.raises(ValueError, match="infos must be true or false"):
+        make_road_sb3_vec_env(2, infos="yes")

@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from numba import njit
@@ -141,16 +141,16 @@ INFO_KEYS = ("speed", "torque", "current", "temperature", "target", "command", "
 RESET_OPTIONS = ("scenario",)
 
 
-def reset_options(options: dict | None) -> dict:
-    """``reset(options=...)`` checked: a dict with keys from ``RESET_OPTIONS`` (unknown keys are an
+def reset_options(options: dict | None, valid: Sequence[str] = RESET_OPTIONS) -> dict:
+    """``reset(options=...)`` checked: a dict with keys from ``valid`` (unknown keys are an
     error naming them, never silently ignored)."""
     if options is None:
         return {}
     if not isinstance(options, dict):
         raise ValueError(f"reset options must be a dict, got {type(options).__name__}")
-    bad = sorted(set(options) - set(RESET_OPTIONS))
+    bad = sorted(set(options) - set(valid))
     if bad:
-        raise ValueError(f"unknown reset option(s) {bad}; valid: {list(RESET_OPTIONS)}")
+        raise ValueError(f"unknown reset option(s) {bad}; valid: {list(valid)}")
     return options
 
 

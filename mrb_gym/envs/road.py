@@ -8,6 +8,7 @@ from typing import Any, NamedTuple, Sequence
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
@@ -16,8 +17,9 @@ from numpy.typing import NDArray
 
 from .. import road_bound
 from ..plant import road as R
-from ..road_presets import RoadPreset, RoadSampler, RoadScenario, get_road_preset, resolve_road_scenario
-from .core import check_action, check_scalar_action
+from ..road_presets import RoadPreset, RoadSampler, RoadScenario, get_road_preset, resolve_road_scenario, road_scenario
+from .core import check_action, check_scalar_action, reset_options
+from .vector import _check_cap, seeded_rngs
 
 # Observation entries and their scales: only what a car with ABS measures (docs/road.md).
 WHEEL_SPEED, WHEEL_ACCEL, ACCEL, LAST_CMD, CURRENT, SPEED_EST, SLIP_EST = range(7)
@@ -202,6 +204,8 @@ class RoadSim:
         max_dead = float(np.max(p.brake.dead_time)) * (1.0 + (self.randomization.dead_time if self.randomization else 0))
         self.max_dead = max_dead
         self.scenarios: list[RoadScenario] = [None] * n  # type: ignore[list-item]
+        self.scenario_names = np.full(n, "", dtype=object)  # the info's names (``_set_names``)
+        self.surface_names = np.full(n, "", dtype=object)
         self.state: R.RoadState | None = None
         sens, cfg = p.sensors, self.reward_cfg
         self._account_constants = (float(self.v_stop), float(self.dt), float(cfg.lock_ratio), float(cfg.lock_weight),
@@ -225,14 +229,29 @@ class RoadSim:
         return {f.name: rng.uniform(1 - getattr(self.randomization, f.name), 1 + getattr(self.randomization, f.name), m)
                 for f in fields(self.randomization) if getattr(self.randomization, f.name) > 0}
 
-    def reset(self, rng: np.random.Generator, mask: np.ndarray | None = None) -> None:
-        """Start new episodes (all, or where ``mask`` is True), drawing from ``rng``."""
-        ii = np.arange(self.n) if mask is None else np.flatnonzero(mask)
-        scs = [self._scenario(rng, k) for k in ii]
+    def _draw(self, rng: "np.random.Generator | Sequence[np.random.Generator]", ii: np.ndarray,
+              scenario: RoadScenario | None):
+        """The episode draws of rows ``ii``: scenarios, randomization factors, speed-estimate scale
+        errors and accelerometer biases.  ``rng``: one Generator for the rows, or one per row
+        (row k then draws what a single stop reset from ``rng[k]`` draws)."""
+        if not isinstance(rng, np.random.Generator):
+            per = [self._draw(rng[k], np.array([k]), scenario) for k in ii]
+            fac = {name: np.concatenate([d[1][name] for d in per]) for name in (per[0][1] if per else {})}
+            return ([d[0][0] for d in per], fac, np.concatenate([d[2] for d in per]),
+                    np.concatenate([d[3] for d in per]))
+        scs = [self._scenario(rng, k) if scenario is None else scenario for k in ii]
         fac = self._factors(rng, len(ii))
         sens = self.preset.sensors
         scale_err = rng.uniform(-1.0, 1.0, len(ii)) * sens.speed_scale_error if self.noise else np.zeros(len(ii))
         bias = rng.standard_normal(len(ii)) * sens.accel_bias if self.noise else np.zeros(len(ii))
+        return scs, fac, scale_err, bias
+
+    def reset(self, rng: "np.random.Generator | Sequence[np.random.Generator]", mask: np.ndarray | None = None,
+              scenario: RoadScenario | None = None) -> None:
+        """Start new episodes (all, or where ``mask`` is True), drawing from ``rng`` (one Generator,
+        or one per row); ``scenario``: this stop for these episodes instead of the env's own."""
+        ii = np.arange(self.n) if mask is None else np.flatnonzero(mask)
+        scs, fac, scale_err, bias = self._draw(rng, ii, scenario)
         p = self.preset
         mass = np.array([p.vehicle.mass if sc.mass is None else sc.mass for sc in scs], dtype=float)
         vfields = {"mass": mass}
@@ -316,6 +335,7 @@ class RoadSim:
             self.c[:, k] = (s.c1, s.c2, s.c3)
             self.next_change[k] = sc.changes[0] if sc.changes else np.inf
         self.seg_idx[ii] = 0
+        self._set_names(ii, [sc.name for sc in scs], [sc.surfaces[0] for sc in scs])
         self.t[ii] = 0.0
         self.last_cmd[ii] = 0.0
         self.steps[ii] = 0
@@ -357,8 +377,27 @@ class RoadSim:
                    self.dt, self.i_max)
         return o[0] if self.scalar else o
 
-    def step(self, action, rng: np.random.Generator):
-        """Apply coil-current commands (A, checked finite); returns (reward, terminated), arrays (n,)."""
+    def _normals(self, rng, active: np.ndarray | None) -> np.ndarray:
+        """The readings' standard normals (4, n) of one period: from one Generator for the batch
+        (rows interleave) or one per row; rows not ``active`` draw none (they restart instead)."""
+        n = self.n
+        if not self.noise:
+            return self._no_noise
+        if isinstance(rng, np.random.Generator):
+            if active is None:
+                return rng.standard_normal((4, n))
+            z = np.zeros((4, n))
+            z[:, active] = rng.standard_normal((4, int(np.count_nonzero(active))))
+            return z
+        z = np.zeros((4, n))
+        for k in (range(n) if active is None else np.flatnonzero(active)):
+            z[:, k] = rng[k].standard_normal(4)  # a single stop's (4, 1) draw
+        return z
+
+    def step(self, action, rng, active: np.ndarray | None = None):
+        """Apply coil-current commands (A, checked finite); returns (reward, terminated), arrays (n,).
+        ``rng``: one Generator or one per row; ``active`` (bool (n,)): the rows that draw sensor
+        noise this period (None: all; the others are about to restart, and their outputs are void)."""
         if self.scalar:
             r, d = self.step1(float(np.asarray(action, dtype=float).reshape(-1)[0]), rng)
             return np.array([r]), np.array([d])
@@ -368,7 +407,7 @@ class RoadSim:
         st = self._plant_step(u)
         self.t = self.t + self.dt  # new arrays: the last info's keep their values
         self.steps = self.steps + 1
-        z = rng.standard_normal((4, n)) if self.noise else self._no_noise
+        z = self._normals(rng, active)
         rew, done, locked, meas, stop = np.empty(n), np.empty(n, dtype=bool), np.empty(n, dtype=bool), \
             np.empty((5, n)), self.stop_distance.copy()
         _account_n(st0.v, st.v, st0.x, st.x, st.omega, st.i_coil, self._radius, self.seg_start, self.seg_a,
@@ -422,7 +461,19 @@ class RoadSim:
             self.c[:, k] = (srf.c1, srf.c2, srf.c3)
             j = self.seg_idx[k]
             self.next_change[k] = sc.changes[j] if j < len(sc.changes) else np.inf
+        self._set_names(rows, None, [self.scenarios[k].surfaces[self.seg_idx[k]] for k in rows])
         self._sync_surface()
+
+    def _set_names(self, rows, scenario_names, surface_names) -> None:
+        """The info's scenario and current-surface names of ``rows``: new object arrays, so an info
+        returned before keeps its names."""
+        if scenario_names is not None:
+            self.scenario_names = self.scenario_names.copy()
+            for k, name in zip(rows, scenario_names):  # one by one: an object array would take a list as one item
+                self.scenario_names[k] = name
+        self.surface_names = self.surface_names.copy()
+        for k, name in zip(rows, surface_names):
+            self.surface_names[k] = name
 
     def info(self) -> dict:
         """True physical signals (SI) for logging and metrics; the policy never sees these."""
@@ -438,12 +489,16 @@ class RoadSim:
                  "temperature": st.theta, "ideal_distance": float(self.x0_ideal[0])}
             if not math.isnan(self.stop_distance[0]):  # only once stopped (NaN would break equality checks)
                 d["stop_distance"] = float(self.stop_distance[0])
-            d["surface"] = self.scenarios[0].surfaces[int(self.seg_idx[0])]
+            d["surface"] = self.surface_names[0]
+            d["scenario"] = self.scenarios[0].name
             return d
+        stopped = ~np.isnan(self.stop_distance)
         return {"vehicle_speed": st.v, "wheel_speed": st.omega, "slip": R.kinematic_slip(st.v, st.omega, self.vehicle),
                 "distance": st.x, "mu": R._mu(st.slip, self.road, np), "tyre_slip": st.slip, "time": self.t,
                 "current": st.i_coil, "command": self.last_cmd, "torque": st.torque, "temperature": st.theta,
-                "stop_distance": self.stop_distance, "ideal_distance": self.x0_ideal}
+                "ideal_distance": self.x0_ideal, "surface": self.surface_names, "scenario": self.scenario_names,
+                # gymnasium's mask for a key that only some sub-envs have (the single env's only once stopped)
+                "stop_distance": self.stop_distance, "_stop_distance": stopped}
 
 
 @njit(cache=True, error_model="numpy")
@@ -537,6 +592,18 @@ class MRBrakeRoadEnv(gym.Env):
     Terminated when the vehicle speed falls to the preset's ``v_stop`` (0.5 m/s); truncated by
     the registered TimeLimit (6000 steps = 60 s).
 
+    Info
+    ----
+    The truth (SI), never observed: ``vehicle_speed`` (m/s), ``wheel_speed`` (rad/s), ``slip``,
+    ``tyre_slip``, ``distance`` (m), ``mu``, ``time`` (s), ``current`` and ``command`` (A),
+    ``torque`` (N·m), ``temperature`` (°C), ``ideal_distance`` (m), ``surface`` (under the tyre
+    now), ``scenario``, and ``stop_distance`` (m) once stopped.
+
+    Reset options
+    -------------
+    ``{"scenario": s}``: this stop for this episode only, ``s`` a RoadScenario or a name such as
+    ``snow-14`` or ``dry-asphalt>ice-14`` (``road_presets.road_scenario``); other keys raise.
+
     Arguments
     ---------
     surface : a surface name, ``random`` (the sampler: surfaces, changes, speeds, masses) or a RoadScenario
@@ -561,22 +628,34 @@ class MRBrakeRoadEnv(gym.Env):
         self.i_max = self.sim.i_max
         self.action_space = spaces.Box(0.0, self.i_max, (1,), np.float32)
         self.observation_space = spaces.Box(LOW, HIGH, dtype=np.float32)
+        self._started = False
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        sc = road_reset_scenario(options, self.sim.preset)
         super().reset(seed=seed)
-        self.sim.reset(self.np_random)
-        info = self.sim.info()
-        info["scenario"] = self.sim.scenarios[0].name
-        return self.sim.observe(), info
+        self.sim.reset(self.np_random, scenario=sc)
+        self._started = True
+        return self.sim.observe(), self.sim.info()
 
     def step(self, action):
+        if not self._started:
+            raise ResetNeeded("MRBrakeRoadEnv: call reset() before step()")
         r, done = self.sim.step1(check_scalar_action(action), self.np_random)
         return self.sim.observe(), r, done, False, self.sim.info()
 
 
 class MRBrakeRoadVectorEnv(VectorEnv):
-    """``num_envs`` road stops stepped together in numpy (the ``vector_entry_point``); same
-    arguments as ``MRBrakeRoadEnv`` plus ``num_envs`` and ``max_episode_steps``; NEXT_STEP autoreset."""
+    """``num_envs`` road stops stepped together in numpy (the ``vector_entry_point``).
+
+    Same arguments as ``MRBrakeRoadEnv`` plus ``num_envs`` and ``max_episode_steps`` (the cap in
+    steps, 6000 = 60 s as the registered TimeLimit; None: none).  The conventions of
+    ``MRBrakeVectorEnv``: NEXT_STEP autoreset (the step after a sub-env ends resets it, ignores its
+    action and returns reward 0); ``reset(seed=s)`` with an int seeds one stream for the batch (with
+    ``num_envs=1`` the single env's stream, across autoresets), ``seed=[s_0, ..., s_(n-1)]`` gives
+    sub-env i the stream of a single env reset with ``s_i``; ``options={"scenario": ...}`` as in the
+    single env.  Infos hold the single env's keys as arrays (n,); ``stop_distance`` is NaN where a
+    sub-env has not stopped, with gymnasium's mask ``_stop_distance``.
+    """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
@@ -584,32 +663,60 @@ class MRBrakeRoadVectorEnv(VectorEnv):
         kwargs.pop("render_mode", None)
         self.sim = RoadSim(num_envs, **kwargs)
         self.num_envs = num_envs
-        self.max_episode_steps = max_episode_steps or np.iinfo(np.int64).max
+        self.max_episode_steps = _check_cap(max_episode_steps)
         self.single_action_space = spaces.Box(0.0, self.sim.i_max, (1,), np.float32)
         self.single_observation_space = spaces.Box(LOW, HIGH, dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self._rng, _ = seeding.np_random(None)
         self._autoreset = np.zeros(num_envs, dtype=bool)
+        self._started = False
 
     def reset(self, *, seed: int | Sequence[int] | None = None, options: dict | None = None):
-        if seed is not None:
-            self._rng, _ = seeding.np_random(seed if isinstance(seed, int) else int(seed[0]))
-        self.sim.reset(self._rng)
+        sc = road_reset_scenario(options, self.sim.preset)
+        rng = seeded_rngs(seed, self.num_envs)
+        if rng is not None:
+            self._rng = rng
+        self.sim.reset(self._rng, scenario=sc)
         self._autoreset[:] = False
+        self._started = True
         return self.sim.observe(), self.sim.info()
 
     def step(self, actions):
+        if not self._started:
+            raise ResetNeeded("MRBrakeRoadVectorEnv: call reset() before step()")
         a = check_action(actions, (self.num_envs, 1))[:, 0]
         ar = self._autoreset
-        r, term = self.sim.step(a, self._rng)
         if ar.any():
+            # these rows restart: their step draws no noise (so each keeps a single env's stream)
+            r, term = self.sim.step(a, self._rng, active=~ar)
             self.sim.reset(self._rng, ar)
             r = np.where(ar, 0.0, r)
             term = term & ~ar
+        else:
+            r, term = self.sim.step(a, self._rng)
         trunc = (self.sim.steps >= self.max_episode_steps) & ~term & ~ar
         self._autoreset = term | trunc
         return self.sim.observe(), r.astype(np.float64), term, trunc, self.sim.info()
+
+
+#: the info keys of the single and vector road envs (``RoadSim.info``), plus ``stop_distance`` (m) once
+#: stopped (the vector env's NaN until then, with gymnasium's mask ``_stop_distance``)
+ROAD_INFO_KEYS = ("vehicle_speed", "wheel_speed", "slip", "distance", "mu", "tyre_slip", "time", "current",
+                  "command", "torque", "temperature", "ideal_distance", "surface", "scenario")
+ROAD_RESET_OPTIONS = ("scenario",)
+
+
+def road_reset_scenario(options: dict | None, preset: RoadPreset) -> RoadScenario | None:
+    """The stop that ``reset(options={"scenario": ...})`` asks for (None: the env's own): a
+    RoadScenario or a name as ``road_presets.road_scenario`` reads it (``snow-14``,
+    ``dry-asphalt>ice-14``); unknown keys and bad values are a ValueError naming them."""
+    sc = reset_options(options, ROAD_RESET_OPTIONS).get("scenario")
+    if sc is None or isinstance(sc, RoadScenario):
+        return sc
+    if not isinstance(sc, str):
+        raise ValueError(f"reset option 'scenario' must be a RoadScenario or a name such as 'snow-14', got {sc!r}")
+    return road_scenario(sc, preset)
 
 
 class RoadSignals(NamedTuple):
