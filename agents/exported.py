@@ -126,6 +126,11 @@ class ExportedPolicy:
                              f"not to {self.obs_mean.size} entries")
 
     @property
+    def obs_dim(self) -> int:
+        """Entries of one observation it reads: 8 (the rig task) or 7 (the road task)."""
+        return len(self.obs_mean)
+
+    @property
     def accel_filter(self) -> float:
         """β of the deceleration filter (1: the raw entry)."""
         return self._filter.beta
@@ -166,7 +171,7 @@ class ExportedPolicy:
         o = np.asarray(obs)
         single = o.ndim == 1
         o2 = o.reshape(1, -1) if single else o
-        d = len(self.obs_mean)  # 8 on the rig task, 7 on the road task
+        d = self.obs_dim
         if o2.ndim != 2 or o2.shape[1] != d:
             raise ValueError(f"{self.name}: observation must have shape ({d},) or (n, {d}), got {o.shape}")
         if self.accel_filter < 1.0:

@@ -155,9 +155,12 @@ def classical_distances(preset: str, seed: int = 0) -> dict[str, list[float]]:
             "bound": [ev.bounds[sc.name]["bound_distance"] for sc in ev.scenarios]}
 
 
-def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar: bool = False) -> Path:
+def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar: bool = False,
+               tensorboard: bool = False) -> Path:
     """Run one road training into the empty ``run_dir`` (``cfg`` checked by ``check_road_config``:
-    ``run_from_cli`` does both); returns ``run_dir`` (``road_<preset>.npz`` is the best export)."""
+    ``run_from_cli`` does both); returns ``run_dir`` (``road_<preset>.npz`` is the best export).
+    Each suite evaluation goes to ``evaluations.json``, ``learning_curve.png`` and, with
+    ``tensorboard``, to TensorBoard under ``run_dir/tb`` (``road/*`` beside SB3's own curves)."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -170,7 +173,7 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
     set_random_seed(seed)
     preset = cfg["env"]["preset"]
     run_name = run_dir.name
-    (run_dir / "config.json").write_text(json.dumps({"seed": seed, "config": cfg}, indent=1))
+    (run_dir / "config.json").write_text(json.dumps({"seed": seed, "config": cfg, "warm_start": None}, indent=1))
     (run_dir / "versions.json").write_text(json.dumps(versions, indent=1))
     metadata = {"name": "ppo-road", "run_name": run_name, "config": cfg, "versions": versions}
     norm = make_road_env(cfg, seed)
@@ -185,6 +188,7 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
     pol = cfg["policy"]
     act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[pol["activation"]]
     model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0,
+                tensorboard_log=str(run_dir / "tb") if tensorboard else None,
                 policy_kwargs=dict(net_arch=dict(pi=list(pol["net_arch"]), vf=list(pol["net_arch"])),
                                    activation_fn=act, log_std_init=float(pol["log_std_init"])), **cfg["ppo"])
     tr = cfg["train"]
@@ -220,6 +224,11 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
             res.update(timesteps=int(self.num_timesteps), wall_s=time.perf_counter() - t0)
             self.history.append(res)
             print(f"[road] {res}", flush=True)
+            for name in CURVE_KEYS:
+                if name in res:
+                    self.logger.record(f"road/{name}", float(res[name]))
+            self.logger.dump(self.num_timesteps)
+            plot_road_curve(self.history, run_dir / "learning_curve.png")
             if res[key] < self.best:
                 self.best = res[key]
                 exp.save(run_dir / f"road_{preset}.npz")
@@ -228,7 +237,7 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
             (run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
 
     cb = SuiteEval()
-    model.learn(int(tr["total_timesteps"]), callback=[*callbacks, cb], progress_bar=progress_bar)
+    model.learn(int(tr["total_timesteps"]), callback=[*callbacks, cb], progress_bar=progress_bar, tb_log_name="ppo")
     wall = time.perf_counter() - t0
     if average is not None:
         average.sync(model)  # an update after the last rollout
@@ -242,6 +251,39 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
     return run_dir
 
 
+#: the suite evaluation's figures written to TensorBoard (``road/<name>``)
+CURVE_KEYS = ("mean_ratio", "worst_ratio", "longest_lock", "gap_share", "vs_classical", "score", "target_score")
+
+
+def plot_road_curve(history: list[dict], path: Path) -> None:
+    """The road suite's mean and worst stop over the bound, and the longest lock-up, against env steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [h["timesteps"] for h in history]
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+    ax.plot(steps, [h["mean_ratio"] for h in history], "o-", ms=3, label="mean stop / bound")
+    ax.plot(steps, [h["worst_ratio"] for h in history], "s-", ms=3, label="worst stop / bound")
+    ax.axhline(1.10, color="k", lw=0.8, ls="--", label="1.10 target")
+    lo = min(min(h["mean_ratio"] for h in history), 1.0)
+    ax.set_ylim(lo - 0.01, min(max(h["worst_ratio"] for h in history), 1.6) + 0.02)
+    ax.set_ylabel("stop distance / bound")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    bx.plot(steps, [h["longest_lock"] for h in history], "o-", ms=3, color="C3")
+    bx.axhline(0.1, color="k", lw=0.8, ls="--")
+    bx.set_ylim(0, min(max(h["longest_lock"] for h in history), 2.0) + 0.05)
+    bx.set_ylabel("longest lock-up, s")
+    bx.set_xlabel("env steps")
+    bx.grid(alpha=0.3)
+    fig.suptitle("road suite of the deterministic policy at each evaluation")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def run_from_cli(args: Any, versions) -> Path:
     """train.py's road path: config + ``--preset``/``--total-timesteps`` overrides; a bad config or
     preset is one line on stderr and exit 2, checked before anything is built."""
@@ -252,6 +294,15 @@ def run_from_cli(args: Any, versions) -> Path:
 
     try:
         check_int("--seed", args.seed, 0)
+        # the rig path's flags that have no road meaning: refused, not ignored
+        if getattr(args, "warm_start", None) not in (None, "none"):
+            raise ValueError(f"--warm-start {args.warm_start} applies to the rig task; the road config trains PPO "
+                             "from scratch (there is no road teacher to clone)")
+        for flag, val in (("--checkpoint-freq", getattr(args, "checkpoint_freq", None)),
+                          ("--validation-episodes", getattr(args, "validation_episodes", None))):
+            if val is not None:
+                raise ValueError(f"{flag} applies to the rig task; road training judges every train.eval_freq "
+                                 "steps on the road suite and keeps the best export")
         cfg = load_road_config(args.config)
         if args.preset:
             cfg["env"]["preset"] = get_road_preset(args.preset).name
@@ -267,4 +318,4 @@ def run_from_cli(args: Any, versions) -> Path:
         print(f"train.py: error: {str(e).splitlines()[0]}", file=sys.stderr)
         raise SystemExit(2) from None
     prepare_dir(run_dir)  # empty: no earlier run's best model beside this one's
-    return train_road(cfg, args.seed, run_dir, versions(), args.progress_bar)
+    return train_road(cfg, args.seed, run_dir, versions(), args.progress_bar, getattr(args, "tensorboard", True))

@@ -305,4 +305,8 @@ def make_road_policy(spec: str, preset: "str | RoadPreset" = "vehicle", dt: floa
         pol = exported.load_policy(path)
     except (OSError, KeyError, ValueError) as e:
         raise ValueError(f"unreadable policy file: {str(e).splitlines()[0]}") from None
+    if pol.obs_dim != OBS_DIM:
+        raise ValueError(f"{spec}: a policy of the MR-brake rig task (observations of {pol.obs_dim} entries), "
+                         f"not of the road ({OBS_DIM}); road runs need a road policy (train.py --config "
+                         "configs/ppo_road.toml)")
     return ("pretrained" if spec == "pretrained" else path.stem), pol

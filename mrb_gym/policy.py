@@ -14,6 +14,8 @@ from typing import Any, Callable, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from .envs.observation import OBS_DIM
+
 
 @runtime_checkable
 class Policy(Protocol):
@@ -142,6 +144,9 @@ def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str
         pol = loader(path)
     except (OSError, KeyError, ValueError) as e:
         raise ValueError(f"unreadable policy file: {str(e).splitlines()[0]}") from None
+    if getattr(pol, "obs_dim", OBS_DIM) != OBS_DIM:  # an exported road policy (SB3 zips are checked on load)
+        raise ValueError(f"{spec}: a policy of the road task (observations of {pol.obs_dim} entries), not of the "
+                         f"MR-brake rig ({OBS_DIM}); it scores with --suite road")
     # a loader may label its policy (an SB3 zip: "<algo>:<stem>", so a zoo run's PPO and SAC
     # models, both <ENV_ID>.zip, do not collide)
     return getattr(pol, "label", path.stem), pol

@@ -36,6 +36,7 @@ def _one_line_exit_2(main, argv, capsys, tool: str) -> str:
 
 # -- train.py -------------------------------------------------------------------
 ROAD_CONFIG = train.DEFAULT_CONFIG.with_name("ppo_road.toml")
+ROOT = Path(train.__file__).resolve().parent  # the checkout ({root} in the table)
 
 
 def _config(tmp: Path, name: str, *edits: str, base: Path = train.DEFAULT_CONFIG) -> str:
@@ -55,7 +56,7 @@ BAD_INPUTS = tomllib.loads((Path(__file__).with_name("bad_inputs.toml")).read_te
 
 def _argv(row: dict, d: Path) -> list[str]:
     """A table row's argv in the scratch directory ``d`` (its config or scenario file written there)."""
-    argv = [x.replace("{tmp}", str(d)) for x in row.get("argv", [])]
+    argv = [x.replace("{tmp}", str(d)).replace("{root}", str(ROOT)) for x in row.get("argv", [])]
     if "config" in row:
         argv = ["--config", _config(d, "edited.toml", *row["config"]), *argv]
     if "road_config" in row:  # the road training config (configs/ppo_road.toml), edited or as shipped

@@ -380,8 +380,9 @@ def test_road_training_smoke_run_ships_a_frame_stacked_policy(tmp_path, capsys):
     train.main(argv)
     run = out / "ppo_road-vehicle_s3"
     for f in ("road_vehicle.npz", "best_model.zip", "best_vecnormalize.pkl", "model.zip", "config.json",
-              "evaluations.json", "summary.json"):
+              "evaluations.json", "summary.json", "learning_curve.png"):
         assert (run / f).is_file(), f
+    assert json.loads((run / "config.json").read_text())["warm_start"] is None
     pol = load_policy(run / "road_vehicle.npz")
     k = json.loads((run / "config.json").read_text())["config"]["env"]["frame_stack"]
     assert k == 4 and pol.frame_stack == k and pol.weights[0][0].shape[1] == 4 * 7
@@ -390,6 +391,13 @@ def test_road_training_smoke_run_ships_a_frame_stacked_policy(tmp_path, capsys):
     # select_on = "targets": the shipped export is the evaluation with the lowest target score
     best = min(evals, key=lambda e: e["target_score"])
     assert json.loads((run / "summary.json").read_text())["best_score"] == pytest.approx(best["target_score"])
+    # TensorBoard holds each evaluation's road figures against its step, beside SB3's own curves
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(str(next((run / "tb").rglob("events.out.tfevents.*")).parent))
+    ea.Reload()
+    curve = [(e.step, e.value) for e in ea.Scalars("road/gap_share")]
+    assert curve == [(h["timesteps"], pytest.approx(h["gap_share"], rel=1e-6)) for h in evals]
     # the export acts as the SB3 model it came from, on a stacked first observation (3 mean frames + obs)
     model = PPO.load(run / "best_model.zip", device="cpu")
     import pickle
