@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.schedules import schedule
 from mrb_gym.fileio import read_toml
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent / "configs" / "ppo.toml"
@@ -263,17 +264,6 @@ VALIDATION_SEED = 100
 
 #: ``--warm-start`` values: none (PPO from scratch, the default) or a teacher to clone first.
 WARM_STARTS = ("none", "lead-pi", "pid")
-
-
-def schedule(v: "float | str"):
-    """A constant, or rl-baselines3-zoo's ``"lin_<v>"``: linear from v to 0 over the run (SB3 calls
-    it with the remaining progress, 1 -> 0)."""
-    if isinstance(v, str):
-        if not v.startswith("lin_"):
-            raise ValueError(f"a schedule must be a number or 'lin_<number>', got {v!r}")
-        v0 = float(v[4:])
-        return lambda progress_remaining: progress_remaining * v0
-    return float(v)
 
 
 def warm_start_teacher(cfg: dict) -> str | None:

@@ -55,6 +55,11 @@ def load_road_config(path: "str | Path") -> dict[str, Any]:
     return cfg
 
 
+#: keys that take a number or ``"lin_<number>"`` (``agents.schedules``; linear to 0 at the step limit or
+#: the wall budget, whichever comes first)
+_ROAD_SCHEDULES = {("ppo", "learning_rate"), ("ppo", "clip_range")}
+
+
 def check_road_config(cfg: dict, source: str) -> None:
     """Keys (an unknown one named with the nearest valid key), missing keys, the types of the
     shipped config's values and the ranges in ``ROAD_RANGES``: ValueError with one line."""
@@ -74,6 +79,14 @@ def check_road_config(cfg: dict, source: str) -> None:
                 from mrb_gym.envs.road import RoadRandomization
 
                 check_switch_or_fields("env.randomize", v, RoadRandomization, source)
+            elif (sec, k) in _ROAD_SCHEDULES and isinstance(v, str):  # "lin_<v>": linear to 0 at the run's end
+                from agents.schedules import schedule
+
+                try:
+                    schedule(v)
+                except ValueError as e:
+                    raise ValueError(f"{source}: {sec}.{k}: {e}") from None
+                continue
             else:
                 check_like(f"{sec}.{k}", v, ref[k])
             if (sec, k) in ROAD_RANGES:
@@ -168,6 +181,7 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
 
     from agents.averaging import PolicyAverage, average_callback, averaged
     from agents.exported import from_sb3
+    from agents.schedules import Linear, schedule
 
     torch.set_num_threads(1)
     set_random_seed(seed)
@@ -187,18 +201,24 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
         env = norm
     pol = cfg["policy"]
     act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[pol["activation"]]
+    tr = cfg["train"]
+    budget = float(tr["wall_budget_s"])
+    pc = dict(cfg["ppo"])
+    for key in _ROAD_SCHEDULES:
+        pc[key[1]] = schedule(pc[key[1]], budget)
     model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0,
                 tensorboard_log=str(run_dir / "tb") if tensorboard else None,
                 policy_kwargs=dict(net_arch=dict(pi=list(pol["net_arch"]), vf=list(pol["net_arch"])),
-                                   activation_fn=act, log_std_init=float(pol["log_std_init"])), **cfg["ppo"])
-    tr = cfg["train"]
-    budget = float(tr["wall_budget_s"])
+                                   activation_fn=act, log_std_init=float(pol["log_std_init"])), **pc)
     callbacks, average = [], None
     if float(tr.get("policy_ema", 0.0)) > 0:  # judge and ship an average of the weights (agents/averaging.py)
         average = PolicyAverage(model.policy, float(tr["policy_ema"]))
         callbacks.append(average_callback(average))
     key = "target_score" if tr.get("select_on", "score") == "targets" else "score"
     classical = classical_distances(preset) if key == "target_score" else None
+    for f in pc.values():
+        if isinstance(f, Linear):
+            f.start()  # the wall budget's share counts from here, as the budget itself does
     t0 = time.perf_counter()
 
     class SuiteEval(BaseCallback):

@@ -251,6 +251,15 @@ def test_warm_start_clones_the_teacher_and_is_recorded(tmp_path, smoke):
 def test_learning_rate_schedule():
     f = train.schedule("lin_3e-4")
     assert f(1.0) == pytest.approx(3e-4) and f(0.5) == pytest.approx(1.5e-4) and train.schedule(1e-3) == 1e-3
+    # with a wall budget (road training) the step reaches 0 at whichever end comes first
+    import time
+
+    g = train.schedule("lin_1.0", budget_s=100.0)
+    assert g(0.8) == pytest.approx(0.8)  # not started: steps only
+    g.t0 = time.perf_counter() - 50.0  # half the budget gone
+    assert g(0.9) == pytest.approx(0.5, abs=0.01) and g(0.3) == pytest.approx(0.3)
+    g.t0 = time.perf_counter() - 150.0
+    assert g(0.9) == 0.0
     with pytest.raises(ValueError, match="lin_"):
         train.schedule("cosine")
     with pytest.raises(ValueError, match="warm start"):
