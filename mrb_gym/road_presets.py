@@ -147,6 +147,8 @@ class RoadScenario:
 def check_v0(v0: Any) -> float:
     """m/s, a valid initial speed (finite, 1..60 m/s); anything else is a one-line ValueError."""
     try:
+        if isinstance(v0, bool):  # float(True) is 1.0: a flag is no speed
+            raise TypeError
         v = float(v0)
     except (TypeError, ValueError):
         raise ValueError(f"v0 must be an initial speed in m/s, got {v0!r}") from None

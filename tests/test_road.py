@@ -341,11 +341,27 @@ def test_the_relative_return_is_each_stops_excess_share():
                                        ({"surface": "ice", "v0": -3.0}, "v0 must be between"),
                                        ({"surface": "ice", "v0": "fast"}, "v0 must be an initial speed"),
                                        ({"surface": "random", "v0": 200.0}, "v0 must be between"),
-                                       ({"preset": "truck"}, "unknown road preset 'truck'")])
+                                       ({"preset": "truck"}, "unknown road preset 'truck'"),
+                                       ({"v0": True}, "v0 must be an initial speed in m/s, got True"),
+                                       ({"reward": {"lock_wieght": 1.0}}, "unknown key 'lock_wieght'; did you mean"),
+                                       ({"reward": 5}, "reward must be a RoadReward, a dict of its fields or None"),
+                                       ({"randomize": {"tau_sta": 0.1}}, "unknown key 'tau_sta'; did you mean"),
+                                       ({"randomize": "yes"}, "randomize must be True, False, a RoadRandomization"),
+                                       ({"noise": "off"}, "noise must be True or False, got 'off'")])
 def test_bad_arguments_are_one_line_errors(kw, needle):
     with pytest.raises(ValueError) as e:
         gym.make("MRBrakeRoad-v0", **kw)
     assert needle in str(e.value) and "\n" not in str(e.value)
+
+
+def test_reward_and_randomization_as_dicts_as_zoo_env_kwargs_give_them():
+    from mrb_gym.envs.road import RoadRandomization, RoadReward, RoadSim
+
+    env = MRBrakeRoadEnv(reward={"lock_weight": 1.0, "relative": True}, randomize={"tau_sat": 0.1})
+    assert env.sim.reward_cfg == RoadReward(lock_weight=1.0, relative=True)
+    assert env.sim.randomization == RoadRandomization(tau_sat=0.1)
+    with pytest.raises(ValueError, match="sampler must be a RoadSampler or None"):
+        RoadSim(2, sampler=3)
 
 
 def test_policy_names_resolve_and_bad_ones_are_one_line_errors():

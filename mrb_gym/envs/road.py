@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from .. import road_bound
 from ..plant import road as R
 from ..road_presets import RoadPreset, RoadSampler, RoadScenario, get_road_preset, resolve_road_scenario, road_scenario
-from .core import check_action, check_scalar_action, reset_options
+from .core import _from_dict, check_action, check_scalar_action, reset_options
 from .vector import _check_cap, seeded_rngs
 
 # Observation entries and their scales: only what a car with ABS measures (docs/road.md).
@@ -187,6 +187,18 @@ class RoadSim:
                  reward: RoadReward | None = None, scalar: bool = False, sampler: RoadSampler | None = None) -> None:
         if not (isinstance(n, int) and n >= 1) or (scalar and n != 1):
             raise ValueError(f"n must be a positive int (1 when scalar), got {n!r}")
+        # plain dicts too, as MRBrake-v0 takes them (rl-baselines3-zoo's env_kwargs, TOML)
+        reward = _from_dict(RoadReward, reward, "reward")
+        randomize = _from_dict(RoadRandomization, randomize, "randomize")
+        if not isinstance(randomize, (bool, RoadRandomization)):
+            raise ValueError(f"randomize must be True, False, a RoadRandomization or a dict of its fields, "
+                             f"got {randomize!r}")
+        if not isinstance(noise, bool):
+            raise ValueError(f"noise must be True or False, got {noise!r}")
+        if reward is not None and not isinstance(reward, RoadReward):
+            raise ValueError(f"reward must be a RoadReward, a dict of its fields or None, got {reward!r}")
+        if sampler is not None and not isinstance(sampler, RoadSampler):
+            raise ValueError(f"sampler must be a RoadSampler or None, got {sampler!r}")
         self.preset = get_road_preset(preset)
         # a list of RoadScenarios: one fixed scenario per row (the suite runner's batch)
         self.rows = list(surface) if isinstance(surface, (list, tuple)) else None
