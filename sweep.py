@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-import train
+from agents import rig_train as train  # the rig task's training (train.py is its command line)
 from mrb_gym.fileio import read_toml
 from mrb_gym.validation import check_keys
 

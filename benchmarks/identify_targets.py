@@ -67,9 +67,9 @@ def record_adapter(truth: Path, log_path: Path, duration: float, seed: int, real
     """The adapter's spawned emulator, loop, supervisor and log, with the excitation policy
     (``realtime``: this process and the emulator under SCHED_FIFO, as ``--realtime`` does)."""
     from hw_adapter.__main__ import spawn_emulator, stop_emulator
+    from hw_adapter.connect import open_rig
     from hw_adapter.log import TickLog
     from hw_adapter.loop import LoopConfig, run_loop
-    from hw_adapter.rigio import open_rig
     from hw_adapter.supervisor import Limits, Supervisor
     from mrb_gym.scenarios import PAPER_TESTS
 

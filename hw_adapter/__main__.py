@@ -332,7 +332,8 @@ def _spawn(a) -> tuple:
 
 def _open(a, s: RunSetup, url: str):
     """The connected rig, its watchdog set; ``--rig sim`` builds the in-process one."""
-    from .rigio import RigError, open_rig
+    from .connect import open_rig
+    from .rigio import RigError
 
     try:
         if url == SIM_RIG:

@@ -156,7 +156,8 @@ def _report(m: rm.RegisterMap, hist: dict, raws: dict, span: float, lim, arm: fl
 
 
 def cmd_probe(a) -> int:
-    from .rigio import RigConnectionError, RigError, open_rig
+    from .connect import open_rig
+    from .rigio import RigConnectionError, RigError
     from .supervisor import Limits
     from .usage import UsageError
 

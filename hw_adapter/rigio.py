@@ -1,7 +1,8 @@
 """The rig I/O protocol the control loop talks to, independent of the field bus.
 
-A backend (``hw_adapter.modbus``) implements :class:`RigIO`; :func:`open_rig` picks one from a
-URL.  Errors a user can act on are :class:`RigError` with a one-line message.
+A backend (``hw_adapter.modbus``) implements :class:`RigIO`; ``hw_adapter.connect.open_rig`` picks
+one from a URL (above the backends, so this protocol imports none of them).  Errors a user can act on
+are :class:`RigError` with a one-line message.
 """
 from __future__ import annotations
 
@@ -65,22 +66,3 @@ class RigIO(Protocol):
 
     def close(self) -> None:
         """Close the link.  Never raises."""
-
-
-def open_rig(url: str, torque_arm: float = 0.238, timeout: float = 0.05, regmap=None) -> RigIO:
-    """A :class:`RigIO` for ``url`` (``modbus-tcp://HOST:PORT``, ``modbus-rtu:///dev/X?baud=&unit=``).
-
-    Parameters
-    ----------
-    url : str
-        Rig address.
-    torque_arm : float
-        Load-cell lever arm, m.
-    timeout : float
-        Per-request answer timeout, s.
-    regmap : hw_adapter.regmap.RegisterMap or None
-        Register layout (None: the shipped default map).
-    """
-    from .modbus import ModbusRig, parse_url
-
-    return ModbusRig(parse_url(url), torque_arm=torque_arm, timeout=timeout, regmap=regmap)

@@ -14,8 +14,8 @@ import pytest
 
 from hw_adapter import regmap as rm
 from hw_adapter.__main__ import free_port, spawn_emulator
+from hw_adapter.connect import open_rig
 from hw_adapter.log import read_log
-from hw_adapter.rigio import open_rig
 
 PY = sys.executable
 RATE = 100.0

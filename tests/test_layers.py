@@ -17,7 +17,7 @@ LAYERS = {
     "hw_adapter": 2,  # the rig adapter
     "mrb_gym.identify": 3,  # identification (reads the rig's log format)
     # command lines
-    "train": 4, "evaluate": 4, "hw_adapter.__main__": 4, "mrb_gym.identify.__main__": 4,
+    "train": 4, "evaluate": 4, "sweep": 4, "hw_adapter.__main__": 4, "mrb_gym.identify.__main__": 4,
     "mrb_gym.identify.cli": 4, "scripts": 4, "benchmarks": 4,
 }
 NAMES = {0: "core (mrb_gym)", 1: "controllers (baselines, agents)", 2: "rig (hw_adapter)",
@@ -45,7 +45,7 @@ def module_name(path: Path) -> str:
 
 
 def sources() -> list[Path]:
-    files = [ROOT / "train.py", ROOT / "evaluate.py"]
+    files = [ROOT / "train.py", ROOT / "evaluate.py", ROOT / "sweep.py"]
     for pkg in ("mrb_gym", "baselines", "agents", "hw_adapter", "scripts", "benchmarks"):
         files += sorted((ROOT / pkg).rglob("*.py"))
     return [f for f in files if f.exists()]
@@ -106,6 +106,68 @@ def test_no_module_imports_a_layer_above_its_own():
             if theirs is not None and theirs > mine:
                 bad.append(f"{f.relative_to(ROOT)}:{line}: {me} ({NAMES[mine]}) imports {mod} ({NAMES[theirs]})")
     assert not bad, "upward imports (see CONTRIBUTING.md):\n" + "\n".join(bad)
+
+
+def _own_module(mod: str, own: set[str]) -> str | None:
+    """The project module an import names (``pkg.mod.attr`` -> ``pkg.mod``), or None."""
+    while mod and mod not in own:
+        mod = mod.rpartition(".")[0]
+    return mod or None
+
+
+def import_circles(files: list[Path]) -> list[list[str]]:
+    """Groups of two or more modules that import one another, lazily or not (Tarjan's strongly
+    connected components of the import graph; a package's ``__init__`` counts as the package)."""
+    own = {module_name(f) for f in files}
+    graph = {module_name(f): {m for _, mod, _ in imports(f) if (m := _own_module(mod, own)) and m != module_name(f)}
+             for f in files}
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def strong(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                strong(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            strong(v)
+    return out
+
+
+def _is_package_init(mod: str, members: list[str]) -> bool:
+    return all(m == mod or m.startswith(mod + ".") for m in members)
+
+
+def test_no_two_modules_import_each_other():
+    """Imports run one way inside a layer too: no circle of modules (a package's ``__init__`` that
+    re-exports its own modules is no circle)."""
+    circles = [c for c in import_circles(sources()) if not any(_is_package_init(m, c) for m in c)]
+    assert not circles, "modules importing one another: " + "; ".join(" <-> ".join(c) for c in circles)
+
+
+def test_the_circle_check_can_fail(monkeypatch):
+    a, b = ROOT / "hw_adapter" / "_probe_a.py", ROOT / "hw_adapter" / "_probe_b.py"
+    text = {a: "from ._probe_b import x\n", b: "def f():\n    from ._probe_a import y\n"}
+    monkeypatch.setattr(f"{__name__}.sources", lambda: [a, b])
+    monkeypatch.setattr(Path, "read_text", lambda self, *k, **kw: text.get(self, ""))
+    with pytest.raises(AssertionError, match="hw_adapter._probe_a <-> hw_adapter._probe_b"):
+        test_no_two_modules_import_each_other()
 
 
 def test_the_training_stack_is_imported_lazily_outside_training_code():
