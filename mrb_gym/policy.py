@@ -119,9 +119,12 @@ def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str
     from . import presets
     from .road_presets import RoadPreset
 
-    if spec in ROAD_POLICY_NAMES or isinstance(preset, RoadPreset):
+    if isinstance(preset, RoadPreset):
         make_road_policy = load_entry_point("baselines.abs:make_road_policy")  # by name: no upward import
-        return make_road_policy(spec, preset if isinstance(preset, RoadPreset) else "vehicle", dt)
+        return make_road_policy(spec, preset, dt)
+    if spec in ROAD_POLICY_NAMES:  # it would read the rig's observation as the road's
+        raise ValueError(f"{spec} is a road controller (it reads MRBrakeRoad-v0's observation), not one for the "
+                         "MR-brake rig: evaluate it with --suite road, run it with hw_adapter run --road")
     params = presets.get_params(preset)
     if spec in registry:
         s = registry[spec]

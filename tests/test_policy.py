@@ -1,11 +1,15 @@
 """The shared policy resolver used by evaluate.py, the rig loop and the benchmarks."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from mrb_gym.envs import MRBrakeEnv
 from mrb_gym.policy import POLICY_NAMES, Policy, make_policy
+
+ROAD_EXPORT = Path(__file__).resolve().parents[1] / "agents" / "pretrained" / "road_vehicle.npz"
 
 
 @pytest.mark.parametrize("name", POLICY_NAMES)
@@ -23,7 +27,9 @@ def test_every_name_resolves_to_a_policy_that_acts_in_amperes(name):
 
 
 @pytest.mark.parametrize("spec,msg", [("bogus", "unknown policy"), ("missing.npz", "no such file"),
-                                      ("time-optimal", "a bound, not a policy")])
+                                      ("time-optimal", "a bound, not a policy"),
+                                      ("slip-pi", "slip-pi is a road controller"),
+                                      (str(ROAD_EXPORT), "a policy of the road task")])
 def test_bad_names_and_files_are_one_line_errors(spec, msg):
     with pytest.raises(ValueError, match=msg) as e:
         make_policy(spec)
