@@ -71,11 +71,12 @@ def best_chunk_ratios(ids: list[str], rounds: int) -> dict[str, float]:
     return {i: best[i] / best["Pendulum-v1"] for i in ids}
 
 
-def render_ms(frames: int = 50) -> float:
-    """Median ms per ``render()`` frame of a full 20 s episode's trace (what a video records last)."""
-    env = gym.make("MRBrake-v0", render_mode="rgb_array", scenario="paper-10kg-300rpm")
+def render_ms(frames: int = 50, env_id: str = "MRBrake-v0", steps: int = 1999, **kwargs) -> float:
+    """Median ms per ``render()`` frame after ``steps`` steps at 3 A (a full 20 s episode's trace by
+    default: what a video records last)."""
+    env = gym.make(env_id, render_mode="rgb_array", **(kwargs or {"scenario": "paper-10kg-300rpm"}))
     env.reset(seed=0)
-    for _ in range(1999):
+    for _ in range(steps):
         env.step(np.array([3.0], np.float32))
     times = []
     for _ in range(frames):
@@ -128,6 +129,9 @@ def main() -> None:
             print(f"single env  {i:22s} best of {a.best_of} chunks: ratio {r:.2f} (target >= 1)")
     frame = render_ms()
     print(f"render      MRBrake-v0 rgb_array, 2000 samples drawn   {frame:8.2f} ms/frame (target <= 20 ms)")
+    # the road stop: dry asphalt to ice from 14 m/s at 3 A, 1679 periods to the stop
+    frame = render_ms(env_id="MRBrakeRoad-v0", steps=1678, surface="dry-asphalt>ice", v0=14.0, noise=False)
+    print(f"render      MRBrakeRoad-v0 rgb_array, 1679 samples drawn {frame:6.2f} ms/frame")
     peer = float(np.median([vector_rate(PEER_VECTOR, 4096, a.seconds) for _ in range(a.repeats)]))
     print(f"vector env  {PEER_VECTOR:22s} n =  4096  {peer / 1e6:8.2f} M env-steps/s   (gymnasium's numpy vector env)")
     for env_id in ("MRBrake-v0", "MRBrakeRandomized-v0"):

@@ -62,13 +62,21 @@ def trace_frame_rgb(trace: np.ndarray, i_max: float, duration: float, speed_max:
     0..``torque_max`` N·m; coil current (green), 0..``i_max`` A.  Grid lines at quarters.
     ``trace`` columns: time s, speed rad/s, target rad/s, torque N·m, current A.
     """
+    return panels_frame_rgb(trace, duration, ((speed_max, ((1, _BLUE), (2, _BLACK))), (torque_max, ((3, _RED),)),
+                                              (i_max, ((4, _GREEN),))), width, height)
+
+
+def panels_frame_rgb(trace: np.ndarray, duration: float, panels, width: int = 480, height: int = 360) -> np.ndarray:
+    """RGB frame (height, width, 3) uint8: panels stacked over 0..``duration`` s of ``trace``'s
+    column 0 (time, s), each ``(top, ((column, colour), ...))`` drawing those columns from 0 to
+    ``top`` (their unit), with grid lines at quarters.  No matplotlib: a few ms a frame."""
     img = np.empty((height, width, 3), dtype=np.uint8)
     img[...] = _BG
-    m, ph = 8, (height - 4 * 8) // 3  # margin and panel height, px
+    m = 8  # margin, px
+    ph = (height - (len(panels) + 1) * m) // len(panels)  # panel height, px
     x0, x1 = m, width - m
     t = trace[:, 0] if len(trace) else np.zeros(0)
     xs = np.clip(np.rint(x0 + (x1 - x0) * t / max(duration, 1e-9)).astype(int), x0, x1)
-    panels = ((speed_max, ((1, _BLUE), (2, _BLACK))), (torque_max, ((3, _RED),)), (i_max, ((4, _GREEN),)))
     for j, (top, series) in enumerate(panels):
         y0 = m + j * (ph + m)
         for q in (0.25, 0.5, 0.75):

@@ -219,15 +219,18 @@ class RoadSampler:
 
 
 def resolve_road_scenario(surface_spec: Any, v0: Any, preset: RoadPreset) -> "RoadScenario | None":
-    """The fixed scenario for env kwargs ``surface``/``v0`` (None: ``random``, drawn per episode)."""
+    """The fixed scenario for env kwargs ``surface``/``v0`` (None: ``random``, drawn per episode);
+    ``surface`` may name a change, ``FIRST>SECOND``, placed as in the suite (``road_scenario``)."""
     if isinstance(surface_spec, RoadScenario):
         return surface_spec
     if surface_spec == "random":
         if v0 is not None:
             check_v0(v0)
         return None
-    surface(surface_spec)
     v = preset.speeds[len(preset.speeds) // 2] if v0 is None else check_v0(v0)
+    if isinstance(surface_spec, str) and ">" in surface_spec:  # FIRST>SECOND: the change of the suite's stops
+        return road_scenario(f"{surface_spec}-{v:g}", preset)
+    surface(surface_spec)
     return RoadScenario(f"{surface_spec}-{v:g}", v, (surface_spec,))
 
 

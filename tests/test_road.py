@@ -604,3 +604,41 @@ def test_road_info_keys_are_the_same_in_single_and_vector_envs():
     assert plain.step_wait()[3] == [{}, {}]
     with pytest.raises(ValueError, match="infos must be true or false"):
         make_road_sb3_vec_env(2, infos="yes")
+
+
+def test_road_render_rgb_array_shows_the_stop_and_only_after_reset(monkeypatch):
+    from gymnasium.error import ResetNeeded
+
+    import mrb_gym.plotting as plotting
+
+    env = MRBrakeRoadEnv(surface="dry-asphalt>ice", v0=14.0, render_mode="rgb_array", noise=False)
+    assert env.metadata["render_fps"] == 100  # one frame per control period
+    with pytest.raises(ResetNeeded):
+        env.render()
+    with pytest.raises(ValueError, match="render_mode must be None or 'rgb_array'"):
+        MRBrakeRoadEnv(render_mode="human")
+    assert MRBrakeRoadEnv().render() is None  # no render_mode: nothing drawn
+    env.reset(seed=0)
+    blank = env.render()
+
+    def no_figure():
+        raise AssertionError("render() must not build a matplotlib figure")
+
+    monkeypatch.setattr(plotting, "_plt", no_figure)  # drawn in numpy (a figure took 0.3-0.9 s a frame)
+    done, steps = False, 0
+    while not done:
+        _, _, done, _, info = env.step(np.array([3.0], np.float32))
+        steps += 1
+    img = env.render()
+    assert img.shape == (360, 480, 3) and img.dtype == np.uint8
+    changed = (img != blank).any(axis=2)
+    assert changed.sum() > 500  # the traces were drawn
+    # 3 A holds dry asphalt and locks the wheel on the ice: the slip panel (the middle third) has its
+    # trace at the top (slip 1) over most of the stop
+    red = (img == plotting._RED).all(axis=2)
+    assert red[120:240].any() and info["slip"] > 0.9 and steps == len(env._trace) - 1
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*symmetric and normalized.*")
+        check_env(gym.make("MRBrakeRoad-v0", render_mode="rgb_array").unwrapped, skip_render_check=False)
+    # the surface kwarg names a change as the suite does: FIRST>SECOND, placed as in road_scenario
+    assert env.reset(seed=0)[1]["scenario"] == "dry-asphalt>ice-14" == road_scenario("dry-asphalt>ice-14").name

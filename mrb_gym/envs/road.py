@@ -621,39 +621,70 @@ class MRBrakeRoadEnv(gym.Env):
     surface : a surface name, ``random`` (the sampler: surfaces, changes, speeds, masses) or a RoadScenario
     v0 : initial speed, m/s (1..60; None: the preset's middle speed, or the sampler's with ``random``)
     preset : ``vehicle`` or ``rig`` (``mrb_gym.road_presets``) or a RoadPreset
-    randomize : bool or RoadRandomization; noise : bool; reward : RoadReward; render_mode : None
+    randomize : bool or RoadRandomization; noise : bool; reward : RoadReward;
+    render_mode : None or "rgb_array" (``render()``: speeds, slip and current of the stop so far)
 
     Version History
     ---------------
     v0: initial release.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}  # one frame per control period
 
     def __init__(self, surface: Any = "random", v0: Any = None, preset: Any = "vehicle",
                  randomize: "bool | RoadRandomization" = False, noise: bool = True,
                  reward: RoadReward | None = None, render_mode: str | None = None) -> None:
-        if render_mode is not None:
-            raise ValueError(f"render_mode must be None, got {render_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.sim = RoadSim(1, preset=preset, surface=surface, v0=v0, randomize=randomize, noise=noise,
                            reward=reward, scalar=True)
+        self.render_mode = render_mode
+        self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.sim.dt))}
         self.i_max = self.sim.i_max
         self.action_space = spaces.Box(0.0, self.i_max, (1,), np.float32)
         self.observation_space = spaces.Box(LOW, HIGH, dtype=np.float32)
         self._started = False
+        self._trace: list[tuple] = []
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         sc = road_reset_scenario(options, self.sim.preset)
         super().reset(seed=seed)
         self.sim.reset(self.np_random, scenario=sc)
         self._started = True
+        self._trace = []
+        if self.render_mode is not None:
+            # the frame's time axis: 1.5 ideal stops (it grows if the stop takes longer)
+            self._axis_s = 1.5 * road_bound.ideal_stop(self.sim.scenarios[0], self.sim.preset).time
+            self._record()
         return self.sim.observe(), self.sim.info()
 
     def step(self, action):
         if not self._started:
             raise ResetNeeded("MRBrakeRoadEnv: call reset() before step()")
         r, done = self.sim.step1(check_scalar_action(action), self.np_random)
+        if self.render_mode is not None:
+            self._record()
         return self.sim.observe(), r, done, False, self.sim.info()
+
+    def _record(self) -> None:
+        s, st = self.sim, self.sim.state
+        wr = st.omega * float(s._radius[0])
+        self._trace.append((float(s.t[0]), st.v, wr, (st.v - wr) / max(st.v, wr, float(s.vehicle.slip_eps)),
+                            st.i_coil))
+
+    def render(self):
+        """RGB frame (360, 480, 3) of the stop so far: vehicle speed (blue) and wheel speed ω r
+        (black), 0..1.1 v0 m/s; slip (red), 0..1; coil current (green), 0..i_max A."""
+        if self.render_mode != "rgb_array":
+            return None
+        if not self._started:
+            raise ResetNeeded("MRBrakeRoadEnv: call reset() before render()")
+        from ..plotting import _BLACK, _BLUE, _GREEN, _RED, panels_frame_rgb
+
+        tr = np.array(self._trace, dtype=float)
+        v0 = self.sim.scenarios[0].v0
+        return panels_frame_rgb(tr, max(self._axis_s, float(tr[-1, 0])),
+                                ((1.1 * v0, ((1, _BLUE), (2, _BLACK))), (1.0, ((3, _RED),)), (self.i_max, ((4, _GREEN),))))
 
 
 class MRBrakeRoadVectorEnv(VectorEnv):
