@@ -29,6 +29,7 @@ from mrb_gym import metrics, presets, rollout, targets
 from mrb_gym import policy as policy_mod
 from mrb_gym import scenarios as scenario_lookup
 from mrb_gym.plant.params import PlantParams
+from mrb_gym.road_presets import is_road_stops
 from mrb_gym.scenarios import PAPER_TABLES, Scenario
 from mrb_gym.validation import OneLineParser, check_inside, check_int, check_output_file, check_writable
 
@@ -81,7 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="pid, pid-tuned, lead-pi, pretrained (the shipped policy for the preset's actuator), or "
                          "an exported policy .npz, or a stable-baselines3 model .zip (PPO, SAC, TD3, TQC; its VecNormalize "
                          "statistics found beside it, docs/clients.md) (repeatable); default: pid, pid-tuned and pretrained")
-    ap.add_argument("--suite", default="paper", help="paper (the six tests), random, road (docs/road.md), or a scenario JSON file")
+    ap.add_argument("--suite", default="paper", help="paper (the six tests), random, a paper test, a scenario JSON file, "
+                                                      "road (docs/road.md) or road stops (snow-14,dry-asphalt>ice-14)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random suite and of the sensor noise")
     ap.add_argument("--episodes", type=int, default=None, help=f"scenarios in the random suite (default {EPISODES})")
     ap.add_argument("--preset", default=None,
@@ -112,7 +114,7 @@ def check_inputs(a: argparse.Namespace) -> None:
         if a.episodes is not None and a.suite != "random":  # silently ignored, a user would read the wrong suite
             raise ValueError(f"--episodes applies to --suite random only (this is --suite {a.suite})")
         if a.preset is None:
-            a.preset = "vehicle" if a.suite == "road" else "paper"
+            a.preset = "vehicle" if is_road_stops(a.suite) else "paper"
         if a.episodes is None:
             a.episodes = EPISODES
         if a.json:
@@ -332,9 +334,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             except ValueError as e:
                 raise EvalError(str(e)) from None
             return 0
-        if a.suite == "road":  # the brake on a vehicle's wheel (docs/road.md): mrb_gym.road_eval
+        if is_road_stops(a.suite):  # the brake on a vehicle's wheel (docs/road.md): mrb_gym.road_eval
             from mrb_gym import road_eval
-            if road_eval.main(a.policy, a.preset, a.seed, a.json, None if a.no_plots else a.plots):
+            if road_eval.main(a.policy, a.preset, a.seed, a.json, None if a.no_plots else a.plots, a.suite):
                 raise SystemExit(2)
             return 0
         scenarios = resolve_suite(a.suite, a.seed, a.episodes)

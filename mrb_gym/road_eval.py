@@ -20,7 +20,7 @@ from .envs.core import check_action
 from .envs.road import MAX_EPISODE_STEPS, RoadReward, RoadSim
 from .metrics import COIL_RESISTANCE
 from .plant.road import SURFACES
-from .road_presets import RoadPreset, RoadScenario, get_road_preset, road_suite
+from .road_presets import RoadPreset, RoadScenario, get_road_preset, road_stops, road_suite
 
 #: The classical baselines whose best sets the gap a policy is measured against.
 CLASSICAL = ("no-abs", "abs-rule", "slip-pi", "abs-pid")
@@ -272,10 +272,12 @@ def write_plots(ev: RoadEvaluation, directory: Path) -> list[Path]:
     return files
 
 
-def main(policies: Sequence[str] | None, preset: str, seed: int, json_path: str | None, plots: str | None) -> int:
-    """``evaluate.py --suite road``: tables on stdout, optional JSON and plots; errors are one line, exit 2."""
+def main(policies: Sequence[str] | None, preset: str, seed: int, json_path: str | None, plots: str | None,
+         suite: str = "road") -> int:
+    """``evaluate.py --suite road`` (or ``--suite`` road-stop names, ``road_presets.road_stops``): tables on
+    stdout, optional JSON and plots; errors are one line, exit 2."""
     try:
-        ev = run_suite(policies, preset, seed, progress=True)
+        ev = run_suite(policies, preset, seed, scenarios=road_stops(suite, preset), progress=True)
         print(format_tables(ev))
         if json_path:
             Path(json_path).write_text(json.dumps(ev.to_json(), indent=2, allow_nan=False) + "\n")

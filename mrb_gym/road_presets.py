@@ -180,6 +180,26 @@ def road_suite(preset: "str | RoadPreset" = "vehicle") -> list[RoadScenario]:
     return out + [change_scenario(a, b, mid, p) for a, b in SURFACE_CHANGES]
 
 
+def is_road_stops(spec: str) -> bool:
+    """Whether ``--suite spec`` asks for road stops: ``road``, or road-stop names (``snow-14``,
+    ``dry-asphalt>ice-14``, comma-separated), each judged by its surface part alone, so a bad speed
+    still reaches ``road_scenario``'s error."""
+    if spec == "road":
+        return True
+    for name in str(spec).split(","):
+        head = name.strip().rpartition("-")[0]
+        if not head or not all(part in SURFACE_NAMES for part in head.split(">")):
+            return False
+    return True
+
+
+def road_stops(spec: str, preset: "str | RoadPreset" = "vehicle") -> list[RoadScenario]:
+    """The stops of ``--suite spec`` (``is_road_stops``): the whole suite for ``road``, else the named ones."""
+    if spec == "road":
+        return road_suite(preset)
+    return [road_scenario(name.strip(), preset) for name in spec.split(",")]
+
+
 @dataclass(frozen=True)
 class RoadSampler:
     """Random stops: a surface (uniform over the six), with probability ``change_prob`` a second

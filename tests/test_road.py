@@ -408,6 +408,16 @@ def test_evaluate_suite_road_writes_json_and_bad_preset_is_one_line(tmp_path, ca
     assert e.value.code == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("evaluate.py: error: unknown road preset 'truck'") and "\n" not in err
+    # named road stops instead of the suite (the vehicle preset by default), as a paper test can be named
+    assert evaluate.main(["--suite", "snow-14,dry-asphalt>ice-8", "--policy", "no-abs", "--no-plots",
+                          "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["preset"] == "vehicle" and [r["scenario"] for r in d["results"]] == ["snow-14", "dry-asphalt>ice-8"]
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        evaluate.main(["--suite", "snow-140", "--no-plots"])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and "road scenario 'snow-140': v0 must be between 1 and 60 m/s" in err and "\n" not in err
 
 
 def test_road_sb3_vec_env_truncates_terminates_and_restarts_rows():
