@@ -312,10 +312,10 @@ class RoadRun:
 
     @property
     def time_limit(self) -> float:
-        """s, the env's time limit of a stop (its TimeLimit of MAX_EPISODE_STEPS periods of 10 ms)."""
-        from mrb_gym.envs.road import MAX_EPISODE_STEPS
+        """s, the env's time limit of a stop."""
+        from mrb_gym.envs.road import MAX_STOP_TIME
 
-        return MAX_EPISODE_STEPS * road_preset(self.preset.name).dt
+        return MAX_STOP_TIME
 
 
 def resolve_road_run(preset_spec: str | None, scenario_spec: str | None, policy_spec: str, period: float) -> RoadRun:

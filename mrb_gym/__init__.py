@@ -29,5 +29,5 @@ ENV_IDS = tuple(_IDS)
 if "MRBrakeRoad-v0" not in registry:
     register(id="MRBrakeRoad-v0", entry_point="mrb_gym.envs.road:MRBrakeRoadEnv",
              vector_entry_point="mrb_gym.envs.road:MRBrakeRoadVectorEnv",
-             max_episode_steps=6000, kwargs=dict(preset="vehicle", surface="random"))  # 60 s at 0.01 s
+             kwargs=dict(preset="vehicle", surface="random"))  # no step-count TimeLimit: 60 s of stopping, any dt
 ROAD_ENV_IDS = ("MRBrakeRoad-v0",)

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from . import road_bound
 from .envs.core import check_action
-from .envs.road import MAX_EPISODE_STEPS, RoadReward, RoadSim
+from .envs.road import RoadReward, RoadSim
 from .metrics import COIL_RESISTANCE
 from .plant.road import SURFACES
 from .road_presets import RoadPreset, RoadScenario, get_road_preset, road_stops, road_suite
@@ -51,11 +51,14 @@ class RoadTrace:
 
 
 def run_batch(policy, scenarios: Sequence[RoadScenario], preset: "str | RoadPreset" = "vehicle", seed: int = 0,
-              noise: bool = True, max_steps: int = MAX_EPISODE_STEPS) -> list[RoadTrace]:
-    """Run ``policy`` on every scenario at once (one batched RoadSim row each) until all stop."""
+              noise: bool = True, max_steps: int | None = None) -> list[RoadTrace]:
+    """Run ``policy`` on every scenario at once (one batched RoadSim row each) until all stop, or for
+    ``max_steps`` periods (None: the env's time limit, 60 s)."""
     p = get_road_preset(preset)
     n = len(scenarios)
     sim = RoadSim(n, preset=p, surface=list(scenarios), noise=noise, reward=RoadReward())
+    if max_steps is None:
+        max_steps = sim.horizon
     rng = np.random.default_rng(seed)
     sim.reset(rng)
     policy.reset()

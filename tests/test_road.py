@@ -260,7 +260,28 @@ def test_check_env_passes(preset):
         env = gym.make("MRBrakeRoad-v0", preset=preset)
         check_env(env.unwrapped, skip_render_check=True)
         sb3_check(env.unwrapped, warn=False)
-    assert env.spec.max_episode_steps == 6000
+    assert env.spec.max_episode_steps is None  # no step-count TimeLimit: the env truncates at 60 s itself
+
+
+@pytest.mark.parametrize("dt", [0.01, 0.005])
+def test_road_time_limit_is_60_s_whatever_the_period(dt):
+    """A stop that outlasts the limit (no braking on ice from 60 m/s: coasting) is truncated after 60 s of
+    stopping at any control period, in the single and the vector env (as MRBrake-v0's duration in s)."""
+    from dataclasses import replace
+
+    p = get_road_preset("vehicle")
+    p = replace(p, dt=dt, substeps=max(1, int(round(dt / (p.dt / p.substeps)))))
+    env = gym.make("MRBrakeRoad-v0", preset=p, surface="ice", v0=60.0, noise=False)
+    vec = MRBrakeRoadVectorEnv(num_envs=2, preset=p, surface="ice", v0=60.0, noise=False)
+    env.reset(seed=0)
+    vec.reset(seed=0)
+    steps, trunc = 0, False
+    while not trunc:
+        _, _, term, trunc, info = env.step(np.zeros(1, np.float32))
+        _, _, vterm, vtrunc, vinfo = vec.step(np.zeros((2, 1), np.float32))
+        steps += 1
+        assert not term and not vterm.any() and vtrunc.all() == trunc
+    assert steps == round(60.0 / dt) and info["time"] == pytest.approx(60.0) and vinfo["time"][0] == pytest.approx(60.0)
 
 
 def test_single_env_equals_vector_env_n1():

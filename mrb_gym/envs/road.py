@@ -30,7 +30,8 @@ ACCEL_SCALE = 10.0  # m/s²
 SLIP_SPEED_FLOOR = 0.1  # m/s, floor of the slip estimate's denominator
 LOW = np.array([0.0, -50.0, -5.0, 0.0, -1.0, 0.0, -1.0], dtype=np.float32)
 HIGH = np.array([2.0, 50.0, 5.0, 1.0, 2.0, 2.0, 1.0], dtype=np.float32)
-MAX_EPISODE_STEPS = 6000  # 60 s at dt = 0.01 s (the longest suite stop, ice from 20 m/s, takes 24 s)
+MAX_STOP_TIME = 60.0  # s, a stop's time limit, whatever the period (the longest suite stop, ice from 20 m/s, takes 24 s)
+MAX_EPISODE_STEPS = 6000  # the same at the presets' dt = 0.01 s (training's SB3 env counts steps)
 N_SEGMENTS = 2  # surfaces per road (one change)
 # rows of RoadSim's per-row float block: time s, last command A, ideal stop position m, stop
 # position m (NaN until stopped), speed-estimate scale error, accelerometer bias m/s², wheel radius
@@ -212,6 +213,7 @@ class RoadSim:
         self.reward_cfg = reward or RoadReward()
         p = self.preset
         self.dt, self.substeps, self.v_stop = p.dt, p.substeps, p.v_stop
+        self.horizon = int(round(MAX_STOP_TIME / self.dt))  # periods in a stop's time limit
         self.i_max = p.i_max
         max_dead = float(np.max(p.brake.dead_time)) * (1.0 + (self.randomization.dead_time if self.randomization else 0))
         self.max_dead = max_dead
@@ -601,8 +603,8 @@ class MRBrakeRoadEnv(gym.Env):
 
     Episode End
     -----------
-    Terminated when the vehicle speed falls to the preset's ``v_stop`` (0.5 m/s); truncated by
-    the registered TimeLimit (6000 steps = 60 s).
+    Terminated when the vehicle speed falls to the preset's ``v_stop`` (0.5 m/s); truncated at
+    ``MAX_STOP_TIME`` = 60 s of stopping, in seconds whatever the preset's period (no step-count TimeLimit).
 
     Info
     ----
@@ -661,10 +663,12 @@ class MRBrakeRoadEnv(gym.Env):
     def step(self, action):
         if not self._started:
             raise ResetNeeded("MRBrakeRoadEnv: call reset() before step()")
-        r, done = self.sim.step1(check_scalar_action(action), self.np_random)
+        sim = self.sim
+        r, done = sim.step1(check_scalar_action(action), self.np_random)
         if self.render_mode is not None:
             self._record()
-        return self.sim.observe(), r, done, False, self.sim.info()
+        trunc = not done and int(sim.steps[0]) >= sim.horizon  # the time limit in s (MAX_STOP_TIME)
+        return sim.observe(), r, done, trunc, sim.info()
 
     def _record(self) -> None:
         s, st = self.sim, self.sim.state
@@ -690,8 +694,8 @@ class MRBrakeRoadEnv(gym.Env):
 class MRBrakeRoadVectorEnv(VectorEnv):
     """``num_envs`` road stops stepped together in numpy (the ``vector_entry_point``).
 
-    Same arguments as ``MRBrakeRoadEnv`` plus ``num_envs`` and ``max_episode_steps`` (the cap in
-    steps, 6000 = 60 s as the registered TimeLimit; None: none).  The conventions of
+    Same arguments as ``MRBrakeRoadEnv`` plus ``num_envs`` and ``max_episode_steps`` (an optional
+    cap in steps on top of the stop's 60 s time limit, which ends every episode, as in the single env).  The conventions of
     ``MRBrakeVectorEnv``: NEXT_STEP autoreset (the step after a sub-env ends resets it, ignores its
     action and returns reward 0); ``reset(seed=s)`` with an int seeds one stream for the batch (with
     ``num_envs=1`` the single env's stream, across autoresets), ``seed=[s_0, ..., s_(n-1)]`` gives
@@ -702,11 +706,11 @@ class MRBrakeRoadVectorEnv(VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
-    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = MAX_EPISODE_STEPS, **kwargs: Any) -> None:
+    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None, **kwargs: Any) -> None:
         kwargs.pop("render_mode", None)
         self.sim = RoadSim(num_envs, **kwargs)
         self.num_envs = num_envs
-        self.max_episode_steps = _check_cap(max_episode_steps)
+        self.max_episode_steps = min(_check_cap(max_episode_steps), self.sim.horizon)
         self.single_action_space = spaces.Box(0.0, self.sim.i_max, (1,), np.float32)
         self.single_observation_space = spaces.Box(LOW, HIGH, dtype=np.float32)
         self.action_space = batch_space(self.single_action_space, num_envs)
