@@ -15,7 +15,6 @@ from mrb_gym.envs import observation as ob
 from mrb_gym.envs.core import BatchSim, check_action
 from mrb_gym.envs.road import HIGH as ROAD_HIGH
 from mrb_gym.envs.road import LOW as ROAD_LOW
-from mrb_gym.envs.road import MAX_EPISODE_STEPS as ROAD_MAX_STEPS
 from mrb_gym.envs.road import RoadSim
 from mrb_gym.envs.vector import _check_cap, seeded_rngs
 
@@ -105,10 +104,11 @@ def make_sb3_vec_env(num_envs: int = 8, seed: int | None = None, max_episode_ste
     return MRBrakeSB3VecEnv()
 
 
-def make_road_sb3_vec_env(num_envs: int = 16, seed: int | None = None, max_episode_steps: int = ROAD_MAX_STEPS,
+def make_road_sb3_vec_env(num_envs: int = 16, seed: int | None = None, max_episode_steps: int | None = None,
                           infos: bool = False, **kwargs: Any):
     """An SB3 ``VecEnv`` over one RoadSim: same-step autoreset; a stop ends as terminated, the
-    ``max_episode_steps``-th period as truncated (``TimeLimit.truncated``, so PPO bootstraps there);
+    ``max_episode_steps``-th period (None: the stop's 60 s time limit at the preset's period) as
+    truncated (``TimeLimit.truncated``, so PPO bootstraps there);
     infos carry ``terminal_observation`` and ``episode`` when a sub-env's episode ends.
 
     ``infos=True``: every row's info holds the road env's keys too (``envs.road.ROAD_INFO_KEYS``,
@@ -127,6 +127,7 @@ def make_road_sb3_vec_env(num_envs: int = 16, seed: int | None = None, max_episo
     class RoadSB3VecEnv(_OneSimMethods, VecEnv):
         def __init__(self) -> None:
             self.sim = RoadSim(num_envs, **kwargs)
+            self.cap = min(cap, self.sim.horizon)
             self.render_mode = None
             super().__init__(num_envs, spaces.Box(ROAD_LOW, ROAD_HIGH, dtype=np.float32),
                              spaces.Box(0.0, self.sim.i_max, (1,), np.float32))
@@ -145,7 +146,7 @@ def make_road_sb3_vec_env(num_envs: int = 16, seed: int | None = None, max_episo
 
         def step_wait(self):
             r, term = self.sim.step(self._actions, self._rng)
-            trunc = (self.sim.steps >= cap) & ~term
+            trunc = (self.sim.steps >= self.cap) & ~term
             done = term | trunc
             obs = self.sim.observe()
             self._ep_ret += r

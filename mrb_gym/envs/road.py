@@ -31,7 +31,6 @@ SLIP_SPEED_FLOOR = 0.1  # m/s, floor of the slip estimate's denominator
 LOW = np.array([0.0, -50.0, -5.0, 0.0, -1.0, 0.0, -1.0], dtype=np.float32)
 HIGH = np.array([2.0, 50.0, 5.0, 1.0, 2.0, 2.0, 1.0], dtype=np.float32)
 MAX_STOP_TIME = 60.0  # s, a stop's time limit, whatever the period (the longest suite stop, ice from 20 m/s, takes 24 s)
-MAX_EPISODE_STEPS = 6000  # the same at the presets' dt = 0.01 s (training's SB3 env counts steps)
 N_SEGMENTS = 2  # surfaces per road (one change)
 # rows of RoadSim's per-row float block: time s, last command A, ideal stop position m, stop
 # position m (NaN until stopped), speed-estimate scale error, accelerometer bias m/s², wheel radius
