@@ -159,6 +159,9 @@ def _zoo_config(model_path: Path) -> dict | None:
 #: Zoo env wrappers that leave the observation alone: RescaleAction onto [-1, 1] (the zoo's advice for
 #: PPO; its inverse is ``ActionScaling`` onto the env's box) and ClipAction (SB3's actions are in the box).
 _RESCALE, _CLIP = "gymnasium.wrappers.RescaleAction", "gymnasium.wrappers.ClipAction"
+#: zoo env wrappers that change neither what the network sees nor its action map (a training-time
+#: episode cap: the road entry of configs/zoo/ppo.yml cuts its stops at 5 s)
+_PASS_THROUGH = (_CLIP, "gymnasium.wrappers.TimeLimit")
 
 
 def _zoo_action_scaling(model_path: Path, cfg: dict, frame_stack_ok: bool = False) -> ActionScaling | None:
@@ -171,18 +174,18 @@ def _zoo_action_scaling(model_path: Path, cfg: dict, frame_stack_ok: bool = Fals
     for key in ("vec_env_wrapper",) + (() if frame_stack_ok else ("frame_stack",)):
         if cfg.get(key):
             raise ValueError(f"{model_path}: trained with the zoo's {key} {cfg[key]!r}; only models on the "
-                             "bare env (plus VecNormalize, RescaleAction, ClipAction) can be scored")
+                             "bare env (plus VecNormalize, RescaleAction, ClipAction, TimeLimit) can be scored")
     wrappers = cfg.get("env_wrapper") or []
     scaling = None
     for w in wrappers if isinstance(wrappers, list) else [wrappers]:
         name, kw = (next(iter(w.items())) if isinstance(w, dict) and len(w) == 1 else (w, {}))
         kw = kw or {}
-        if name == _CLIP:
+        if name in _PASS_THROUGH:
             continue
         lo, hi = (np.asarray(kw.get(k, np.nan), dtype=float) for k in ("min_action", "max_action"))
         if name != _RESCALE or not (np.all(lo == -1.0) and np.all(hi == 1.0)):
             raise ValueError(f"{model_path}: trained with the zoo's env_wrapper {w!r}; only models on the bare "
-                             "env (plus VecNormalize, RescaleAction to [-1, 1], ClipAction) can be scored")
+                             "env (plus VecNormalize, RescaleAction to [-1, 1], ClipAction, TimeLimit) can be scored")
         scaling = ActionScaling(0.0, _zoo_i_max(model_path, cfg))
     return scaling
 

@@ -418,3 +418,20 @@ def test_rig_model_on_the_road_is_refused_in_one_line(zoo_ppo):
 
     with pytest.raises(ValueError, match=r"unreadable policy file: .*road observations have shape \(7,\)"):
         make_road_policy(str(zoo_ppo / f"{ENV}.zip"), "vehicle")
+
+
+def test_the_zoo_road_entry_trains_and_scores_on_the_road(tmp_path, capsys):
+    """configs/zoo/ppo.yml's MRBrakeRoad-v0 entry (shortened by the zoo's own -params): the zoo trains
+    with its 5 s TimeLimit, RescaleAction and a 4-frame stack, and evaluate.py scores the model on named
+    road stops, the TimeLimit passed over (it changes neither the observation nor the action map)."""
+    road = "MRBrakeRoad-v0"
+    run = _zoo_train("ppo", tmp_path / "zoo", "-n", "1024", "--eval-freq", "-1", "-params", "n_envs:2",
+                     "n_steps:256", "batch_size:256", env_id=road)
+    from baselines.abs import make_road_policy
+
+    label, pol = make_road_policy(str(run / f"{road}.zip"), "vehicle")
+    assert label == f"ppo:{road}" and pol.frame_stack == 4
+    out = tmp_path / "r.json"
+    assert evaluate.main(["--suite", "snow-14,dry-asphalt>ice-8", "--policy", str(run / f"{road}.zip"),
+                          "--no-plots", "--json", str(out)]) == 0
+    assert [r["scenario"] for r in json.loads(out.read_text())["results"]] == ["snow-14", "dry-asphalt>ice-8"]

@@ -56,3 +56,29 @@ MRBrake-v0:                    # the paper preset: near-ideal actuator, ideal se
 MRBrakeRandomized-v0:          # rig preset, random tests (5-20 kg) and domain randomization: the
   <<: *rig                     # distribution train.py uses; harder, so a longer run
   n_timesteps: !!float 2e6     # env steps
+
+MRBrakeRoad-v0:                # the road task: configs/ppo_road.toml's values (docs/road.md "Learning")
+  # python -m rl_zoo3.train --algo ppo --env MRBrakeRoad-v0 --gym-packages mrb_gym --conf-file configs/zoo/ppo.yml
+  # python evaluate.py --suite road --policy logs/ppo/MRBrakeRoad-v0_1/MRBrakeRoad-v0.zip
+  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0, clip_reward: 10.0}
+  n_envs: 64                   # parallel stops: 64 x 128 = 8192 samples per update
+  n_timesteps: !!float 1e7     # env steps (train.py's road run reaches 10-14 M in its 14-minute budget)
+  policy: MlpPolicy
+  frame_stack: 4               # the last 4 observations: how slip and deceleration answer the current
+  env_wrapper:
+    - gymnasium.wrappers.TimeLimit:  # training stops cut at 5 s (truncated, value bootstrapped): the
+        max_episode_steps: 500       # starts, where short stops are won, get their share of samples
+    - gymnasium.wrappers.RescaleAction:  # the network acts in [-1, 1] onto the brake's 0..i_max A
+        min_action: -1.0
+        max_action: 1.0
+  n_steps: 128
+  batch_size: 1024
+  n_epochs: 5
+  gamma: 0.99                  # horizon ~1 s: slip cycles and the actuator lag (tens of ms) sit well inside
+  gae_lambda: 0.95
+  learning_rate: !!float 3e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(log_std_init=-0.5, net_arch=dict(pi=[64, 64], vf=[64, 64]))"  # std ~0.6 of [-1, 1]
