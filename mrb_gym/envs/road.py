@@ -653,27 +653,28 @@ class MRBrakeRoadEnv(gym.Env):
         self.sim.reset(self.np_random, scenario=sc)
         self._started = True
         self._trace = []
+        info = self.sim.info()
         if self.render_mode is not None:
             # the frame's time axis: 1.5 ideal stops (it grows if the stop takes longer)
             self._axis_s = 1.5 * road_bound.ideal_stop(self.sim.scenarios[0], self.sim.preset).time
-            self._record()
-        return self.sim.observe(), self.sim.info()
+            self._record(info)
+        return self.sim.observe(), info
 
     def step(self, action):
         if not self._started:
             raise ResetNeeded("MRBrakeRoadEnv: call reset() before step()")
         sim = self.sim
         r, done = sim.step1(check_scalar_action(action), self.np_random)
+        info = sim.info()
         if self.render_mode is not None:
-            self._record()
+            self._record(info)
         trunc = not done and int(sim.steps[0]) >= sim.horizon  # the time limit in s (MAX_STOP_TIME)
-        return sim.observe(), r, done, trunc, sim.info()
+        return sim.observe(), r, done, trunc, info
 
-    def _record(self) -> None:
-        s, st = self.sim, self.sim.state
-        wr = st.omega * float(s._radius[0])
-        self._trace.append((float(s.t[0]), st.v, wr, (st.v - wr) / max(st.v, wr, float(s.vehicle.slip_eps)),
-                            st.i_coil))
+    def _record(self, info: dict) -> None:
+        """One row of the render's trace from the step's info: time s, v m/s, ω r m/s, slip, current A."""
+        self._trace.append((info["time"], info["vehicle_speed"], info["wheel_speed"] * float(self.sim._radius[0]),
+                            info["slip"], info["current"]))
 
     def render(self):
         """RGB frame (360, 480, 3) of the stop so far: vehicle speed (blue) and wheel speed ω r

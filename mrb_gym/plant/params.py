@@ -141,8 +141,9 @@ class PlantParams:
             raise ValueError("PlantParams.r_inner must be smaller than r_outer")
         if self.field_model not in ("yield", "table"):
             raise ValueError(f"PlantParams.field_model must be 'yield' or 'table', got {self.field_model!r}")
+        table = _table_of(self)  # the step reads these every period
         if self.field_model == "table":
-            cur, tab = _table_of(self)
+            cur, tab = table
             if cur.ndim != 1 or cur.size < 2 or np.any(np.diff(cur) <= 0):
                 raise ValueError("PlantParams.table_current must be an increasing grid of >= 2 currents")
             if tab.shape != (len(TABLE_BANDS_RPM), cur.size) or not np.all(np.isfinite(tab)):
@@ -153,7 +154,7 @@ class PlantParams:
         scalar = not any(isinstance(getattr(self, f.name), np.ndarray) for f in fields(self))
         object.__setattr__(self, "_scalar", scalar)
         object.__setattr__(self, "_cache", {})
-        object.__setattr__(self, "_table", _table_of(self))  # the step reads these every period
+        object.__setattr__(self, "_table", table)
 
     # -- derived geometry (pure functions of the fields) -------------------
     @property
