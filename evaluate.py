@@ -103,7 +103,8 @@ def resolve_suite(spec: str, seed: int, episodes: int) -> list[Scenario]:
     try:
         return scenario_lookup.resolve_suite(spec, seed, episodes)
     except ValueError as e:
-        raise EvalError(str(e)) from None
+        hint = ", road, or road stops (SURFACE-V0, e.g. snow-14)" if str(e).startswith("unknown suite") else ""
+        raise EvalError(f"{e}{hint}") from None
 
 
 def check_inputs(a: argparse.Namespace) -> None:

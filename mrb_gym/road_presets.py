@@ -187,10 +187,16 @@ def is_road_stops(spec: str) -> bool:
     if spec == "road":
         return True
     for name in str(spec).split(","):
-        head = name.strip().rpartition("-")[0]
-        if not head or not all(part in SURFACE_NAMES for part in head.split(">")):
+        name = name.strip()
+        head = name.rpartition("-")[0]
+        if not _surfaces_only(head) and not _surfaces_only(name):  # a bare surface: road_scenario names the missing v0
             return False
     return True
+
+
+def _surfaces_only(text: str) -> bool:
+    """``text`` is one surface name or ``FIRST>SECOND``."""
+    return bool(text) and all(part in SURFACE_NAMES for part in text.split(">"))
 
 
 def road_stops(spec: str, preset: "str | RoadPreset" = "vehicle") -> list[RoadScenario]:
@@ -261,6 +267,9 @@ def road_scenario(name: str, preset: "str | RoadPreset" = "vehicle") -> RoadScen
     Any surface and any v0 in 1..60 m/s, not only the suite's; a bad name is a one-line ValueError.
     """
     p = get_road_preset(preset)
+    if _surfaces_only(str(name)):
+        raise ValueError(f"road scenario {name!r}: no initial speed; name it {name}-{p.speeds[1]:g} "
+                         "(v0 in m/s)")
     head, sep, tail = str(name).rpartition("-")
     if not sep or not head:
         raise ValueError(f"road scenario {name!r}: expected SURFACE-V0 or FIRST>SECOND-V0 "
