@@ -25,12 +25,12 @@ ROAD_RANGES = {("env", "n_envs"): (1, 4096), ("env", "max_episode_steps"): (1, 3
                ("env", "frame_stack"): (1, 64), ("env", "low_start_share"): (0.0, 1.0),
                ("ppo", "n_steps"): (1, None), ("ppo", "batch_size"): (1, None),
                ("ppo", "n_epochs"): (1, None), ("ppo", "learning_rate"): (0.0, None), ("ppo", "gamma"): (0.0, 1.0),
-               ("ppo", "gae_lambda"): (0.0, 1.0), ("train", "total_timesteps"): (1, None),
+               ("ppo", "gae_lambda"): (0.0, 1.0), ("ppo", "sde_sample_freq"): (-1, None), ("train", "total_timesteps"): (1, None),
                ("train", "wall_budget_s"): (0.0, None), ("train", "eval_freq"): (1, None),
                ("train", "policy_ema"): (0.0, 0.9999)}
 #: older road configs: one frame, no low starts, no weight average, absolute reward
 _OPTIONAL = {("env", "frame_stack"), ("env", "low_start_share"), ("train", "policy_ema"), ("train", "select_on"),
-             ("reward", "relative")}
+             ("reward", "relative"), ("ppo", "use_sde"), ("ppo", "sde_sample_freq")}
 #: ``train.select_on``: what ranks the evaluations (the lowest ``score`` or ``target_score`` ships)
 ROAD_SELECT_ON = ("score", "targets")
 
