@@ -153,6 +153,7 @@ def _check_entry(sec: str, k: str, v: Any, like: Any, source: str) -> None:
     """One config value: the special keys by their own rule, the rest by the default's type."""
     from dataclasses import fields
 
+    from agents.config_checks import check_net_arch
     from agents.teacher import LeadPI
     from mrb_gym.envs.core import Randomization
     from mrb_gym.validation import check_keys, check_like, check_number, check_switch_or_fields
@@ -166,9 +167,7 @@ def _check_entry(sec: str, k: str, v: Any, like: Any, source: str) -> None:
     elif (sec, k) == ("bc", "teacher_params"):
         check_keys(f"{source} [bc.teacher_params]", v, {f.name for f in fields(LeadPI)} - {"name", "i_max"})
     elif (sec, k) == ("policy", "net_arch"):
-        if not (isinstance(v, list) and v and all(isinstance(x, int) and not isinstance(x, bool) and x >= 1
-                                                  for x in v)):
-            raise ValueError(f"{name} must be a non-empty list of layer widths >= 1, got {v!r}")
+        check_net_arch(name, v)
     elif (sec, k) in _SCHEDULES:
         if not isinstance(v, str):
             check_number(name, v, 0.0, lo_open=True)
@@ -182,6 +181,7 @@ def _check_entry(sec: str, k: str, v: Any, like: Any, source: str) -> None:
 def check_config(cfg: dict, source: str = "config") -> None:
     """Keys (unknown ones named, with the nearest valid key), types (those of the default
     config) and ranges (``RANGES``) of a resolved config; ValueError with one line."""
+    from agents.config_checks import LOG_STD_RANGE, check_ppo_values
     from mrb_gym.scenarios import RandomScenarioSampler
     from mrb_gym.validation import check_int, check_keys, check_number
 
@@ -215,8 +215,9 @@ def check_config(cfg: dict, source: str = "config") -> None:
         raise ValueError(f"train.select_on must be one of {list(SELECT_ON)}, got {tr['select_on']!r}")
     if tr.get("select_on") == "validation" and not tr.get("validation_episodes"):
         raise ValueError("train.select_on = 'validation' needs train.validation_episodes >= 1 (or --validation-episodes)")
-    if cfg["policy"]["activation"] not in ("tanh", "relu"):
-        raise ValueError(f"policy.activation must be 'tanh' or 'relu', got {cfg['policy']['activation']!r}")
+    check_ppo_values(cfg, int(cfg["env"]["n_envs"]))
+    if "ppo_log_std_init" in cfg["bc"]:
+        check_number("bc.ppo_log_std_init", cfg["bc"]["ppo_log_std_init"], *LOG_STD_RANGE)
     n, presets = cfg["env"]["n_envs"], train_presets(cfg)
     if n % len(presets):
         raise ValueError(f"--n-envs (env.n_envs) = {n} must be a multiple of the {len(presets)} presets {list(presets)}")

@@ -23,7 +23,7 @@ DEFAULT_ROAD_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "ppo_roa
 #: (section, key) -> (lo, hi) for the counts and rates (ints where lo is an int).
 ROAD_RANGES = {("env", "n_envs"): (1, 4096), ("env", "max_episode_steps"): (1, 360_000),
                ("env", "frame_stack"): (1, 64), ("env", "low_start_share"): (0.0, 1.0),
-               ("ppo", "n_steps"): (1, None), ("ppo", "batch_size"): (1, None),
+               ("ppo", "n_steps"): (1, None), ("ppo", "batch_size"): (2, None),
                ("ppo", "n_epochs"): (1, None), ("ppo", "learning_rate"): (0.0, None), ("ppo", "gamma"): (0.0, 1.0),
                ("ppo", "gae_lambda"): (0.0, 1.0), ("ppo", "sde_sample_freq"): (-1, None), ("train", "total_timesteps"): (1, None),
                ("train", "wall_budget_s"): (0.0, None), ("train", "eval_freq"): (1, None),
@@ -63,6 +63,7 @@ _ROAD_SCHEDULES = {("ppo", "learning_rate"), ("ppo", "clip_range")}
 def check_road_config(cfg: dict, source: str) -> None:
     """Keys (an unknown one named with the nearest valid key), missing keys, the types of the
     shipped config's values and the ranges in ``ROAD_RANGES``: ValueError with one line."""
+    from agents.config_checks import check_ppo_values
     from mrb_gym.validation import check_int, check_keys, check_like, check_number, check_switch_or_fields
 
     default = read_toml(DEFAULT_ROAD_CONFIG, "config")
@@ -92,6 +93,13 @@ def check_road_config(cfg: dict, source: str) -> None:
             if (sec, k) in ROAD_RANGES:
                 lo, hi = ROAD_RANGES[(sec, k)]
                 (check_int if isinstance(lo, int) else check_number)(f"{sec}.{k}", v, lo, hi)
+    check_ppo_values(cfg, int(cfg["env"]["n_envs"]))
+    from mrb_gym.envs.road import RoadReward
+
+    try:  # the reward's own check (ranges, lock_ratio below 1), named as the config's section
+        RoadReward(**cfg["reward"])
+    except ValueError as e:
+        raise ValueError(f"{source}: [reward] {str(e).removeprefix('RoadReward.')}") from None
     sel = cfg["train"].get("select_on", "score")
     if sel not in ROAD_SELECT_ON:
         raise ValueError(f"{source}: train.select_on must be one of {list(ROAD_SELECT_ON)}, got {sel!r}")

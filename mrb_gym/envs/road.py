@@ -154,6 +154,8 @@ class RoadReward:
                 raise ValueError(f"RoadReward.{f.name} must be a finite number >= 0, got {v!r}")
         if self.distance_scale <= 0:
             raise ValueError("RoadReward.distance_scale must be > 0")
+        if not 0 < self.lock_ratio < 1:  # a share of v: at 1 every slipping wheel would count as locked
+            raise ValueError(f"RoadReward.lock_ratio must be between 0 and 1 (excluded), got {self.lock_ratio!r}")
 
 
 @dataclass(frozen=True)
