@@ -72,6 +72,14 @@ class RoadPreset:
     def with_mass(self, mass: float) -> "RoadPreset":
         return replace(self, vehicle=replace(self.vehicle, mass=mass))
 
+    def with_period(self, dt: float) -> "RoadPreset":
+        """This preset controlled every ``dt`` s (in (0, 0.1]), its internal step kept at or below
+        the preset's (1 ms as shipped): the slip dynamics are stiff at low speed."""
+        if isinstance(dt, bool) or not (isinstance(dt, (int, float)) and 0 < dt <= 0.1):
+            raise ValueError(f"dt must be a control period in (0, 0.1] s, got {dt!r}")
+        h = self.dt / self.substeps
+        return replace(self, dt=float(dt), substeps=max(1, math.ceil(float(dt) / h - 1e-9)))
+
 
 # Vehicle-scale brake: Table 1's fluid, gap and field per ampere, radii 40 → 100 mm (r_i 10 →
 # 40 mm, room for the hub), four discs = eight sheared surfaces: T_H(8 A) = 420 N·m, saturating
@@ -289,5 +297,8 @@ def road_scenario(name: str, preset: "str | RoadPreset" = "vehicle") -> RoadScen
     except ValueError as e:
         raise ValueError(f"road scenario {name!r}: {str(e).split(' (or ')[0]}") from None
     if len(names) == 2:
+        if names[0] == names[1]:  # no change: the one-surface stop is what was meant, or a typo
+            raise ValueError(f"road scenario {name!r}: a change needs two different surfaces "
+                             f"(for one surface: {names[0]}-{v0:g})")
         return change_scenario(names[0], names[1], v0, p)
     return RoadScenario(f"{head}-{v0:g}", v0, (head,))

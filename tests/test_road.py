@@ -267,12 +267,8 @@ def test_check_env_passes(preset):
 def test_road_time_limit_is_60_s_whatever_the_period(dt):
     """A stop that outlasts the limit (no braking on ice from 60 m/s: coasting) is truncated after 60 s of
     stopping at any control period, in the single and the vector env (as MRBrake-v0's duration in s)."""
-    from dataclasses import replace
-
-    p = get_road_preset("vehicle")
-    p = replace(p, dt=dt, substeps=max(1, int(round(dt / (p.dt / p.substeps)))))
-    env = gym.make("MRBrakeRoad-v0", preset=p, surface="ice", v0=60.0, noise=False)
-    vec = MRBrakeRoadVectorEnv(num_envs=2, preset=p, surface="ice", v0=60.0, noise=False)
+    env = gym.make("MRBrakeRoad-v0", dt=dt, surface="ice", v0=60.0, noise=False)
+    vec = MRBrakeRoadVectorEnv(num_envs=2, dt=dt, surface="ice", v0=60.0, noise=False)
     env.reset(seed=0)
     vec.reset(seed=0)
     steps, trunc = 0, False
@@ -282,6 +278,27 @@ def test_road_time_limit_is_60_s_whatever_the_period(dt):
         steps += 1
         assert not term and not vterm.any() and vtrunc.all() == trunc
     assert steps == round(60.0 / dt) and info["time"] == pytest.approx(60.0) and vinfo["time"][0] == pytest.approx(60.0)
+
+
+def test_road_dt_sets_the_control_period_and_keeps_the_internal_step():
+    """``dt=`` as MRBrake-v0 takes it: the period of control, the frame rate and the substeps (so the
+    stiff slip dynamics keep a <= 1 ms step); a constant-current stop is the same stop at any period."""
+    dists = {}
+    for dt in (0.005, 0.01, 0.02):
+        env = gym.make("MRBrakeRoad-v0", dt=dt, surface="dry-asphalt", v0=14.0, noise=False)
+        env.reset(seed=0)
+        sim = env.unwrapped.sim
+        assert sim.dt == dt and sim.dt / sim.substeps <= 0.001 + 1e-12 and env.metadata["render_fps"] == round(1 / dt)
+        done, steps = False, 0
+        while not done:
+            *_, term, trunc, info = env.step(np.array([4.0], np.float32))
+            done, steps = term or trunc, steps + 1
+        assert term and info["time"] == pytest.approx(steps * dt)
+        dists[dt] = info["stop_distance"]
+    assert max(dists.values()) / min(dists.values()) - 1 < 1e-3, dists
+    for bad in (0, -0.01, 0.2, float("nan"), True, "0.01"):
+        with pytest.raises(ValueError, match=r"dt must be a control period in \(0, 0.1\] s"):
+            gym.make("MRBrakeRoad-v0", dt=bad)
 
 
 def test_single_env_equals_vector_env_n1():

@@ -186,7 +186,8 @@ class RoadSim:
 
     def __init__(self, n: int = 1, *, preset: "str | RoadPreset" = "vehicle", surface: Any = "random",
                  v0: Any = None, randomize: "bool | RoadRandomization" = False, noise: bool = True,
-                 reward: RoadReward | None = None, scalar: bool = False, sampler: RoadSampler | None = None) -> None:
+                 reward: RoadReward | None = None, scalar: bool = False, sampler: RoadSampler | None = None,
+                 dt: float | None = None) -> None:
         if not (isinstance(n, int) and n >= 1) or (scalar and n != 1):
             raise ValueError(f"n must be a positive int (1 when scalar), got {n!r}")
         # plain dicts too, as MRBrake-v0 takes them (rl-baselines3-zoo's env_kwargs, TOML)
@@ -202,6 +203,8 @@ class RoadSim:
         if sampler is not None and not isinstance(sampler, RoadSampler):
             raise ValueError(f"sampler must be a RoadSampler or None, got {sampler!r}")
         self.preset = get_road_preset(preset)
+        if dt is not None:  # a control period other than the preset's (None: the preset's, 0.01 s as shipped)
+            self.preset = self.preset.with_period(dt)
         # a list of RoadScenarios: one fixed scenario per row (the suite runner's batch)
         self.rows = list(surface) if isinstance(surface, (list, tuple)) else None
         if self.rows is not None and (len(self.rows) != n or not all(isinstance(x, RoadScenario) for x in self.rows)):
@@ -626,6 +629,7 @@ class MRBrakeRoadEnv(gym.Env):
     preset : ``vehicle`` or ``rig`` (``mrb_gym.road_presets``) or a RoadPreset
     randomize : bool or RoadRandomization; noise : bool; reward : RoadReward;
     render_mode : None or "rgb_array" (``render()``: speeds, slip and current of the stop so far)
+    dt : control period, s, in (0, 0.1] (None: the preset's, 0.01); the internal step stays ≤ 1 ms
 
     Version History
     ---------------
@@ -636,11 +640,11 @@ class MRBrakeRoadEnv(gym.Env):
 
     def __init__(self, surface: Any = "random", v0: Any = None, preset: Any = "vehicle",
                  randomize: "bool | RoadRandomization" = False, noise: bool = True,
-                 reward: RoadReward | None = None, render_mode: str | None = None) -> None:
+                 reward: RoadReward | None = None, render_mode: str | None = None, dt: float | None = None) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.sim = RoadSim(1, preset=preset, surface=surface, v0=v0, randomize=randomize, noise=noise,
-                           reward=reward, scalar=True)
+                           reward=reward, scalar=True, dt=dt)
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.sim.dt))}
         self.i_max = self.sim.i_max
