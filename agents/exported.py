@@ -56,6 +56,8 @@ from mrb_gym.envs.road import OBS_DIM as ROAD_OBS_DIM
 from .scaling import ActionScaling, is_normalized_box
 
 FORMAT_VERSION = 3
+#: s, the control period of every training run here (the rig envs' default dt, the road presets' dt)
+TRAINING_PERIOD = 0.01
 MEAN_CLIP_VERSION = 4  # the version of a file with a finite mean_clip
 ACCEL_FILTER_VERSION = 5  # the version of a file with an accel_filter below 1
 READABLE_VERSIONS = (1, 2, 3, 4, 5)
@@ -124,6 +126,15 @@ class ExportedPolicy:
         if self.accel_filter < 1.0 and self.obs_mean.size != ob.OBS_DIM:
             raise ValueError(f"accel_filter applies to the rig's {ob.OBS_DIM}-entry observation, "
                              f"not to {self.obs_mean.size} entries")
+
+    @property
+    def control_period(self) -> float | None:
+        """s, the period the policy was trained to act at: ``metadata["control_period_s"]``, else 0.01 s for a
+        file from this project's training (its ``config``: every rig and road training runs at 0.01 s);
+        None where the file does not say (an export of an outside SB3 or zoo model)."""
+        if "control_period_s" in self.metadata:
+            return float(self.metadata["control_period_s"])
+        return TRAINING_PERIOD if isinstance(self.metadata.get("config"), dict) else None
 
     @property
     def obs_dim(self) -> int:

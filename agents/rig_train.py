@@ -644,7 +644,11 @@ def train(args: Args, on_eval=None) -> Path:
     (run_dir / "config.json").write_text(json.dumps({"args": dataclasses.asdict(args), "config": cfg,
                                                      "warm_start": warm_start_teacher(cfg)}, indent=1))
     (run_dir / "versions.json").write_text(json.dumps(vers, indent=1))
-    metadata = {"name": "ppo", "run_name": run_name, "config": cfg, "versions": vers}
+    from agents.exported import TRAINING_PERIOD
+
+    # the period the policy is trained to act at (the envs' default dt): hw_adapter refuses another --rate
+    metadata = {"name": "ppo", "run_name": run_name, "config": cfg, "versions": vers,
+                "control_period_s": TRAINING_PERIOD}
 
     env = make_env(cfg, args.seed)
     env.venv.scaling.save_beside(run_dir)

@@ -190,6 +190,7 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
     from agents.averaging import PolicyAverage, average_callback, averaged
     from agents.exported import from_sb3
     from agents.schedules import Linear, schedule
+    from mrb_gym.road_presets import get_road_preset
 
     torch.set_num_threads(1)
     set_random_seed(seed)
@@ -197,7 +198,8 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
     run_name = run_dir.name
     (run_dir / "config.json").write_text(json.dumps({"seed": seed, "config": cfg, "warm_start": None}, indent=1))
     (run_dir / "versions.json").write_text(json.dumps(versions, indent=1))
-    metadata = {"name": "ppo-road", "run_name": run_name, "config": cfg, "versions": versions}
+    metadata = {"name": "ppo-road", "run_name": run_name, "config": cfg, "versions": versions,
+                "control_period_s": get_road_preset(preset).dt}  # the rate hw_adapter must run it at
     norm = make_road_env(cfg, seed)
     norm.venv.scaling.save_beside(run_dir)  # so evaluate.py can score the run's .zip models as trained
     k = int(cfg["env"].get("frame_stack", 1))

@@ -94,6 +94,10 @@ ROAD_POLICY_NAMES = ("no-abs", "abs-rule", "slip-pi", "abs-pid")
 def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str, Policy]:
     """(label, Policy) for a registered controller name or an exported-policy file.
 
+    A learned policy acts at the period it was trained at (its ``control_period``, s, where it
+    states one): a ``dt`` other than that is refused, since its frames, lead and gains are timed
+    in periods.  Designed controllers (``pid``, ``slip-pi``, ...) are built for ``dt``.
+
     Parameters
     ----------
     spec : str
@@ -116,6 +120,16 @@ def make_policy(spec: str, preset: Any = "paper", dt: float = 0.01) -> tuple[str
     ValueError
         One line naming the problem: an unknown name, a missing or unreadable file.
     """
+    label, pol = _make_policy(spec, preset, dt)
+    period = getattr(pol, "control_period", None)
+    if period is not None and abs(float(dt) / period - 1.0) > 1e-6:
+        raise ValueError(f"{spec}: a policy trained to act every {period:g} s ({1.0 / period:g} Hz), asked to act "
+                         f"every {float(dt):g} s ({1.0 / float(dt):g} Hz); run it at its own rate (a new rate "
+                         "needs a policy trained at it)")
+    return label, pol
+
+
+def _make_policy(spec: str, preset: Any, dt: float) -> tuple[str, Policy]:
     from . import presets
     from .road_presets import RoadPreset
 

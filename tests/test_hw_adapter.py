@@ -390,6 +390,8 @@ def test_default_log_takes_a_fresh_suffix(tmp_path):
 @pytest.mark.parametrize("args,words", [
     (("--rate", "1"), "--rate must be in 10..10000 Hz, got 1.0"),
     (("--rate", "nan"), "--rate must be in 10..10000 Hz"),
+    (("--rate", "50", "--policy", "pretrained"), "pretrained: a policy trained to act every 0.01 s (100 Hz), asked "
+                                                  "to act every 0.02 s (50 Hz)"),
     (("--duration", "-2"), "--duration must be in"),
     (("--timeout", "0"), "--timeout must be in"),
     (("--watchdog", "100"), "--watchdog must be in 0.001..65.535 s"),

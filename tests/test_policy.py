@@ -41,3 +41,27 @@ def test_truncated_policy_file_is_an_error(tmp_path):
     f.write_bytes(b"PK\x03\x04 truncated")
     with pytest.raises(ValueError, match="unreadable policy file"):
         make_policy(str(f))
+
+
+def test_a_learned_policy_runs_only_at_the_period_it_was_trained_at(tmp_path):
+    """The shipped policies (rig and road) are refused at another period, in one line naming both
+    rates; designed controllers are built for any period; a file that does not state its period
+    (an outside model's export) is not held to one."""
+    from agents.exported import TRAINING_PERIOD, load_policy
+    from mrb_gym.road_presets import get_road_preset
+
+    for spec, preset in (("pretrained", "rig"), ("agents/pretrained/ppo_mrbrake_rig_lowdip.npz", "rig"),
+                         ("pretrained", get_road_preset("vehicle"))):
+        spec = spec if spec == "pretrained" else str(Path(__file__).resolve().parents[1] / spec)
+        assert make_policy(spec, preset, dt=TRAINING_PERIOD)[1].control_period == TRAINING_PERIOD
+        with pytest.raises(ValueError, match=r"trained to act every 0.01 s \(100 Hz\), asked to act every "
+                                             r"0.02 s \(50 Hz\)") as e:
+            make_policy(spec, preset, dt=0.02)
+        assert "\n" not in str(e.value)
+    for name, preset in (("pid", "rig"), ("slip-pi", get_road_preset("vehicle"))):
+        make_policy(name, preset, dt=0.02)
+    pol = load_policy(ROAD_EXPORT)
+    pol.metadata = {"algo": "PPO"}  # as agents.export writes for a zoo model: no project config
+    assert pol.control_period is None
+    pol.metadata = {"control_period_s": 0.005}
+    assert pol.control_period == 0.005
