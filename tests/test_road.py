@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -427,6 +428,27 @@ def test_pretrained_resolves_to_the_shipped_road_policy(preset):
     np.testing.assert_array_equal(pol.predict(obs)[0], ref.predict(obs)[0])
     with pytest.raises(ValueError, match=r"shape \(7,\)"):
         pol.predict(np.zeros(8, np.float32))
+
+
+def test_the_shipped_vehicle_policy_keeps_its_reported_targets():
+    """The figures docs/road.md reports for `pretrained` on the vehicle preset at noise seed 0
+    (`benchmarks/road_targets.py --presets vehicle --seed 0`): every stop within 1.10 of the bound,
+    none more than 2 % behind the better of abs-rule and slip-pi, at least half the gap the best
+    classical controller leaves, and a shorter mean stop than slip-pi's.  A retrained file that
+    loses one of them fails here before its figures reach the docs."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("road_targets", Path(__file__).resolve().parents[1] / "benchmarks"
+                                                  / "road_targets.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    ev = road_eval.run_suite(list(road_eval.CLASSICAL) + ["pretrained"], "vehicle", 0)
+    figs = {name: fig for name, fig, _ in bench.targets(ev, "pretrained")}
+    assert figs["worst stop / bound <= 1.10"] <= 1.10
+    assert figs["worst stop / best(abs-rule, slip-pi) <= 1.02"] <= 1.02
+    assert figs["gap share >= 0.5"] >= 0.5
+    mean = {p: np.mean([r["metrics"]["distance_ratio"] for r in ev.results if r["policy"] == p]) for p in ev.policies}
+    assert mean["pretrained"] < mean["slip-pi"]
 
 
 def test_evaluate_suite_road_writes_json_and_bad_preset_is_one_line(tmp_path, capsys):

@@ -57,7 +57,8 @@ MRBrakeRandomized-v0:          # rig preset, random tests (5-20 kg) and domain r
   <<: *rig                     # distribution train.py uses; harder, so a longer run
   n_timesteps: !!float 2e6     # env steps
 
-MRBrakeRoad-v0:                # the road task: configs/ppo_road.toml's values (docs/road.md "Learning")
+MRBrakeRoad-v0:                # the road task: configs/ppo_road.toml's values up to session 16 (64 envs; the road
+                               # config now runs 128, not measured through the zoo: docs/clients.md)
   # python -m rl_zoo3.train --algo ppo --env MRBrakeRoad-v0 --gym-packages mrb_gym --conf-file configs/zoo/ppo.yml
   # python evaluate.py --suite road --policy logs/ppo/MRBrakeRoad-v0_1/MRBrakeRoad-v0.zip
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0, clip_reward: 10.0}
