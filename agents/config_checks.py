@@ -11,8 +11,8 @@ from __future__ import annotations
 
 from typing import Any
 
-#: SB3 PPO's defaults, for the keys a rig config may leave out (its [ppo] falls back to PPO's own).
-_SB3_DEFAULTS = {"n_steps": 2048}
+#: SB3 PPO's n_steps, for a rig config that leaves it out (its [ppo] falls back to PPO's own)
+_SB3_N_STEPS = 2048
 #: policy.activation values (the exporter writes both)
 ACTIVATIONS = ("tanh", "relu")
 #: log std of the initial exploration noise: exp(-20) is no noise, exp(5) ≈ 150 action ranges
@@ -25,14 +25,25 @@ def check_net_arch(name: str, v: Any) -> None:
         raise ValueError(f"{name} must be a non-empty list of layer widths >= 1, got {v!r}")
 
 
+def check_schedule(name: str, v: Any) -> None:
+    """A learning rate or clip range: a number > 0 or ``"lin_<number>"`` (``agents.schedules``)."""
+    from agents.schedules import schedule
+    from mrb_gym.validation import check_number
+
+    if not isinstance(v, str):
+        check_number(name, v, 0.0, lo_open=True)
+    try:
+        schedule(v)
+    except ValueError as e:
+        raise ValueError(f"{name}: {e}") from None
+
+
 def check_ppo_values(cfg: dict[str, dict[str, Any]], n_envs: int) -> None:
-    """[ppo], [policy] and [normalize] of a config whose types are already checked: ValueError, one line."""
+    """[ppo], [policy] and [normalize] of a config whose types are already checked (and its schedules,
+    by ``check_schedule``): ValueError, one line."""
     from mrb_gym.validation import check_number
 
     ppo, pol, nz = cfg["ppo"], cfg["policy"], cfg["normalize"]
-    for k in ("learning_rate", "clip_range"):  # a "lin_<v>" schedule is checked by agents.schedules
-        if k in ppo and not isinstance(ppo[k], str):
-            check_number(f"ppo.{k}", ppo[k], 0.0, lo_open=True)
     for k in ("ent_coef", "vf_coef"):
         if k in ppo:
             check_number(f"ppo.{k}", ppo[k], 0.0)
@@ -40,7 +51,7 @@ def check_ppo_values(cfg: dict[str, dict[str, Any]], n_envs: int) -> None:
         check_number("ppo.max_grad_norm", ppo["max_grad_norm"], 0.0, lo_open=True)
     if ppo.get("target_kl") is not None:
         check_number("ppo.target_kl", ppo["target_kl"], 0.0, lo_open=True)
-    n_steps = ppo.get("n_steps", _SB3_DEFAULTS["n_steps"])
+    n_steps = ppo.get("n_steps", _SB3_N_STEPS)
     if n_steps * n_envs < 2:  # PPO's advantage normalization needs two samples (SB3 asserts it mid-setup)
         raise ValueError(f"ppo.n_steps × env.n_envs = {n_steps} × {n_envs} must be at least 2 samples per update")
     # a batch_size above the rollout is SB3's warned case (one minibatch of the whole rollout), left to it:

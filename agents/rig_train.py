@@ -153,7 +153,7 @@ def _check_entry(sec: str, k: str, v: Any, like: Any, source: str) -> None:
     """One config value: the special keys by their own rule, the rest by the default's type."""
     from dataclasses import fields
 
-    from agents.config_checks import check_net_arch
+    from agents.config_checks import check_net_arch, check_schedule
     from agents.teacher import LeadPI
     from mrb_gym.envs.core import Randomization
     from mrb_gym.validation import check_keys, check_like, check_number, check_switch_or_fields
@@ -169,9 +169,7 @@ def _check_entry(sec: str, k: str, v: Any, like: Any, source: str) -> None:
     elif (sec, k) == ("policy", "net_arch"):
         check_net_arch(name, v)
     elif (sec, k) in _SCHEDULES:
-        if not isinstance(v, str):
-            check_number(name, v, 0.0, lo_open=True)
-        schedule(v)
+        check_schedule(name, v)
     elif like is not None:
         check_like(name, v, like)
     elif sec == "reward":

@@ -24,7 +24,7 @@ DEFAULT_ROAD_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "ppo_roa
 ROAD_RANGES = {("env", "n_envs"): (1, 4096), ("env", "max_episode_steps"): (1, 360_000),
                ("env", "frame_stack"): (1, 64), ("env", "low_start_share"): (0.0, 1.0),
                ("ppo", "n_steps"): (1, None), ("ppo", "batch_size"): (2, None),
-               ("ppo", "n_epochs"): (1, None), ("ppo", "learning_rate"): (0.0, None), ("ppo", "gamma"): (0.0, 1.0),
+               ("ppo", "n_epochs"): (1, None), ("ppo", "gamma"): (0.0, 1.0),
                ("ppo", "gae_lambda"): (0.0, 1.0), ("ppo", "sde_sample_freq"): (-1, None), ("train", "total_timesteps"): (1, None),
                ("train", "wall_budget_s"): (0.0, None), ("train", "eval_freq"): (1, None),
                ("train", "policy_ema"): (0.0, 0.9999)}
@@ -63,7 +63,8 @@ _ROAD_SCHEDULES = {("ppo", "learning_rate"), ("ppo", "clip_range")}
 def check_road_config(cfg: dict, source: str) -> None:
     """Keys (an unknown one named with the nearest valid key), missing keys, the types of the
     shipped config's values and the ranges in ``ROAD_RANGES``: ValueError with one line."""
-    from agents.config_checks import check_ppo_values
+    from agents.config_checks import check_ppo_values, check_schedule
+    from mrb_gym.envs.road import RoadReward
     from mrb_gym.validation import check_int, check_keys, check_like, check_number, check_switch_or_fields
 
     default = read_toml(DEFAULT_ROAD_CONFIG, "config")
@@ -80,13 +81,8 @@ def check_road_config(cfg: dict, source: str) -> None:
                 from mrb_gym.envs.road import RoadRandomization
 
                 check_switch_or_fields("env.randomize", v, RoadRandomization, source)
-            elif (sec, k) in _ROAD_SCHEDULES and isinstance(v, str):  # "lin_<v>": linear to 0 at the run's end
-                from agents.schedules import schedule
-
-                try:
-                    schedule(v)
-                except ValueError as e:
-                    raise ValueError(f"{source}: {sec}.{k}: {e}") from None
+            elif (sec, k) in _ROAD_SCHEDULES:  # a number > 0 or "lin_<v>": linear to 0 at the run's end
+                check_schedule(f"{sec}.{k}", v)
                 continue
             else:
                 check_like(f"{sec}.{k}", v, ref[k])
@@ -94,8 +90,6 @@ def check_road_config(cfg: dict, source: str) -> None:
                 lo, hi = ROAD_RANGES[(sec, k)]
                 (check_int if isinstance(lo, int) else check_number)(f"{sec}.{k}", v, lo, hi)
     check_ppo_values(cfg, int(cfg["env"]["n_envs"]))
-    from mrb_gym.envs.road import RoadReward
-
     try:  # the reward's own check (ranges, lock_ratio below 1), named as the config's section
         RoadReward(**cfg["reward"])
     except ValueError as e:
@@ -190,7 +184,6 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
     from agents.averaging import PolicyAverage, average_callback, averaged
     from agents.exported import from_sb3
     from agents.schedules import Linear, schedule
-    from mrb_gym.road_presets import get_road_preset
 
     torch.set_num_threads(1)
     set_random_seed(seed)
@@ -198,9 +191,9 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
     run_name = run_dir.name
     (run_dir / "config.json").write_text(json.dumps({"seed": seed, "config": cfg, "warm_start": None}, indent=1))
     (run_dir / "versions.json").write_text(json.dumps(versions, indent=1))
-    metadata = {"name": "ppo-road", "run_name": run_name, "config": cfg, "versions": versions,
-                "control_period_s": get_road_preset(preset).dt}  # the rate hw_adapter must run it at
     norm = make_road_env(cfg, seed)
+    metadata = {"name": "ppo-road", "run_name": run_name, "config": cfg, "versions": versions,
+                "control_period_s": norm.venv.venv.sim.dt}  # the period it trains at: hw_adapter runs it there
     norm.venv.scaling.save_beside(run_dir)  # so evaluate.py can score the run's .zip models as trained
     k = int(cfg["env"].get("frame_stack", 1))
     if k > 1:  # the policy sees its last k observations: memory enough to tell how the surface answers

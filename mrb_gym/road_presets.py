@@ -19,7 +19,7 @@ import numpy as np
 from . import presets
 from .plant.params import PlantParams, _positive
 from .plant.road import SURFACE_NAMES, VehicleParams, surface
-from .validation import check_number
+from .validation import check_number, check_period
 
 ROAD_PRESET_NAMES = ("vehicle", "rig")
 
@@ -75,10 +75,9 @@ class RoadPreset:
     def with_period(self, dt: float) -> "RoadPreset":
         """This preset controlled every ``dt`` s (in (0, 0.1]), its internal step kept at or below
         the preset's (1 ms as shipped): the slip dynamics are stiff at low speed."""
-        if isinstance(dt, bool) or not (isinstance(dt, (int, float)) and 0 < dt <= 0.1):
-            raise ValueError(f"dt must be a control period in (0, 0.1] s, got {dt!r}")
+        dt = check_period(dt)
         h = self.dt / self.substeps
-        return replace(self, dt=float(dt), substeps=max(1, math.ceil(float(dt) / h - 1e-9)))
+        return replace(self, dt=dt, substeps=max(1, math.ceil(dt / h - 1e-9)))
 
 
 # Vehicle-scale brake: Table 1's fluid, gap and field per ampere, radii 40 → 100 mm (r_i 10 →

@@ -71,6 +71,18 @@ def check_number(name: str, value: Any, lo: float | None = None, hi: float | Non
     return v
 
 
+#: s, the longest control period the envs take (below 10 Hz the rig's dead time and the road's slip
+#: cycles fall inside one period)
+MAX_PERIOD = 0.1
+
+
+def check_period(dt: Any) -> float:
+    """``dt`` as an env's control period in (0, ``MAX_PERIOD``] s, else a ValueError naming it."""
+    if isinstance(dt, bool) or not (isinstance(dt, (int, float)) and 0 < dt <= MAX_PERIOD):
+        raise ValueError(f"dt must be a control period in (0, {MAX_PERIOD:g}] s, got {dt!r}")
+    return float(dt)
+
+
 def check_like(name: str, value: Any, like: Any) -> None:
     """``value`` has the type of ``like`` (a shipped config's value; an int is a valid float), else a
     ValueError naming ``name`` and the type wanted."""

@@ -19,7 +19,7 @@ from ..plant import dynamics
 from ..plant.params import PlantParams, inertia_for_load
 from ..plant.sensors import measure, normal_block, standard_normals
 from ..scenarios import PAPER_TESTS, RandomScenarioSampler, Scenario, resolve
-from ..validation import check_keys
+from ..validation import check_keys, check_period
 from . import observation as ob
 
 
@@ -236,8 +236,7 @@ class BatchSim:
                  randomize: "bool | Randomization" = False, noise: bool | None = None, dt: float = 0.01,
                  reward: RewardConfig | None = None, substeps: int = 1, scalar: bool = False,
                  sampler: RandomScenarioSampler | None = None, params: "str | PlantParams | None" = None) -> None:
-        if not (isinstance(dt, (int, float)) and 0 < dt <= 0.1):
-            raise ValueError(f"dt must be a control period in (0, 0.1] s, got {dt!r}")
+        check_period(dt)
         if not (isinstance(n, int) and n >= 1) or (scalar and n != 1):
             raise ValueError(f"n must be a positive int (1 when scalar), got {n!r}")
         if not (isinstance(substeps, int) and substeps >= 1):
