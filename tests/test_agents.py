@@ -236,16 +236,12 @@ def test_teacher_search_ranks_the_shipped_gains_above_a_lead_free_teacher():
     # scripts/tune_teacher.py is how GAINS were found: its objective must prefer them to a teacher
     # without the switch-off lead (which undershoots on the rig's 0.24 s actuator), and a short
     # search never returns something worse than its start
-    import importlib.util
-    from pathlib import Path
+    from _scripts import load_script
 
     from agents.teacher import GAINS, LeadPI
     from mrb_gym.targets import paper_test_rows
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "tune_teacher.py"
-    spec = importlib.util.spec_from_file_location("tune_teacher", path)
-    tt = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tt)
+    tt = load_script("scripts/tune_teacher.py")
     shipped = tt.cost(paper_test_rows(LeadPI.for_preset("rig"), "rig"))
     no_lead = paper_test_rows(LeadPI(**{**GAINS["rig"], "tau_lead": 0.0}), "rig")
     assert any(r.undershoot > 0.01 for r in no_lead)

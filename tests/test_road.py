@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import math
 import warnings
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -436,12 +435,9 @@ def test_the_shipped_vehicle_policy_keeps_its_reported_targets():
     none more than 2 % behind the better of abs-rule and slip-pi, at least half the gap the best
     classical controller leaves, and a shorter mean stop than slip-pi's.  A retrained file that
     loses one of them fails here before its figures reach the docs."""
-    import importlib.util
+    from _scripts import load_script
 
-    spec = importlib.util.spec_from_file_location("road_targets", Path(__file__).resolve().parents[1] / "benchmarks"
-                                                  / "road_targets.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_script("benchmarks/road_targets.py")
     ev = road_eval.run_suite(list(road_eval.CLASSICAL) + ["pretrained"], "vehicle", 0)
     figs = {name: fig for name, fig, _ in bench.targets(ev, "pretrained")}
     assert figs["worst stop / bound <= 1.10"] <= 1.10

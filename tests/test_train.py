@@ -158,13 +158,9 @@ def test_default_training_explores_with_gsde_and_the_warm_start_without(run_dir,
 def test_learning_curves_of_several_runs_on_one_axis(run_dir, tmp_path, capsys):
     """scripts/plot_learning_curves.py: a PNG from run directories; a directory that is not a run
     is one line and exit 2, with nothing written."""
-    import importlib.util
-    from pathlib import Path
+    from _scripts import load_script
 
-    path = Path(__file__).resolve().parents[1] / "scripts" / "plot_learning_curves.py"
-    spec = importlib.util.spec_from_file_location("plot_learning_curves", path)
-    plc = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(plc)
+    plc = load_script("scripts/plot_learning_curves.py")
     out = tmp_path / "curves.png"
     assert plc.main([str(run_dir), str(run_dir), "--label", "a", "--label", "b", "--out", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -340,7 +336,7 @@ def test_road_config_low_start_share_reaches_the_training_sims():
 def test_road_selection_on_the_targets_measures_what_the_benchmark_reports():
     # train.select_on = "targets" ranks evaluations by the figures benchmarks/road_targets.py prints:
     # the gap share and the worst stop against the better of abs-rule and slip-pi must be its own
-    import importlib.util
+    from _scripts import load_script
 
     from agents.road_train import classical_distances, suite_score
     from mrb_gym import road_eval
@@ -350,10 +346,7 @@ def test_road_selection_on_the_targets_measures_what_the_benchmark_reports():
     p = get_road_preset("vehicle")
     _, pol = make_policy("abs-pid", p, dt=p.dt)
     res = suite_score(pol, "vehicle", classical=classical_distances("vehicle"))
-    spec = importlib.util.spec_from_file_location("road_targets", train.DEFAULT_CONFIG.parents[1] / "benchmarks"
-                                                  / "road_targets.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_script("benchmarks/road_targets.py")
     ev = road_eval.run_suite(list(road_eval.CLASSICAL) + ["abs-pid"], "vehicle", 0)
     figs = {name: fig for name, fig, _ in bench.targets(ev, "abs-pid")}
     assert res["gap_share"] == pytest.approx(figs["gap share >= 0.5"], abs=1e-9)
