@@ -8,6 +8,7 @@ a teacher, judged on the paper's tests (and a validation suite) and exported tor
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import platform
@@ -43,6 +44,9 @@ class Args:
     warm_start: str | None = field(default=None, metadata={
         "help": "none (PPO from a random initialisation) or a teacher to behaviour-clone first: lead-pi or pid "
                 "(config: train.warm_start, default none)"})
+    init_from: str | None = field(default=None, metadata={
+        "help": "go on training a PPO model instead of starting from a random one: a train.py run directory "
+                "(its best_model.zip) or a model .zip with its VecNormalize beside it (config: train.init_from)"})
     progress_bar: bool = field(default=True, metadata={"help": "show a progress bar (tqdm/rich)"})
     tensorboard: bool = field(default=True, metadata={"help": "write TensorBoard logs to RUN/tb"})
     eval_freq: int | None = field(default=None, metadata={"help": "env steps between evaluations (config: train.eval_freq; 0: off)"})
@@ -119,7 +123,7 @@ RANGES: dict[tuple[str, str], tuple[str | None, int | float, int | float | None]
 #: Keys of the default config that the code reads with a default of its own.
 _OPTIONAL = {"dagger_rounds", "explore_std", "hold_weight", "round_epochs", "teacher_params",
              "freeze_obs_after_bc", "warm_start", "validation_episodes", "validation_seed", "select_on",
-             "accel_filter", "load_distribution", "select_max_dip", "policy_ema"}
+             "accel_filter", "load_distribution", "select_max_dip", "policy_ema", "init_from"}
 #: ``train.select_on``: what picks the shipped checkpoint (``make_eval_callback``).
 SELECT_ON = ("paper", "validation")
 #: Keys that take a number or a ``"lin_<number>"`` schedule (``schedule``).
@@ -170,6 +174,9 @@ def _check_entry(sec: str, k: str, v: Any, like: Any, source: str) -> None:
         check_net_arch(name, v)
     elif (sec, k) in _SCHEDULES:
         check_schedule(name, v)
+    elif (sec, k) == ("train", "init_from"):
+        if not isinstance(v, str):
+            raise ValueError(f"{name} must be a path (a run directory or a model .zip; \"\": none), got {v!r}")
     elif like is not None:
         check_like(name, v, like)
     elif sec == "reward":
@@ -232,7 +239,7 @@ def resolve_config(args: Args) -> dict[str, dict[str, Any]]:
     """Config file with the CLI overrides applied (this is what gets written beside the model)."""
     cfg = load_config(args.config)
     for sec, key, val in (("train", "total_timesteps", args.total_timesteps), ("env", "n_envs", args.n_envs),
-                          ("train", "warm_start", args.warm_start),
+                          ("train", "warm_start", args.warm_start), ("train", "init_from", args.init_from),
                           ("train", "eval_freq", args.eval_freq), ("train", "checkpoint_freq", args.checkpoint_freq),
                           ("train", "validation_episodes", args.validation_episodes)):
         if val is not None:
@@ -260,6 +267,55 @@ def warm_start_teacher(cfg: dict) -> str | None:
     """The teacher the run clones before PPO (None: PPO from a random initialisation)."""
     ws = cfg["train"]["warm_start"]
     return None if ws == "none" else ws
+
+
+def init_model_path(cfg: dict) -> Path | None:
+    """The SB3 zip ``train.init_from`` names (None: a random initialisation): a run directory's
+    ``best_model.zip`` (``model.zip`` if it has none), or the file itself."""
+    src = cfg["train"].get("init_from", "")
+    if not src:
+        return None
+    p = Path(src)
+    if p.is_dir():
+        for name in ("best_model.zip", "model.zip"):
+            if (p / name).is_file():
+                return p / name
+        raise ValueError(f"train.init_from: {p} holds neither best_model.zip nor model.zip")
+    if not p.is_file():
+        raise ValueError(f"train.init_from: no such run directory or model file: {p}")
+    return p
+
+
+def load_init(cfg: dict, scaling) -> Any:
+    """The model a run goes on training from (``agents.sb3_policy.SB3Policy``: weights, observation
+    statistics, scaling and deceleration filter), checked against what this run builds: ValueError
+    with one line if it is not a PPO model of the config's network acting through ``scaling``."""
+    from agents.sb3_policy import SB3Policy
+
+    mp = init_model_path(cfg)
+    where = f"train.init_from ({mp})"
+    if warm_start_teacher(cfg):
+        raise ValueError(f"{where}: a run goes on from a model or clones a teacher, not both "
+                         f"(warm start {warm_start_teacher(cfg)!r})")
+    src = SB3Policy.load(mp, name=str(mp))
+    if src.algo != "PPO":
+        raise ValueError(f"{where}: a {src.algo} model; train.py goes on training PPO models only")
+    if src.scaling is None or (src.scaling.low, src.scaling.high) != (scaling.low, scaling.high):
+        got = "amperes" if src.scaling is None else f"[{src.scaling.low:g}, {src.scaling.high:g}] A"
+        raise ValueError(f"{where}: the model acts over {got}; this run's action spans "
+                         f"[{scaling.low:g}, {scaling.high:g}] A")
+    if src.accel_filter != accel_filter(cfg):
+        raise ValueError(f"{where}: trained behind env.accel_filter = {src.accel_filter:g}; "
+                         f"this config has {accel_filter(cfg):g}")
+    pol, want = src.model.policy, cfg["policy"]
+    have = (list(pol.net_arch["pi"]), type(pol.activation_fn()).__name__.lower(), bool(src.model.use_sde))
+    asked = (list(want["net_arch"]), want["activation"], bool(cfg["ppo"].get("use_sde", False)))
+    if have != asked:
+        raise ValueError(f"{where}: a policy of net_arch {have[0]}, {have[1]}, use_sde {have[2]}; "
+                         f"this config asks for {asked[0]}, {asked[1]}, use_sde {asked[2]}")
+    if src.obs_norm is None and cfg["normalize"]["norm_obs"]:
+        raise ValueError(f"{where}: no VecNormalize statistics beside the model, and normalize.norm_obs is on")
+    return src
 
 
 def accel_filter(cfg: dict) -> float:
@@ -639,8 +695,10 @@ def train(args: Args, on_eval=None) -> Path:
     run_name = run_dir.name
     prepare_dir(fresh_dir(run_dir, "run directory", force=args.force))  # no earlier run's files stay
     vers = versions()
+    init = init_model_path(cfg)
     (run_dir / "config.json").write_text(json.dumps({"args": dataclasses.asdict(args), "config": cfg,
-                                                     "warm_start": warm_start_teacher(cfg)}, indent=1))
+                                                     "warm_start": warm_start_teacher(cfg),
+                                                     "init_from": None if init is None else str(init)}, indent=1))
     (run_dir / "versions.json").write_text(json.dumps(vers, indent=1))
     from agents.exported import TRAINING_PERIOD
 
@@ -666,6 +724,13 @@ def train(args: Args, on_eval=None) -> Path:
                                    activation_fn=act, log_std_init=float(pol["log_std_init"])),
                 **pc)
     n_envs = int(cfg["env"]["n_envs"])
+    if init_model_path(cfg) is not None:
+        # go on from a trained model: its actor, critic, exploration std and statistics (the
+        # return statistics too, so the critic's targets keep their scale)
+        src = load_init(cfg, env.venv.scaling)
+        model.policy.load_state_dict(src.model.policy.state_dict())
+        if src.obs_norm is not None:
+            env.obs_rms, env.ret_rms = copy.deepcopy(src.obs_norm.obs_rms), copy.deepcopy(src.obs_norm.ret_rms)
     t0 = time.perf_counter()
     teacher = warm_start_teacher(cfg)
     bc_info = warm_start(model, env, cfg, args.seed) if teacher else {}
@@ -741,6 +806,8 @@ def check(args: Args) -> None:
     RewardConfig(**cfg["reward"])
     if warm_start_teacher(cfg):
         make_teacher(warm_start_teacher(cfg), cfg["bc"], 8.0, train_presets(cfg))
+    if init_model_path(cfg) is not None:
+        load_init(cfg, make_env(cfg, args.seed).venv.scaling)  # the sims are cheap to build; the check needs their box
     run_dir = run_dir_for(args, cfg)
     check_inside(run_dir, args.out, f"--run-name {run_dir.name if args.run_name is None else args.run_name!r}")
     fresh_dir(run_dir, "run directory", force=args.force)

@@ -321,6 +321,9 @@ def run_from_cli(args: Any, versions) -> Path:
         if getattr(args, "warm_start", None) not in (None, "none"):
             raise ValueError(f"--warm-start {args.warm_start} applies to the rig task; the road config trains PPO "
                              "from scratch (there is no road teacher to clone)")
+        if getattr(args, "init_from", None):
+            raise ValueError("--init-from applies to the rig task; the road training starts from a random "
+                             "initialisation")
         for flag, val in (("--checkpoint-freq", getattr(args, "checkpoint_freq", None)),
                           ("--validation-episodes", getattr(args, "validation_episodes", None))):
             if val is not None:

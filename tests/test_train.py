@@ -244,6 +244,51 @@ def test_warm_start_clones_the_teacher_and_is_recorded(tmp_path, smoke):
     assert summary["bc_samples"] == 2 * 8 * 300 and summary["bc_rounds"] == 2  # teacher + one DAgger round
 
 
+def test_a_run_goes_on_from_a_trained_model(run_dir, tmp_path, smoke):
+    """--init-from RUN: the second run starts from RUN's best model (actor, critic and statistics), not
+    from a random one, and records where it started."""
+    from stable_baselines3 import PPO
+
+    src = PPO.load(run_dir / "best_model.zip", device="cpu")
+    again = train.train(train.parse_args(smoke + ["--out", str(tmp_path), "--seed", "6", "--no-tensorboard",
+                                                  "--total-timesteps", "2048", "--init-from", str(run_dir)]))
+    assert json.loads((again / "config.json").read_text())["init_from"] == str(run_dir / "best_model.zip")
+    went_on = PPO.load(again / "model.zip", device="cpu")
+    fresh = train.train(train.parse_args(smoke + ["--out", str(tmp_path / "fresh"), "--seed", "6", "--no-tensorboard",
+                                                  "--total-timesteps", "2048"]))
+    fresh = PPO.load(fresh / "model.zip", device="cpu")
+    a, b, c = (m.policy.state_dict() for m in (src, went_on, fresh))
+    for key in a:  # one update of 2048 samples moves the weights by Adam steps of ~3e-4, a new start by ~0.1
+        assert (b[key] - a[key]).abs().max() < 0.02, key
+    assert max(float((c[k] - a[k]).abs().max()) for k in a if "weight" in k) > 0.1
+    norm_src = SB3Policy.load(run_dir / "best_model.zip").obs_norm.obs_rms
+    norm_on = SB3Policy.load(again / "model.zip").obs_norm.obs_rms
+    assert norm_on.count == pytest.approx(norm_src.count + 2048, abs=16)  # the source's statistics, updated on (+ the reset)
+
+
+def test_a_run_refuses_a_model_it_cannot_go_on_from(run_dir, tmp_path, smoke):
+    def check(*extra, config=None):
+        argv = smoke + ["--out", str(tmp_path), "--init-from", str(run_dir), *extra]
+        if config is not None:
+            argv += ["--config", config]
+        train.check(train.parse_args(argv))
+
+    check()  # the same config: fine
+    with pytest.raises(ValueError, match="not both"):
+        check("--warm-start", "lead-pi")
+    text = train.DEFAULT_CONFIG.read_text()
+    for pattern, value, msg in ((r"^net_arch = .*", "net_arch = [32, 32]", r"net_arch \[64, 64\].*asks for \[32, 32\]"),
+                                (r"^accel_filter = .*", "accel_filter = 0.25", "accel_filter = 1; this config has 0.25"),
+                                (r"^action_margin = .*", "action_margin = 1.0", r"acts over \[0, 8\] A.*\[-1, 9\] A")):
+        cfg = tmp_path / "other.toml"
+        edited, n = re.subn(pattern, value, text, count=1, flags=re.M)
+        if n == 0:  # a key the default config leaves out
+            edited = text.replace("[env]\n", f"[env]\n{value}\n", 1)
+        cfg.write_text(edited)
+        with pytest.raises(ValueError, match=msg):
+            check(config=str(cfg))
+
+
 def test_learning_rate_schedule():
     f = train.schedule("lin_3e-4")
     assert f(1.0) == pytest.approx(3e-4) and f(0.5) == pytest.approx(1.5e-4) and train.schedule(1e-3) == 1e-3
