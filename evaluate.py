@@ -63,7 +63,11 @@ class Evaluation:
         out = []
         for pol in self.policies:
             rows = [r["metrics"] for r in self.results if r["policy"] == pol]
+            target = {sc.name: sc.final_target for sc in self.scenarios}
+            dips = [metrics.dip(r["metrics"], target[r["scenario"]]) for r in self.results if r["policy"] == pol]
             out.append({"policy": pol, **metrics.suite_summary(rows), "gain_share": self.gain.get(pol),
+                        "worst_dip": max(dips, default=None),
+                        "dips_over_1pct": sum(d > metrics.DIP_LIMIT for d in dips),
                         "stalled": sum(r["stalled"] for r in self.results if r["policy"] == pol)})
         return out
 
@@ -269,10 +273,13 @@ def format_tables(ev: Evaluation) -> str:
     out += note
     if ev.gain:
         out += ["", "Share of the achievable gain: (IAE_pid - IAE) / (IAE_pid - IAE_bound), mean over the suite",
-                "(1 = the time-optimal bound, 0 = the paper PID, < 0 worse than the PID; charged IAE)",
-                f"{'policy':{max(pw, 18)}s} {'share':>9s}"]
+                "(1 = the time-optimal bound, 0 = the paper PID, < 0 worse than the PID; charged IAE),",
+                "and the worst dip below the target after first reaching it (% of the target; 1 % allowed)",
+                f"{'policy':{max(pw, 18)}s} {'share':>9s} {'worst dip':>10s} {'dips > 1 %':>11s}",
+                f"{'':{max(pw, 18)}s} {'':>9s} {'%':>10s} {'tests':>11s}"]
         for s in summary:
             out.append(f"{s['policy']:{max(pw, 18)}s} {_f(s['gain_share'], '9.3f')}"
+                       f" {_f(None if s['worst_dip'] is None else 100 * s['worst_dip'], '10.2f')} {s['dips_over_1pct']:11d}"
                        + (f"{STALL} ({s['stalled']} stalled)" if s["stalled"] else ""))
         out += note
     if ev.bounds:

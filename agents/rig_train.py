@@ -229,9 +229,10 @@ def check_config(cfg: dict, source: str = "config") -> None:
 
 
 def run_dir_for(args: Args, cfg: dict) -> Path:
-    """``OUT/<run_name>``: the run name defaults to ``ppo_<presets>-<scenario>[-dr]_s<seed>``."""
+    """``OUT/<run_name>``: the run name defaults to ``ppo_<presets>-<scenario>[-dr][-ft]_s<seed>`` (``-ft``: it
+    goes on from ``train.init_from``, so it does not take the name of the run it starts from)."""
     env_id = "+".join(Path(p).stem for p in train_presets(cfg)) + f"-{Path(str(cfg['env']['scenario'])).stem}" + (
-        "-dr" if cfg["env"]["randomize"] else "")
+        "-dr" if cfg["env"]["randomize"] else "") + ("-ft" if cfg["train"].get("init_from") else "")
     return Path(args.out) / (args.run_name or f"ppo_{env_id}_s{args.seed}")
 
 
@@ -435,7 +436,7 @@ def evaluate_validation(policy, refs: dict[str, dict], seed: int) -> dict[str, f
     the achievable gain over the paper PID, ``targets.suite_gain_shares``, mean over the presets),
     ``val_mean_iae`` (rad, charged), ``val_worst_dip`` (the largest fall below the target after
     first reaching it, a fraction of the target) and ``val_dips_over_1pct`` (scenarios above 1 %)."""
-    from mrb_gym.metrics import trace_metrics
+    from mrb_gym.metrics import DIP_LIMIT, dip, trace_metrics
     from mrb_gym.rollout import run_suite
     from mrb_gym.targets import suite_gain_shares
 
@@ -446,10 +447,10 @@ def evaluate_validation(policy, refs: dict[str, dict], seed: int) -> dict[str, f
         got = {sc.name: tr.charged_iae for sc, tr in zip(scs, trs)}
         shares.append(suite_gain_shares({"policy": got, "pid": r["pid"]}, scs, preset, r["bounds"], seed=seed)["policy"])
         iae += got.values()
-        dips += [(trace_metrics(tr)["excursion_below"] or 0.0) / sc.final_target for sc, tr in zip(scs, trs)]
+        dips += [dip(trace_metrics(tr), sc.final_target) for sc, tr in zip(scs, trs)]
     known = [g for g in shares if g is not None]
     return {"val_share": float(np.mean(known)) if known else float("nan"), "val_mean_iae": float(np.mean(iae)),
-            "val_worst_dip": float(max(dips)), "val_dips_over_1pct": float(sum(d > 0.01 for d in dips))}
+            "val_worst_dip": float(max(dips)), "val_dips_over_1pct": float(sum(d > DIP_LIMIT for d in dips))}
 
 
 def make_teacher(name: str, bc: dict, i_max: float, presets: tuple[str, ...] = ("rig",)):
@@ -810,4 +811,8 @@ def check(args: Args) -> None:
         load_init(cfg, make_env(cfg, args.seed).venv.scaling)  # the sims are cheap to build; the check needs their box
     run_dir = run_dir_for(args, cfg)
     check_inside(run_dir, args.out, f"--run-name {run_dir.name if args.run_name is None else args.run_name!r}")
+    init = init_model_path(cfg)
+    if init is not None and init.resolve().is_relative_to(run_dir.resolve()):
+        raise ValueError(f"train.init_from ({init}) lies in this run's own directory {run_dir}, which the run "
+                         "starts by emptying; choose another --run-name")
     fresh_dir(run_dir, "run directory", force=args.force)

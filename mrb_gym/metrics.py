@@ -207,6 +207,15 @@ def gain_share(iae: float, iae_pid: float, iae_bound: float | None) -> float | N
     return float((iae_pid - iae) / room)
 
 
+def dip(m: Mapping[str, float | None], target: float) -> float:
+    """The largest fall below the target after first reaching it, as a fraction of the target
+    (``excursion_below`` / ω_d; 0 for a run that never fell below, or never reached it)."""
+    return (m["excursion_below"] or 0.0) / target
+
+
+DIP_LIMIT = 0.01  # the dip the rig task allows: 1 % of the target (docs/evaluation.md)
+
+
 def mean_gain_share(iae: Sequence[float], iae_pid: Sequence[float],
                     iae_bound: Sequence[float | None]) -> float | None:
     """:func:`gain_share` averaged over a suite's scenarios (those with a defined share); None if none."""

@@ -155,32 +155,33 @@ def test_pretrained_loads_and_acts(preset):
     assert np.abs(tr.speed - tr.target).sum() < 1.5 * np.abs(pid.speed - pid.target).sum()
 
 
-def test_the_low_dip_rig_policy_keeps_its_promise():
-    """agents/pretrained/ppo_mrbrake_rig_lowdip.npz (python train.py --config configs/ppo_lowdip.toml
-    --seed 0): it filters the deceleration itself, and on a random suite of the rig preset (suite 0,
-    loads 5-20 kg, not the validation suite it was picked on) no test dips more than 1 % below the
-    target after first reaching it, at three quarters or more of the achievable gain over the PID."""
+def test_the_rig_policy_keeps_its_promise():
+    """agents/pretrained/ppo_mrbrake_rig.npz (``pretrained`` on the rig: configs/ppo_lowdip.toml, then
+    configs/ppo_lowdip_ft.toml, seed 0): it filters the deceleration itself, and on a random suite of
+    the rig preset (suite 0, loads 5-20 kg, not the validation suite it was picked on) it takes at
+    least 80 % of the achievable gain over the PID with no test dipping more than 1 % below the target
+    after first reaching it (issue 10's targets)."""
     import train
-    from mrb_gym.metrics import trace_metrics
+    from mrb_gym.metrics import DIP_LIMIT, dip, trace_metrics
     from mrb_gym.rollout import run_suite
     from mrb_gym.scenarios import resolve_suite
     from mrb_gym.targets import suite_bounds, suite_gain_shares
 
-    pol = load_policy(PRETRAINED["rig"].with_name("ppo_mrbrake_rig_lowdip.npz"))
+    pol = load_policy(PRETRAINED["rig"])
     assert pol.accel_filter == 0.25
-    cfg_file = train.DEFAULT_CONFIG.with_name("ppo_lowdip.toml")
+    cfg_file = train.DEFAULT_CONFIG.with_name("ppo_lowdip_ft.toml")
     train.check_config(train.resolve_config(train.parse_args(["--config", str(cfg_file)])), str(cfg_file))
     cfg = train.load_config(cfg_file)
     for sec in ("env", "reward", "ppo", "policy"):  # trained by the shipped config
         assert {k: v for k, v in pol.metadata["config"][sec].items() if k != "n_envs"} == \
                {k: v for k, v in cfg[sec].items() if k != "n_envs"}, sec
+    assert pol.metadata["config"]["train"]["init_from"] == cfg["train"]["init_from"]
     scs = resolve_suite("random", seed=0, episodes=30)
     trs = run_suite(pol, scs, preset="rig", seed=0)
-    dips = [(trace_metrics(t)["excursion_below"] or 0.0) / sc.final_target for sc, t in zip(scs, trs)]
-    assert max(dips) <= 0.01
+    assert max(dip(trace_metrics(t), sc.final_target) for sc, t in zip(scs, trs)) <= DIP_LIMIT
     share = suite_gain_shares({"p": {sc.name: t.charged_iae for sc, t in zip(scs, trs)}}, scs, "rig",
                               suite_bounds(scs, "rig"), seed=0)["p"]
-    assert share >= 0.75
+    assert share >= 0.8
 
 
 def test_pretrained_is_chosen_by_actuator(tmp_path):

@@ -33,6 +33,13 @@ def test_json_schema_and_tables(tmp_path, capsys):
         assert abs(r["metrics"]["dev_rms_speed"]) < 5.0
     assert set(d["units"]) == set(metrics.METRICS) and d["units"]["t_settle"] == "s"
     assert [s["policy"] for s in d["summary"]] == ["pid", "pid-tuned"]
+    # the dip below the target beside the share, as a fraction of the target
+    from mrb_gym.scenarios import PAPER_TESTS
+
+    for s, r in zip(d["summary"], d["results"]):
+        assert s["worst_dip"] == pytest.approx(r["metrics"]["excursion_below"] / PAPER_TESTS[ONE].final_target)
+        assert s["dips_over_1pct"] == int(s["worst_dip"] > 0.01)
+    assert "worst dip" in cap.out
     assert d["bounds"][0]["scenario"] == ONE and d["bounds"][0]["t_reach"] > 0
     assert (tmp_path / "plots" / f"{ONE}.png").stat().st_size > 10_000
 

@@ -97,17 +97,17 @@ def _pid():
     return make_policy("pid", "rig", dt=1 / RATE)[1]
 
 
-def _lowdip():
+def _pretrained():
     from agents.exported import PRETRAINED, load_policy
 
-    return load_policy(PRETRAINED["rig"].with_name("ppo_mrbrake_rig_lowdip.npz"))
+    return load_policy(PRETRAINED["rig"])
 
 
-@pytest.mark.parametrize("make,ideal", [(_pid, True), (_lowdip, False)], ids=["pid", "filtered-ppo"])
+@pytest.mark.parametrize("make,ideal", [(_pid, True), (_pretrained, False)], ids=["pid", "filtered-ppo"])
 def test_the_simulated_rig_runs_the_real_loop_like_the_env(tmp_path, make, ideal):
     """The loop on the in-process rig (emulator plant and firmware, default map, virtual clock):
     every tick on time, and the speed and torque as the env's roll-out of the same test, for the
-    PID and for a policy that keeps state of its own (the filtered deceleration of the low-dip file).
+    PID and for a policy that keeps state of its own (the filtered deceleration of the shipped rig policy).
     That policy's hold answers the sensor noise (its RMS speed moves by 0.4-0.8 % between ideal and
     noisy sensors, the PID's by 0.05 %), so it runs with the rig's sensor noise, as the env does."""
     from hw_adapter.log import compare, control_rows

@@ -50,7 +50,7 @@ def test_a_learned_policy_runs_only_at_the_period_it_was_trained_at(tmp_path):
     from agents.exported import TRAINING_PERIOD, load_policy
     from mrb_gym.road_presets import get_road_preset
 
-    for spec, preset in (("pretrained", "rig"), ("agents/pretrained/ppo_mrbrake_rig_lowdip.npz", "rig"),
+    for spec, preset in (("pretrained", "rig"), ("agents/pretrained/ppo_mrbrake_rig_dr.npz", "rig"),
                          ("pretrained", get_road_preset("vehicle"))):
         spec = spec if spec == "pretrained" else str(Path(__file__).resolve().parents[1] / spec)
         assert make_policy(spec, preset, dt=TRAINING_PERIOD)[1].control_period == TRAINING_PERIOD

@@ -276,6 +276,8 @@ def test_a_run_refuses_a_model_it_cannot_go_on_from(run_dir, tmp_path, smoke):
     check()  # the same config: fine
     with pytest.raises(ValueError, match="not both"):
         check("--warm-start", "lead-pi")
+    with pytest.raises(ValueError, match="lies in this run's own directory"):  # which --force would empty first
+        check("--out", str(run_dir.parent), "--run-name", run_dir.name, "--force")
     text = train.DEFAULT_CONFIG.read_text()
     for pattern, value, msg in ((r"^net_arch = .*", "net_arch = [32, 32]", r"net_arch \[64, 64\].*asks for \[32, 32\]"),
                                 (r"^accel_filter = .*", "accel_filter = 0.25", "accel_filter = 1; this config has 0.25"),
