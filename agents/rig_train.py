@@ -729,7 +729,11 @@ def train(args: Args, on_eval=None) -> Path:
         # go on from a trained model: its actor, critic, exploration std and statistics (the
         # return statistics too, so the critic's targets keep their scale)
         src = load_init(cfg, env.venv.scaling)
-        model.policy.load_state_dict(src.model.policy.state_dict())
+        try:
+            model.policy.load_state_dict(src.model.policy.state_dict())
+        except RuntimeError as e:  # a policy option load_init does not compare (torch lists every tensor)
+            raise ValueError(f"train.init_from ({init}): its policy does not fit this config's: "
+                             f"{str(e).splitlines()[-1].strip()}") from None
         if src.obs_norm is not None:
             env.obs_rms, env.ret_rms = copy.deepcopy(src.obs_norm.obs_rms), copy.deepcopy(src.obs_norm.ret_rms)
     t0 = time.perf_counter()

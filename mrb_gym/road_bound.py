@@ -17,6 +17,14 @@ command, so no command gives more) plus the viscous term at ω0.  With the resis
 their value at v0, v(t) ≥ v_lo(t) = v0 − (∫T_max/r + F_res(v0) t)/m, and x(t) ≥ ∫ v_lo; from any
 such (v, x) the rest of the stop is at least the ideal stop (monotone in v and x).  The bound
 is the best of these over the switching time t1 (each t1 gives a valid bound).
+
+Torque capacity after a surface change.  Over any interval, r ∫F dt = ∫T_brake dt + J Δω ≤ ∫T_max dt + J ω0
+(J ω' = F r − T_brake, T_brake ≤ T_max, 0 ≤ ω ≤ ω0): the tyre never passes more than the brake's torque plus
+the wheel's own angular momentum, a speed of at most δv = J ω0 / (r m), whatever the surface.  So from the
+start x_j of any surface segment, reached at a speed of at least the ideal stop's v_j there, the vehicle
+decelerates at most at A_T = (max T_max / r + F_res(v0)) / m after a one-off δv, and stops no shorter than
+x_j + ((v_j − δv)² − v_stop²) / (2 A_T).  This is what binds where a rig-scale brake cannot reach a dry
+surface's peak after an icy start (the ideal stop would brake at dry asphalt's peak there).
 """
 from __future__ import annotations
 
@@ -155,11 +163,31 @@ def brake_bound(scenario, preset, t_max: float = 120.0) -> StopBound:
     v_lb = np.maximum(np.maximum(v_lo, v_id), 0.0)
     x_lb = np.cumsum(0.5 * (v_lb + np.concatenate(([v0], v_lb[:-1]))) * h)
     best = ideal_from(v0, 0.0, segs, veh, preset.v_stop)[0]
+    best = max(best, _torque_tail(v0, segs, veh, float(np.max(tq)), f_res, preset.v_stop))
     k_end = int(np.argmax(v_lb <= preset.v_stop)) if np.any(v_lb <= preset.v_stop) else len(t)
     for k in np.unique(np.concatenate((np.arange(0, min(k_end, len(tf)), 5),
                                        np.arange(len(tf), k_end, 10), [k_end - 1]))):
         best = max(best, ideal_from(float(v_lb[k]), float(x_lb[k]), segs, veh, preset.v_stop)[0])
     return StopBound(best, ideal_stop(scenario, preset).time)
+
+
+def _torque_tail(v0: float, segs, veh: VehicleParams, t_max: float, f_res: float, v_stop: float) -> float:
+    """The stop position no controller beats once the brake's torque, not the road, limits the
+    deceleration (module docstring): the best over the segments' starts x_j of
+    x_j + ((v_j − δv)² − v_stop²) / (2 A_T), with v_j the ideal stop's speed at x_j (m)."""
+    r, m = float(veh.wheel_radius), float(veh.mass)
+    a_t = (t_max / r + f_res) / m  # m/s², the most the brake (and the resistances at v0) can decelerate
+    dv = float(veh.wheel_inertia) * (v0 / r) / (r * m)  # m/s, the wheel's angular momentum passed to the road
+    best, e = 0.0, 0.5 * v0 * v0
+    starts = [x for x, _ in segs] + [math.inf]
+    for j, (x_j, name) in enumerate(segs):
+        v_j = max(math.sqrt(2.0 * e) - dv, 0.0)
+        best = max(best, x_j + max(v_j * v_j - v_stop * v_stop, 0.0) / (2.0 * a_t))
+        a, b = _coeffs(surface(name).peak()[1], veh)
+        e, _, done = _segment(e, a, b, starts[j + 1] - x_j, 0.5 * v_stop * v_stop)
+        if done:
+            break
+    return best
 
 
 def segment_coefficients(scenarios, vehicle: VehicleParams, n_seg: int) -> tuple:

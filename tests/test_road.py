@@ -238,6 +238,29 @@ def test_no_abs_locks_where_the_brake_can_and_stops_longer_than_the_bound(suites
         assert {s for s, v in locks.items() if v} == {"snow", "ice"}
 
 
+def test_the_bound_holds_the_brake_to_its_torque_after_an_icy_start(suites):
+    """On the rig the paper's 7.1 N·m brake cannot reach dry asphalt's peak, so after ice → dry the
+    bound decelerates at the brake's capacity, not at the peak: full current then stops within 5 %
+    of it (16.57 m before, which every controller missed by 23-37 %), and nothing stops shorter."""
+    from mrb_gym.road_presets import SURFACE_CHANGES, change_scenario
+
+    ev = suites["rig"]
+    p = get_road_preset("rig")
+    sc = next(s for s in ev.scenarios if s.surfaces == ("ice", "dry-asphalt"))
+    rows = {r["policy"]: r["metrics"] for r in ev.results if r["scenario"] == sc.name}
+    bound, ideal = road_bound.brake_bound(sc, p).distance, road_bound.ideal_stop(sc, p).distance
+    assert bound > 1.15 * ideal
+    assert all(m["stop_distance"] >= bound for m in rows.values())
+    assert rows["no-abs"]["stop_distance"] < 1.05 * bound
+    # where the brake can reach every surface's peak (the vehicle), the torque term changes nothing
+    pv = get_road_preset("vehicle")
+    for first, second in SURFACE_CHANGES:
+        scv = change_scenario(first, second, 14.0, pv)
+        assert road_bound.brake_bound(scv, pv).distance >= road_bound.ideal_stop(scv, pv).distance
+    scv = change_scenario("ice", "dry-asphalt", 14.0, pv)
+    assert road_bound.brake_bound(scv, pv).distance < 1.001 * road_bound.ideal_stop(scv, pv).distance
+
+
 def test_slip_pi_is_designed_with_the_stated_margin():
     import control
 
