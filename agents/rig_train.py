@@ -26,13 +26,16 @@ from mrb_gym.fileio import read_toml
 
 ROOT = Path(__file__).resolve().parents[1]  # the checkout
 DEFAULT_CONFIG = ROOT / "configs" / "ppo.toml"
+PAPER_CONFIG = ROOT / "configs" / "ppo_paper.toml"  # the default for the paper's actuator (default_config)
 
 
 @dataclass
 class Args:
     """Command-line arguments (everything else lives in the config file)."""
 
-    config: str = field(default=str(DEFAULT_CONFIG), metadata={"help": "TOML file of hyperparameters"})
+    config: str = field(default=str(DEFAULT_CONFIG), metadata={
+        "help": "TOML file of hyperparameters (default: configs/ppo.toml, or configs/ppo_paper.toml when "
+                "--preset names only actuators nearest the paper's)"})
     total_timesteps: int | None = field(default=None, metadata={"help": "env steps to train (config: train.total_timesteps)"})
     seed: int = field(default=0, metadata={"help": "seed of the envs, the network init and PPO's sampling"})
     n_envs: int | None = field(default=None, metadata={"help": "parallel sims (config: env.n_envs)"})
@@ -72,8 +75,27 @@ def parse_args(argv: list[str] | None = None) -> Args:
             p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default, help=f.metadata["help"])
         else:
             typ = int if "int" in str(f.type) else str
-            p.add_argument(flag, type=typ, default=f.default, help=f.metadata["help"])
-    return Args(**vars(p.parse_args(argv)))
+            p.add_argument(flag, type=typ, default=None if f.name == "config" else f.default, help=f.metadata["help"])
+    args = Args(**vars(p.parse_args(argv)))
+    if args.config is None:
+        args.config = str(default_config(args.preset))
+    return args
+
+
+def default_config(preset: str | None) -> Path:
+    """The config a run takes without ``--config``: ``configs/ppo_paper.toml`` when every preset of
+    ``--preset`` has an actuator nearest the paper's (``presets.nearest_builtin``; the exploration
+    and the hold's shaping there are tuned for its 0.015 s lag, docs/training.md round 7), else
+    ``configs/ppo.toml``.  A preset that does not load leaves the default, for ``check`` to report."""
+    from mrb_gym.presets import nearest_builtin
+
+    names = [x.strip() for x in (preset or "").split(",") if x.strip()]
+    try:
+        if names and all(nearest_builtin(n) == "paper" for n in names):
+            return PAPER_CONFIG
+    except (ValueError, OSError):
+        pass
+    return DEFAULT_CONFIG
 
 
 _SECTIONS = {"env", "reward", "ppo", "policy", "normalize", "bc", "train"}

@@ -291,6 +291,22 @@ def test_a_run_refuses_a_model_it_cannot_go_on_from(run_dir, tmp_path, smoke):
             check(config=str(cfg))
 
 
+def test_the_paper_actuator_gets_its_own_config_unless_one_is_named(tmp_path):
+    """--preset paper without --config trains with configs/ppo_paper.toml (the exploration and hold
+    shaping tuned for its 0.015 s actuator), as does a parameter file with the paper's lags; the rig,
+    a mix of both, or an explicit --config keep what they name."""
+    from mrb_gym import presets
+
+    paper_like = tmp_path / "fast.json"
+    presets.get_params("paper").replace(inertia=0.9).save(paper_like)
+    for argv, want in ((["--preset", "paper"], "ppo_paper.toml"), (["--preset", str(paper_like)], "ppo_paper.toml"),
+                       ([], "ppo.toml"), (["--preset", "rig"], "ppo.toml"), (["--preset", "paper,rig"], "ppo.toml"),
+                       (["--preset", "paper", "--config", str(train.DEFAULT_CONFIG)], "ppo.toml")):
+        assert train.parse_args(argv).config.endswith("/" + want), argv
+    cfg = train.resolve_config(train.parse_args(["--preset", "paper"]))
+    assert cfg["ppo"]["use_sde"] is False and cfg["env"]["preset"] == "paper"
+
+
 def test_learning_rate_schedule():
     f = train.schedule("lin_3e-4")
     assert f(1.0) == pytest.approx(3e-4) and f(0.5) == pytest.approx(1.5e-4) and train.schedule(1e-3) == 1e-3
