@@ -61,9 +61,9 @@ class Evaluation:
     def summary(self) -> list[dict]:
         """Per policy: mean and worst case of each metric over the suite."""
         out = []
+        target = {sc.name: sc.final_target for sc in self.scenarios}
         for pol in self.policies:
             rows = [r["metrics"] for r in self.results if r["policy"] == pol]
-            target = {sc.name: sc.final_target for sc in self.scenarios}
             dips = [metrics.dip(r["metrics"], target[r["scenario"]]) for r in self.results if r["policy"] == pol]
             out.append({"policy": pol, **metrics.suite_summary(rows), "gain_share": self.gain.get(pol),
                         "worst_dip": max(dips, default=None),

@@ -747,7 +747,7 @@ def train(args: Args, on_eval=None) -> Path:
                                    activation_fn=act, log_std_init=float(pol["log_std_init"])),
                 **pc)
     n_envs = int(cfg["env"]["n_envs"])
-    if init_model_path(cfg) is not None:
+    if init is not None:
         # go on from a trained model: its actor, critic, exploration std and statistics (the
         # return statistics too, so the critic's targets keep their scale)
         src = load_init(cfg, env.venv.scaling)
@@ -833,11 +833,11 @@ def check(args: Args) -> None:
     RewardConfig(**cfg["reward"])
     if warm_start_teacher(cfg):
         make_teacher(warm_start_teacher(cfg), cfg["bc"], 8.0, train_presets(cfg))
-    if init_model_path(cfg) is not None:
+    init = init_model_path(cfg)
+    if init is not None:
         load_init(cfg, make_env(cfg, args.seed).venv.scaling)  # the sims are cheap to build; the check needs their box
     run_dir = run_dir_for(args, cfg)
     check_inside(run_dir, args.out, f"--run-name {run_dir.name if args.run_name is None else args.run_name!r}")
-    init = init_model_path(cfg)
     if init is not None and init.resolve().is_relative_to(run_dir.resolve()):
         raise ValueError(f"train.init_from ({init}) lies in this run's own directory {run_dir}, which the run "
                          "starts by emptying; choose another --run-name")

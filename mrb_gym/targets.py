@@ -13,7 +13,7 @@ from functools import lru_cache
 import numpy as np
 
 from .bounds import time_optimal
-from .metrics import charged_iae, gain_share, trace_metrics
+from .metrics import charged_iae, dip, gain_share, trace_metrics
 from .rollout import run_suite
 from .scenarios import PAPER_TESTS
 
@@ -96,7 +96,7 @@ def paper_test_rows(policy, preset: str) -> list[TestRow]:
         m = trace_metrics(tr)
         ts = m["t_settle"]
         ratio = ts / t_bound if (ts is not None and t_bound) else float("inf")
-        under = (m["excursion_below"] or 0.0) / sc.final_target if m["t_reach"] is not None else float("inf")
+        under = dip(m, sc.final_target) if m["t_reach"] is not None else float("inf")
         rows.append(TestRow(preset, name, charged_iae(tr, sc.duration), i_pid, i_tuned, ts, t_bound, ratio,
                             under, i_bound, bool(tr.terminated)))
     return rows

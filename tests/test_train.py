@@ -61,7 +61,7 @@ def test_validation_suite_scores_the_policy_and_can_pick_the_shipped_one(tmp_pat
     the training distribution (suite train.validation_seed) against the paper PID and the bound;
     with select_on = "validation" the shipped file is the evaluation with the highest gain share."""
     from mrb_gym.bounds import time_optimal
-    from mrb_gym.metrics import trace_metrics
+    from mrb_gym.metrics import dip, trace_metrics
     from mrb_gym.rollout import run_suite
     from mrb_gym.scenarios import resolve_suite
     from mrb_gym.targets import suite_gain_shares
@@ -86,9 +86,9 @@ def test_validation_suite_scores_the_policy_and_can_pick_the_shipped_one(tmp_pat
     share = suite_gain_shares({"p": {s.name: t.charged_iae for s, t in zip(scs, trs)}}, scs, "rig",
                               {s.name: time_optimal(s, "rig") for s in scs}, seed=train.VALIDATION_SEED)["p"]
     assert share == pytest.approx(summary["best_val_share"], rel=1e-9)
-    dip = max((trace_metrics(t)["excursion_below"] or 0.0) / s.final_target for s, t in zip(scs, trs))
+    worst = max(dip(trace_metrics(t), s.final_target) for s, t in zip(scs, trs))
     best = [e for e in evals if e["val_share"] == summary["best_val_share"]][0]
-    assert dip == pytest.approx(best["val_worst_dip"], rel=1e-9)
+    assert worst == pytest.approx(best["val_worst_dip"], rel=1e-9)
 
 
 def test_the_runs_pid_reference_is_evaluate_pys(run_dir):
