@@ -51,6 +51,31 @@ class NoABS(RoadController):
         return np.full(len(o2), self.i_max)
 
 
+class CurrentSchedule(RoadController):
+    """An open-loop current schedule per row: ``currents[j, k]`` A in period k of row j's stop, the last
+    column held after it.  Blind to what it sees; the probe of ``benchmarks/road_oracle.py``'s search
+    for stops shorter than full current, not a brake controller."""
+
+    name = who = "schedule"
+
+    def __init__(self, currents) -> None:
+        c = np.asarray(currents, dtype=float)
+        if c.ndim != 2 or c.shape[1] == 0 or not np.all(np.isfinite(c)) or np.any(c < 0):
+            raise ValueError(f"CurrentSchedule: currents must be a finite, non-negative (rows, periods) array, "
+                             f"got shape {c.shape}")
+        self.currents = c
+
+    def memory(self) -> dict[str, float]:
+        return {"_k": 0.0}
+
+    def act(self, o2: NDArray, episode_start: NDArray | None) -> NDArray:
+        if len(o2) != len(self.currents):
+            raise ValueError(f"CurrentSchedule: {len(self.currents)} schedules for {len(o2)} observation rows")
+        k = np.minimum(self._k.astype(int), self.currents.shape[1] - 1)
+        self._k = self._k + 1.0
+        return self.currents[np.arange(len(o2)), k]
+
+
 APPLY, HOLD, RELEASE, HOLD_LOW, REAPPLY = range(5)
 
 #: ABSRule parameters per road preset, from ``scripts/tune_road_abs.py --preset NAME`` (a (1+1)

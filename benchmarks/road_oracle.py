@@ -16,6 +16,13 @@ not told the surface, stops shorter on most stops).
 Prints per scenario: bound, best classical stop, the oracle's stop and its share of the gap, then
 the oracle's summary in the same terms as ``benchmarks/road_targets.py``.
 
+Then the search behind ``road_eval.full_current_optimum``: per stop, at full current, the tyre's
+highest slip over the peak slip of the surface under it, and the shortest stop of a few hundred
+open-loop current schedules (full current with one window of 0, 50 % or 90 % current, 0.05-0.5 s
+long, anywhere in the stop; and 200 random schedules of 0.1 s steps) against full current's.  On
+the stops where the slip stays below the peak no schedule stops shorter, so full current is the
+optimum there and ``road_eval.gap_share_ceiling`` counts those stops at a share of at most 0.
+
 Then, for each surface change of the suite, the lock-up that holding slip-pi's slip into the change
 costs at least: slip-pi up to the change, then 0 A from the first period whose observation shows the
 new surface (one period after the tyre crosses: no controller that is not told reacts sooner, and
@@ -30,9 +37,10 @@ import sys
 
 import numpy as np
 
-from baselines.abs import SlipPI
+from baselines.abs import CurrentSchedule, NoABS, SlipPI
 from mrb_gym import road_bound, road_eval
 from mrb_gym.envs.road import signals_from_observation
+from mrb_gym.plant.road import surface
 from mrb_gym.road_presets import get_road_preset, road_suite
 
 SLIP_GRID = (0.03, 0.05, 0.07, 0.09, 0.11, 0.13, 0.15, 0.17, 0.2, 0.23, 0.26, 0.3, 0.35, 0.4, 0.45, 0.5, 0.6, 0.7)
@@ -81,6 +89,38 @@ def run(preset: str, seed: int) -> tuple[road_eval.RoadEvaluation, dict[str, flo
         m = road_eval.road_metrics(tr, road_bound.brake_bound(sc, p), road_bound.ideal_stop(sc, p), sc.v0, p.dt)
         ev.results.append({"policy": SurfaceToldSlipPI.name, "scenario": sc.name, "metrics": m})
     return ev, best
+
+
+def schedule_search(preset: str, seed: int = 0, n_random: int = 200) -> list[tuple[str, float, float, int, int]]:
+    """Per stop of the suite: (name, highest tyre slip / peak slip at full current, shortest schedule stop
+    minus full current's (m), schedules shorter, schedules run); only schedules that cut the current
+    before full current's stop count."""
+    p = get_road_preset(preset)
+    scs, i_max = road_suite(p), p.brake.i_max
+    fulls = road_eval.run_batch(NoABS(i_max), scs, p, noise=False)
+    rng = np.random.default_rng(seed)
+    out = []
+    for sc, full in zip(scs, fulls):
+        peak = np.array([surface(s).peak()[0] for s in full.surface])
+        n = len(full.t)
+        k = n + 20  # a few periods past full current's stop: a schedule that stops later still ends on i_max
+        rows = []
+        for width in (5, 20, 50):  # periods
+            for level in (0.0, 0.5, 0.9):
+                for k0 in range(0, n, 10):
+                    c = np.full(k, i_max)
+                    c[k0:k0 + width] = level * i_max
+                    rows.append(c)
+        steps = (k + 9) // 10
+        for _ in range(n_random):
+            knots = np.where(rng.random(steps) < 0.7, i_max, rng.uniform(0.0, i_max, steps))
+            rows.append(np.repeat(knots, 10)[:k])
+        rows = [c for c in rows if np.any(c[:n] < i_max)]
+        trs = road_eval.run_batch(CurrentSchedule(np.array(rows)), [sc] * len(rows), p, noise=False)
+        dd = np.array([t.stop_distance for t in trs]) - full.stop_distance
+        out.append((sc.name, float(np.max(full.tyre_slip / peak)), float(np.nanmin(dd)), int(np.sum(dd < -1e-9)),
+                    len(rows)))
+    return out
 
 
 def release_lock(preset: str, sc, delay: int, seed: int = 0) -> float:
@@ -137,6 +177,13 @@ def main(argv: list[str] | None = None) -> int:
     locks = [r["metrics"]["longest_lock"] for r in ev.results if r["policy"] == name]
     print(f"{name}: mean stop/bound {np.mean(ratios):.4f}, worst {np.max(ratios):.3f}, longest lock {max(locks):.2f} s, "
           f"gap share (mean) {road_eval.gap_share(ev)[name]:+.3f}, of sums {road_eval.gap_share_total(ev)[name]:+.3f}")
+    optimum = {sc.name: ev.bounds[sc.name]["optimum_distance"] for sc in ev.scenarios}
+    print(f"\nfull current against open-loop schedules (noise-free):\n{'scenario':24s} {'slip/peak':>9s} "
+          f"{'shortest - full m':>17s} {'shorter':>7s} {'of':>5s}  optimum")
+    for name, ratio, dmin, shorter, n in schedule_search(ev.preset, a.seed):
+        print(f"{name:24s} {ratio:9.3f} {dmin:+17.4f} {shorter:7d} {n:5d}  "
+              f"{'full current' if optimum[name] is not None else '—'}")
+    print(f"gap share ceiling {road_eval.gap_share_ceiling(ev):.3f} (no controller above it)\n")
     for sc in ev.scenarios:
         if sc.changes:
             blind, told = release_lock(ev.preset, sc, 1, a.seed), release_lock(ev.preset, sc, 0, a.seed)

@@ -8,7 +8,9 @@ Targets (each printed as met / not met with its figure):
   * no lock-up longer than 0.1 s
   * never more than 2 % longer than the best of abs-rule and slip-pi on any scenario
   * gap share >= 0.5: mean over the suite of (d_classical - d)/(d_classical - d_bound), d_classical the
-    best of all classical baselines (no-abs, abs-rule, slip-pi, abs-pid)
+    best of all classical baselines (no-abs, abs-rule, slip-pi, abs-pid); printed beside it, the ceiling
+    no controller can pass (``road_eval.gap_share_ceiling``: 0 on the stops where full current is the
+    optimum), and "out of reach" where that ceiling is below 0.5
 """
 from __future__ import annotations
 
@@ -53,8 +55,12 @@ def main(argv: list[str] | None = None) -> int:
               + ", ".join(f"{k} {v:+.3f}" for k, v in share.items()))
         print("  gap share of summed distances: "
               + ", ".join(f"{k} {v:+.3f}" for k, v in road_eval.gap_share_total(ev).items()))
+        ceiling = road_eval.gap_share_ceiling(ev)
         for name, fig, ok in targets(ev, pol):
-            print(f"  {name:46s} {fig:8.3f}  {'met' if ok else 'NOT met'}")
+            note = ""
+            if name.startswith("gap share"):
+                note = f"  (ceiling {ceiling:.3f}{': out of reach' if ceiling < 0.5 else ''})"
+            print(f"  {name:46s} {fig:8.3f}  {'met' if ok else 'NOT met'}{note}")
         ratios = {p: np.mean([r["metrics"]["distance_ratio"] for r in ev.results if r["policy"] == p])
                   for p in ev.policies}
         print("  mean stop / bound: " + ", ".join(f"{k} {v:.4f}" for k, v in ratios.items()))

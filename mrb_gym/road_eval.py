@@ -1,7 +1,7 @@
 """Road evaluation: roll policies over the road suite (one batch per policy), metrics, bounds, plots.
 
 ``evaluate.py --suite road`` calls :func:`main`; the library entry points are :func:`run_suite`,
-:func:`road_metrics` and :func:`gap_share`.
+:func:`road_metrics`, :func:`gap_share` and :func:`full_current_optimum` (with :func:`gap_share_ceiling`).
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from . import road_bound
 from .envs.core import check_action
 from .envs.road import RoadReward, RoadSim
 from .metrics import COIL_RESISTANCE
-from .plant.road import SURFACES
+from .plant.road import SURFACES, surface
 from .road_presets import RoadPreset, RoadScenario, get_road_preset, road_stops, road_suite
 
 #: The classical baselines whose best sets the gap a policy is measured against.
@@ -145,7 +145,48 @@ class RoadEvaluation:
     def to_json(self) -> dict:
         return {"preset": self.preset, "suite": "road", "units": UNITS, "results": self.results,
                 "bounds": [{"scenario": k, **v} for k, v in self.bounds.items()], "gap_share": gap_share(self),
-                "gap_share_total": gap_share_total(self)}
+                "gap_share_total": gap_share_total(self), "gap_share_ceiling": gap_share_ceiling(self)}
+
+
+def full_current_optimum(scenarios: Sequence[RoadScenario], preset: "str | RoadPreset" = "vehicle"
+                         ) -> dict[str, float | None]:
+    """Per stop: the shortest stop any controller can make (m) where that is full current from the first
+    period; None on the other stops.
+
+    Full current is the optimum where, at full current, the tyre's slip never passes the peak λ* of the
+    surface under it (λ* = 1 on ice, whose μ never falls): μ(λ) rises up to λ*, so there more brake
+    torque at any time means more tyre force, and no lower current, at any time, stops shorter.  For
+    the model without the tyre's relaxation that is a comparison theorem (below the peak the
+    wheel–vehicle pair is a cooperative system: dv/dt rises with ω, dω/dt with v); with the relaxation
+    and the actuator chain it is checked numerically (``benchmarks/road_oracle.py``: no windowed or
+    random current schedule stops shorter; ``tests/test_road.py``).  One noise-free full-current batch
+    (it is open loop: the sensors do not matter)."""
+    from .policy import make_policy
+
+    p = get_road_preset(preset)
+    _, full = make_policy("no-abs", p, dt=p.dt)
+    out: dict[str, float | None] = {}
+    for sc, tr in zip(scenarios, run_batch(full, scenarios, p, noise=False)):
+        peak = np.array([surface(s).peak()[0] for s in tr.surface])
+        below = bool(np.all(tr.tyre_slip <= peak * (1.0 + 1e-9)))
+        out[sc.name] = tr.stop_distance if below and math.isfinite(tr.stop_distance) else None
+    return out
+
+
+def gap_share_ceiling(ev: RoadEvaluation, classical: Sequence[str] = CLASSICAL) -> float | None:
+    """The highest mean gap share (``gap_share``) any controller can reach on ``ev``'s suite: on a stop
+    whose optimum is full current (``full_current_optimum``; ``no-abs`` among the classical baselines
+    makes it 0 there) the optimum's share, at most 1 (the bound) on the others.  None without classical
+    baselines."""
+    cl = [c for c in classical if c in ev.policies]
+    if not cl:
+        return None
+    shares = []
+    for sc in ev.scenarios:
+        best, opt = min(ev.distance(c, sc.name) for c in cl), ev.bounds[sc.name]["optimum_distance"]
+        gap = best - ev.bounds[sc.name]["bound_distance"]
+        shares.append(1.0 if opt is None else ((best - opt) / gap if gap > 1e-9 else 0.0))
+    return float(np.mean(shares))
 
 
 def gap_share(ev: RoadEvaluation, classical: Sequence[str] = CLASSICAL) -> dict[str, float | None]:
@@ -197,10 +238,11 @@ def run_suite(policy_specs: Sequence[str] | None = None, preset: str = "vehicle"
             continue
         pols.setdefault(label, pol)
     ev = RoadEvaluation(p.name, scs, list(pols))
+    optimum = full_current_optimum(scs, p)
     for sc in scs:
         b, i = road_bound.brake_bound(sc, p), road_bound.ideal_stop(sc, p)
         ev.bounds[sc.name] = {"bound_distance": b.distance, "ideal_distance": i.distance, "ideal_time": i.time,
-                              "_b": b, "_i": i}
+                              "optimum_distance": optimum[sc.name], "_b": b, "_i": i}
     for label, pol in pols.items():
         if progress:
             print(f"road: {label} ...", file=sys.stderr)
@@ -238,6 +280,11 @@ def format_tables(ev: RoadEvaluation) -> str:
         out.append(f"{pol[:12]:12s} {np.mean(ratios):12.4f} {np.max(ratios):13.4f} "
                    f"{max(m['longest_lock'] for m in rows):10.2f} {'—' if s is None else format(s, '9.3f'):>9s} "
                    f"{'—' if total.get(pol) is None else format(total[pol], '8.3f'):>8s}")
+    ceiling = gap_share_ceiling(ev)
+    if ceiling is not None:
+        n_opt = sum(ev.bounds[sc.name]["optimum_distance"] is not None for sc in ev.scenarios)
+        out.append(f"gap share ceiling {ceiling:.3f}: on {n_opt} of {len(ev.scenarios)} stops full current is the "
+                   "optimum (the tyre never passes its peak slip), so no controller stops shorter than no-abs there")
     return "\n".join(out)
 
 

@@ -261,6 +261,43 @@ def test_the_bound_holds_the_brake_to_its_torque_after_an_icy_start(suites):
     assert road_bound.brake_bound(scv, pv).distance < 1.001 * road_bound.ideal_stop(scv, pv).distance
 
 
+def test_full_current_is_the_optimum_where_the_tyre_never_passes_its_peak(suites):
+    """Where full current never takes the tyre past its peak slip (the rig brake on the four
+    high-friction surfaces; ice, whose μ never falls, on both presets), no controller stops shorter
+    than full current and no windowed cut of the current does either; on snow, where the rig brake
+    locks the wheel past the peak, cuts do stop shorter.  So the rig's gap share cannot reach 0.5."""
+    from baselines.abs import CurrentSchedule
+
+    optimal = {name: {sc.name for sc in ev.scenarios if ev.bounds[sc.name]["optimum_distance"] is not None}
+               for name, ev in suites.items()}
+    assert optimal["rig"] == {f"{s}-4" for s in ("dry-asphalt", "wet-asphalt", "dry-cobblestone", "wet-cobblestone",
+                                                 "ice")} | {"dry-asphalt>ice-4"}
+    assert optimal["vehicle"] == {"ice-8"}
+    for name, ev in suites.items():
+        for r in ev.results:
+            opt = ev.bounds[r["scenario"]]["optimum_distance"]
+            if opt is not None:
+                assert r["metrics"]["stop_distance"] >= opt - 1e-9, (name, r["policy"], r["scenario"])
+    assert road_eval.gap_share_ceiling(suites["rig"]) == pytest.approx(3 / 9)  # 6 of the 9 stops: share <= 0
+    p = get_road_preset("rig")
+    for name, expect_shorter in (("dry-asphalt-4", False), ("ice-4", False), ("snow-4", True)):
+        sc = next(s for s in suites["rig"].scenarios if s.name == name)
+        full = suites["rig"].traces[("no-abs", name)]
+        n = len(full.t)
+        rows = []
+        for level in (0.0, 0.5):
+            for k0 in range(0, n, 5):
+                c = np.full(n + 10, p.brake.i_max)
+                c[k0:k0 + 10] = level * p.brake.i_max
+                rows.append(c)
+        trs = road_eval.run_batch(CurrentSchedule(np.array(rows)), [sc] * len(rows), p, noise=False)
+        dd = np.array([t.stop_distance for t in trs]) - full.stop_distance
+        assert np.all(np.isfinite(dd))
+        assert (dd.min() < -0.05) == expect_shorter, (name, dd.min())
+        if not expect_shorter:
+            assert dd.min() >= -1e-9 and dd.max() > 0.01, name
+
+
 def test_slip_pi_is_designed_with_the_stated_margin():
     import control
 
