@@ -28,7 +28,11 @@ costs at least: slip-pi up to the change, then 0 A from the first period whose o
 new surface (one period after the tyre crosses: no controller that is not told reacts sooner, and
 0 A is the fastest release the actuator has) until the lock-up ends.  Beside it the same release one
 period earlier (at the crossing itself: a controller told where the surface changes).  A controller
-that brakes below the first surface's peak near the change can lock for less.
+that brakes below the first surface's peak near the change can lock for less; the last table prices
+that (``soft_start``): noise-free open-loop schedules that hold a lower current for the first
+0.2-0.4 s of the stop and then a steady one, each stop's lock-up at the suite's change with the
+same blind release, against the same schedule's stop on the first surface alone (the controller
+cannot tell the two apart before the change).
 """
 from __future__ import annotations
 
@@ -152,6 +156,38 @@ def release_lock(preset: str, sc, delay: int, seed: int = 0) -> float:
     return run * p.dt
 
 
+def _longest_lock(tr, p) -> float:
+    """s, the longest run of ω r < 5 % of v while v > v_stop (``road_eval.road_metrics``'s rule)."""
+    locked = (tr.wheel < 0.05 * tr.v) & (tr.v > p.v_stop)
+    best = run = 0
+    for lk in locked:
+        run = run + 1 if lk else 0
+        best = max(best, run)
+    return best * p.dt
+
+
+def soft_start(preset: str, sc, steady=(5.0, 5.25, 5.5), soft=(3.0, 4.0, 4.5, 5.0), hold=(0.2, 0.3, 0.4)):
+    """For the change ``sc``: [(steady A, soft A, soft for s, stop on the first surface alone m, lock-up at
+    the change s)] of open-loop schedules (``soft`` A for ``hold`` s, then ``steady`` A), noise-free, the
+    release to 0 A at the first period that shows the new surface, sorted by the stop."""
+    from mrb_gym.road_presets import RoadScenario
+
+    p = get_road_preset(preset)
+    alone = RoadScenario(f"{sc.surfaces[0]}-{sc.v0:g}", sc.v0, sc.surfaces[:1])
+    pars = [(a, a, 0.0) for a in steady] + [(a, b, t) for a in steady for b in soft if b < a for t in hold]
+    rows = np.full((len(pars), int(60.0 / p.dt)), 0.0)
+    for j, (a, b, t) in enumerate(pars):
+        rows[j] = a
+        rows[j, :int(round(t / p.dt))] = b
+    d = [t.stop_distance for t in road_eval.run_batch(CurrentSchedule(rows), [alone] * len(pars), p, noise=False)]
+    rel = rows.copy()
+    for j, tr in enumerate(road_eval.run_batch(CurrentSchedule(rows), [sc] * len(pars), p, noise=False)):
+        k = int(np.argmax(tr.x >= sc.changes[0]))  # the period whose step crosses the change
+        rel[j, k + 2:] = 0.0  # period k + 1 starts on the new surface; k + 2 is the first that shows it
+    locks = [_longest_lock(t, p) for t in road_eval.run_batch(CurrentSchedule(rel), [sc] * len(pars), p, noise=False)]
+    return sorted(((a, b, t, di, lk) for (a, b, t), di, lk in zip(pars, d, locks)), key=lambda r: r[3])
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="road_oracle.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", default="vehicle")
@@ -189,6 +225,16 @@ def main(argv: list[str] | None = None) -> int:
             blind, told = release_lock(ev.preset, sc, 1, a.seed), release_lock(ev.preset, sc, 0, a.seed)
             print(f"{sc.name}: lock-up after the change, slip-pi released at the first period that shows it "
                   f"{blind:.2f} s (released at the crossing: {told:.2f} s)")
+    for sc in ev.scenarios:
+        if sc.changes and sc.surfaces == ("dry-asphalt", "ice"):
+            rows = soft_start(ev.preset, sc)
+            best = min(ev.distance(c, f"dry-asphalt-{sc.v0:g}") for c in ("abs-rule", "slip-pi"))
+            print(f"\n{sc.name}: soft starts (open loop, noise-free), the stop on dry asphalt alone against the "
+                  f"better of abs-rule and slip-pi ({best:.2f} m), and the lock-up at the change")
+            print(f"{'steady A':>8s} {'soft A':>6s} {'for s':>5s} {'dry m':>7s} {'vs best':>7s} {'d/bound':>7s} {'lock s':>6s}")
+            bound = ev.bounds[f"dry-asphalt-{sc.v0:g}"]["bound_distance"]
+            for a, b, t, d, lk in rows:
+                print(f"{a:8.2f} {b:6.2f} {t:5.1f} {d:7.3f} {d / best - 1:+7.1%} {d / bound:7.3f} {lk:6.2f}")
     return 0
 
 
