@@ -508,7 +508,7 @@ def test_the_paper_config_is_the_default_but_for_its_marked_values(tmp_path):
     changed = {(sec, k) for sec in rig for k in rig[sec] if paper[sec].get(k) != rig[sec][k]}
     marked = {(sec, line.split("=")[0].strip()) for sec, line in _lines_by_section(paper_file) if "# PAPER" in line}
     assert changed == marked == {("env", "preset"), ("reward", "shaping_hold"), ("ppo", "use_sde"),
-                                 ("policy", "log_std_init"), ("train", "total_timesteps")}
+                                 ("policy", "log_std_init"), ("train", "total_timesteps"), ("train", "eval_freq")}
     assert set(paper) == set(rig) and all(set(paper[s]) == set(rig[s]) for s in rig)
     assert paper["env"]["preset"] == "paper" and paper["ppo"]["use_sde"] is False
 
