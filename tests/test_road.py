@@ -298,6 +298,26 @@ def test_full_current_is_the_optimum_where_the_tyre_never_passes_its_peak(suites
             assert dd.min() >= -1e-9 and dd.max() > 0.01, name
 
 
+def test_the_schedule_search_never_returns_a_longer_stop_than_its_seeds_and_its_schedule_stops_there():
+    """benchmarks/road_schedule_oracle.py: the search keeps the best so far, so a few generations on
+    snow (rig) already beat full current and slip-pi without noise, and its schedule, rolled out
+    again, stops where it says; it never goes below the bound (nothing does)."""
+    from _scripts import load_script
+
+    from baselines.abs import CurrentSchedule
+
+    bench = load_script("benchmarks/road_schedule_oracle.py")
+    p = get_road_preset("rig")
+    sc = road_scenario("snow-4", p)
+    seeds = bench.seeds_for(sc, p, make_policy("slip-pi", p, dt=p.dt)[1])
+    d_seeds = [road_eval.run_batch(CurrentSchedule(s[None]), [sc], p, noise=False)[0].stop_distance for s in seeds]
+    d, sched = bench.search(sc, p, seeds, generations=4, population=32, elite=6)
+    assert d <= min(d_seeds) and d < 0.97 * d_seeds[0]  # below full current: snow locks the rig's wheel
+    again = road_eval.run_batch(CurrentSchedule(sched[None]), [sc], p, noise=False)[0].stop_distance
+    assert again == pytest.approx(d, rel=1e-9)
+    assert d >= road_bound.brake_bound(sc, p).distance
+
+
 def test_slip_pi_is_designed_with_the_stated_margin():
     import control
 
