@@ -43,15 +43,20 @@ def _distance(trs) -> np.ndarray:
     return np.where(np.isfinite(d), d, np.inf)
 
 
+SEEDS = ("full current", "slip-pi", "policy")  # what seeds_for returns, in order
+
+
 def search(sc, p, seeds: list[np.ndarray], generations: int = 60, population: int = 256, elite: int = 25,
-           seed: int = 0) -> tuple[float, np.ndarray]:
-    """(m, A per period): the shortest noise-free stop found on ``sc`` and its schedule, by a
-    cross-entropy search over steps of ``KNOT`` periods started at the best of ``seeds``."""
+           seed: int = 0) -> tuple[float, np.ndarray, int, float]:
+    """(m, A per period, index, m): the shortest noise-free stop found on ``sc`` and its schedule, by a
+    cross-entropy search over steps of ``KNOT`` periods, and the seed it started from with that
+    seed's own noise-free stop (the search's gain is the difference)."""
     i_max = p.brake.i_max
     n = max(len(s) for s in seeds) + 50
     pad = [np.concatenate([s, np.full(n - len(s), s[-1])]) for s in seeds]
     d0 = _distance(road_eval.run_batch(CurrentSchedule(np.array(pad)), [sc] * len(pad), p, noise=False))
-    start = pad[int(np.argmin(d0))]
+    first = int(np.argmin(d0))
+    start = pad[first]
     steps = (n + KNOT - 1) // KNOT
     mu = np.array([start[k * KNOT:(k + 1) * KNOT].mean() for k in range(steps)])
     sig = np.full(steps, 0.075 * i_max)
@@ -68,7 +73,7 @@ def search(sc, p, seeds: list[np.ndarray], generations: int = 60, population: in
             best = np.repeat(best_x, KNOT)[:n]
         mu = x[top].mean(axis=0)
         sig = np.maximum(0.7 * sig + 0.3 * x[top].std(axis=0), 0.006 * i_max)
-    return best_d, best
+    return best_d, best, first, float(d0[first])
 
 
 def seeds_for(sc, p, policy) -> list[np.ndarray]:
@@ -99,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     pol = ev.policies[-1]
     print(f"preset {ev.preset}: open-loop oracle (noise-free, told the stop) against {pol} (sensor noise, seed {a.seed})")
     print(f"{'scenario':24s} {'bound m':>8s} {'classical m':>20s} {'policy m':>9s} {'oracle m':>9s} "
-          f"{'pol/bnd':>7s} {'orc/bnd':>7s} {'pol share':>9s} {'orc share':>9s} {'orc lock s':>10s} {'s':>4s}")
+          f"{'pol/bnd':>7s} {'orc/bnd':>7s} {'pol share':>9s} {'orc share':>9s} {'orc lock s':>10s} "
+          f"{'started from (noise-free m)':>28s} {'s':>4s}")
     ratios, shares, pol_shares = [], [], []
     for sc in ev.scenarios:
         t0 = time.time()
@@ -110,8 +116,11 @@ def main(argv: list[str] | None = None) -> int:
         if opt is not None:
             d_o, lock = opt, next(r["metrics"]["longest_lock"] for r in ev.results
                                   if r["policy"] == "no-abs" and r["scenario"] == sc.name)
+            origin = "full current (optimal)"
         else:
-            d_o, sched = search(sc, p, seeds_for(sc, p, policy), generations=a.generations, seed=a.seed)
+            d_o, sched, first, d_first = search(sc, p, seeds_for(sc, p, policy), generations=a.generations,
+                                                seed=a.seed)
+            origin = f"{SEEDS[first]} ({d_first:.2f})"
             tr = road_eval.run_batch(CurrentSchedule(sched[None]), [sc], p, noise=False)[0]
             m = road_eval.road_metrics(tr, road_bound.brake_bound(sc, p), road_bound.ideal_stop(sc, p),
                                        sc.v0, p.dt)
@@ -122,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         shares.append(s_o)
         pol_shares.append(s_p)
         print(f"{sc.name:24s} {bound:8.2f} {d_c:10.2f} ({who:7s}) {d_p:9.2f} {d_o:9.2f} {d_p / bound:7.3f} "
-              f"{d_o / bound:7.3f} {s_p:+9.2f} {s_o:+9.2f} {lock:10.2f} {time.time() - t0:4.0f}", flush=True)
+              f"{d_o / bound:7.3f} {s_p:+9.2f} {s_o:+9.2f} {lock:10.2f} {origin:>28s} {time.time() - t0:4.0f}", flush=True)
     print(f"oracle: mean stop/bound {np.mean(ratios):.4f}, worst {np.max(ratios):.3f}, gap share (mean) "
           f"{np.mean(shares):+.3f}; {pol}: gap share (mean) {np.mean(pol_shares):+.3f}; "
           f"gap share ceiling {road_eval.gap_share_ceiling(ev):.3f}")

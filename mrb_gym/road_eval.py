@@ -156,9 +156,9 @@ def full_current_optimum(scenarios: Sequence[RoadScenario], preset: "str | RoadP
     Full current is the optimum where, at full current, the tyre's slip never passes the peak λ* of the
     surface under it (λ* = 1 on ice, whose μ never falls): μ(λ) rises up to λ*, so there more brake
     torque at any time means more tyre force, and no lower current, at any time, stops shorter.  For
-    the model without the tyre's relaxation that is a comparison theorem (below the peak the
-    wheel–vehicle pair is a cooperative system: dv/dt rises with ω, dω/dt with v); with the relaxation
-    and the actuator chain it is checked numerically (``benchmarks/road_oracle.py``: no windowed or
+    the model without the tyre's relaxation and the brake's thermal derating that is a comparison
+    theorem (below the peak the wheel–vehicle pair is a cooperative system: dv/dt rises with ω, dω/dt
+    with v; the lags pass more current on as more torque); with both it is checked numerically (``benchmarks/road_oracle.py``: no windowed or
     random current schedule stops shorter; ``tests/test_road.py``).  One noise-free full-current batch
     (it is open loop: the sensors do not matter)."""
     from .policy import make_policy

@@ -311,7 +311,8 @@ def test_the_schedule_search_never_returns_a_longer_stop_than_its_seeds_and_its_
     sc = road_scenario("snow-4", p)
     seeds = bench.seeds_for(sc, p, make_policy("slip-pi", p, dt=p.dt)[1])
     d_seeds = [road_eval.run_batch(CurrentSchedule(s[None]), [sc], p, noise=False)[0].stop_distance for s in seeds]
-    d, sched = bench.search(sc, p, seeds, generations=4, population=32, elite=6)
+    d, sched, first, d_first = bench.search(sc, p, seeds, generations=4, population=32, elite=6)
+    assert d_first == pytest.approx(min(d_seeds), rel=1e-9) and d <= d_first
     assert d <= min(d_seeds) and d < 0.97 * d_seeds[0]  # below full current: snow locks the rig's wheel
     again = road_eval.run_batch(CurrentSchedule(sched[None]), [sc], p, noise=False)[0].stop_distance
     assert again == pytest.approx(d, rel=1e-9)
