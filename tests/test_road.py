@@ -557,7 +557,13 @@ def test_evaluate_suite_road_writes_json_and_bad_preset_is_one_line(tmp_path, ca
     d = json.loads(out.read_text())
     assert d["suite"] == "road" and d["preset"] == "rig"
     assert len(d["results"]) == 2 * 21 and set(d["gap_share"]) == {"no-abs", "slip-pi"}
-    assert "gap share" in capsys.readouterr().out
+    assert d["gap_share_ceiling"] == pytest.approx(5 / 21)  # the rig: full current optimal on 16 of 21 stops
+    opt = {b["scenario"]: b["optimum_distance"] for b in d["bounds"]}
+    assert opt["snow-7"] is None and opt["dry-asphalt-7"] == pytest.approx(
+        next(r["metrics"]["stop_distance"] for r in d["results"]
+             if r["policy"] == "no-abs" and r["scenario"] == "dry-asphalt-7"), rel=1e-9)
+    out_text = capsys.readouterr().out
+    assert "gap share" in out_text and "gap share ceiling 0.238" in out_text
     with pytest.raises(SystemExit) as e:
         evaluate.main(["--suite", "road", "--preset", "truck", "--no-plots"])
     assert e.value.code == 2
