@@ -529,10 +529,10 @@ def test_the_shipped_vehicle_policy_keeps_its_reported_targets():
 
 
 def test_the_shipped_rig_road_policy_keeps_its_reported_targets():
-    """docs/road.md's figures for `pretrained` on the rig preset at noise seed 0: no lock-up, none more
-    than 2 % behind the better of abs-rule and slip-pi, a shorter mean stop than every classical
-    controller, within 1.11 of the bound (1.106 reported; 1.10 is asked, and missed on snow from
-    10 m/s), and a gap share under the ceiling no controller can pass."""
+    """docs/road.md's figures for `pretrained` on the rig preset at noise seed 0: every stop within 1.10
+    of the bound, no lock-up over 0.1 s, none more than 2 % behind the better of abs-rule and slip-pi,
+    a shorter mean stop than every classical controller, and a gap share above 0 but under the ceiling
+    no controller can pass."""
     from _scripts import load_script
 
     bench = load_script("benchmarks/road_targets.py")
@@ -540,8 +540,8 @@ def test_the_shipped_rig_road_policy_keeps_its_reported_targets():
     figs = {name: fig for name, fig, _ in bench.targets(ev, "pretrained")}
     assert figs["longest lock-up <= 0.1 s"] <= 0.1
     assert figs["worst stop / best(abs-rule, slip-pi) <= 1.02"] <= 1.02
-    assert figs["worst stop / bound <= 1.10"] <= 1.11
-    assert figs["gap share >= 0.5"] <= road_eval.gap_share_ceiling(ev)
+    assert figs["worst stop / bound <= 1.10"] <= 1.10
+    assert 0.0 < figs["gap share >= 0.5"] <= road_eval.gap_share_ceiling(ev)
     mean = {p: np.mean([r["metrics"]["distance_ratio"] for r in ev.results if r["policy"] == p]) for p in ev.policies}
     assert mean["pretrained"] < min(mean[c] for c in road_eval.CLASSICAL)
 
