@@ -156,16 +156,6 @@ def release_lock(preset: str, sc, delay: int, seed: int = 0) -> float:
     return run * p.dt
 
 
-def _longest_lock(tr, p) -> float:
-    """s, the longest run of ω r < 5 % of v while v > v_stop (``road_eval.road_metrics``'s rule)."""
-    locked = (tr.wheel < 0.05 * tr.v) & (tr.v > p.v_stop)
-    best = run = 0
-    for lk in locked:
-        run = run + 1 if lk else 0
-        best = max(best, run)
-    return best * p.dt
-
-
 def soft_start(preset: str, sc, steady=(5.0, 5.25, 5.5), soft=(3.0, 4.0, 4.5, 5.0), hold=(0.2, 0.3, 0.4)):
     """For the change ``sc``: [(steady A, soft A, soft for s, stop on the first surface alone m, lock-up at
     the change s)] of open-loop schedules (``soft`` A for ``hold`` s, then ``steady`` A), noise-free, the
@@ -184,7 +174,7 @@ def soft_start(preset: str, sc, steady=(5.0, 5.25, 5.5), soft=(3.0, 4.0, 4.5, 5.
     for j, tr in enumerate(road_eval.run_batch(CurrentSchedule(rows), [sc] * len(pars), p, noise=False)):
         k = int(np.argmax(tr.x >= sc.changes[0]))  # the period whose step crosses the change
         rel[j, k + 2:] = 0.0  # period k + 1 starts on the new surface; k + 2 is the first that shows it
-    locks = [_longest_lock(t, p) for t in road_eval.run_batch(CurrentSchedule(rel), [sc] * len(pars), p, noise=False)]
+    locks = [road_eval.longest_lock(t, p.dt) for t in road_eval.run_batch(CurrentSchedule(rel), [sc] * len(pars), p, noise=False)]
     return sorted(((a, b, t, di, lk) for (a, b, t), di, lk in zip(pars, d, locks)), key=lambda r: r[3])
 
 

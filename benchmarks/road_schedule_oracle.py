@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 from baselines.abs import CurrentSchedule, NoABS, SlipPI
-from mrb_gym import road_bound, road_eval
+from mrb_gym import road_eval
 from mrb_gym.policy import make_policy
 from mrb_gym.road_presets import get_road_preset
 
@@ -122,9 +122,7 @@ def main(argv: list[str] | None = None) -> int:
                                                 seed=a.seed)
             origin = f"{SEEDS[first]} ({d_first:.2f})"
             tr = road_eval.run_batch(CurrentSchedule(sched[None]), [sc], p, noise=False)[0]
-            m = road_eval.road_metrics(tr, road_bound.brake_bound(sc, p), road_bound.ideal_stop(sc, p),
-                                       sc.v0, p.dt)
-            lock = m["longest_lock"]
+            lock = road_eval.longest_lock(tr, p.dt)
         gap = d_c - bound
         s_o, s_p = ((d_c - d_o) / gap, (d_c - d_p) / gap) if gap > 1e-9 else (0.0, 0.0)
         ratios.append(d_o / bound)

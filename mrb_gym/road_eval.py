@@ -105,14 +105,20 @@ def run_batch(policy, scenarios: Sequence[RoadScenario], preset: "str | RoadPres
             for j, sc in enumerate(scenarios)]
 
 
+def longest_lock(tr: RoadTrace, dt: float, lock_ratio: float = 0.05) -> float:
+    """s, the longest run of samples with ω r < ``lock_ratio`` v (the trace ends at the stop, so the
+    vehicle moves in every sample)."""
+    best = run = 0
+    for lk in tr.wheel < lock_ratio * tr.v:
+        run = run + 1 if lk else 0
+        best = max(best, run)
+    return best * dt
+
+
 def road_metrics(tr: RoadTrace, bound: road_bound.StopBound, ideal: road_bound.StopBound, v0: float,
                  dt: float, lock_ratio: float = 0.05) -> dict[str, float | None]:
     """Per-stop metrics (units in ``UNITS``); lock-up: ω r < 5 % of v while the vehicle moves."""
     locked = tr.wheel < lock_ratio * tr.v
-    runs, run = [], 0
-    for lk in locked:
-        run = run + 1 if lk else 0
-        runs.append(run)
     stopped = math.isfinite(tr.stop_distance)
     d = tr.stop_distance if stopped else float(tr.x[-1])
 
@@ -121,7 +127,7 @@ def road_metrics(tr: RoadTrace, bound: road_bound.StopBound, ideal: road_bound.S
 
     return {"v0": v0, "stop_distance": num(d), "stop_time": num(tr.stop_time), "bound_distance": bound.distance,
             "ideal_distance": ideal.distance, "distance_ratio": num(d / bound.distance),
-            "lock_time": float(np.sum(locked) * dt), "longest_lock": float(max(runs, default=0) * dt),
+            "lock_time": float(np.sum(locked) * dt), "longest_lock": float(longest_lock(tr, dt, lock_ratio)),
             "mean_slip": float(np.mean(tr.slip)), "peak_slip": float(np.max(tr.slip)),
             "energy": float(COIL_RESISTANCE * np.sum(tr.current ** 2) * dt), "brake_work": tr.brake_work,
             "stopped": float(stopped)}
