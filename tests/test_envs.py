@@ -431,6 +431,58 @@ def test_vector_sub_envs_that_end_apart_each_follow_their_single_env():
     assert all(len(e) >= 2 for e in ends) and len({e[0] for e in ends}) >= 2  # each ended twice, not together
 
 
+def test_pooled_partial_resets_equal_direct_draws_of_the_same_episodes(monkeypatch):
+    # with an int seed and n > 1 a partial reset takes its episodes from a pool drawn ahead; with a
+    # pool of exactly the restart's size the pool draws what the direct path draws, so everything the
+    # restarted and the running sims do after it must be the same, bit for bit
+    from mrb_gym.envs import core
+
+    monkeypatch.setattr(core, "POOL", 2)
+    sims = [core.BatchSim(6, preset="rig", scenario="multistep", randomize=True) for _ in range(2)]
+    sims[1]._poolable = lambda *a: False  # the direct path
+    rngs = [np.random.default_rng(7), np.random.default_rng(7)]
+    acts = np.random.default_rng(0).uniform(0.0, 8.0, (60, 6))
+    for sim, rng in zip(sims, rngs):
+        sim.reset(rng)
+    outs = [[], []]
+    for k in range(60):
+        for j, (sim, rng) in enumerate(zip(sims, rngs)):
+            if k in (10, 30):  # a restart of two sims, twice (the second refills the pool)
+                sim.reset(rng, np.isin(np.arange(6), (1, 4) if k == 10 else (0, 5)))
+            r, term = sim.step(acts[k], rng)
+            outs[j].append((sim.observe(), r, term, sim.state.omega.copy(), sim.state.torque.copy(),
+                            [sc.name for sc in sim.scenarios], sim.horizon.copy(), sim.target.copy()))
+    assert sims[0]._pool is not None and sims[1]._pool is None
+    for a, b in zip(*outs):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+    assert [sc.times for sc in sims[0].scenarios] == [sc.times for sc in sims[1].scenarios]
+
+
+def test_pooled_restarts_take_fresh_episodes_and_a_full_reset_drops_the_pool():
+    from mrb_gym.envs import core
+
+    sim = core.BatchSim(8, preset="rig", scenario="random", randomize=True, noise=False)
+    rng = np.random.default_rng(1)
+    sim.reset(rng)
+    seen = set()
+    for k in range(3 * core.POOL // 2):  # across a refill
+        sim.reset(rng, np.arange(8) == k % 8)
+        seen.add((sim.scenarios[k % 8].omega0, float(sim.params.tau_coil[k % 8])))
+        # the restarted sim holds its episode's fields and the state an episode starts from
+        q = sim.nominal.replace(**{f: float(sim._arrays[f][k % 8]) for f in sim._per_env})
+        c = core.dynamics.period_constants(q, sim.dt, 1)
+        cached = sim.params._cache[(sim.dt, 1)] if (sim.dt, 1) in sim.params._cache else None
+        if cached is not None:
+            for a, b in zip(cached[3:14], c[3:14]):
+                assert np.ndim(a) == 0 or a[k % 8] == pytest.approx(b, rel=1e-12)
+        assert sim.state.omega[k % 8] == sim.scenarios[k % 8].omega0 and sim.steps[k % 8] == 0
+        sim.step(np.full(8, 4.0), rng)
+    assert len(seen) == 3 * core.POOL // 2  # no episode handed out twice
+    sim.reset(rng)
+    assert sim._pool is None
+
+
 def test_vector_env_spaces_cap_and_reset_needed():
     from gymnasium import spaces
     from gymnasium.error import ResetNeeded

@@ -219,7 +219,7 @@ def test_sensor_noise_draws_are_standard_normal_and_chunk_invariant():
     assert z.shape == (3, 200_000) and z.dtype == np.float64
     assert np.all(np.abs(z.mean(axis=1)) < 0.01) and np.all(np.abs(z.std(axis=1) - 1.0) < 0.01)
     assert np.all(np.abs(np.corrcoef(z)[np.triu_indices(3, 1)]) < 0.01)  # the three channels independent
-    assert np.abs(z).max() < 5.8  # float32 uniforms: the tail beyond 5.77 sigma is cut (2e-9 of draws)
+    assert 4.5 < np.abs(z).max() < 4.86  # the 16-bit radius table: the tail beyond 4.854 sigma is cut (1.2e-6 of draws)
     # a single sim's block of k readings is k one-reading draws (what the n = 1 vector env takes per step)
     g1, g2 = np.random.default_rng(5), np.random.default_rng(5)
     assert normal_block(g1, 37) == [standard_normals(g2, 1)[:, 0].tolist() for _ in range(37)]

@@ -229,6 +229,43 @@ class _NoiseStream:
         return self.block[self.k - 1]
 
 
+#: Episodes a batch draws ahead for its partial resets (``BatchSim._reset_pooled``).
+POOL = 64
+
+
+class _EpisodePool:
+    """POOL episodes drawn ahead for ``sim``'s partial resets: scenarios, per-env fields and what a
+    restart writes (initial state, first target, horizon, name), each an array over the pool; the
+    period constants are computed per cache key and delay window when first asked for."""
+
+    def __init__(self, rng, scs: list, vals: dict, sim: "BatchSim") -> None:
+        self.rng, self.scs, self.j, self.size = rng, scs, 0, len(scs)
+        self.fields = np.array([vals[name] for name in sim._per_env])
+        self.sub = sim.params._replace_unchecked(**dict(zip(sim._per_env, self.fields)))
+        fresh = dynamics.initial_state(self.sub, np.array([sc.omega0 for sc in scs]), self.size, dt=sim.dt,
+                                       max_dead_time=0.0)  # (the delay line stays the batch's)
+        self.omega0, self.theta0, self.torque0 = fresh.omega, fresh.theta, fresh.torque
+        self.target0 = np.array([sc.targets[0] for sc in scs])
+        self.switch0 = np.array([sim._switch_after(sc, 0.0) for sc in scs])
+        self.horizon = np.array([sim.horizon_of(sc) for sc in scs], dtype=np.int64)
+        self.names = np.array([sc.name for sc in scs], dtype=object)
+        self._rows: dict = {}
+
+    def constants(self, key: tuple, j0: int, j1: int, pos: tuple) -> tuple:
+        """(rows (k, POOL) of the per-sim period constants at positions ``pos`` of the batch's block for
+        cache ``key`` = (dt, substeps) with the delay weights in window j0..j1, floor of each dead time
+        in periods or None if it is not per sim)."""
+        if (key, j0, j1) not in self._rows:
+            new = dynamics._constants(self.sub, *key)
+            per_sim_d = np.ndim(new[0]) == 1
+            if per_sim_d:
+                new = new[:14] + (dynamics._delay_weights(new[0], j0, j1),)
+            fresh = dynamics._per_sim(new)
+            rows = np.array([np.broadcast_to(fresh[j], (self.size,)) for j in pos])
+            self._rows[(key, j0, j1)] = (rows, np.floor(new[0]).astype(np.int64) if per_sim_d else None)
+        return self._rows[(key, j0, j1)]
+
+
 class BatchSim:
     """n MR-brake rigs under one preset, scenario source, randomization and noise setting."""
 
@@ -297,6 +334,7 @@ class BatchSim:
         self.state: dynamics.PlantState | None = None
         self._noise_of = None  # the episode generator(s) the noise streams were derived from
         self._held = None  # (draws, sims): a step's draws held for the sims it restarts next
+        self._pool: _EpisodePool | None = None  # episodes drawn ahead for partial resets (n > 1)
 
     # -- episode start ------------------------------------------------------
     # ``rng`` is one numpy Generator for the whole batch (the fast path: one draw per step for
@@ -375,7 +413,14 @@ class BatchSim:
             return self._constants_stale(ii, {k: self._arrays[k][ii] for k in self._per_env})
         for k, sc in zip(ii, scs):
             self.scenarios[k] = sc
-        m = len(ii)
+        vals = self._episode_fields(rng, scs)
+        self._block[:, ii] = np.array([vals[name] for name in self._per_env])
+        return self._constants_stale(ii, vals)
+
+    def _episode_fields(self, rng: np.random.Generator, scs: list) -> dict:
+        """The per-env fields (name -> array (m,)) of m episodes of scenarios ``scs`` (no overrides),
+        drawing their randomization from ``rng``: the same numbers as ``_draw`` for one env."""
+        m = len(scs)
         nom = self.nominal
         # nominal × U(1 − r, 1 + r) per randomized field: one draw of (fields, m) factors, row by
         # row (the same numbers as one call per field; for one env, _draw's order)
@@ -390,8 +435,63 @@ class BatchSim:
         vals["load_mass"] = mass
         vals["drive_speed"] = presets.drive_speed_for(np.array([sc.omega0 for sc in scs]),
                                                       nom._replace_unchecked(**vals))
-        self._block[:, ii] = np.array([vals[name] for name in self._per_env])
-        return self._constants_stale(ii, vals)
+        return vals
+
+    # -- partial resets from episodes drawn ahead ---------------------------------------------
+    # A next-step autoreset restarts a few of n sims on most steps; drawing, validating and
+    # discretizing each restart's episode on its own cost ~400 µs a call at n = 4096, more than the
+    # plant step.  With one stream for the batch (an int seed) and n > 1, partial resets take
+    # their episodes from a pool of POOL drawn ahead on that stream, with their period constants,
+    # first targets and initial torques computed for the whole pool at once.  The draws stay a
+    # function of the seed alone (a full reset empties the pool); they come in another order than
+    # one episode at a time, which only the per-sim streams (a seed list) and n = 1 promise.
+    def _poolable(self, rng, ii: np.ndarray, scenario: Scenario | None) -> bool:
+        return (self.n > 1 and isinstance(rng, np.random.Generator) and scenario is None
+                and len(ii) <= POOL and not (self.fixed_scenario is not None and self.fixed_scenario.overrides))
+
+    def _reset_pooled(self, rng, ii: np.ndarray) -> None:
+        """``reset`` of sims ``ii`` from the pool (see above): the same state as a direct draw of
+        the same episodes gives."""
+        pool = self._pool
+        m = len(ii)
+        if pool is None or pool.rng is not rng or pool.j + m > pool.size:
+            scs = [self._scenario(rng) for _ in range(POOL)]  # (what is left of the old pool is dropped)
+            pool = self._pool = _EpisodePool(rng, scs, self._episode_fields(rng, scs), self)
+        sel = slice(pool.j, pool.j + m)
+        pool.j += m
+        for k, sc in zip(ii, pool.scs[sel]):
+            self.scenarios[k] = sc
+        self._block[:, ii] = pool.fields[:, sel]
+        cache = self.params._cache
+        for key in list(cache):  # the cached period constants of these sims (update_period_constants)
+            old = cache[key]
+            if old[15] is None:
+                continue
+            block, pos = old[15]
+            rows, dlo = pool.constants(key, old[1], old[2], pos)
+            block[:, ii] = rows[:, sel]
+            if dlo is not None and (dlo[sel].min() < old[1] or dlo[sel].max() + 1 > old[2]):
+                del cache[key]  # a dead time beyond the delay window: recompute everything once
+        st = self.state
+        st.omega[ii], st.theta[ii], st.torque[ii] = pool.omega0[sel], pool.theta0[sel], pool.torque0[sel]
+        st.i_coil[ii] = 0.0
+        st.m_mag[ii] = 0.0
+        for arr in st.u_hist:
+            arr[ii] = 0.0
+        self.t[ii] = 0.0
+        self._set_target(ii, pool.target0[sel], pool.switch0[sel])
+        self.last_cmd[ii] = 0.0
+        self.steps[ii] = 0
+        self.horizon[ii] = pool.horizon[sel]
+        self.names = self.names.copy()  # a new array: the last info's "scenario" keeps its names
+        self.names[ii] = pool.names[sel]
+        fresh = dynamics.PlantState(pool.omega0[sel], np.zeros(m), np.zeros(m), pool.theta0[sel], pool.torque0[sel], ())
+        meas = measure(fresh, self.sensors, self._start_noise(rng, ii))
+        self.prev_speed = self.prev_speed.copy()  # it is the last info's "speed_measured"
+        self.prev_speed[ii] = meas.speed
+        self.integral[ii] = 0.0
+        for arr, new in zip(self.meas, meas):
+            arr[ii] = new
 
     def _constants_stale(self, ii: np.ndarray, vals: dict) -> PlantParams:
         """Envs ``ii``'s fields were rewritten (to ``vals``): update the plant's cached period
@@ -434,7 +534,11 @@ class BatchSim:
             m = measure(self.state, self.sensors, self._noise(g))  # one draw, as a step's reading
             self.prev_speed, self.meas, self.integral = m.speed, m, 0.0
             return
+        if mask is None:
+            self._pool = None  # a new start: the episodes drawn ahead are dropped
         ii = np.arange(self.n) if mask is None else np.flatnonzero(mask)
+        if mask is not None and self._poolable(rng, ii, sc_opt):
+            return self._reset_pooled(rng, ii)
         sub = self._draw_batch(rng, ii, sc_opt)
         if mask is None:
             self.t = np.zeros(self.n)
@@ -589,8 +693,8 @@ class BatchSim:
     def _step_batch(self, action: np.ndarray) -> tuple:
         """``step`` of the array sims: (rewards, stalled, commands A, true errors rad/s)."""
         cfg = self.reward_cfg
-        u = np.minimum(np.maximum(action, 0.0), self.nominal.i_max)
-        self.state = dynamics.step(self.state, self.params, u, self.dt, self.substeps)
+        self.state = dynamics.step(self.state, self.params, action, self.dt, self.substeps)
+        u = self.state.u_hist[0]  # A, the command after the driver's clip to [0, i_max]
         self.t = self.t + self.dt  # a new array: the last info's "time" keeps its values
         self.steps += 1
         self._quiet -= 1.0

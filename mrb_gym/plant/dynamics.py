@@ -274,19 +274,22 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
     p = params
     xp = _ArrayOps if isinstance(state.omega, np.ndarray) else _ScalarOps  # _ops, inlined (hot path)
     c = p._cache.get((dt, substeps)) or _period_constants(p, dt, substeps)
-    hist, u_d = delayed_command(state.u_hist, p, i_cmd, dt, c, xp)
     # the period after the delay line is compiled (``step1``); the constants go in as they are
     # cached (floats, or the per-sim rows BatchSim rewrites in place at resets)
     cur, tab = table_arrays(p)
     s = state
     if xp is _ScalarOps:
+        hist, u_d = delayed_command(state.u_hist, p, i_cmd, dt, c, xp)
         K = c[16] if len(c) > 16 else _kernel_constants(c, p)  # cached for scalar parameters
         w, i, m, th, torque = _step1_packed(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, K, dt / substeps,
                                             substeps, cur, tab, dt)
-    else:
-        w, i, m, th, torque = _step_n(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, _kernel_args(c, p),
-                                      dt / substeps, substeps, cur, tab, dt)
-    return PlantState(w, i, m, th, torque, hist)
+        return PlantState(w, i, m, th, torque, hist)
+    # n plants: the delay line's clip and weighted sum in the same kernel (as numpy passes they
+    # took ~26 µs of a step at n = 4096); the same float operations in the same order
+    _check_delay_line(state.u_hist, p, dt, c)
+    u, w, i, m, th, torque = _step_n(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, i_cmd, p.i_max, state.u_hist,
+                                     c[14], c[1], _kernel_args(c, p), dt / substeps, substeps, cur, tab, dt)
+    return PlantState(w, i, m, th, torque, (u,) + state.u_hist[:-1])
 
 
 # -- the period, compiled: one plant's kernel, which the batch kernel runs per sim ----------------
@@ -330,6 +333,16 @@ def _at_compiled(x, k):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def tanh_k(x):
+    """tanh(x) as (1 − e)/(1 + e), e = exp(−2|x|): libm's tanh took ~18 ns a call here against ~7 for
+    exp, and it was the plant step's largest cost at n = 4096 (docs/environment.md); the two agree to
+    within 2.3e-16 absolute."""
+    e = math.exp(-2.0 * abs(x))
+    t = (1.0 - e) / (1.0 + e)
+    return t if x >= 0.0 else -t
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def field_k(m, th, w, fgain, fk, der, th_ref, cur, tab):
     """N·m, ``field_torque`` for one plant (compiled): the tanh curve, or Fig. 4's table by speed band
     when ``tab`` is an array (None: numba drops the table's branch, and with it the arrays' cost)."""
@@ -337,7 +350,7 @@ def field_k(m, th, w, fgain, fk, der, th_ref, cur, tab):
     if tab is not None:
         band = min(max(np.rint(w * RPM / 200.0) - 1.0, 0.0), tab.shape[0] - 1.0)
         return np.interp(m, cur, tab[int(band)]) * derate
-    return fgain * np.tanh(fk * m) * derate
+    return fgain * tanh_k(fk * m) * derate
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -375,17 +388,33 @@ def _step1_packed(w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt):
 # run it unable to fork: the child is terminated ("fork() called from a process already using GNU
 # OpenMP"), and a multiprocessing pool hangs (docs/results.md, "The vector env's batch compiled").
 @njit(cache=True, error_model="numpy")
-def _step_n(w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt):
-    """``step1`` for n plants (state (n,); each constant of ``K`` a float or an array (n,)): five arrays (n,)."""
-    out = np.empty((5, w.shape[0]))
-    for k in range(w.shape[0]):
-        o = step1(w[k], i[k], m[k], th[k], torque[k], _at(u_d, k), _at(K[0], k), _at(K[1], k), _at(K[2], k),
+def _step_n(w, i, m, th, torque, i_cmd, i_max, u_hist, wts, j0, K, h, substeps, cur, tab, dt):
+    """``delayed_command`` and ``step1`` for n plants (state (n,); the command, i_max, each delay weight
+    and each constant of ``K`` a float or an array (n,)): the clipped command and the five state arrays (n,)."""
+    n = w.shape[0]
+    out = np.empty((6, n))
+    for k in range(n):
+        out[0, k] = min(max(_at(i_cmd, k), 0.0), _at(i_max, k))
+    # the new line is (u, u_hist[0], ..., u_hist[-2]); u_d = Σ_q wts[q] line[j0 + q], summed left to
+    # right, one pass per weight (a tuple entry picked once a pass, not once a plant)
+    u_d = np.empty(n)
+    for q in range(len(wts)):
+        src = out[0] if j0 + q == 0 else u_hist[j0 + q - 1]
+        wq = wts[q]
+        if q == 0:
+            for k in range(n):
+                u_d[k] = _at(wq, k) * src[k]
+        else:
+            for k in range(n):
+                u_d[k] = u_d[k] + _at(wq, k) * src[k]
+    for k in range(n):
+        o = step1(w[k], i[k], m[k], th[k], torque[k], u_d[k], _at(K[0], k), _at(K[1], k), _at(K[2], k),
                   _at(K[3], k), _at(K[4], k), _at(K[5], k), _at(K[6], k), _at(K[7], k), _at(K[8], k), _at(K[9], k),
                   _at(K[10], k), _at(K[11], k), _at(K[12], k), _at(K[13], k), _at(K[14], k), _at(K[15], k),
                   _at(K[16], k), _at(K[17], k), h, substeps, cur, tab, dt)
         for j in range(5):
-            out[j, k] = o[j]
-    return out[0], out[1], out[2], out[3], out[4]
+            out[j + 1, k] = o[j]
+    return out[0], out[1], out[2], out[3], out[4], out[5]
 
 
 # -- the actuator chain and the thermal state, shared with mrb_gym.plant.road ------------------
@@ -405,15 +434,19 @@ def delayed_command(u_hist: tuple, p: PlantParams, i_cmd: Scalar, dt: float, c: 
     """
     u = xp.minimum(xp.maximum(i_cmd, 0.0), p.i_max)
     hist = (u,) + u_hist[:-1]
-    j0, j1 = c[1], c[2]
-    if j1 >= len(hist):
-        raise ValueError(f"dead_time {float(np.max(p.dead_time))} s exceeds the state's delay line "
-                         f"({len(hist) - 2} periods of {dt} s); rebuild the state with initial_state")
+    _check_delay_line(u_hist, p, dt, c)
+    j0 = c[1]
     w = c[14]  # (1 − f, f) when every sim has the same D; else max(1 − |d − j|, 0) for j = j0..j1
     u_d = w[0] * hist[j0] + w[1] * hist[j0 + 1]
     for k in range(2, len(w)):
         u_d = u_d + w[k] * hist[j0 + k]
     return hist, u_d
+
+
+def _check_delay_line(u_hist: tuple, p: PlantParams, dt: float, c: tuple) -> None:
+    if c[2] >= len(u_hist):
+        raise ValueError(f"dead_time {float(np.max(p.dead_time))} s exceeds the state's delay line "
+                         f"({len(u_hist) - 2} periods of {dt} s); rebuild the state with initial_state")
 
 
 def lag_substep(u_d: Scalar, i: Scalar, m: Scalar, e_i: Scalar, e_m: Scalar, g: Scalar) -> tuple:

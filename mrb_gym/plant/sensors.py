@@ -9,6 +9,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from .dynamics import PlantState, _ArrayOps, _ScalarOps
 from .params import GRAVITY, Scalar, SensorParams
@@ -29,9 +30,15 @@ def measure(state: PlantState, sensors: SensorParams, noise: tuple | None = None
     band: torques smaller than it are not transmitted to the cell (the paper's explanation
     of the missed small torques).
     """
-    xp = _ArrayOps if isinstance(state.omega, np.ndarray) else _ScalarOps  # _ops, inlined (hot path)
     s = sensors
     w, t, i = state.omega, state.torque, state.i_coil
+    if type(w) is np.ndarray and w.ndim == 1 and type(t) is np.ndarray and type(i) is np.ndarray:
+        # n readings: compiled (as numpy passes they took ~27 µs at n = 4096); the same operations
+        z0, z1, z2 = (w, w, w) if noise is None else (_row(noise[0], w), _row(noise[1], w), _row(noise[2], w))
+        return Measurement(*_measure_n(w, t, i, z0, z1, z2, noise is not None, s.speed_noise, s.current_noise,
+                                       s.torque_noise, s.speed_quant, s.torque_clearance, s.torque_offset,
+                                       s.torque_arm))
+    xp = _ArrayOps if isinstance(w, np.ndarray) else _ScalarOps  # _ops, inlined (hot path)
     if noise is not None:
         w = w + s.speed_noise * noise[0]
         i = i + s.current_noise * noise[2]
@@ -46,44 +53,78 @@ def measure(state: PlantState, sensors: SensorParams, noise: tuple | None = None
     return Measurement(w, t, t / s.torque_arm, i)
 
 
+def _row(z, like: np.ndarray) -> np.ndarray:
+    return z if type(z) is np.ndarray and z.shape == like.shape else np.broadcast_to(np.asarray(z, float), like.shape)
+
+
+@njit(cache=True, error_model="numpy")
+def _measure_n(omega, torque, i_coil, z0, z1, z2, noisy, sn, cn, tn, q, clr, off, arm):
+    """``measure`` of n readings: (speed, torque, force, current) arrays (n,)."""
+    n = omega.shape[0]
+    out = np.empty((4, n))
+    for k in range(n):
+        w, t, i = omega[k], torque[k], i_coil[k]
+        if noisy:
+            w = w + sn * z0[k]
+            i = i + cn * z2[k]
+        if q > 0.0:
+            w = np.rint(w / q) * q
+        if clr > 0.0:
+            t = max(t - clr, 0.0)
+        if off:
+            t = t + off
+        if noisy:
+            t = t + tn * z1[k]
+        out[0, k], out[1, k], out[2, k], out[3, k] = w, t, t / arm, i
+    return out[0], out[1], out[2], out[3]
+
+
 # -- the sensor-noise draws ---------------------------------------------------------------------
-# Standard normals by Box–Muller on float32 uniforms, not numpy's float64 ziggurat: at n = 4096
-# readings a step the ziggurat's 3 × 4096 normals took ~130 µs of the ~340 µs a step may take at
-# 12 M env-steps/s (measured, docs/results.md), this ~60 µs.  Each reading takes 4 uniforms
-# (u_1, u_2, v_1, v_2) and gives r_1 cos φ_1, r_1 sin φ_1, r_2 cos φ_2 with r_j = √(−2 ln(1 − u_j)),
-# φ_j = 2π v_j; float32 uniforms bound |z| by √(2 · 24 ln 2) ≈ 5.8 (a 7e-9 tail is lost).
-# ln(1 − u) is taken as np.log of 1 − u (exact in float32: u is a multiple of 2^-24), not np.log1p:
-# numpy's float32 log is SIMD, its log1p goes through float64 libm (104 against 18 µs at 2 × 4096).
-_TWO_PI = np.float32(2.0 * math.pi)
-_MINUS_TWO = np.float32(-2.0)
-_ONE = np.float32(1.0)
+# Standard normals by Box–Muller on table values, one 64-bit word of the generator per reading:
+# bits 0-15 and 28-43 pick the radii r = √(−2 ln u) at u = (a + ½)/2^16, bits 16-27 and 44-55 the
+# angles φ = 2π (b + ½)/2^12, and the reading's draws are r_1 cos φ_1, r_1 sin φ_1, r_2 cos φ_2.
+# At n = 4096 readings a step the earlier float32 Box–Muller (4 uniforms and 7 transcendentals a
+# reading) took ~112 µs of the ~340 µs a step may take at 12 M env-steps/s, this ~30 µs (measured,
+# docs/environment.md).  What the tables cost: |z| ≤ 4.854 (a normal passes it 1.2e-6 of the
+# time), the variance is 1 − 5e-6, and each angle is one of 4096; for sensor noise on a quantized
+# speed sensor none of it shows.
+_BITS_R, _BITS_PHI = 16, 12
+_RADIUS = np.sqrt(-2.0 * np.log((np.arange(2 ** _BITS_R) + 0.5) / 2 ** _BITS_R))
+_PHI = 2.0 * math.pi * (np.arange(2 ** _BITS_PHI) + 0.5) / 2 ** _BITS_PHI
+_COS, _SIN = np.cos(_PHI), np.sin(_PHI)
 
 
-def _box_muller(u: np.ndarray) -> np.ndarray:
-    """(3, m) float64 normals from (4, m) float32 uniforms (rows u_1, u_2, v_1, v_2), in float32."""
-    r = np.subtract(_ONE, u[0:2])
-    np.log(r, out=r)
-    r *= _MINUS_TWO
-    np.sqrt(r, out=r)
-    phi = u[2:4] * _TWO_PI
-    z = np.empty((3, u.shape[1]))
-    np.multiply(r[0], np.cos(phi[0]), out=z[0])
-    np.multiply(r[0], np.sin(phi[0]), out=z[1])
-    np.multiply(r[1], np.cos(phi[1]), out=z[2])
+@njit(cache=True, inline="always")
+def normals_k(x, radius, cos, sin):
+    """(z_speed, z_torque, z_current) of one reading from its 64-bit word ``x`` (the rule above)."""
+    r1 = radius[x & np.uint64(0xFFFF)]
+    b = (x >> np.uint64(16)) & np.uint64(0xFFF)
+    return r1 * cos[b], r1 * sin[b], radius[(x >> np.uint64(28)) & np.uint64(0xFFFF)] * cos[(x >> np.uint64(44)) & np.uint64(0xFFF)]
+
+
+@njit(cache=True)
+def _normals_n(words, radius, cos, sin):
+    z = np.empty((3, words.shape[0]))
+    for k in range(words.shape[0]):
+        z[0, k], z[1, k], z[2, k] = normals_k(words[k], radius, cos, sin)
     return z
+
+
+def noise_words(rng: np.random.Generator, m: int) -> np.ndarray:
+    """The m 64-bit words of m readings' noise (uint64 (m,)): ``rng``'s next raw outputs."""
+    return rng.bit_generator.random_raw(m)
 
 
 def standard_normals(rng: np.random.Generator, m: int) -> np.ndarray:
     """(3, m) standard-normal draws (speed, torque, current rows) for m readings taken together
-    (one step of m sims): 4 m float32 uniforms from ``rng``, rows first."""
-    return _box_muller(rng.random((4, m), dtype=np.float32))
+    (one step of m sims): one 64-bit word of ``rng`` per reading."""
+    return _normals_n(noise_words(rng, m), _RADIUS, _COS, _SIN)
 
 
 def normal_block(rng: np.random.Generator, k: int) -> list:
     """``k`` successive single readings' draws, [z_speed, z_torque, z_current] each: exactly what
-    ``k`` calls of ``standard_normals(rng, 1)`` give (one draw of the same uniforms; float32
-    numpy math gives the same value for an element whatever the array's length or stride)."""
-    return _box_muller(rng.random((k, 4), dtype=np.float32).T).T.tolist()
+    ``k`` calls of ``standard_normals(rng, 1)`` give (one word per reading, in order)."""
+    return standard_normals(rng, k).T.tolist()
 
 
 __all__ = ["Measurement", "measure", "standard_normals", "normal_block", "GRAVITY"]
