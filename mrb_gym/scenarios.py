@@ -96,6 +96,17 @@ class Scenario:
                              f"test; the drive cannot exceed its free-running speed), got {high[0]:g} rad/s")
         object.__setattr__(self, "overrides", check_overrides(self.overrides, where))
 
+    @classmethod
+    def _checked_by_sampler(cls, name: str, omega0: float, times: tuple, targets: tuple, load_mass: float,
+                            duration: float) -> "Scenario":
+        """A test ``RandomScenarioSampler.sample_many`` drew, built without ``__post_init__``: the
+        sampler's checked ranges make it valid (the checks took ~8 µs a test)."""
+        sc = object.__new__(cls)
+        for k, v in (("name", name), ("omega0", omega0), ("times", times), ("targets", targets),
+                     ("load_mass", load_mass), ("duration", duration), ("overrides", ())):
+            object.__setattr__(sc, k, v)
+        return sc
+
     def target_at(self, t: float) -> float:
         """rad/s, the target at time ``t`` s."""
         j = int(np.searchsorted(self.times, t, side="right")) - 1
@@ -201,6 +212,21 @@ class RandomScenarioSampler:
         lo, hi = self.load_range
         if not 0.0 < lo <= hi:
             raise ValueError(f"load_range must be 0 < low <= high (kg), got {self.load_range!r}")
+        # the ranges make every draw a valid Scenario (sample_many builds its tests unchecked)
+        lo, hi = self.omega0_range
+        if not (isinstance(lo, (int, float)) and isinstance(hi, (int, float)) and 0.0 < lo <= hi < math.inf):
+            raise ValueError(f"omega0_range must be 0 < low <= high (rad/s), got {self.omega0_range!r}")
+        lo, hi = self.target_frac_range
+        if not 0.0 <= lo <= hi < 1.0:
+            raise ValueError(f"target_frac_range must be 0 <= low <= high < 1 (of omega0), got {self.target_frac_range!r}")
+        if not 0.0 < self.duration <= MAX_DURATION:
+            raise ValueError(f"duration must be in (0, {MAX_DURATION:g}] s, got {self.duration!r}")
+        if not (0.0 <= self.multistep_prob <= 1.0 and isinstance(self.max_steps, int) and self.max_steps >= 2):
+            raise ValueError(f"multistep_prob must be in [0, 1] and max_steps an int >= 2, got "
+                             f"{self.multistep_prob!r}, {self.max_steps!r}")
+        if self.multistep_prob > 0 and self.duration <= 8.0:
+            raise ValueError(f"a multi-step profile switches in (4, duration - 4) s: duration must be > 8 s, "
+                             f"got {self.duration!r}")
 
     def sample(self, rng: np.random.Generator, name: str = "random") -> Scenario:
         w0 = float(rng.uniform(*self.omega0_range))
@@ -216,6 +242,33 @@ class RandomScenarioSampler:
         else:
             times, targets = (0.0,), (float(round(rng.uniform(*self.target_frac_range) * w0, 3)),)
         return Scenario(name, round(w0, 3), times, targets, round(load, 3), self.duration)
+
+    def sample_many(self, rng: np.random.Generator, m: int, name: str = "random") -> list[Scenario]:
+        """``m`` tests from the distribution ``sample`` draws from, each quantity drawn for all m at
+        once (a batch's episodes drawn ahead: one at a time a test took ~21 µs, mostly the
+        generator's per-call cost).  Not the numbers of m ``sample`` calls: the draws come in another order."""
+        w0 = rng.uniform(*self.omega0_range, m).tolist()
+        if self.load_distribution == "log-uniform":
+            load = np.exp(rng.uniform(*np.log(self.load_range), m)).tolist()
+        else:
+            load = rng.uniform(*self.load_range, m).tolist()
+        multi = (rng.uniform(size=m) < self.multistep_prob).tolist()
+        k = rng.integers(2, self.max_steps + 1, m).tolist()
+        cuts = rng.uniform(4.0, self.duration - 4.0, (m, self.max_steps - 1)).tolist()
+        fr = rng.uniform(*self.target_frac_range, (m, self.max_steps)).tolist()
+        out = []
+        for j in range(m):
+            if multi[j]:  # a k-step test: its own k − 1 switch times, sorted, and k fractions, descending
+                times = (0.0,) + tuple(sorted(cuts[j][:k[j] - 1]))
+                targets = tuple(round(f * w0[j], 3) for f in sorted(fr[j][:k[j]], reverse=True))
+            else:
+                times, targets = (0.0,), (round(fr[j][0] * w0[j], 3),)
+            w = round(w0[j], 3)
+            if targets[0] < w:  # what the ranges leave to chance (a fraction within 5e-4 rad/s of 1)
+                out.append(Scenario._checked_by_sampler(name, w, times, targets, round(load[j], 3), self.duration))
+            else:
+                out.append(Scenario(name, w, times, targets, round(load[j], 3), self.duration))  # raises, naming it
+        return out
 
 
 def suite(rng_seed: int, episodes: int, sampler: RandomScenarioSampler | None = None) -> list[Scenario]:

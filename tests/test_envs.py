@@ -440,6 +440,10 @@ def test_pooled_partial_resets_equal_direct_draws_of_the_same_episodes(monkeypat
     monkeypatch.setattr(core, "POOL", 2)
     sims = [core.BatchSim(6, preset="rig", scenario="multistep", randomize=True) for _ in range(2)]
     sims[1]._poolable = lambda *a: False  # the direct path
+    # the pool's scenarios one at a time, as the direct path draws them (the pool's own batch draw,
+    # ``sample_many``, comes in another order: its distribution is tested on its own)
+    for sim in sims:
+        sim._scenarios = lambda rng, m, sim=sim: [sim._scenario(rng) for _ in range(m)]
     rngs = [np.random.default_rng(7), np.random.default_rng(7)]
     acts = np.random.default_rng(0).uniform(0.0, 8.0, (60, 6))
     for sim, rng in zip(sims, rngs):
@@ -457,6 +461,48 @@ def test_pooled_partial_resets_equal_direct_draws_of_the_same_episodes(monkeypat
         for x, y in zip(a, b):
             np.testing.assert_array_equal(x, y)
     assert [sc.times for sc in sims[0].scenarios] == [sc.times for sc in sims[1].scenarios]
+
+
+@pytest.mark.parametrize("seed", [3, [3, 4, 5, 6, 7, 8]])
+def test_a_vector_step_never_rewrites_the_infos_and_observations_it_returned(seed):
+    # restarts write the sims' arrays in place: what earlier steps returned must stay as returned
+    import copy
+
+    vec = MRBrakeVectorEnv(num_envs=6, preset="rig", scenario="random", randomize=True, max_episode_steps=40)
+    kept = [vec.reset(seed=seed)]
+    frozen = copy.deepcopy(kept)
+    acts = np.array([[8.0], [0.0], [3.0], [8.0], [5.0], [1.0]], np.float32)
+    for k in range(150):  # ends at the 40-step cap, and stalls at 8 A: restarts on many steps
+        kept.append(vec.step(acts if k % 7 else acts[::-1].copy()))
+        frozen.append(copy.deepcopy(kept[-1]))
+    for now, then in zip(kept, frozen):
+        for a, b in zip(now, then):
+            if isinstance(a, dict):
+                for key in a:
+                    np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+            else:
+                np.testing.assert_array_equal(a, b)
+
+
+def test_sample_many_draws_the_distribution_sample_draws():
+    from mrb_gym.scenarios import RandomScenarioSampler, Scenario
+
+    s = RandomScenarioSampler(multistep_prob=0.5, load_distribution="log-uniform")
+    many = s.sample_many(np.random.default_rng(0), 4000)
+    g = np.random.default_rng(1)
+    one = [s.sample(g) for _ in range(4000)]
+    for f in (lambda x: x.omega0, lambda x: np.log(x.load_mass), lambda x: len(x.times),
+              lambda x: x.targets[0] / x.omega0, lambda x: x.targets[-1] / x.omega0, lambda x: x.times[-1]):
+        a, b = np.array([f(x) for x in many]), np.array([f(x) for x in one])
+        assert abs(a.mean() - b.mean()) < 4 * np.hypot(a.std(), b.std()) / np.sqrt(4000)  # same mean (4 sigma)
+        assert a.min() >= 0.98 * b.min() - 1e-9 and a.max() <= 1.02 * b.max() + 1e-9  # same support
+    # each test is a valid Scenario (the batch builds them unchecked: the checked constructor agrees)
+    for x in many[:500]:
+        assert Scenario(x.name, x.omega0, x.times, x.targets, x.load_mass, x.duration) == x
+    with pytest.raises(ValueError, match="target_frac_range"):
+        RandomScenarioSampler(target_frac_range=(0.2, 1.0))
+    with pytest.raises(ValueError, match="duration must be > 8 s"):
+        RandomScenarioSampler(multistep_prob=0.5, duration=8.0)
 
 
 def test_pooled_restarts_take_fresh_episodes_and_a_full_reset_drops_the_pool():

@@ -346,3 +346,27 @@ def test_initial_state_is_at_rest_at_the_given_speed_and_temperature(n):
         assert len(st.u_hist) == D.history_length(float(np.max(p.dead_time)), 0.01)
         if n is not None:
             assert all(isinstance(f, np.ndarray) and f.dtype == np.float64 for f in st[:5])
+
+
+def test_the_batch_kernel_steps_each_plant_as_the_one_plant_kernel_does():
+    # the batch kernel runs step1's parts in passes over all plants (one substep, the tanh field):
+    # each plant's period must be the one-plant kernel's, bit for bit, delay line included
+    p = presets.get_params("rig")
+    n = 64
+    g = np.random.default_rng(4)
+    q = p.replace(**{f: getattr(p, f) * g.uniform(0.7, 1.3, n) for f in ("dead_time", "tau_coil", "tau_mag",
+                                                                          "viscosity", "drive_torque", "inertia")})
+    st = D.initial_state(q, g.uniform(60.0, 130.0, n), n, dt=DT, max_dead_time=0.08)
+    for k in range(30):
+        st0, u = st, g.uniform(-1.0, 9.0, n)  # outside [0, i_max] too: the driver clips
+        st = D.step(st0, q, u, DT)
+        c = D.period_constants(q, DT, 1)
+        K = D._kernel_args(c, q)
+        for j in range(0, n, 7):
+            at = lambda x: float(x[j]) if np.ndim(x) else float(x)  # noqa: E731
+            hist = tuple(float(h[j]) for h in st.u_hist)
+            u_d = sum(at(c[14][q_]) * hist[c[1] + q_] for q_ in range(len(c[14])))
+            one = D._step1_packed(at(st0.omega), at(st0.i_coil), at(st0.m_mag), at(st0.theta), at(st0.torque),
+                                  u_d, np.array([at(x) for x in K]), DT, 1, None, None, DT)
+            assert one == (st.omega[j], st.i_coil[j], st.m_mag[j], st.theta[j], st.torque[j])
+        assert st.u_hist[0][0] == min(max(u[0], 0.0), p.i_max)

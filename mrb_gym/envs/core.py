@@ -17,7 +17,7 @@ from numba import njit
 from .. import presets
 from ..plant import dynamics
 from ..plant.params import PlantParams, inertia_for_load
-from ..plant.sensors import measure, normal_block, standard_normals
+from ..plant.sensors import measure, measure_k, normal_block, sensor_constants, standard_normals
 from ..scenarios import PAPER_TESTS, RandomScenarioSampler, Scenario, resolve
 from ..validation import check_keys, check_period
 from . import observation as ob
@@ -230,7 +230,7 @@ class _NoiseStream:
 
 
 #: Episodes a batch draws ahead for its partial resets (``BatchSim._reset_pooled``).
-POOL = 64
+POOL = 256
 
 
 class _EpisodePool:
@@ -246,7 +246,10 @@ class _EpisodePool:
                                        max_dead_time=0.0)  # (the delay line stays the batch's)
         self.omega0, self.theta0, self.torque0 = fresh.omega, fresh.theta, fresh.torque
         self.target0 = np.array([sc.targets[0] for sc in scs])
-        self.switch0 = np.array([sim._switch_after(sc, 0.0) for sc in scs])
+        # as _set_target keeps them: the band half-width (rad/s), live (a braking target), the switch less 1e-9 s
+        self.band0 = np.maximum(ob.BAND_REL * self.target0, ob.BAND_MIN)
+        self.live0 = self.target0 > 5.0
+        self.switch0 = np.array([sim._switch_after(sc, 0.0) for sc in scs]) - 1e-9
         self.horizon = np.array([sim.horizon_of(sc) for sc in scs], dtype=np.int64)
         self.names = np.array([sc.name for sc in scs], dtype=object)
         self._rows: dict = {}
@@ -262,7 +265,7 @@ class _EpisodePool:
                 new = new[:14] + (dynamics._delay_weights(new[0], j0, j1),)
             fresh = dynamics._per_sim(new)
             rows = np.array([np.broadcast_to(fresh[j], (self.size,)) for j in pos])
-            self._rows[(key, j0, j1)] = (rows, np.floor(new[0]).astype(np.int64) if per_sim_d else None)
+            self._rows[(key, j0, j1)] = (rows, np.floor(new[0]).astype(np.int64).tolist() if per_sim_d else None)
         return self._rows[(key, j0, j1)]
 
 
@@ -335,6 +338,7 @@ class BatchSim:
         self._noise_of = None  # the episode generator(s) the noise streams were derived from
         self._held = None  # (draws, sims): a step's draws held for the sims it restarts next
         self._pool: _EpisodePool | None = None  # episodes drawn ahead for partial resets (n > 1)
+        self._no_noise = (np.zeros(POOL),) * 3  # the restart kernel's draws without noise
 
     # -- episode start ------------------------------------------------------
     # ``rng`` is one numpy Generator for the whole batch (the fast path: one draw per step for
@@ -346,6 +350,15 @@ class BatchSim:
         if self.scenario_mode == "paper":
             return list(PAPER_TESTS.values())[int(rng.integers(len(PAPER_TESTS)))]
         return self.sampler.sample(rng)
+
+    def _scenarios(self, rng: np.random.Generator, m: int) -> list[Scenario]:
+        """m episodes' scenarios drawn together (the pool's; not the numbers of m ``_scenario`` calls)."""
+        if self.fixed_scenario is not None:
+            return [self.fixed_scenario] * m
+        if self.scenario_mode == "paper":
+            tests = list(PAPER_TESTS.values())
+            return [tests[j] for j in rng.integers(len(tests), size=m).tolist()]
+        return self.sampler.sample_many(rng, m)
 
     def _draw(self, rng: np.random.Generator, sc: Scenario | None = None) -> tuple[Scenario, PlantParams]:
         """One episode's scenario (drawn unless given) and its randomized parameters."""
@@ -402,7 +415,9 @@ class BatchSim:
                 scenario is None and self.fixed_scenario is not None and self.fixed_scenario.overrides):
             scs = None
         else:
-            scs = [scenario or self._scenario(rng) for _ in ii]
+            # n > 1: drawn together (n = 1 draws as the single env does)
+            scs = [scenario] * len(ii) if scenario else (
+                self._scenarios(rng, len(ii)) if self.n > 1 else [self._scenario(rng) for _ in ii])
         if scs is None or any(sc.overrides for sc in scs):  # per-env streams or overrides (any field)
             for j, k in enumerate(ii):
                 g = rng[k] if per_env else rng
@@ -455,7 +470,7 @@ class BatchSim:
         pool = self._pool
         m = len(ii)
         if pool is None or pool.rng is not rng or pool.j + m > pool.size:
-            scs = [self._scenario(rng) for _ in range(POOL)]  # (what is left of the old pool is dropped)
+            scs = self._scenarios(rng, POOL)  # (what is left of the old pool is dropped)
             pool = self._pool = _EpisodePool(rng, scs, self._episode_fields(rng, scs), self)
         sel = slice(pool.j, pool.j + m)
         pool.j += m
@@ -470,28 +485,21 @@ class BatchSim:
             block, pos = old[15]
             rows, dlo = pool.constants(key, old[1], old[2], pos)
             block[:, ii] = rows[:, sel]
-            if dlo is not None and (dlo[sel].min() < old[1] or dlo[sel].max() + 1 > old[2]):
+            if dlo is not None and (min(dlo[sel]) < old[1] or max(dlo[sel]) + 1 > old[2]):
                 del cache[key]  # a dead time beyond the delay window: recompute everything once
-        st = self.state
-        st.omega[ii], st.theta[ii], st.torque[ii] = pool.omega0[sel], pool.theta0[sel], pool.torque0[sel]
-        st.i_coil[ii] = 0.0
-        st.m_mag[ii] = 0.0
-        for arr in st.u_hist:
-            arr[ii] = 0.0
-        self.t[ii] = 0.0
-        self._set_target(ii, pool.target0[sel], pool.switch0[sel])
-        self.last_cmd[ii] = 0.0
-        self.steps[ii] = 0
-        self.horizon[ii] = pool.horizon[sel]
+        # the restarted sims' arrays in one compiled pass; the target and previous speed are new
+        # arrays (the last info's "target" and "speed_measured" keep their values)
+        self.target, self.prev_speed = self.target.copy(), self.prev_speed.copy()
+        z = self._start_noise(rng, ii) or self._no_noise
+        st, mt = self.state, self.meas
+        quiet = _restart_n(ii, sel.start, pool.omega0, pool.theta0, pool.torque0, pool.target0, pool.band0, pool.live0,
+                           pool.switch0, pool.horizon, st.omega, st.i_coil, st.m_mag, st.theta, st.torque, st.u_hist,
+                           self.t, self.last_cmd, self.steps, self.horizon, self.integral, self.target, self._band,
+                           self._live, self._switch_at, self.prev_speed, mt.speed, mt.torque, mt.force, mt.current,
+                           z[0], z[1], z[2], z is not self._no_noise, *sensor_constants(self.sensors))
+        self._quiet = min(self._quiet, quiet / self.dt)
         self.names = self.names.copy()  # a new array: the last info's "scenario" keeps its names
         self.names[ii] = pool.names[sel]
-        fresh = dynamics.PlantState(pool.omega0[sel], np.zeros(m), np.zeros(m), pool.theta0[sel], pool.torque0[sel], ())
-        meas = measure(fresh, self.sensors, self._start_noise(rng, ii))
-        self.prev_speed = self.prev_speed.copy()  # it is the last info's "speed_measured"
-        self.prev_speed[ii] = meas.speed
-        self.integral[ii] = 0.0
-        for arr, new in zip(self.meas, meas):
-            arr[ii] = new
 
     def _constants_stale(self, ii: np.ndarray, vals: dict) -> PlantParams:
         """Envs ``ii``'s fields were rewritten (to ``vals``): update the plant's cached period
@@ -694,7 +702,7 @@ class BatchSim:
         """``step`` of the array sims: (rewards, stalled, commands A, true errors rad/s)."""
         cfg = self.reward_cfg
         self.state = dynamics.step(self.state, self.params, action, self.dt, self.substeps)
-        u = self.state.u_hist[0]  # A, the command after the driver's clip to [0, i_max]
+        u = self.state.u_hist[0].copy()  # A, the command after the driver's clip (its own array: info's "command")
         self.t = self.t + self.dt  # a new array: the last info's "time" keeps its values
         self.steps += 1
         self._quiet -= 1.0
@@ -717,7 +725,7 @@ class BatchSim:
         self.target = self.target.copy()  # not written in place: the last info's "target" keeps its values
         self.target[k], self._live[k], self._band[k] = target, np.asarray(target) > 5.0, band
         self._switch_at[k] = np.asarray(next_switch) - 1e-9
-        gap = np.min(self._switch_at[k] - self.t[k]) / self.dt  # steps until the earliest new switch
+        gap = (self._switch_at[k] - self.t[k]).min() / self.dt  # steps until the earliest new switch
         self._quiet = min(self._quiet, float(gap))
 
     def _switch_targets(self) -> None:
@@ -740,6 +748,28 @@ class BatchSim:
                 "target": self.target, "command": self.last_cmd, "time": self.t,
                 "speed_measured": self.meas.speed, "torque_measured": self.meas.torque,
                 "scenario": self.scenarios[0].name if self.scalar else self.names}  # never written in place
+
+
+@njit(cache=True, error_model="numpy")
+def _restart_n(ii, j, omega0, theta0, torque0, target0, band0, live0, switch0, horizon0, omega, i_coil, m_mag, theta,
+               torque, u_hist, t, last_cmd, steps, horizon, integral, target, band, live, switch_at, prev_speed,
+               speed_m, torque_m, force_m, current_m, z0, z1, z2, noisy, sn, cn, tn, q, clr, off, arm):
+    """Sims ``ii`` restart on the pool's episodes j, j + 1, ...: their state at rest electrically,
+    an empty delay line, time and integral 0, the episode's first target, and their first reading
+    (draws z0-z2, one per restart); returns the earliest new target switch, s (``_set_target``)."""
+    quiet = np.inf
+    for r in range(ii.shape[0]):
+        k, p = ii[r], j + r
+        omega[k], i_coil[k], m_mag[k], theta[k], torque[k] = omega0[p], 0.0, 0.0, theta0[p], torque0[p]
+        for h in u_hist:
+            h[k] = 0.0
+        t[k], last_cmd[k], steps[k], horizon[k], integral[k] = 0.0, 0.0, 0, horizon0[p], 0.0
+        target[k], band[k], live[k], switch_at[k] = target0[p], band0[p], live0[p], switch0[p]
+        quiet = min(quiet, switch0[p])
+        w, tq, f, c = measure_k(omega0[p], torque0[p], 0.0, z0[r], z1[r], z2[r], noisy, sn, cn, tn, q, clr, off, arm)
+        prev_speed[k] = w
+        speed_m[k], torque_m[k], force_m[k], current_m[k] = w, tq, f, c
+    return quiet
 
 
 @njit(cache=True, error_model="numpy")

@@ -354,26 +354,47 @@ def field_k(m, th, w, fgain, fk, der, th_ref, cur, tab):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def lags_field_k(i, m, th, w, u_d, e_i, e_m, g, fgain, fk, der, th_ref, cur, tab):
+    """(coil current A, magnetic state A, field torque N·m) one substep on: the two lags exact
+    (``lag_substep``), then ``field_k`` at the new magnetic state."""
+    di = i - u_d
+    i, m1 = u_d + di * e_i, u_d + di * g + (m - u_d) * e_m
+    return i, m1, field_k(m1, th, w, fgain, fk, der, th_ref, cur, tab)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def heun_k(w, t_f0, t_f1, lin, inv_j, t_lim0, slope, coul, w_nl, k_s, h):
+    """rad/s, ω one Heun substep of ``h`` s on, with the field torque ``t_f0`` at its start and
+    ``t_f1`` at its end (N·m); the drive is ``_drive``'s, at ω and at the predictor."""
+    x = w_nl - w
+    lim = t_lim0 + slope * abs(x)
+    k1 = (min(max(k_s * x, -lim), lim) - t_f0 - lin * w - coul) * inv_j
+    wp = max(w + h * k1, 0.0)
+    x = w_nl - wp
+    lim = t_lim0 + slope * abs(x)
+    k2 = (min(max(k_s * x, -lim), lim) - t_f1 - lin * wp - coul) * inv_j
+    return max(w + 0.5 * h * (k1 + k2), 0.0)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def thermal_k(w, th, t_f, vg, th_amb, r_th, c_th, dt):
+    """(°C, N·m): ``thermal_step`` over the period at the end's brake torque, and that torque."""
+    torque = t_f + vg * w
+    return th + dt * (torque * w - (th - th_amb) / r_th) / c_th, torque
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def step1(w, i, m, th, torque, u_d, e_i, e_m, g, vg, lin, inv_j, t_lim0, slope, fgain, fk, coul, der, th_ref,
           w_nl, k_s, th_amb, r_th, c_th, h, substeps, cur, tab, dt):
     """One plant's control period after the delay line (compiled): ``substeps`` Heun steps of the
     mechanics with the lags exact (``lag_substep``), then ``thermal_step``; (ω, i, m, θ, T_brake)."""
     t_f0 = torque - vg * w  # field torque at the start of the period
     for _ in range(substeps):
-        di = i - u_d
-        i, m1 = u_d + di * e_i, u_d + di * g + (m - u_d) * e_m
-        t_f1 = field_k(m1, th, w, fgain, fk, der, th_ref, cur, tab)
-        x = w_nl - w  # the drive (``_drive``) at ω and at the predictor
-        lim = t_lim0 + slope * abs(x)
-        k1 = (min(max(k_s * x, -lim), lim) - t_f0 - lin * w - coul) * inv_j
-        wp = max(w + h * k1, 0.0)
-        x = w_nl - wp
-        lim = t_lim0 + slope * abs(x)
-        k2 = (min(max(k_s * x, -lim), lim) - t_f1 - lin * wp - coul) * inv_j
-        w = max(w + 0.5 * h * (k1 + k2), 0.0)
+        i, m1, t_f1 = lags_field_k(i, m, th, w, u_d, e_i, e_m, g, fgain, fk, der, th_ref, cur, tab)
+        w = heun_k(w, t_f0, t_f1, lin, inv_j, t_lim0, slope, coul, w_nl, k_s, h)
         m, t_f0 = m1, t_f1
-    torque = t_f0 + vg * w
-    return w, i, m, th + dt * (torque * w - (th - th_amb) / r_th) / c_th, torque
+    th, torque = thermal_k(w, th, t_f0, vg, th_amb, r_th, c_th, dt)
+    return w, i, m, th, torque
 
 
 @njit(cache=True, error_model="numpy")
@@ -407,6 +428,22 @@ def _step_n(w, i, m, th, torque, i_cmd, i_max, u_hist, wts, j0, K, h, substeps, 
         else:
             for k in range(n):
                 u_d[k] = u_d[k] + _at(wq, k) * src[k]
+    if substeps == 1 and tab is None:
+        # step1's parts in two passes: the lags and the field (the exp) for every plant, then the
+        # mechanics and the heat; each pass's plants are independent, which a plant's chain of
+        # dependent operations is not (~26 µs less at n = 4096; the same operations, bit for bit)
+        t_f1 = u_d  # (u_d[k] is read before t_f1[k] is written)
+        for k in range(n):
+            out[2, k], out[3, k], t_f1[k] = lags_field_k(i[k], m[k], th[k], w[k], u_d[k], _at(K[0], k), _at(K[1], k),
+                                                         _at(K[2], k), _at(K[8], k), _at(K[9], k), _at(K[11], k),
+                                                         _at(K[12], k), cur, tab)
+        for k in range(n):
+            vg = _at(K[3], k)
+            w1 = heun_k(w[k], torque[k] - vg * w[k], t_f1[k], _at(K[4], k), _at(K[5], k), _at(K[6], k), _at(K[7], k),
+                        _at(K[10], k), _at(K[13], k), _at(K[14], k), h)
+            out[1, k] = w1
+            out[4, k], out[5, k] = thermal_k(w1, th[k], t_f1[k], vg, _at(K[15], k), _at(K[16], k), _at(K[17], k), dt)
+        return out[0], out[1], out[2], out[3], out[4], out[5]
     for k in range(n):
         o = step1(w[k], i[k], m[k], th[k], torque[k], u_d[k], _at(K[0], k), _at(K[1], k), _at(K[2], k),
                   _at(K[3], k), _at(K[4], k), _at(K[5], k), _at(K[6], k), _at(K[7], k), _at(K[8], k), _at(K[9], k),

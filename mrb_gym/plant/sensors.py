@@ -35,9 +35,7 @@ def measure(state: PlantState, sensors: SensorParams, noise: tuple | None = None
     if type(w) is np.ndarray and w.ndim == 1 and type(t) is np.ndarray and type(i) is np.ndarray:
         # n readings: compiled (as numpy passes they took ~27 µs at n = 4096); the same operations
         z0, z1, z2 = (w, w, w) if noise is None else (_row(noise[0], w), _row(noise[1], w), _row(noise[2], w))
-        return Measurement(*_measure_n(w, t, i, z0, z1, z2, noise is not None, s.speed_noise, s.current_noise,
-                                       s.torque_noise, s.speed_quant, s.torque_clearance, s.torque_offset,
-                                       s.torque_arm))
+        return Measurement(*_measure_n(w, t, i, z0, z1, z2, noise is not None, *sensor_constants(s)))
     xp = _ArrayOps if isinstance(w, np.ndarray) else _ScalarOps  # _ops, inlined (hot path)
     if noise is not None:
         w = w + s.speed_noise * noise[0]
@@ -57,26 +55,39 @@ def _row(z, like: np.ndarray) -> np.ndarray:
     return z if type(z) is np.ndarray and z.shape == like.shape else np.broadcast_to(np.asarray(z, float), like.shape)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def measure_k(w, t, i, z0, z1, z2, noisy, sn, cn, tn, q, clr, off, arm):
+    """``measure`` of one reading (compiled): (speed rad/s, torque N·m, force N, current A)."""
+    if noisy:
+        w = w + sn * z0
+        i = i + cn * z2
+    if q > 0.0:
+        w = np.rint(w / q) * q
+    if clr > 0.0:
+        t = max(t - clr, 0.0)
+    if off:
+        t = t + off
+    if noisy:
+        t = t + tn * z1
+    return w, t, t / arm, i
+
+
 @njit(cache=True, error_model="numpy")
 def _measure_n(omega, torque, i_coil, z0, z1, z2, noisy, sn, cn, tn, q, clr, off, arm):
     """``measure`` of n readings: (speed, torque, force, current) arrays (n,)."""
     n = omega.shape[0]
     out = np.empty((4, n))
     for k in range(n):
-        w, t, i = omega[k], torque[k], i_coil[k]
-        if noisy:
-            w = w + sn * z0[k]
-            i = i + cn * z2[k]
-        if q > 0.0:
-            w = np.rint(w / q) * q
-        if clr > 0.0:
-            t = max(t - clr, 0.0)
-        if off:
-            t = t + off
-        if noisy:
-            t = t + tn * z1[k]
-        out[0, k], out[1, k], out[2, k], out[3, k] = w, t, t / arm, i
+        out[0, k], out[1, k], out[2, k], out[3, k] = measure_k(omega[k], torque[k], i_coil[k], z0[k], z1[k], z2[k],
+                                                               noisy, sn, cn, tn, q, clr, off, arm)
     return out[0], out[1], out[2], out[3]
+
+
+def sensor_constants(s: SensorParams) -> tuple:
+    """``measure_k``'s sensor arguments after ``noisy``: (σ_speed, σ_current, σ_torque, speed
+    resolution, clearance, offset, arm)."""
+    return (s.speed_noise, s.current_noise, s.torque_noise, s.speed_quant, s.torque_clearance, s.torque_offset,
+            s.torque_arm)
 
 
 # -- the sensor-noise draws ---------------------------------------------------------------------
