@@ -102,9 +102,8 @@ class Scenario:
         """A test ``RandomScenarioSampler.sample_many`` drew, built without ``__post_init__``: the
         sampler's checked ranges make it valid (the checks took ~8 µs a test)."""
         sc = object.__new__(cls)
-        for k, v in (("name", name), ("omega0", omega0), ("times", times), ("targets", targets),
-                     ("load_mass", load_mass), ("duration", duration), ("overrides", ())):
-            object.__setattr__(sc, k, v)
+        sc.__dict__.update(name=name, omega0=omega0, times=times, targets=targets, load_mass=load_mass,
+                           duration=duration, overrides=())  # (frozen: the fields are set past __setattr__)
         return sc
 
     def target_at(self, t: float) -> float:
@@ -247,27 +246,31 @@ class RandomScenarioSampler:
         """``m`` tests from the distribution ``sample`` draws from, each quantity drawn for all m at
         once (a batch's episodes drawn ahead: one at a time a test took ~21 µs, mostly the
         generator's per-call cost).  Not the numbers of m ``sample`` calls: the draws come in another order."""
-        w0 = rng.uniform(*self.omega0_range, m).tolist()
+        w0 = rng.uniform(*self.omega0_range, m)
         if self.load_distribution == "log-uniform":
-            load = np.exp(rng.uniform(*np.log(self.load_range), m)).tolist()
+            load = np.exp(rng.uniform(*np.log(self.load_range), m))
         else:
-            load = rng.uniform(*self.load_range, m).tolist()
+            load = rng.uniform(*self.load_range, m)
         multi = (rng.uniform(size=m) < self.multistep_prob).tolist()
         k = rng.integers(2, self.max_steps + 1, m).tolist()
         cuts = rng.uniform(4.0, self.duration - 4.0, (m, self.max_steps - 1)).tolist()
-        fr = rng.uniform(*self.target_frac_range, (m, self.max_steps)).tolist()
+        fr = rng.uniform(*self.target_frac_range, (m, self.max_steps))
+        single = np.round(fr[:, 0] * w0, 3).tolist()  # (rounded as arrays: numpy's rounding, not round()'s)
+        fr, w0r, load, w0 = fr.tolist(), np.round(w0, 3).tolist(), np.round(load, 3).tolist(), w0.tolist()
         out = []
         for j in range(m):
             if multi[j]:  # a k-step test: its own k − 1 switch times, sorted, and k fractions, descending
                 times = (0.0,) + tuple(sorted(cuts[j][:k[j] - 1]))
+                if len(set(times)) < len(times):  # two equal switch times (a ~2^-52 chance): one more draw
+                    out.append(self.sample(rng, name))
+                    continue
                 targets = tuple(round(f * w0[j], 3) for f in sorted(fr[j][:k[j]], reverse=True))
             else:
-                times, targets = (0.0,), (round(fr[j][0] * w0[j], 3),)
-            w = round(w0[j], 3)
-            if targets[0] < w:  # what the ranges leave to chance (a fraction within 5e-4 rad/s of 1)
-                out.append(Scenario._checked_by_sampler(name, w, times, targets, round(load[j], 3), self.duration))
+                times, targets = (0.0,), (single[j],)
+            if targets[0] < w0r[j]:  # what the ranges leave to chance (a fraction within 5e-4 rad/s of 1)
+                out.append(Scenario._checked_by_sampler(name, w0r[j], times, targets, load[j], self.duration))
             else:
-                out.append(Scenario(name, w, times, targets, round(load[j], 3), self.duration))  # raises, naming it
+                out.append(Scenario(name, w0r[j], times, targets, load[j], self.duration))  # raises, naming it
         return out
 
 

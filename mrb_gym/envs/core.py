@@ -17,7 +17,18 @@ from numba import njit
 from .. import presets
 from ..plant import dynamics
 from ..plant.params import PlantParams, inertia_for_load
-from ..plant.sensors import measure, measure_k, normal_block, sensor_constants, standard_normals
+from ..plant.sensors import (
+    NOISE_TABLES,
+    Measurement,
+    measure,
+    measure_k,
+    noise_words,
+    normal_block,
+    normals_from_words,
+    normals_k,
+    sensor_constants,
+    standard_normals,
+)
 from ..scenarios import PAPER_TESTS, RandomScenarioSampler, Scenario, resolve
 from ..validation import check_keys, check_period
 from . import observation as ob
@@ -249,8 +260,8 @@ class _EpisodePool:
         # as _set_target keeps them: the band half-width (rad/s), live (a braking target), the switch less 1e-9 s
         self.band0 = np.maximum(ob.BAND_REL * self.target0, ob.BAND_MIN)
         self.live0 = self.target0 > 5.0
-        self.switch0 = np.array([sim._switch_after(sc, 0.0) for sc in scs]) - 1e-9
-        self.horizon = np.array([sim.horizon_of(sc) for sc in scs], dtype=np.int64)
+        self.switch0 = np.array([sc.times[1] if len(sc.times) > 1 else math.inf for sc in scs]) - 1e-9  # _switch_after
+        self.horizon = np.maximum(1, np.rint(np.array([sc.duration for sc in scs]) / sim.dt)).astype(np.int64)  # horizon_of
         self.names = np.array([sc.name for sc in scs], dtype=object)
         self._rows: dict = {}
 
@@ -318,6 +329,10 @@ class BatchSim:
         self._neg_k_iae = -(self.dt / self.reward_cfg.iae_scale)  # reward per rad/s of error (kind "iae")
         self._under = 1.0 - self.reward_cfg.undershoot_band  # -, the undershoot term's edge, of the target
         self._slew = self.reward_cfg.slew_weight / self.i_max  # reward per A of command change
+        cfg = self.reward_cfg  # reward_k's constants after the sim's own values
+        self._reward_consts = (cfg.kind == "iae", self._neg_k_iae, 1.0 / cfg.error_scale, self._slew,
+                               float(cfg.current_weight), self.i_max, float(cfg.undershoot_weight), self._under,
+                               float(cfg.stall_speed), float(cfg.stall_penalty))
         max_dt = float(np.max(self.nominal.dead_time))
         if self.fixed_scenario is not None:  # a scenario may override the dead time: the delay line must hold it
             max_dt = max(max_dt, float(dict(self.fixed_scenario.overrides).get("dead_time", 0.0)))
@@ -339,6 +354,13 @@ class BatchSim:
         self._held = None  # (draws, sims): a step's draws held for the sims it restarts next
         self._pool: _EpisodePool | None = None  # episodes drawn ahead for partial resets (n > 1)
         self._no_noise = (np.zeros(POOL),) * 3  # the restart kernel's draws without noise
+        self._no_obs = np.zeros((0, ob.OBS_DIM), dtype=np.float32)  # and its observation when none is kept
+        self._no_noise_n = (np.zeros(n),) * 3  # _after_step_n's
+        self._no_words = np.zeros(1, dtype=np.uint64)
+        self._sat = (ob.SATURATED * self.i_max, (1.0 - ob.SATURATED) * self.i_max)  # A, integrate_error's lo, hi
+        self._inv = ob.inv_scale(self.dt, self.i_max)  # the observation's scales
+        self._obs: np.ndarray | None = None  # the array sims' observation, kept by step and the pooled restarts
+        self._obs_out = False  # whether observe() has returned self._obs
 
     # -- episode start ------------------------------------------------------
     # ``rng`` is one numpy Generator for the whole batch (the fast path: one draw per step for
@@ -490,13 +512,16 @@ class BatchSim:
         # the restarted sims' arrays in one compiled pass; the target and previous speed are new
         # arrays (the last info's "target" and "speed_measured" keep their values)
         self.target, self.prev_speed = self.target.copy(), self.prev_speed.copy()
+        if self._obs_out:  # the kept observation was returned: rows of a copy change (as target's)
+            self._obs, self._obs_out = self._obs.copy(), False
         z = self._start_noise(rng, ii) or self._no_noise
         st, mt = self.state, self.meas
         quiet = _restart_n(ii, sel.start, pool.omega0, pool.theta0, pool.torque0, pool.target0, pool.band0, pool.live0,
                            pool.switch0, pool.horizon, st.omega, st.i_coil, st.m_mag, st.theta, st.torque, st.u_hist,
                            self.t, self.last_cmd, self.steps, self.horizon, self.integral, self.target, self._band,
                            self._live, self._switch_at, self.prev_speed, mt.speed, mt.torque, mt.force, mt.current,
-                           z[0], z[1], z[2], z is not self._no_noise, *sensor_constants(self.sensors))
+                           z[0], z[1], z[2], z is not self._no_noise, *sensor_constants(self.sensors),
+                           self._no_obs if self._obs is None else self._obs, self._inv, ob.LOW, ob.HIGH)
         self._quiet = min(self._quiet, quiet / self.dt)
         self.names = self.names.copy()  # a new array: the last info's "scenario" keeps its names
         self.names[ii] = pool.names[sel]
@@ -547,6 +572,7 @@ class BatchSim:
         ii = np.arange(self.n) if mask is None else np.flatnonzero(mask)
         if mask is not None and self._poolable(rng, ii, sc_opt):
             return self._reset_pooled(rng, ii)
+        self._obs = None  # observe() builds it afresh
         sub = self._draw_batch(rng, ii, sc_opt)
         if mask is None:
             self.t = np.zeros(self.n)
@@ -608,24 +634,33 @@ class BatchSim:
         else:  # one stream per sim, each as a single env seeded like its generator draws it
             self._streams = [_NoiseStream(noise_generator(g)) for g in ([rng] if self.scalar else rng)]
 
-    def _noise(self, rng, active: np.ndarray | None = None):
-        """Standard-normal draws (speed, torque, current) for every sim's reading after a step, or
-        None without noise.  ``active`` (n,) bool: the sims whose step counts; the others are
-        about to restart, and with one stream for the batch their draws are held for that."""
+    def _noise(self, rng):
+        """The scalar sim's standard-normal draws (speed, torque, current) for its reading after a
+        step, or None without noise."""
         if not self.has_noise:
             return None
         if rng is not self._noise_of:
             self._noise_streams(rng)
-        if self.scalar:
-            return self._streams[0].next()
+        return self._streams[0].next()
+
+    def _noise_n(self, rng, active: np.ndarray | None = None) -> tuple:
+        """The array sims' draws for their readings after a step, as ``_after_step_n`` takes them:
+        (mode, words, z) with mode 0 (no noise), 1 (standard normals z, one row per channel, from
+        the per-sim streams) or 2 (the batch stream's 64-bit words, one per sim: their normals
+        are drawn in the kernel).  ``active`` (n,) bool: the sims whose step counts; the others
+        are about to restart, and with one stream for the batch their words are held for that."""
+        if not self.has_noise:
+            return 0, self._no_words, self._no_noise_n
+        if rng is not self._noise_of:
+            self._noise_streams(rng)
         if isinstance(rng, np.random.Generator):
-            z = standard_normals(self._noise_gen, self.n)
-            self._held = None if active is None else (z, np.flatnonzero(~active))
-            return (z[0], z[1], z[2])
+            words = noise_words(self._noise_gen, self.n)
+            self._held = None if active is None else (words, np.flatnonzero(~active))
+            return 2, words, self._no_noise_n
         z = np.zeros((3, self.n))
         for k in (range(self.n) if active is None else np.flatnonzero(active)):
             z[:, k] = self._streams[k].next()
-        return (z[0], z[1], z[2])
+        return 1, self._no_words, (z[0], z[1], z[2])
 
     def _start_noise(self, rng, ii: np.ndarray):
         """Draws for the first readings of sims ``ii`` (an episode start), or None without noise."""
@@ -635,7 +670,7 @@ class BatchSim:
         if isinstance(rng, np.random.Generator):
             held, self._held = self._held, None
             if held is not None and np.array_equal(held[1], ii):  # the restarts of a next-step autoreset
-                z = held[0][:, ii]
+                z = normals_from_words(held[0][ii])
             else:
                 z = standard_normals(self._noise_gen, len(ii))
         else:
@@ -644,6 +679,9 @@ class BatchSim:
 
     # -- one control period ---------------------------------------------------
     def observe(self) -> np.ndarray:
+        if self._obs is not None:  # the array sims' step (and the pooled restarts since) built it
+            self._obs_out = True  # handed out: a later restart must not write into it
+            return self._obs
         m = self.meas
         return ob.build_observation(m.speed, self.prev_speed, self.target, self.last_cmd, m.current,
                                     m.torque, self.integral, self.dt, self.i_max)
@@ -660,18 +698,15 @@ class BatchSim:
         """
         cfg = self.reward_cfg
         phi0 = cfg.potential(self.state.omega - self.target) if cfg.shaped else 0.0
-        r, stalled, u, err = self._step_one(action) if self.scalar else self._step_batch(action)
+        r, stalled, u, err = self._step_one(action, rng) if self.scalar else self._step_batch(action, rng, active)
         if cfg.shaped:
             r = r + cfg.shaping_gamma * cfg.potential(err) * (1 - stalled) - phi0
         self.last_cmd = u
-        self.prev_speed = self.meas.speed
-        self.meas = m = measure(self.state, self.sensors, self._noise(rng, active))
-        self.integral = ob.integrate_error(self.integral, m.speed, self.target, u, self.i_max, self.dt,
-                                           band=self._band)
         return r, stalled
 
-    def _step_one(self, action: float) -> tuple:
-        """``step`` of the scalar sim: (reward, stalled, command A, true error rad/s)."""
+    def _step_one(self, action: float, rng) -> tuple:
+        """``step`` of the scalar sim: (reward, stalled, command A, true error rad/s); the readings
+        and the error integral after it."""
         cfg = self.reward_cfg
         u = min(max(action, 0.0), self.i_max)
         self.state = dynamics.step(self.state, self.params, u, self.dt, self.substeps)
@@ -696,11 +731,15 @@ class BatchSim:
             ae += below  # a stall charges it for the rest of the test as well
         if stalled:  # the episode ends: charge the final error for the rest of the test (charged_iae)
             r -= ae * -self._neg_k_iae * (self.horizon - self.steps) if iae else cfg.stall_penalty
+        self.prev_speed = self.meas.speed
+        self.meas = m = measure(self.state, self.sensors, self._noise(rng))
+        self.integral = ob.integrate_error(self.integral, m.speed, self.target, u, self.i_max, self.dt,
+                                           band=self._band)
         return r, stalled, u, err
 
-    def _step_batch(self, action: np.ndarray) -> tuple:
-        """``step`` of the array sims: (rewards, stalled, commands A, true errors rad/s)."""
-        cfg = self.reward_cfg
+    def _step_batch(self, action: np.ndarray, rng, active: np.ndarray | None) -> tuple:
+        """``step`` of the array sims: (rewards, stalled, commands A, true errors rad/s); the
+        readings, the error integral and the observation after it, in one compiled pass."""
         self.state = dynamics.step(self.state, self.params, action, self.dt, self.substeps)
         u = self.state.u_hist[0].copy()  # A, the command after the driver's clip (its own array: info's "command")
         self.t = self.t + self.dt  # a new array: the last info's "time" keeps its values
@@ -708,10 +747,15 @@ class BatchSim:
         self._quiet -= 1.0
         if self._quiet < 2.0:  # a target switch may be due within two steps: check exactly
             self._switch_targets()
-        r, stalled, err = _reward_n(self.state.omega, self.target, u, self.last_cmd, self._live, self.horizon,
-                                    self.steps, cfg.kind == "iae", self._neg_k_iae, 1.0 / cfg.error_scale, self._slew,
-                                    float(cfg.current_weight), self.i_max, float(cfg.undershoot_weight), self._under,
-                                    float(cfg.stall_speed), float(cfg.stall_penalty))
+        mode, words, z = self._noise_n(rng, active)
+        st = self.state
+        self.prev_speed = self.meas.speed
+        r, stalled, err, o, self._obs = _after_step_n(
+            st.omega, st.torque, st.i_coil, self.target, u, self.last_cmd, self._live, self.horizon, self.steps,
+            self._reward_consts, mode, words, *NOISE_TABLES, *z, *sensor_constants(self.sensors), self._band,
+            self.integral, *self._sat, self.dt, self.prev_speed, self._inv, ob.LOW, ob.HIGH)
+        self._obs_out = False
+        self.meas, self.integral = Measurement(o[0], o[1], o[2], o[3]), o[4]
         return r, stalled, u, err
 
     # -- targets: the quantities that change only when a target does are kept with it ------
@@ -751,12 +795,40 @@ class BatchSim:
 
 
 @njit(cache=True, error_model="numpy")
+def _after_step_n(omega, torque, i_coil, target, u, last_cmd, live, horizon, steps, rw, mode, words, radius, cos, sin, z0,
+                  z1, z2, sn, cn, tn, q, clr, off, arm, band, integral, lo, hi, dt, prev, inv, low, high):
+    """What n sims give after their plant step, in one pass: the reward, stall flag and true error
+    (``reward_k``, constants ``rw``), the readings (``measure``), the error integral they give
+    (``integrate_error``) and the observation (``build_observation``; ``prev`` the last speed
+    readings).  Returns (rewards, stalled, errors, rows speed/torque/force/current/integral (5, n),
+    observations (n, 8)).  The noise (``BatchSim._noise_n``): none (mode 0), normals z0-z2 (1) or
+    one word per sim (2)."""
+    n = omega.shape[0]
+    r, stalled, err = np.empty(n), np.empty(n, dtype=np.bool_), np.empty(n)
+    out = np.empty((5, n))
+    obs = np.empty((n, ob.OBS_DIM), dtype=np.float32)
+    for k in range(n):
+        r[k], stalled[k], err[k] = reward_k(omega[k], target[k], u[k], last_cmd[k], live[k], horizon[k], steps[k], rw[0],
+                                            rw[1], rw[2], rw[3], rw[4], rw[5], rw[6], rw[7], rw[8], rw[9])
+        if mode == 2:
+            a, b, c = normals_k(words[k], radius, cos, sin)
+        else:
+            a, b, c = z0[k], z1[k], z2[k]
+        w, t, f, c = measure_k(omega[k], torque[k], i_coil[k], a, b, c, mode > 0, sn, cn, tn, q, clr, off, arm)
+        out[0, k], out[1, k], out[2, k], out[3, k] = w, t, f, c
+        out[4, k] = ob.integrate_k(integral[k], w - target[k], band[k], u[k], lo, hi, dt)
+        ob.store_k(obs, k, ob.observe_k(w, prev[k], target[k], u[k], c, t, out[4, k], inv, low, high))
+    return r, stalled, err, out, obs
+
+
+@njit(cache=True, error_model="numpy")
 def _restart_n(ii, j, omega0, theta0, torque0, target0, band0, live0, switch0, horizon0, omega, i_coil, m_mag, theta,
                torque, u_hist, t, last_cmd, steps, horizon, integral, target, band, live, switch_at, prev_speed,
-               speed_m, torque_m, force_m, current_m, z0, z1, z2, noisy, sn, cn, tn, q, clr, off, arm):
+               speed_m, torque_m, force_m, current_m, z0, z1, z2, noisy, sn, cn, tn, q, clr, off, arm, obs, inv, low, high):
     """Sims ``ii`` restart on the pool's episodes j, j + 1, ...: their state at rest electrically,
     an empty delay line, time and integral 0, the episode's first target, and their first reading
-    (draws z0-z2, one per restart); returns the earliest new target switch, s (``_set_target``)."""
+    (draws z0-z2, one per restart), and its observation row if ``obs`` has n rows; returns the
+    earliest new target switch, s (``_set_target``)."""
     quiet = np.inf
     for r in range(ii.shape[0]):
         k, p = ii[r], j + r
@@ -769,32 +841,30 @@ def _restart_n(ii, j, omega0, theta0, torque0, target0, band0, live0, switch0, h
         w, tq, f, c = measure_k(omega0[p], torque0[p], 0.0, z0[r], z1[r], z2[r], noisy, sn, cn, tn, q, clr, off, arm)
         prev_speed[k] = w
         speed_m[k], torque_m[k], force_m[k], current_m[k] = w, tq, f, c
+        if obs.shape[0] == omega.shape[0]:
+            ob.store_k(obs, k, ob.observe_k(w, w, target0[p], 0.0, c, tq, 0.0, inv, low, high))
     return quiet
 
 
-@njit(cache=True, error_model="numpy")
-def _reward_n(w, target, u, last_cmd, live, horizon, steps, iae, neg_k_iae, inv_err_scale, slew, current_weight,
-              i_max, undershoot_weight, under, stall_speed, stall_penalty):
-    """``BatchSim._step_one``'s reward, stall flag and error (rad/s) for n sims after their step
+@njit(cache=True, error_model="numpy", inline="always")
+def reward_k(w, target, u, last_cmd, live, horizon, steps, iae, neg_k_iae, inv_err_scale, slew, current_weight, i_max,
+             undershoot_weight, under, stall_speed, stall_penalty):
+    """``BatchSim._step_one``'s reward, stall flag and error (rad/s) for one sim after its step
     (compiled: as numpy passes they took ~80 µs of a step at n = 4096); the same float operations
     in the same order as the scalar path."""
-    n = w.shape[0]
-    r, stalled, err = np.empty(n), np.empty(n, dtype=np.bool_), np.empty(n)
-    for k in range(n):
-        e = w[k] - target[k]
-        ae = abs(e)
-        rk = ae * neg_k_iae if iae else -min(ae * inv_err_scale, 1.0)
-        st = w[k] < stall_speed and live[k]
-        if slew:
-            rk -= slew * abs(u[k] - last_cmd[k])
-        if current_weight:
-            x = u[k] / i_max
-            rk -= current_weight * (x * x)
-        if undershoot_weight:  # the weighted part of the IAE below the target's band
-            below = undershoot_weight * max(0.0, under * target[k] - w[k])
-            rk = rk + below * neg_k_iae
-            ae = ae + below  # a stall charges it for the rest of the test as well
-        if st:  # the episode ends: charge the final error for the rest of the test (charged_iae)
-            rk -= ae * -neg_k_iae * (horizon[k] - steps[k]) if iae else stall_penalty
-        r[k], stalled[k], err[k] = rk, st, e
-    return r, stalled, err
+    e = w - target
+    ae = abs(e)
+    rk = ae * neg_k_iae if iae else -min(ae * inv_err_scale, 1.0)
+    st = w < stall_speed and live
+    if slew:
+        rk -= slew * abs(u - last_cmd)
+    if current_weight:
+        x = u / i_max
+        rk -= current_weight * (x * x)
+    if undershoot_weight:  # the weighted part of the IAE below the target's band
+        below = undershoot_weight * max(0.0, under * target - w)
+        rk = rk + below * neg_k_iae
+        ae = ae + below  # a stall charges it for the rest of the test as well
+    if st:  # the episode ends: charge the final error for the rest of the test (charged_iae)
+        rk -= ae * -neg_k_iae * (horizon - steps) if iae else stall_penalty
+    return rk, st, e

@@ -53,15 +53,20 @@ def integrate_error(z, speed, target, last_cmd, i_scale: float, dt: float, band=
     return _integrate_n(as_row(z, n), as_row(e, n), as_row(band, n), as_row(last_cmd, n), lo, hi, dt)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def integrate_k(z, e, band, last_cmd, lo, hi, dt):
+    """``integrate_error``'s rule for one rig (compiled), error ``e`` rad/s."""
+    if abs(e) <= band and lo < last_cmd < hi:
+        return min(max(z + e * dt, -INTEGRAL_MAX), INTEGRAL_MAX)
+    return 0.0
+
+
 @njit(cache=True, error_model="numpy")
 def _integrate_n(z, e, band, last_cmd, lo, hi, dt):
     """``integrate_error``'s rule for n rigs (compiled: the batch's numpy passes took ~30 µs at n = 4096)."""
     out = np.empty(e.shape[0])
     for k in range(e.shape[0]):
-        if abs(e[k]) <= band[k] and lo < last_cmd[k] < hi:
-            out[k] = min(max(z[k] + e[k] * dt, -INTEGRAL_MAX), INTEGRAL_MAX)
-        else:
-            out[k] = 0.0
+        out[k] = integrate_k(z[k], e[k], band[k], last_cmd[k], lo, hi, dt)
     return out
 
 
@@ -111,11 +116,30 @@ def build_observation(speed, prev_speed, target, last_cmd, current, torque, inte
     # arithmetic of the single env's float64 path may differ from it in the last bit.
     n = len(speed)
     obs = _observe_n(as_row(speed, n), as_row(prev_speed, n), as_row(target, n), as_row(last_cmd, n),
-                     as_row(current, n), as_row(torque, n), as_row(integral, n), _inv_scale(dt, i_scale), LOW, HIGH)
+                     as_row(current, n), as_row(torque, n), as_row(integral, n), inv_scale(dt, i_scale), LOW, HIGH)
     if out is None:
         return obs
     out[...] = obs
     return out
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def observe_k(speed, prev, target, last_cmd, current, torque, integral, inv, low, high):
+    """One rig's float32 observation entries (``build_observation``), clipped to [low, high]."""
+    return (min(max(np.float32(speed) * inv[0], low[0]), high[0]),
+            min(max(np.float32(target) * inv[1], low[1]), high[1]),
+            min(max(np.float32(speed - target) * inv[2], low[2]), high[2]),
+            min(max(np.float32(speed - prev) * inv[3], low[3]), high[3]),
+            min(max(np.float32(last_cmd) * inv[4], low[4]), high[4]),
+            min(max(np.float32(current) * inv[5], low[5]), high[5]),
+            min(max(np.float32(torque) * inv[6], low[6]), high[6]),
+            min(max(np.float32(integral) * inv[7], low[7]), high[7]))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def store_k(o, k, v):
+    """Row k of observations ``o`` (n, 8) from ``observe_k``'s entries."""
+    o[k, 0], o[k, 1], o[k, 2], o[k, 3], o[k, 4], o[k, 5], o[k, 6], o[k, 7] = v
 
 
 @njit(cache=True, error_model="numpy")
@@ -124,20 +148,12 @@ def _observe_n(speed, prev, target, last_cmd, current, torque, integral, inv, lo
     n = speed.shape[0]
     o = np.empty((n, OBS_DIM), dtype=np.float32)
     for k in range(n):
-        o[k, 0] = np.float32(speed[k]) * inv[0]
-        o[k, 1] = np.float32(target[k]) * inv[1]
-        o[k, 2] = np.float32(speed[k] - target[k]) * inv[2]
-        o[k, 3] = np.float32(speed[k] - prev[k]) * inv[3]
-        o[k, 4] = np.float32(last_cmd[k]) * inv[4]
-        o[k, 5] = np.float32(current[k]) * inv[5]
-        o[k, 6] = np.float32(torque[k]) * inv[6]
-        o[k, 7] = np.float32(integral[k]) * inv[7]
-        for j in range(OBS_DIM):
-            o[k, j] = min(max(o[k, j], low[j]), high[j])
+        store_k(o, k, observe_k(speed[k], prev[k], target[k], last_cmd[k], current[k], torque[k], integral[k], inv, low,
+                                high))
     return o
 
 
-def _inv_scale(dt: float, i_scale: float) -> NDArray[np.float32]:
+def inv_scale(dt: float, i_scale: float) -> NDArray[np.float32]:
     return np.array([1.0 / SPEED_SCALE, 1.0 / SPEED_SCALE, 1.0 / ERROR_SCALE, 1.0 / (dt * ACCEL_SCALE),
                      1.0 / i_scale, 1.0 / i_scale, 1.0 / TORQUE_SCALE, 1.0 / INTEGRAL_SCALE], dtype=np.float32)
 

@@ -121,6 +121,15 @@ def _normals_n(words, radius, cos, sin):
     return z
 
 
+#: ``normals_k``'s tables (radius, cos, sin), for kernels that draw a reading's normals from its word
+NOISE_TABLES = (_RADIUS, _COS, _SIN)
+
+
+def normals_from_words(words: np.ndarray) -> np.ndarray:
+    """(3, m) standard normals of m readings from their 64-bit words (uint64 (m,))."""
+    return _normals_n(np.ascontiguousarray(words), _RADIUS, _COS, _SIN)
+
+
 def noise_words(rng: np.random.Generator, m: int) -> np.ndarray:
     """The m 64-bit words of m readings' noise (uint64 (m,)): ``rng``'s next raw outputs."""
     return rng.bit_generator.random_raw(m)
@@ -129,7 +138,7 @@ def noise_words(rng: np.random.Generator, m: int) -> np.ndarray:
 def standard_normals(rng: np.random.Generator, m: int) -> np.ndarray:
     """(3, m) standard-normal draws (speed, torque, current rows) for m readings taken together
     (one step of m sims): one 64-bit word of ``rng`` per reading."""
-    return _normals_n(noise_words(rng, m), _RADIUS, _COS, _SIN)
+    return normals_from_words(noise_words(rng, m))
 
 
 def normal_block(rng: np.random.Generator, k: int) -> list:
