@@ -27,7 +27,6 @@ from ..plant.sensors import (
     normals_from_words,
     normals_k,
     sensor_constants,
-    standard_normals,
 )
 from ..scenarios import PAPER_TESTS, RandomScenarioSampler, Scenario, resolve
 from ..validation import check_keys, check_period
@@ -353,7 +352,6 @@ class BatchSim:
         self._noise_of = None  # the episode generator(s) the noise streams were derived from
         self._held = None  # (draws, sims): a step's draws held for the sims it restarts next
         self._pool: _EpisodePool | None = None  # episodes drawn ahead for partial resets (n > 1)
-        self._no_noise = (np.zeros(POOL),) * 3  # the restart kernel's draws without noise
         self._no_obs = np.zeros((0, ob.OBS_DIM), dtype=np.float32)  # and its observation when none is kept
         self._no_noise_n = (np.zeros(n),) * 3  # _after_step_n's
         self._no_words = np.zeros(1, dtype=np.uint64)
@@ -514,17 +512,22 @@ class BatchSim:
         self.target, self.prev_speed = self.target.copy(), self.prev_speed.copy()
         if self._obs_out:  # the kept observation was returned: rows of a copy change (as target's)
             self._obs, self._obs_out = self._obs.copy(), False
-        z = self._start_noise(rng, ii) or self._no_noise
+        if self.has_noise:  # their first readings' words: held from this step's draw, or drawn now
+            self._noise_streams(rng)
+            words = self._start_words(ii)
         st, mt = self.state, self.meas
         quiet = _restart_n(ii, sel.start, pool.omega0, pool.theta0, pool.torque0, pool.target0, pool.band0, pool.live0,
                            pool.switch0, pool.horizon, st.omega, st.i_coil, st.m_mag, st.theta, st.torque, st.u_hist,
                            self.t, self.last_cmd, self.steps, self.horizon, self.integral, self.target, self._band,
                            self._live, self._switch_at, self.prev_speed, mt.speed, mt.torque, mt.force, mt.current,
-                           z[0], z[1], z[2], z is not self._no_noise, *sensor_constants(self.sensors),
+                           self.has_noise, words if self.has_noise else self._no_words, *NOISE_TABLES,
+                           *sensor_constants(self.sensors),
                            self._no_obs if self._obs is None else self._obs, self._inv, ob.LOW, ob.HIGH)
         self._quiet = min(self._quiet, quiet / self.dt)
-        self.names = self.names.copy()  # a new array: the last info's "scenario" keeps its names
-        self.names[ii] = pool.names[sel]
+        new_names = pool.names[sel]
+        if (self.names[ii] != new_names).any():  # (one sampler's tests share a name: mostly no change)
+            self.names = self.names.copy()  # a new array: the last info's "scenario" keeps its names
+            self.names[ii] = new_names
 
     def _constants_stale(self, ii: np.ndarray, vals: dict) -> PlantParams:
         """Envs ``ii``'s fields were rewritten (to ``vals``): update the plant's cached period
@@ -662,17 +665,21 @@ class BatchSim:
             z[:, k] = self._streams[k].next()
         return 1, self._no_words, (z[0], z[1], z[2])
 
+    def _start_words(self, ii: np.ndarray) -> np.ndarray:
+        """The batch stream's words for the first readings of sims ``ii``: those held from this
+        step's draw when ``ii`` are the sims it restarts (a next-step autoreset), else drawn now."""
+        held, self._held = self._held, None
+        if held is not None and np.array_equal(held[1], ii):
+            return held[0][ii]
+        return noise_words(self._noise_gen, len(ii))
+
     def _start_noise(self, rng, ii: np.ndarray):
         """Draws for the first readings of sims ``ii`` (an episode start), or None without noise."""
         if not self.has_noise:
             return None
         self._noise_streams(rng)
         if isinstance(rng, np.random.Generator):
-            held, self._held = self._held, None
-            if held is not None and np.array_equal(held[1], ii):  # the restarts of a next-step autoreset
-                z = normals_from_words(held[0][ii])
-            else:
-                z = standard_normals(self._noise_gen, len(ii))
+            z = normals_from_words(self._start_words(ii))
         else:
             z = np.array([self._streams[k].next() for k in ii]).T
         return (z[0], z[1], z[2])
@@ -824,10 +831,11 @@ def _after_step_n(omega, torque, i_coil, target, u, last_cmd, live, horizon, ste
 @njit(cache=True, error_model="numpy")
 def _restart_n(ii, j, omega0, theta0, torque0, target0, band0, live0, switch0, horizon0, omega, i_coil, m_mag, theta,
                torque, u_hist, t, last_cmd, steps, horizon, integral, target, band, live, switch_at, prev_speed,
-               speed_m, torque_m, force_m, current_m, z0, z1, z2, noisy, sn, cn, tn, q, clr, off, arm, obs, inv, low, high):
+               speed_m, torque_m, force_m, current_m, noisy, words, radius, cos, sin, sn, cn, tn, q, clr, off, arm, obs, inv,
+               low, high):
     """Sims ``ii`` restart on the pool's episodes j, j + 1, ...: their state at rest electrically,
     an empty delay line, time and integral 0, the episode's first target, and their first reading
-    (draws z0-z2, one per restart), and its observation row if ``obs`` has n rows; returns the
+    (``noisy``: its normals from the restart's word, as ``_after_step_n`` draws them), and its observation row if ``obs`` has n rows; returns the
     earliest new target switch, s (``_set_target``)."""
     quiet = np.inf
     for r in range(ii.shape[0]):
@@ -838,7 +846,8 @@ def _restart_n(ii, j, omega0, theta0, torque0, target0, band0, live0, switch0, h
         t[k], last_cmd[k], steps[k], horizon[k], integral[k] = 0.0, 0.0, 0, horizon0[p], 0.0
         target[k], band[k], live[k], switch_at[k] = target0[p], band0[p], live0[p], switch0[p]
         quiet = min(quiet, switch0[p])
-        w, tq, f, c = measure_k(omega0[p], torque0[p], 0.0, z0[r], z1[r], z2[r], noisy, sn, cn, tn, q, clr, off, arm)
+        z0, z1, z2 = normals_k(words[r], radius, cos, sin) if noisy else (0.0, 0.0, 0.0)
+        w, tq, f, c = measure_k(omega0[p], torque0[p], 0.0, z0, z1, z2, noisy, sn, cn, tn, q, clr, off, arm)
         prev_speed[k] = w
         speed_m[k], torque_m[k], force_m[k], current_m[k] = w, tq, f, c
         if obs.shape[0] == omega.shape[0]:
