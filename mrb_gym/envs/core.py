@@ -259,8 +259,8 @@ class _EpisodePool:
         # as _set_target keeps them: the band half-width (rad/s), live (a braking target), the switch less 1e-9 s
         self.band0 = np.maximum(ob.BAND_REL * self.target0, ob.BAND_MIN)
         self.live0 = self.target0 > 5.0
-        self.switch0 = np.array([sc.times[1] if len(sc.times) > 1 else math.inf for sc in scs]) - 1e-9  # _switch_after
-        self.horizon = np.maximum(1, np.rint(np.array([sc.duration for sc in scs]) / sim.dt)).astype(np.int64)  # horizon_of
+        self.switch0 = np.array([sim._switch_after(sc, 0.0) for sc in scs]) - 1e-9
+        self.horizon = np.array([sim.horizon_of(sc) for sc in scs], dtype=np.int64)
         self.names = np.array([sc.name for sc in scs], dtype=object)
         self._rows: dict = {}
 
@@ -353,7 +353,7 @@ class BatchSim:
         self._held = None  # (draws, sims): a step's draws held for the sims it restarts next
         self._pool: _EpisodePool | None = None  # episodes drawn ahead for partial resets (n > 1)
         self._no_obs = np.zeros((0, ob.OBS_DIM), dtype=np.float32)  # and its observation when none is kept
-        self._no_noise_n = (np.zeros(n),) * 3  # _after_step_n's
+        self._no_noise_n = (np.zeros(n),) * 3  # _after_step_n's normals when it draws them itself or has none
         self._no_words = np.zeros(1, dtype=np.uint64)
         self._sat = (ob.SATURATED * self.i_max, (1.0 - ob.SATURATED) * self.i_max)  # A, integrate_error's lo, hi
         self._inv = ob.inv_scale(self.dt, self.i_max)  # the observation's scales
@@ -818,10 +818,10 @@ def _after_step_n(omega, torque, i_coil, target, u, last_cmd, live, horizon, ste
         r[k], stalled[k], err[k] = reward_k(omega[k], target[k], u[k], last_cmd[k], live[k], horizon[k], steps[k], rw[0],
                                             rw[1], rw[2], rw[3], rw[4], rw[5], rw[6], rw[7], rw[8], rw[9])
         if mode == 2:
-            a, b, c = normals_k(words[k], radius, cos, sin)
+            zs, zt, zc = normals_k(words[k], radius, cos, sin)
         else:
-            a, b, c = z0[k], z1[k], z2[k]
-        w, t, f, c = measure_k(omega[k], torque[k], i_coil[k], a, b, c, mode > 0, sn, cn, tn, q, clr, off, arm)
+            zs, zt, zc = z0[k], z1[k], z2[k]
+        w, t, f, c = measure_k(omega[k], torque[k], i_coil[k], zs, zt, zc, mode > 0, sn, cn, tn, q, clr, off, arm)
         out[0, k], out[1, k], out[2, k], out[3, k] = w, t, f, c
         out[4, k] = ob.integrate_k(integral[k], w - target[k], band[k], u[k], lo, hi, dt)
         ob.store_k(obs, k, ob.observe_k(w, prev[k], target[k], u[k], c, t, out[4, k], inv, low, high))
@@ -834,9 +834,9 @@ def _restart_n(ii, j, omega0, theta0, torque0, target0, band0, live0, switch0, h
                speed_m, torque_m, force_m, current_m, noisy, words, radius, cos, sin, sn, cn, tn, q, clr, off, arm, obs, inv,
                low, high):
     """Sims ``ii`` restart on the pool's episodes j, j + 1, ...: their state at rest electrically,
-    an empty delay line, time and integral 0, the episode's first target, and their first reading
-    (``noisy``: its normals from the restart's word, as ``_after_step_n`` draws them), and its observation row if ``obs`` has n rows; returns the
-    earliest new target switch, s (``_set_target``)."""
+    an empty delay line, time and integral 0, the episode's first target, their first reading
+    (``noisy``: its normals from the restart's word, as ``_after_step_n`` draws them) and, if
+    ``obs`` has n rows, its observation row; returns the earliest new target switch, s (``_set_target``)."""
     quiet = np.inf
     for r in range(ii.shape[0]):
         k, p = ii[r], j + r
