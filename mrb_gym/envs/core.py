@@ -200,7 +200,8 @@ def check_action(a: Any, shape: tuple) -> np.ndarray:
     arr = _numeric(a)
     if arr.size != math.prod(shape):  # math.prod: np.prod of a tuple cost ~3 µs a vector step
         raise ValueError(f"action must have shape {shape} (coil current in A), got shape {arr.shape}")
-    if not np.isfinite(arr).all():
+    # a finite sum (float64: no overflow from float32 commands) clears every entry in one pass
+    if not math.isfinite(arr.sum()) and not np.isfinite(arr).all():
         raise ValueError(f"action contains NaN or infinite coil-current commands: {arr.ravel()[:8]}")
     return arr.reshape(shape)
 
@@ -260,8 +261,9 @@ class _EpisodePool:
         self.band0 = np.maximum(ob.BAND_REL * self.target0, ob.BAND_MIN)
         self.live0 = self.target0 > 5.0
         self.switch0 = np.array([sim._switch_after(sc, 0.0) for sc in scs]) - 1e-9
-        self.horizon = np.array([sim.horizon_of(sc) for sc in scs], dtype=np.int64)
+        self.horizon = sim.horizons(scs)
         self.names = np.array([sc.name for sc in scs], dtype=object)
+        self.name = scs[0].name if all(sc.name == scs[0].name for sc in scs) else None  # their one name, if one
         self._rows: dict = {}
 
     def constants(self, key: tuple, j0: int, j1: int, pos: tuple) -> tuple:
@@ -274,7 +276,9 @@ class _EpisodePool:
             if per_sim_d:
                 new = new[:14] + (dynamics._delay_weights(new[0], j0, j1),)
             fresh = dynamics._per_sim(new)
-            rows = np.array([np.broadcast_to(fresh[j], (self.size,)) for j in pos])
+            rows = np.empty((len(pos), self.size))
+            for r, j in enumerate(pos):
+                rows[r] = fresh[j]  # (a float constant broadcasts)
             self._rows[(key, j0, j1)] = (rows, np.floor(new[0]).astype(np.int64).tolist() if per_sim_d else None)
         return self._rows[(key, j0, j1)]
 
@@ -352,9 +356,11 @@ class BatchSim:
         self._noise_of = None  # the episode generator(s) the noise streams were derived from
         self._held = None  # (draws, sims): a step's draws held for the sims it restarts next
         self._pool: _EpisodePool | None = None  # episodes drawn ahead for partial resets (n > 1)
+        self._name: str | None = None  # every array sim's scenario name, or None (not one, or not known)
         self._no_obs = np.zeros((0, ob.OBS_DIM), dtype=np.float32)  # and its observation when none is kept
         self._no_noise_n = (np.zeros(n),) * 3  # _after_step_n's normals when it draws them itself or has none
         self._no_words = np.zeros(1, dtype=np.uint64)
+        self._no_rows = np.zeros((0, 1))  # _restart_n's period-constant block when none is cached
         self._sat = (ob.SATURATED * self.i_max, (1.0 - ob.SATURATED) * self.i_max)  # A, integrate_error's lo, hi
         self._inv = ob.inv_scale(self.dt, self.i_max)  # the observation's scales
         self._obs: np.ndarray | None = None  # the array sims' observation, kept by step and the pooled restarts
@@ -494,17 +500,20 @@ class BatchSim:
             pool = self._pool = _EpisodePool(rng, scs, self._episode_fields(rng, scs), self)
         sel = slice(pool.j, pool.j + m)
         pool.j += m
-        for k, sc in zip(ii, pool.scs[sel]):
+        for k, sc in zip(ii.tolist(), pool.scs[sel]):
             self.scenarios[k] = sc
-        self._block[:, ii] = pool.fields[:, sel]
         cache = self.params._cache
+        consts = (self._no_rows, self._no_rows)  # (the block, its new rows) _restart_n writes
         for key in list(cache):  # the cached period constants of these sims (update_period_constants)
             old = cache[key]
             if old[15] is None:
                 continue
             block, pos = old[15]
             rows, dlo = pool.constants(key, old[1], old[2], pos)
-            block[:, ii] = rows[:, sel]
+            if consts[0] is self._no_rows:
+                consts = (block, rows)
+            else:  # (a second cache key: another dt or substeps)
+                block[:, ii] = rows[:, sel]
             if dlo is not None and (min(dlo[sel]) < old[1] or max(dlo[sel]) + 1 > old[2]):
                 del cache[key]  # a dead time beyond the delay window: recompute everything once
         # the restarted sims' arrays in one compiled pass; the target and previous speed are new
@@ -516,7 +525,7 @@ class BatchSim:
             self._noise_streams(rng)
             words = self._start_words(ii)
         st, mt = self.state, self.meas
-        quiet = _restart_n(ii, sel.start, pool.omega0, pool.theta0, pool.torque0, pool.target0, pool.band0, pool.live0,
+        quiet = _restart_n(ii, sel.start, self._block, pool.fields, *consts, pool.omega0, pool.theta0, pool.torque0, pool.target0, pool.band0, pool.live0,
                            pool.switch0, pool.horizon, st.omega, st.i_coil, st.m_mag, st.theta, st.torque, st.u_hist,
                            self.t, self.last_cmd, self.steps, self.horizon, self.integral, self.target, self._band,
                            self._live, self._switch_at, self.prev_speed, mt.speed, mt.torque, mt.force, mt.current,
@@ -524,10 +533,11 @@ class BatchSim:
                            *sensor_constants(self.sensors),
                            self._no_obs if self._obs is None else self._obs, self._inv, ob.LOW, ob.HIGH)
         self._quiet = min(self._quiet, quiet / self.dt)
-        new_names = pool.names[sel]
-        if (self.names[ii] != new_names).any():  # (one sampler's tests share a name: mostly no change)
+        # one sampler's tests share a name: then no sim's name changes (and none is compared)
+        if (pool.name is None or pool.name != self._name) and (self.names[ii] != pool.names[sel]).any():
             self.names = self.names.copy()  # a new array: the last info's "scenario" keeps its names
-            self.names[ii] = new_names
+            self.names[ii] = pool.names[sel]
+            self._name = None
 
     def _constants_stale(self, ii: np.ndarray, vals: dict) -> PlantParams:
         """Envs ``ii``'s fields were rewritten (to ``vals``): update the plant's cached period
@@ -539,9 +549,10 @@ class BatchSim:
             dynamics.update_period_constants(self.params, ii, sub)
         return sub
 
-    def horizon_of(self, sc: Scenario) -> int:
-        """Control periods in scenario ``sc``: its duration in s over dt (the time limit in seconds)."""
-        return max(1, int(round(sc.duration / self.dt)))
+    def horizons(self, scs: Sequence[Scenario]) -> np.ndarray:
+        """Control periods in each scenario of ``scs`` (int64 (m,)): its duration in s over dt, rounded
+        half to even (the time limit in seconds)."""
+        return np.maximum(np.rint(np.array([sc.duration for sc in scs]) / self.dt), 1.0).astype(np.int64)
 
     def reset(self, rng, mask: np.ndarray | None = None, scenario: "str | Scenario | None" = None) -> None:
         """Start new episodes (all, or where ``mask`` is True), drawing from ``rng``.
@@ -566,32 +577,37 @@ class BatchSim:
                                                 max_dead_time=(self.hist_len - 2) * self.dt)
             self.t = 0.0
             self._set_target(0, sc.targets[0], self._switch_after(sc, 0.0))
-            self.last_cmd, self.steps, self.horizon = 0.0, 0, self.horizon_of(sc)
+            self.last_cmd, self.steps, self.horizon = 0.0, 0, int(self.horizons([sc])[0])
             m = measure(self.state, self.sensors, self._noise(g))  # one draw, as a step's reading
             self.prev_speed, self.meas, self.integral = m.speed, m, 0.0
             return
-        if mask is None:
-            self._pool = None  # a new start: the episodes drawn ahead are dropped
-        ii = np.arange(self.n) if mask is None else np.flatnonzero(mask)
-        if mask is not None and self._poolable(rng, ii, sc_opt):
+        if mask is not None:
+            return self.restart(rng, np.flatnonzero(mask), sc_opt)
+        self._pool = None  # a new start: the episodes drawn ahead are dropped
+        self._obs = None  # observe() builds it afresh
+        ii = np.arange(self.n)
+        self._draw_batch(rng, ii, sc_opt)
+        self.t = np.zeros(self.n)
+        self.target, self._band, self._live = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n, bool)
+        self._switch_at, self._quiet = np.zeros(self.n), math.inf
+        self._set_target(ii, [s.targets[0] for s in self.scenarios],
+                         [self._switch_after(s, 0.0) for s in self.scenarios])
+        self.last_cmd = np.zeros(self.n)
+        self.steps = np.zeros(self.n, dtype=np.int64)
+        self.horizon = self.horizons(self.scenarios)
+        self.names = np.array([s.name for s in self.scenarios], dtype=object)
+        self._name = self.names[0] if (self.names == self.names[0]).all() else None  # every sim's name, or None
+        self.state = dynamics.initial_state(self.params, np.array([s.omega0 for s in self.scenarios]),
+                                            self.n, dt=self.dt, max_dead_time=(self.hist_len - 2) * self.dt)
+        m = measure(self.state, self.sensors, self._start_noise(rng, np.arange(self.n)))
+        self.prev_speed, self.meas, self.integral = m.speed, m, np.zeros(self.n)
+
+    def restart(self, rng, ii: np.ndarray, scenario: Scenario | None = None) -> None:
+        """``reset`` of the array sims ``ii`` (sorted indices) alone; ``scenario`` as ``reset``'s, resolved."""
+        if self._poolable(rng, ii, scenario):
             return self._reset_pooled(rng, ii)
         self._obs = None  # observe() builds it afresh
-        sub = self._draw_batch(rng, ii, sc_opt)
-        if mask is None:
-            self.t = np.zeros(self.n)
-            self.target, self._band, self._live = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n, bool)
-            self._switch_at, self._quiet = np.zeros(self.n), math.inf
-            self._set_target(ii, [s.targets[0] for s in self.scenarios],
-                             [self._switch_after(s, 0.0) for s in self.scenarios])
-            self.last_cmd = np.zeros(self.n)
-            self.steps = np.zeros(self.n, dtype=np.int64)
-            self.horizon = np.array([self.horizon_of(s) for s in self.scenarios], dtype=np.int64)
-            self.names = np.array([s.name for s in self.scenarios], dtype=object)
-            self.state = dynamics.initial_state(self.params, np.array([s.omega0 for s in self.scenarios]),
-                                                self.n, dt=self.dt, max_dead_time=(self.hist_len - 2) * self.dt)
-            m = measure(self.state, self.sensors, self._start_noise(rng, np.arange(self.n)))
-            self.prev_speed, self.meas, self.integral = m.speed, m, np.zeros(self.n)
-            return
+        sub = self._draw_batch(rng, ii, scenario)
         fresh = dynamics.initial_state(sub, np.array([self.scenarios[k].omega0 for k in ii]), len(ii),
                                        dt=self.dt, max_dead_time=(self.hist_len - 2) * self.dt)
         st = self.state
@@ -604,9 +620,11 @@ class BatchSim:
         self._set_target(ii, [sc.targets[0] for sc in scs], [self._switch_after(sc, 0.0) for sc in scs])
         self.last_cmd[ii] = 0.0
         self.steps[ii] = 0
-        self.horizon[ii] = [self.horizon_of(sc) for sc in scs]
+        self.horizon[ii] = self.horizons(scs)
         self.names = self.names.copy()  # a new array: the last info's "scenario" keeps its names
         self.names[ii] = [sc.name for sc in scs]
+        if any(sc.name != self._name for sc in scs):
+            self._name = None
         m = measure(fresh, self.sensors, self._start_noise(rng, ii))
         self.prev_speed = self.prev_speed.copy()  # it is the last info's "speed_measured"
         self.prev_speed[ii] = m.speed
@@ -616,6 +634,8 @@ class BatchSim:
 
     @staticmethod
     def _switch_after(sc: Scenario, t: float) -> float:
+        if len(sc.times) == 1:  # one target (most tests): no switch
+            return math.inf
         later = [s for s in sc.times if s > t + 1e-12]
         return later[0] if later else math.inf
 
@@ -646,30 +666,32 @@ class BatchSim:
             self._noise_streams(rng)
         return self._streams[0].next()
 
-    def _noise_n(self, rng, active: np.ndarray | None = None) -> tuple:
+    def _noise_n(self, rng, restart: np.ndarray | None = None) -> tuple:
         """The array sims' draws for their readings after a step, as ``_after_step_n`` takes them:
         (mode, words, z) with mode 0 (no noise), 1 (standard normals z, one row per channel, from
         the per-sim streams) or 2 (the batch stream's 64-bit words, one per sim: their normals
-        are drawn in the kernel).  ``active`` (n,) bool: the sims whose step counts; the others
-        are about to restart, and with one stream for the batch their words are held for that."""
+        are drawn in the kernel).  ``restart``: indices of the sims about to restart, whose step does
+        not count; with one stream for the batch their words are held for that."""
         if not self.has_noise:
             return 0, self._no_words, self._no_noise_n
         if rng is not self._noise_of:
             self._noise_streams(rng)
         if isinstance(rng, np.random.Generator):
             words = noise_words(self._noise_gen, self.n)
-            self._held = None if active is None else (words, np.flatnonzero(~active))
+            self._held = None if restart is None else (words, restart)
             return 2, words, self._no_noise_n
         z = np.zeros((3, self.n))
-        for k in (range(self.n) if active is None else np.flatnonzero(active)):
-            z[:, k] = self._streams[k].next()
+        skip = () if restart is None else set(restart.tolist())
+        for k in range(self.n):
+            if k not in skip:
+                z[:, k] = self._streams[k].next()
         return 1, self._no_words, (z[0], z[1], z[2])
 
     def _start_words(self, ii: np.ndarray) -> np.ndarray:
         """The batch stream's words for the first readings of sims ``ii``: those held from this
         step's draw when ``ii`` are the sims it restarts (a next-step autoreset), else drawn now."""
         held, self._held = self._held, None
-        if held is not None and np.array_equal(held[1], ii):
+        if held is not None and (held[1] is ii or np.array_equal(held[1], ii)):
             return held[0][ii]
         return noise_words(self._noise_gen, len(ii))
 
@@ -697,15 +719,15 @@ class BatchSim:
         """True where the episode has run its scenario's duration (bool, or (n,) bool)."""
         return self.steps >= self.horizon
 
-    def step(self, action, rng, active: np.ndarray | None = None):
+    def step(self, action, rng, restart: np.ndarray | None = None):
         """Apply coil-current commands (A, already checked finite); returns (reward, terminated).
 
-        ``active`` (n,) bool: the sims whose step counts (the others are about to be reset and
-        take their noise draw for their first reading); default all.
+        ``restart``: sorted indices of the sims whose step does not count (they restart next, with
+        ``restart``, and take this step's noise draw for their first reading); default none.
         """
         cfg = self.reward_cfg
         phi0 = cfg.potential(self.state.omega - self.target) if cfg.shaped else 0.0
-        r, stalled, u, err = self._step_one(action, rng) if self.scalar else self._step_batch(action, rng, active)
+        r, stalled, u, err = self._step_one(action, rng) if self.scalar else self._step_batch(action, rng, restart)
         if cfg.shaped:
             r = r + cfg.shaping_gamma * cfg.potential(err) * (1 - stalled) - phi0
         self.last_cmd = u
@@ -744,7 +766,7 @@ class BatchSim:
                                            band=self._band)
         return r, stalled, u, err
 
-    def _step_batch(self, action: np.ndarray, rng, active: np.ndarray | None) -> tuple:
+    def _step_batch(self, action: np.ndarray, rng, restart: np.ndarray | None) -> tuple:
         """``step`` of the array sims: (rewards, stalled, commands A, true errors rad/s); the
         readings, the error integral and the observation after it, in one compiled pass."""
         self.state = dynamics.step(self.state, self.params, action, self.dt, self.substeps)
@@ -754,7 +776,7 @@ class BatchSim:
         self._quiet -= 1.0
         if self._quiet < 2.0:  # a target switch may be due within two steps: check exactly
             self._switch_targets()
-        mode, words, z = self._noise_n(rng, active)
+        mode, words, z = self._noise_n(rng, restart)
         st = self.state
         self.prev_speed = self.meas.speed
         r, stalled, err, o, self._obs = _after_step_n(
@@ -814,14 +836,16 @@ def _after_step_n(omega, torque, i_coil, target, u, last_cmd, live, horizon, ste
     r, stalled, err = np.empty(n), np.empty(n, dtype=np.bool_), np.empty(n)
     out = np.empty((5, n))
     obs = np.empty((n, ob.OBS_DIM), dtype=np.float32)
+    if mode == 2:  # the normals first, in a pass of their own: its table look-ups overlap (~10 µs less)
+        zw = np.empty((3, n))
+        for k in range(n):
+            zw[0, k], zw[1, k], zw[2, k] = normals_k(words[k], radius, cos, sin)
+        z0, z1, z2 = zw[0], zw[1], zw[2]
     for k in range(n):
         r[k], stalled[k], err[k] = reward_k(omega[k], target[k], u[k], last_cmd[k], live[k], horizon[k], steps[k], rw[0],
                                             rw[1], rw[2], rw[3], rw[4], rw[5], rw[6], rw[7], rw[8], rw[9])
-        if mode == 2:
-            zs, zt, zc = normals_k(words[k], radius, cos, sin)
-        else:
-            zs, zt, zc = z0[k], z1[k], z2[k]
-        w, t, f, c = measure_k(omega[k], torque[k], i_coil[k], zs, zt, zc, mode > 0, sn, cn, tn, q, clr, off, arm)
+    for k in range(n):
+        w, t, f, c = measure_k(omega[k], torque[k], i_coil[k], z0[k], z1[k], z2[k], mode > 0, sn, cn, tn, q, clr, off, arm)
         out[0, k], out[1, k], out[2, k], out[3, k] = w, t, f, c
         out[4, k] = ob.integrate_k(integral[k], w - target[k], band[k], u[k], lo, hi, dt)
         ob.store_k(obs, k, ob.observe_k(w, prev[k], target[k], u[k], c, t, out[4, k], inv, low, high))
@@ -829,17 +853,22 @@ def _after_step_n(omega, torque, i_coil, target, u, last_cmd, live, horizon, ste
 
 
 @njit(cache=True, error_model="numpy")
-def _restart_n(ii, j, omega0, theta0, torque0, target0, band0, live0, switch0, horizon0, omega, i_coil, m_mag, theta,
-               torque, u_hist, t, last_cmd, steps, horizon, integral, target, band, live, switch_at, prev_speed,
+def _restart_n(ii, j, block, fields, cblock, crows, omega0, theta0, torque0, target0, band0, live0, switch0, horizon0,
+               omega, i_coil, m_mag, theta, torque, u_hist, t, last_cmd, steps, horizon, integral, target, band, live, switch_at, prev_speed,
                speed_m, torque_m, force_m, current_m, noisy, words, radius, cos, sin, sn, cn, tn, q, clr, off, arm, obs, inv,
                low, high):
-    """Sims ``ii`` restart on the pool's episodes j, j + 1, ...: their state at rest electrically,
-    an empty delay line, time and integral 0, the episode's first target, their first reading
+    """Sims ``ii`` restart on the pool's episodes j, j + 1, ...: their per-sim parameters (columns of
+    ``block`` from ``fields``) and period constants (of ``cblock`` from ``crows``), their state at rest
+    electrically, an empty delay line, time and integral 0, the episode's first target, their first reading
     (``noisy``: its normals from the restart's word, as ``_after_step_n`` draws them) and, if
     ``obs`` has n rows, its observation row; returns the earliest new target switch, s (``_set_target``)."""
     quiet = np.inf
     for r in range(ii.shape[0]):
         k, p = ii[r], j + r
+        for row in range(block.shape[0]):
+            block[row, k] = fields[row, p]
+        for row in range(cblock.shape[0]):
+            cblock[row, k] = crows[row, p]
         omega[k], i_coil[k], m_mag[k], theta[k], torque[k] = omega0[p], 0.0, 0.0, theta0[p], torque0[p]
         for h in u_hist:
             h[k] = 0.0

@@ -84,10 +84,11 @@ class MRBrakeVectorEnv(VectorEnv):
             # next-step autoreset: these envs start over; their action this step is ignored, and
             # the noise draw of their discarded step is their first reading's (so each keeps the
             # single env's stream)
-            r, term = self.sim.step(a, self._rng, active=~ar)
-            self.sim.reset(self._rng, ar)
-            r[ar] = 0.0
-            term &= ~ar
+            ii = np.flatnonzero(ar)
+            r, term = self.sim.step(a, self._rng, restart=ii)
+            self.sim.restart(self._rng, ii)
+            r[ii] = 0.0
+            term[ii] = False
             ended = term | ar
         else:
             r, term = self.sim.step(a, self._rng)
