@@ -191,14 +191,23 @@ def test_action_saturates_like_the_driver():
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_nan_or_inf_action_raises(bad):
+    from mrb_gym.envs.core import check_action
+
     env = MRBrakeEnv()
     env.reset(seed=0)
     with pytest.raises(ValueError, match="finite"):
         env.step(np.array([bad], np.float32))
     venv = MRBrakeVectorEnv(num_envs=3)
     venv.reset(seed=0)
-    with pytest.raises(ValueError, match="NaN or infinite"):
+    with pytest.raises(ValueError, match=r"NaN or infinite .* at flat index \[1\]"):  # names the sub-env
         venv.step(np.array([[1.0], [bad], [2.0]]))
+    # every position of a batch is checked (the check sums in four lanes)
+    for n in (1, 4, 7):
+        for k in range(n):
+            a = np.ones((n, 1))
+            a[k] = bad
+            with pytest.raises(ValueError, match=rf"at flat index \[{k}\]"):
+                check_action(a, (n, 1))
 
 
 def test_bad_arguments_have_clear_errors():

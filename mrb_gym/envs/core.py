@@ -200,10 +200,26 @@ def check_action(a: Any, shape: tuple) -> np.ndarray:
     arr = _numeric(a)
     if arr.size != math.prod(shape):  # math.prod: np.prod of a tuple cost ~3 µs a vector step
         raise ValueError(f"action must have shape {shape} (coil current in A), got shape {arr.shape}")
-    # a finite sum (float64: no overflow from float32 commands) clears every entry in one pass
-    if not math.isfinite(arr.sum()) and not np.isfinite(arr).all():
-        raise ValueError(f"action contains NaN or infinite coil-current commands: {arr.ravel()[:8]}")
+    if not _all_finite(arr.reshape(-1)):
+        bad = np.flatnonzero(~np.isfinite(arr.reshape(-1)))
+        raise ValueError(f"action contains NaN or infinite coil-current commands: {arr.reshape(-1)[bad[:8]]} "
+                         f"at flat index {bad[:8].tolist()}")
     return arr.reshape(shape)
+
+
+@njit(cache=True)
+def _all_finite(x):
+    """Whether every entry of the float array ``x`` (1-D) is finite: one compiled pass, no mask array
+    (np.isfinite(x).all() took ~5 µs of a vector step at n = 4096, this ~1.5 µs)."""
+    n, k = x.shape[0], 0
+    a0 = a1 = a2 = a3 = 0.0  # x · 0 is NaN for a NaN or infinite entry, else 0; four sums run in parallel
+    while k + 4 <= n:
+        a0, a1, a2, a3 = a0 + x[k] * 0.0, a1 + x[k + 1] * 0.0, a2 + x[k + 2] * 0.0, a3 + x[k + 3] * 0.0
+        k += 4
+    while k < n:
+        a0 += x[k] * 0.0
+        k += 1
+    return a0 + a1 + a2 + a3 == 0.0
 
 
 #: Spawn-key word of the sensor-noise stream under an episode generator's seed sequence.
@@ -771,8 +787,8 @@ class BatchSim:
         readings, the error integral and the observation after it, in one compiled pass."""
         self.state = dynamics.step(self.state, self.params, action, self.dt, self.substeps)
         u = self.state.u_hist[0].copy()  # A, the command after the driver's clip (its own array: info's "command")
-        self.t = self.t + self.dt  # a new array: the last info's "time" keeps its values
-        self.steps += 1
+        # the clock: a new array of t + dt (the last info's "time" keeps its values); steps + 1 in place
+        self.t = _tick_n(self.t, self.dt, self.steps)
         self._quiet -= 1.0
         if self._quiet < 2.0:  # a target switch may be due within two steps: check exactly
             self._switch_targets()
@@ -821,6 +837,16 @@ class BatchSim:
                 "target": self.target, "command": self.last_cmd, "time": self.t,
                 "speed_measured": self.meas.speed, "torque_measured": self.meas.torque,
                 "scenario": self.scenarios[0].name if self.scalar else self.names}  # never written in place
+
+
+@njit(cache=True, error_model="numpy")
+def _tick_n(t, dt, steps):
+    """t + dt (s, a new array) and steps + 1 in place, for n sims (as numpy passes: ~4 µs at n = 4096)."""
+    out = np.empty(t.shape[0])
+    for k in range(t.shape[0]):
+        out[k] = t[k] + dt
+        steps[k] += 1
+    return out
 
 
 @njit(cache=True, error_model="numpy")
