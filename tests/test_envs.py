@@ -472,6 +472,32 @@ def test_pooled_partial_resets_equal_direct_draws_of_the_same_episodes(monkeypat
     assert [sc.times for sc in sims[0].scenarios] == [sc.times for sc in sims[1].scenarios]
 
 
+def test_pooled_restarts_keep_the_cached_period_constants_those_of_the_parameters(monkeypatch):
+    # a pooled restart writes the restarted sims' columns of the cached period constants (and drops the
+    # cache when a dead time leaves its delay window): at every step the plant must step as it does with
+    # constants computed afresh from the parameters; small pools, so restarts hit one pool several times
+    from mrb_gym.envs import core
+    from mrb_gym.plant import dynamics
+
+    monkeypatch.setattr(core, "POOL", 5)
+    sim = core.BatchSim(12, preset="rig", scenario="random", randomize=core.Randomization(dead_time=0.9))
+    rng = np.random.default_rng(11)
+    sim.reset(rng)
+    acts = np.random.default_rng(1).uniform(0.0, 8.0, (200, 12))
+    dropped = restarts = 0
+    for k in range(200):
+        if k % 7 == 3:  # one or two sims restart
+            sim.restart(rng, np.unique(np.random.default_rng(k).integers(0, 12, 1 + k % 2)))
+            restarts += 1
+            dropped += (sim.dt, 1) not in sim.params._cache
+        fresh = sim.params._replace_unchecked()  # the same parameters, an empty cache
+        want = dynamics.step(sim.state, fresh, acts[k], sim.dt, 1)
+        sim.step(acts[k], rng)
+        for x, y in zip(sim.state[:5], want[:5]):
+            np.testing.assert_array_equal(x, y)
+    assert restarts == 29 and 0 < dropped < restarts  # both paths: columns written, and the cache dropped
+
+
 @pytest.mark.parametrize("seed", [3, [3, 4, 5, 6, 7, 8]])
 def test_a_vector_step_never_rewrites_the_infos_and_observations_it_returned(seed):
     # restarts write the sims' arrays in place: what earlier steps returned must stay as returned

@@ -271,21 +271,23 @@ class _EpisodePool:
         self.sub = sim.params._replace_unchecked(**dict(zip(sim._per_env, self.fields)))
         fresh = dynamics.initial_state(self.sub, np.array([sc.omega0 for sc in scs]), self.size, dt=sim.dt,
                                        max_dead_time=0.0)  # (the delay line stays the batch's)
-        self.omega0, self.theta0, self.torque0 = fresh.omega, fresh.theta, fresh.torque
-        self.target0 = np.array([sc.targets[0] for sc in scs])
-        # as _set_target keeps them: the band half-width (rad/s), live (a braking target), the switch less 1e-9 s
-        self.band0 = np.maximum(ob.BAND_REL * self.target0, ob.BAND_MIN)
-        self.live0 = self.target0 > 5.0
-        self.switch0 = np.array([sim._switch_after(sc, 0.0) for sc in scs]) - 1e-9
-        self.horizon = sim.horizons(scs)
+        target0 = np.array([sc.targets[0] for sc in scs])
+        # what _restart_n writes, as rows (START_ROWS) of one array: the initial state, the first target and
+        # as _set_target keeps them the band half-width (rad/s), the switch less 1e-9 s and live (a braking
+        # target: 1.0 or 0.0), and the horizon in periods (exact as floats)
+        self.start = np.array([fresh.omega, fresh.theta, fresh.torque, target0,
+                               np.maximum(ob.BAND_REL * target0, ob.BAND_MIN),
+                               np.array([sim._switch_after(sc, 0.0) for sc in scs]) - 1e-9,
+                               target0 > 5.0, sim.horizons(scs)], dtype=float)
         self.names = np.array([sc.name for sc in scs], dtype=object)
         self.name = scs[0].name if all(sc.name == scs[0].name for sc in scs) else None  # their one name, if one
         self._rows: dict = {}
+        self.last = (None, None)  # (a cache entry, what constants() gave for it): the common case, one entry
 
     def constants(self, key: tuple, j0: int, j1: int, pos: tuple) -> tuple:
         """(rows (k, POOL) of the per-sim period constants at positions ``pos`` of the batch's block for
-        cache ``key`` = (dt, substeps) with the delay weights in window j0..j1, floor of each dead time
-        in periods or None if it is not per sim)."""
+        cache ``key`` = (dt, substeps) with the delay weights in window j0..j1, the first episode whose
+        dead time falls outside that window (POOL if none))."""
         if (key, j0, j1) not in self._rows:
             new = dynamics._constants(self.sub, *key)
             per_sim_d = np.ndim(new[0]) == 1
@@ -295,7 +297,12 @@ class _EpisodePool:
             rows = np.empty((len(pos), self.size))
             for r, j in enumerate(pos):
                 rows[r] = fresh[j]  # (a float constant broadcasts)
-            self._rows[(key, j0, j1)] = (rows, np.floor(new[0]).astype(np.int64).tolist() if per_sim_d else None)
+            out = self.size
+            if per_sim_d:  # floor(d) must lie in j0 .. j1 - 1 (the window's weights)
+                lo = np.floor(new[0])
+                bad = np.flatnonzero((lo < j0) | (lo + 1 > j1))
+                out = int(bad[0]) if len(bad) else self.size
+            self._rows[(key, j0, j1)] = (rows, out)
         return self._rows[(key, j0, j1)]
 
 
@@ -377,6 +384,9 @@ class BatchSim:
         self._no_noise_n = (np.zeros(n),) * 3  # _after_step_n's normals when it draws them itself or has none
         self._no_words = np.zeros(1, dtype=np.uint64)
         self._no_rows = np.zeros((0, 1))  # _restart_n's period-constant block when none is cached
+        # partial resets may come from a pool (with an int seed, ``_poolable``)
+        self._pools = n > 1 and not (self.fixed_scenario is not None and self.fixed_scenario.overrides)
+        self._sensor_consts = sensor_constants(self.sensors)  # (the sensors are fixed at construction)
         self._sat = (ob.SATURATED * self.i_max, (1.0 - ob.SATURATED) * self.i_max)  # A, integrate_error's lo, hi
         self._inv = ob.inv_scale(self.dt, self.i_max)  # the observation's scales
         self._obs: np.ndarray | None = None  # the array sims' observation, kept by step and the pooled restarts
@@ -503,8 +513,7 @@ class BatchSim:
     # function of the seed alone (a full reset empties the pool); they come in another order than
     # one episode at a time, which only the per-sim streams (a seed list) and n = 1 promise.
     def _poolable(self, rng, ii: np.ndarray, scenario: Scenario | None) -> bool:
-        return (self.n > 1 and isinstance(rng, np.random.Generator) and scenario is None
-                and len(ii) <= POOL and not (self.fixed_scenario is not None and self.fixed_scenario.overrides))
+        return (self._pools and scenario is None and len(ii) <= POOL and isinstance(rng, np.random.Generator))
 
     def _reset_pooled(self, rng, ii: np.ndarray) -> None:
         """``reset`` of sims ``ii`` from the pool (see above): the same state as a direct draw of
@@ -518,20 +527,27 @@ class BatchSim:
         pool.j += m
         for k, sc in zip(ii.tolist(), pool.scs[sel]):
             self.scenarios[k] = sc
+        # the cached period constants of these sims (update_period_constants): the block _restart_n
+        # writes; with one cache entry (one dt and substeps), found as at the last restart
         cache = self.params._cache
-        consts = (self._no_rows, self._no_rows)  # (the block, its new rows) _restart_n writes
-        for key in list(cache):  # the cached period constants of these sims (update_period_constants)
-            old = cache[key]
-            if old[15] is None:
-                continue
-            block, pos = old[15]
-            rows, dlo = pool.constants(key, old[1], old[2], pos)
-            if consts[0] is self._no_rows:
+        entry = next(iter(cache.values())) if len(cache) == 1 else None
+        if entry is not None and pool.last[0] is entry:
+            targets = pool.last[1]
+        else:
+            targets = []  # (cache key, its block, the pool's rows, the first episode outside its delay window)
+            for key, old in cache.items():
+                if old[15] is not None:
+                    block, pos = old[15]
+                    targets.append((key, block, *pool.constants(key, old[1], old[2], pos)))
+            pool.last = (entry, targets)
+        consts = (self._no_rows, self._no_rows)
+        for key, block, rows, first_out in targets:
+            if first_out < sel.stop:  # a dead time beyond the delay window: recompute everything once
+                del cache[key]
+            elif consts[0] is self._no_rows:
                 consts = (block, rows)
             else:  # (a second cache key: another dt or substeps)
                 block[:, ii] = rows[:, sel]
-            if dlo is not None and (min(dlo[sel]) < old[1] or max(dlo[sel]) + 1 > old[2]):
-                del cache[key]  # a dead time beyond the delay window: recompute everything once
         # the restarted sims' arrays in one compiled pass; the target and previous speed are new
         # arrays (the last info's "target" and "speed_measured" keep their values)
         self.target, self.prev_speed = self.target.copy(), self.prev_speed.copy()
@@ -541,13 +557,12 @@ class BatchSim:
             self._noise_streams(rng)
             words = self._start_words(ii)
         st, mt = self.state, self.meas
-        quiet = _restart_n(ii, sel.start, self._block, pool.fields, *consts, pool.omega0, pool.theta0, pool.torque0, pool.target0, pool.band0, pool.live0,
-                           pool.switch0, pool.horizon, st.omega, st.i_coil, st.m_mag, st.theta, st.torque, st.u_hist,
-                           self.t, self.last_cmd, self.steps, self.horizon, self.integral, self.target, self._band,
-                           self._live, self._switch_at, self.prev_speed, mt.speed, mt.torque, mt.force, mt.current,
-                           self.has_noise, words if self.has_noise else self._no_words, *NOISE_TABLES,
-                           *sensor_constants(self.sensors),
-                           self._no_obs if self._obs is None else self._obs, self._inv, ob.LOW, ob.HIGH)
+        quiet = _restart_n(ii, sel.start, self._block, pool.fields, *consts, pool.start, st.omega, st.i_coil, st.m_mag,
+                           st.theta, st.torque, st.u_hist, self.t, self.last_cmd, self.steps, self.horizon,
+                           self.integral, self.target, self._band, self._live, self._switch_at, self.prev_speed, mt.speed,
+                           mt.torque, mt.force, mt.current, self.has_noise, words if self.has_noise else self._no_words,
+                           *NOISE_TABLES, *self._sensor_consts, self._no_obs if self._obs is None else self._obs,
+                           self._inv, ob.LOW, ob.HIGH)
         self._quiet = min(self._quiet, quiet / self.dt)
         # one sampler's tests share a name: then no sim's name changes (and none is compared)
         if (pool.name is None or pool.name != self._name) and (self.names[ii] != pool.names[sel]).any():
@@ -797,7 +812,7 @@ class BatchSim:
         self.prev_speed = self.meas.speed
         r, stalled, err, o, self._obs = _after_step_n(
             st.omega, st.torque, st.i_coil, self.target, u, self.last_cmd, self._live, self.horizon, self.steps,
-            self._reward_consts, mode, words, *NOISE_TABLES, *z, *sensor_constants(self.sensors), self._band,
+            self._reward_consts, mode, words, *NOISE_TABLES, *z, *self._sensor_consts, self._band,
             self.integral, *self._sat, self.dt, self.prev_speed, self._inv, ob.LOW, ob.HIGH)
         self._obs_out = False
         self.meas, self.integral = Measurement(o[0], o[1], o[2], o[3]), o[4]
@@ -879,12 +894,12 @@ def _after_step_n(omega, torque, i_coil, target, u, last_cmd, live, horizon, ste
 
 
 @njit(cache=True, error_model="numpy")
-def _restart_n(ii, j, block, fields, cblock, crows, omega0, theta0, torque0, target0, band0, live0, switch0, horizon0,
-               omega, i_coil, m_mag, theta, torque, u_hist, t, last_cmd, steps, horizon, integral, target, band, live, switch_at, prev_speed,
+def _restart_n(ii, j, block, fields, cblock, crows, start, omega, i_coil, m_mag, theta, torque, u_hist, t, last_cmd, steps, horizon, integral, target, band, live, switch_at, prev_speed,
                speed_m, torque_m, force_m, current_m, noisy, words, radius, cos, sin, sn, cn, tn, q, clr, off, arm, obs, inv,
                low, high):
     """Sims ``ii`` restart on the pool's episodes j, j + 1, ...: their per-sim parameters (columns of
-    ``block`` from ``fields``) and period constants (of ``cblock`` from ``crows``), their state at rest
+    ``block`` from ``fields``) and period constants (of ``cblock`` from ``crows``), from ``start`` (the
+    pool's rows, ``_EpisodePool``) their state at rest
     electrically, an empty delay line, time and integral 0, the episode's first target, their first reading
     (``noisy``: its normals from the restart's word, as ``_after_step_n`` draws them) and, if
     ``obs`` has n rows, its observation row; returns the earliest new target switch, s (``_set_target``)."""
@@ -895,18 +910,19 @@ def _restart_n(ii, j, block, fields, cblock, crows, omega0, theta0, torque0, tar
             block[row, k] = fields[row, p]
         for row in range(cblock.shape[0]):
             cblock[row, k] = crows[row, p]
-        omega[k], i_coil[k], m_mag[k], theta[k], torque[k] = omega0[p], 0.0, 0.0, theta0[p], torque0[p]
+        w0, tq0, tg0 = start[0, p], start[2, p], start[3, p]
+        omega[k], i_coil[k], m_mag[k], theta[k], torque[k] = w0, 0.0, 0.0, start[1, p], tq0
         for h in u_hist:
             h[k] = 0.0
-        t[k], last_cmd[k], steps[k], horizon[k], integral[k] = 0.0, 0.0, 0, horizon0[p], 0.0
-        target[k], band[k], live[k], switch_at[k] = target0[p], band0[p], live0[p], switch0[p]
-        quiet = min(quiet, switch0[p])
+        t[k], last_cmd[k], steps[k], horizon[k], integral[k] = 0.0, 0.0, 0, np.int64(start[7, p]), 0.0
+        target[k], band[k], switch_at[k], live[k] = tg0, start[4, p], start[5, p], start[6, p] > 0.5
+        quiet = min(quiet, start[5, p])
         z0, z1, z2 = normals_k(words[r], radius, cos, sin) if noisy else (0.0, 0.0, 0.0)
-        w, tq, f, c = measure_k(omega0[p], torque0[p], 0.0, z0, z1, z2, noisy, sn, cn, tn, q, clr, off, arm)
+        w, tq, f, c = measure_k(w0, tq0, 0.0, z0, z1, z2, noisy, sn, cn, tn, q, clr, off, arm)
         prev_speed[k] = w
         speed_m[k], torque_m[k], force_m[k], current_m[k] = w, tq, f, c
         if obs.shape[0] == omega.shape[0]:
-            ob.store_k(obs, k, ob.observe_k(w, w, target0[p], 0.0, c, tq, 0.0, inv, low, high))
+            ob.store_k(obs, k, ob.observe_k(w, w, tg0, 0.0, c, tq, 0.0, inv, low, high))
     return quiet
 
 
