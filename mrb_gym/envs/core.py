@@ -554,7 +554,8 @@ class BatchSim:
         if self._obs_out:  # the kept observation was returned: rows of a copy change (as target's)
             self._obs, self._obs_out = self._obs.copy(), False
         if self.has_noise:  # their first readings' words: held from this step's draw, or drawn now
-            self._noise_streams(rng)
+            if rng is not self._noise_of:
+                self._noise_streams(rng)
             words = self._start_words(ii)
         st, mt = self.state, self.meas
         quiet = _restart_n(ii, sel.start, self._block, pool.fields, *consts, pool.start, st.omega, st.i_coil, st.m_mag,
