@@ -94,8 +94,10 @@ def vector_rate(env_id: str, n_envs: int, seconds: float) -> float:
         a = rng.integers(0, 2, n_envs)
     else:
         a = rng.uniform(0, 8, (n_envs, 1)).astype(np.float32)
-    for _ in range(20):
-        venv.step(a)
+    t0 = time.perf_counter()  # warm-up: half a second, so the first restarts' one-off costs (numba's
+    while time.perf_counter() - t0 < 0.5:  # cache loads) fall outside the timed window
+        for _ in range(20):
+            venv.step(a)
     k, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
         for _ in range(20):
