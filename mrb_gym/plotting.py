@@ -48,9 +48,11 @@ def _polyline(img: np.ndarray, x: np.ndarray, y: np.ndarray, color: tuple) -> No
         return
     prev = np.concatenate(([y[0]], y[:-1]))
     lo, hi = np.minimum(prev, y), np.maximum(prev, y)
-    rows = np.arange(img.shape[0])[:, None]
-    r, c = np.nonzero((rows >= lo) & (rows <= hi))
-    img[r, x[c]] = color
+    # the spans' pixels listed one by one (a few per sample), not a (rows, samples) mask
+    n = hi - lo + 1
+    first = np.cumsum(n) - n  # each span's first entry in the list
+    r = np.arange(int(n.sum())) + np.repeat(lo - first, n)
+    img[r, np.repeat(x, n)] = color
 
 
 def trace_frame_rgb(trace: np.ndarray, i_max: float, duration: float, speed_max: float,
