@@ -272,9 +272,9 @@ class _EpisodePool:
         fresh = dynamics.initial_state(self.sub, np.array([sc.omega0 for sc in scs]), self.size, dt=sim.dt,
                                        max_dead_time=0.0)  # (the delay line stays the batch's)
         target0 = np.array([sc.targets[0] for sc in scs])
-        # what _restart_n writes, as rows (START_ROWS) of one array: the initial state, the first target and
-        # as _set_target keeps them the band half-width (rad/s), the switch less 1e-9 s and live (a braking
-        # target: 1.0 or 0.0), and the horizon in periods (exact as floats)
+        # what _restart_n writes, as the rows of one array: the initial ω, θ and torque, the first target
+        # and, as _set_target keeps them, its band half-width (rad/s), the next switch less 1e-9 s and live
+        # (a braking target: 1.0 or 0.0), then the horizon in periods (exact as a float)
         self.start = np.array([fresh.omega, fresh.theta, fresh.torque, target0,
                                np.maximum(ob.BAND_REL * target0, ob.BAND_MIN),
                                np.array([sim._switch_after(sc, 0.0) for sc in scs]) - 1e-9,
@@ -868,7 +868,7 @@ def _tick_n(t, dt, steps):
 @njit(cache=True, error_model="numpy")
 def _after_step_n(omega, torque, i_coil, target, u, last_cmd, live, horizon, steps, rw, mode, words, radius, cos, sin, z0,
                   z1, z2, sn, cn, tn, q, clr, off, arm, band, integral, lo, hi, dt, prev, inv, low, high):
-    """What n sims give after their plant step, in one pass: the reward, stall flag and true error
+    """What n sims give after their plant step, in one compiled call: the reward, stall flag and true error
     (``reward_k``, constants ``rw``), the readings (``measure``), the error integral they give
     (``integrate_error``) and the observation (``build_observation``; ``prev`` the last speed
     readings).  Returns (rewards, stalled, errors, rows speed/torque/force/current/integral (5, n),
@@ -883,7 +883,7 @@ def _after_step_n(omega, torque, i_coil, target, u, last_cmd, live, horizon, ste
         for k in range(n):
             zw[0, k], zw[1, k], zw[2, k] = normals_k(words[k], radius, cos, sin)
         z0, z1, z2 = zw[0], zw[1], zw[2]
-    for k in range(n):
+    for k in range(n):  # (the reward in a pass of its own: ~5 µs less than inside the next)
         r[k], stalled[k], err[k] = reward_k(omega[k], target[k], u[k], last_cmd[k], live[k], horizon[k], steps[k], rw[0],
                                             rw[1], rw[2], rw[3], rw[4], rw[5], rw[6], rw[7], rw[8], rw[9])
     for k in range(n):
