@@ -472,6 +472,39 @@ def test_pooled_partial_resets_equal_direct_draws_of_the_same_episodes(monkeypat
     assert [sc.times for sc in sims[0].scenarios] == [sc.times for sc in sims[1].scenarios]
 
 
+def test_the_one_call_vector_step_equals_the_step_in_parts(monkeypatch):
+    # on a step where no target can switch, BatchSim steps the plant, the clock, the reward, readings
+    # and observation in one compiled call (_step_after_n); where one may, in parts with the switch
+    # between them: forced into parts on every step, a sim must give the same, bit for bit
+    from mrb_gym.envs import core
+
+    sims = [core.BatchSim(6, preset="rig", scenario="multistep", randomize=True) for _ in range(2)]
+    switch = core.BatchSim._switch_targets
+
+    def parts_always(self):
+        switch(self)
+        self._quiet = 0.0  # (the next step too)
+
+    monkeypatch.setattr(sims[1], "_switch_targets", parts_always.__get__(sims[1]))
+    sims[1]._quiet = 0.0
+    rngs = [np.random.default_rng(5), np.random.default_rng(5)]
+    for sim, rng in zip(sims, rngs):
+        sim.reset(rng)
+    sims[1]._quiet = 0.0
+    acts = np.random.default_rng(2).uniform(0.0, 8.0, (900, 6))
+    fused = 0
+    for k in range(900):
+        fused += sims[0]._quiet >= 3.0  # (it is decremented before the test)
+        outs = []
+        for sim, rng in zip(sims, rngs):
+            r, term = sim.step(acts[k], rng)
+            outs.append((sim.observe(), r, term, *sim.state[:5], *sim.state.u_hist, sim.t, sim.target,
+                         *sim.meas, sim.integral, sim.info()["command"]))
+        for x, y in zip(*outs):
+            np.testing.assert_array_equal(x, y)
+    assert 300 < fused < 900  # both paths ran (the multistep tests switch targets within the 9 s)
+
+
 def test_pooled_restarts_keep_the_cached_period_constants_those_of_the_parameters(monkeypatch):
     # a pooled restart writes the restarted sims' columns of the cached period constants (and drops the
     # cache when a dead time leaves its delay window): at every step the plant must step as it does with

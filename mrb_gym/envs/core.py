@@ -801,20 +801,28 @@ class BatchSim:
     def _step_batch(self, action: np.ndarray, rng, restart: np.ndarray | None) -> tuple:
         """``step`` of the array sims: (rewards, stalled, commands A, true errors rad/s); the
         readings, the error integral and the observation after it, in one compiled pass."""
-        self.state = dynamics.step(self.state, self.params, action, self.dt, self.substeps)
-        u = self.state.u_hist[0].copy()  # A, the command after the driver's clip (its own array: info's "command")
-        # the clock: a new array of t + dt (the last info's "time" keeps its values); steps + 1 in place
-        self.t = _tick_n(self.t, self.dt, self.steps)
-        self._quiet -= 1.0
-        if self._quiet < 2.0:  # a target switch may be due within two steps: check exactly
-            self._switch_targets()
-        mode, words, z = self._noise_n(rng, restart)
+        mode, words, z = self._noise_n(rng, restart)  # (the noise stream's only draw of the step)
         st = self.state
         self.prev_speed = self.meas.speed
-        r, stalled, err, o, self._obs = _after_step_n(
-            st.omega, st.torque, st.i_coil, self.target, u, self.last_cmd, self._live, self.horizon, self.steps,
-            self._reward_consts, mode, words, *NOISE_TABLES, *z, *self._sensor_consts, self._band,
-            self.integral, *self._sat, self.dt, self.prev_speed, self._inv, ob.LOW, ob.HIGH)
+        self._quiet -= 1.0
+        if self._quiet >= 2.0:  # no target switch within two steps: the whole step in one compiled call
+            p, u, self.t, r, stalled, err, o, self._obs = _step_after_n(
+                st.omega, st.i_coil, st.m_mag, st.theta, st.torque, action,
+                *dynamics.batch_args(st, self.params, self.dt, self.substeps), self.t, self.target, self.last_cmd,
+                self._live, self.horizon, self.steps, self._reward_consts, mode, words, *NOISE_TABLES, *z,
+                *self._sensor_consts, self._band, self.integral, *self._sat, self.prev_speed, self._inv, ob.LOW,
+                ob.HIGH)
+            self.state = dynamics.PlantState(p[1], p[2], p[3], p[4], p[5], (p[0],) + st.u_hist[:-1])
+        else:  # a switch may be due: the plant and the clock, the switch, then the rest
+            self.state = st = dynamics.step(st, self.params, action, self.dt, self.substeps)
+            u = st.u_hist[0].copy()  # A, the command after the driver's clip (its own array: info's "command")
+            # the clock: a new array of t + dt (the last info's "time" keeps its values); steps + 1 in place
+            self.t = _tick_n(self.t, self.dt, self.steps)
+            self._switch_targets()
+            r, stalled, err, o, self._obs = _after_step_n(
+                st.omega, st.torque, st.i_coil, self.target, u, self.last_cmd, self._live, self.horizon, self.steps,
+                self._reward_consts, mode, words, *NOISE_TABLES, *z, *self._sensor_consts, self._band,
+                self.integral, *self._sat, self.dt, self.prev_speed, self._inv, ob.LOW, ob.HIGH)
         self._obs_out = False
         self.meas, self.integral = Measurement(o[0], o[1], o[2], o[3]), o[4]
         return r, stalled, u, err
@@ -868,6 +876,30 @@ def _tick_n(t, dt, steps):
 @njit(cache=True, error_model="numpy")
 def _after_step_n(omega, torque, i_coil, target, u, last_cmd, live, horizon, steps, rw, mode, words, radius, cos, sin, z0,
                   z1, z2, sn, cn, tn, q, clr, off, arm, band, integral, lo, hi, dt, prev, inv, low, high):
+    """``after_step_k`` alone (the steps a target may switch on: the switch comes between the plant and this)."""
+    return after_step_k(omega, torque, i_coil, target, u, last_cmd, live, horizon, steps, rw, mode, words, radius, cos,
+                        sin, z0, z1, z2, sn, cn, tn, q, clr, off, arm, band, integral, lo, hi, dt, prev, inv, low, high)
+
+
+@njit(cache=True, error_model="numpy")
+def _step_after_n(w, i, m, th, torque, i_cmd, i_max, u_hist, wts, j0, K, h, substeps, cur, tab, dt, t, target, last_cmd,
+                  live, horizon, steps, rw, mode, words, radius, cos, sin, z0, z1, z2, sn, cn, tn, q, clr, off, arm, band,
+                  integral, lo, hi, prev, inv, low, high):
+    """A vector step in one compiled call (one numba dispatch instead of three, ~15 µs a step): the plant
+    (``dynamics.plant_n``), the clock (``_tick_n``) and ``after_step_k``.  Returns (the plant's rows (6, n),
+    the command A (its own array), t + dt s, then ``after_step_k``'s results)."""
+    p = dynamics.plant_n(w, i, m, th, torque, i_cmd, i_max, u_hist, wts, j0, K, h, substeps, cur, tab, dt)
+    u = p[0].copy()
+    t1 = _tick_n(t, dt, steps)
+    r, stalled, err, out, obs = after_step_k(p[1], p[5], p[2], target, u, last_cmd, live, horizon, steps, rw, mode, words,
+                                             radius, cos, sin, z0, z1, z2, sn, cn, tn, q, clr, off, arm, band, integral,
+                                             lo, hi, dt, prev, inv, low, high)
+    return p, u, t1, r, stalled, err, out, obs
+
+
+@njit(cache=True, error_model="numpy")
+def after_step_k(omega, torque, i_coil, target, u, last_cmd, live, horizon, steps, rw, mode, words, radius, cos, sin, z0,
+                 z1, z2, sn, cn, tn, q, clr, off, arm, band, integral, lo, hi, dt, prev, inv, low, high):
     """What n sims give after their plant step, in one compiled call: the reward, stall flag and true error
     (``reward_k``, constants ``rw``), the readings (``measure``), the error integral they give
     (``integrate_error``) and the observation (``build_observation``; ``prev`` the last speed

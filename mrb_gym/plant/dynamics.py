@@ -286,10 +286,17 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
         return PlantState(w, i, m, th, torque, hist)
     # n plants: the delay line's clip and weighted sum in the same kernel (as numpy passes they
     # took ~26 µs of a step at n = 4096); the same float operations in the same order
-    _check_delay_line(state.u_hist, p, dt, c)
-    u, w, i, m, th, torque = _step_n(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, i_cmd, p.i_max, state.u_hist,
-                                     c[14], c[1], _kernel_args(c, p), dt / substeps, substeps, cur, tab, dt)
+    u, w, i, m, th, torque = _step_n(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, i_cmd,
+                                     *batch_args(state, p, dt, substeps, c))
     return PlantState(w, i, m, th, torque, (u,) + state.u_hist[:-1])
+
+
+def batch_args(state: PlantState, p: PlantParams, dt: float, substeps: int, c: tuple | None = None) -> tuple:
+    """``plant_n``'s arguments after the state and the command, for n plants of parameters ``p``
+    (``c``: their period constants, looked up if None); checks that the dead times fit the delay line."""
+    c = c or p._cache.get((dt, substeps)) or _period_constants(p, dt, substeps)
+    _check_delay_line(state.u_hist, p, dt, c)
+    return (p.i_max, state.u_hist, c[14], c[1], _kernel_args(c, p), dt / substeps, substeps, *table_arrays(p), dt)
 
 
 # -- the period, compiled: one plant's kernel, which the batch kernel runs per sim ----------------
@@ -410,8 +417,17 @@ def _step1_packed(w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt):
 # OpenMP"), and a multiprocessing pool hangs (docs/results.md, "The vector env's batch compiled").
 @njit(cache=True, error_model="numpy")
 def _step_n(w, i, m, th, torque, i_cmd, i_max, u_hist, wts, j0, K, h, substeps, cur, tab, dt):
+    """``plant_n``: the clipped command and the five state arrays (n,)."""
+    out = plant_n(w, i, m, th, torque, i_cmd, i_max, u_hist, wts, j0, K, h, substeps, cur, tab, dt)
+    return out[0], out[1], out[2], out[3], out[4], out[5]
+
+
+@njit(cache=True, error_model="numpy")
+def plant_n(w, i, m, th, torque, i_cmd, i_max, u_hist, wts, j0, K, h, substeps, cur, tab, dt):
     """``delayed_command`` and ``step1`` for n plants (state (n,); the command, i_max, each delay weight
-    and each constant of ``K`` a float or an array (n,)): the clipped command and the five state arrays (n,)."""
+    and each constant of ``K`` a float or an array (n,); the arguments after the command are
+    ``batch_args``'): rows clipped command, ω, i, m, θ, T_brake of one array (6, n).  The one batch
+    plant step: ``step`` calls it, and so does the vector env's compiled step (``envs.core``)."""
     n = w.shape[0]
     out = np.empty((6, n))
     for k in range(n):
@@ -443,7 +459,7 @@ def _step_n(w, i, m, th, torque, i_cmd, i_max, u_hist, wts, j0, K, h, substeps, 
                         _at(K[10], k), _at(K[13], k), _at(K[14], k), h)
             out[1, k] = w1
             out[4, k], out[5, k] = thermal_k(w1, th[k], t_f1[k], vg, _at(K[15], k), _at(K[16], k), _at(K[17], k), dt)
-        return out[0], out[1], out[2], out[3], out[4], out[5]
+        return out
     for k in range(n):
         o = step1(w[k], i[k], m[k], th[k], torque[k], u_d[k], _at(K[0], k), _at(K[1], k), _at(K[2], k),
                   _at(K[3], k), _at(K[4], k), _at(K[5], k), _at(K[6], k), _at(K[7], k), _at(K[8], k), _at(K[9], k),
@@ -451,7 +467,7 @@ def _step_n(w, i, m, th, torque, i_cmd, i_max, u_hist, wts, j0, K, h, substeps, 
                   _at(K[16], k), _at(K[17], k), h, substeps, cur, tab, dt)
         for j in range(5):
             out[j + 1, k] = o[j]
-    return out[0], out[1], out[2], out[3], out[4], out[5]
+    return out
 
 
 # -- the actuator chain and the thermal state, shared with mrb_gym.plant.road ------------------
