@@ -40,11 +40,11 @@ MRBrakeRig-v0: &rig
   ent_coef: 0.0                # no entropy bonus: the optimum is near bang-bang, exploration is the std
   vf_coef: 0.5                 # value-loss weight
   max_grad_norm: 0.5           # gradient clip
-  # gSDE exploration, as train.py: state-dependent noise drawn afresh every 32 steps (0.32 s, longer
+  # gSDE exploration, as train.py: state-dependent noise drawn afresh every 64 steps (0.64 s, longer
   # than the actuator's 0.24 s from command to torque). With SB3's independent Gaussian noise every
   # 10 ms the policies let go of full braking tens of rad/s above the target (docs/training.md).
   use_sde: true
-  sde_sample_freq: 32          # measured with 32 (docs/clients.md); train.py's default is 64 (0.64 s)
+  sde_sample_freq: 64          # 0.64 s, as train.py: with 32 the seed-1 run held above the 300 rpm targets (docs/clients.md)
   # log_std_init = -2.25: the noise weights' log std; an action std of ~0.37 in [-1, 1] (1.5 A) at
   # the start; separate 64-64 tanh actor and critic (SB3 default), which agents.export writes to the
   # torch-free format (the deterministic action is the mean, as without gSDE)
