@@ -631,7 +631,7 @@ class BatchSim:
         self._name = self.names[0] if (self.names == self.names[0]).all() else None  # every sim's name, or None
         self.state = dynamics.initial_state(self.params, np.array([s.omega0 for s in self.scenarios]),
                                             self.n, dt=self.dt, max_dead_time=(self.hist_len - 2) * self.dt)
-        m = measure(self.state, self.sensors, self._start_noise(rng, np.arange(self.n)))
+        m = measure(self.state, self.sensors, self._start_noise(rng, ii))
         self.prev_speed, self.meas, self.integral = m.speed, m, np.zeros(self.n)
 
     def restart(self, rng, ii: np.ndarray, scenario: Scenario | None = None) -> None:
@@ -812,7 +812,7 @@ class BatchSim:
                 self._live, self.horizon, self.steps, self._reward_consts, mode, words, *NOISE_TABLES, *z,
                 *self._sensor_consts, self._band, self.integral, *self._sat, self.prev_speed, self._inv, ob.LOW,
                 ob.HIGH)
-            self.state = dynamics.PlantState(p[1], p[2], p[3], p[4], p[5], (p[0],) + st.u_hist[:-1])
+            self.state = dynamics.state_from_rows(p, st.u_hist)
         else:  # a switch may be due: the plant and the clock, the switch, then the rest
             self.state = st = dynamics.step(st, self.params, action, self.dt, self.substeps)
             u = st.u_hist[0].copy()  # A, the command after the driver's clip (its own array: info's "command")
@@ -874,32 +874,24 @@ def _tick_n(t, dt, steps):
 
 
 @njit(cache=True, error_model="numpy")
-def _after_step_n(omega, torque, i_coil, target, u, last_cmd, live, horizon, steps, rw, mode, words, radius, cos, sin, z0,
-                  z1, z2, sn, cn, tn, q, clr, off, arm, band, integral, lo, hi, dt, prev, inv, low, high):
-    """``after_step_k`` alone (the steps a target may switch on: the switch comes between the plant and this)."""
-    return after_step_k(omega, torque, i_coil, target, u, last_cmd, live, horizon, steps, rw, mode, words, radius, cos,
-                        sin, z0, z1, z2, sn, cn, tn, q, clr, off, arm, band, integral, lo, hi, dt, prev, inv, low, high)
-
-
-@njit(cache=True, error_model="numpy")
 def _step_after_n(w, i, m, th, torque, i_cmd, i_max, u_hist, wts, j0, K, h, substeps, cur, tab, dt, t, target, last_cmd,
                   live, horizon, steps, rw, mode, words, radius, cos, sin, z0, z1, z2, sn, cn, tn, q, clr, off, arm, band,
                   integral, lo, hi, prev, inv, low, high):
-    """A vector step in one compiled call (one numba dispatch instead of three, ~15 µs a step): the plant
-    (``dynamics.plant_n``), the clock (``_tick_n``) and ``after_step_k``.  Returns (the plant's rows (6, n),
-    the command A (its own array), t + dt s, then ``after_step_k``'s results)."""
+    """A vector step in one compiled call (one numba dispatch instead of three): the plant
+    (``dynamics.plant_n``), the clock (``_tick_n``) and ``_after_step_n``.  Returns (the plant's rows (6, n),
+    the command A (its own array), t + dt s, then ``_after_step_n``'s results)."""
     p = dynamics.plant_n(w, i, m, th, torque, i_cmd, i_max, u_hist, wts, j0, K, h, substeps, cur, tab, dt)
     u = p[0].copy()
     t1 = _tick_n(t, dt, steps)
-    r, stalled, err, out, obs = after_step_k(p[1], p[5], p[2], target, u, last_cmd, live, horizon, steps, rw, mode, words,
-                                             radius, cos, sin, z0, z1, z2, sn, cn, tn, q, clr, off, arm, band, integral,
-                                             lo, hi, dt, prev, inv, low, high)
+    r, stalled, err, out, obs = _after_step_n(p[1], p[5], p[2], target, u, last_cmd, live, horizon, steps, rw, mode,
+                                              words, radius, cos, sin, z0, z1, z2, sn, cn, tn, q, clr, off, arm, band,
+                                              integral, lo, hi, dt, prev, inv, low, high)
     return p, u, t1, r, stalled, err, out, obs
 
 
 @njit(cache=True, error_model="numpy")
-def after_step_k(omega, torque, i_coil, target, u, last_cmd, live, horizon, steps, rw, mode, words, radius, cos, sin, z0,
-                 z1, z2, sn, cn, tn, q, clr, off, arm, band, integral, lo, hi, dt, prev, inv, low, high):
+def _after_step_n(omega, torque, i_coil, target, u, last_cmd, live, horizon, steps, rw, mode, words, radius, cos, sin, z0,
+                  z1, z2, sn, cn, tn, q, clr, off, arm, band, integral, lo, hi, dt, prev, inv, low, high):
     """What n sims give after their plant step, in one compiled call: the reward, stall flag and true error
     (``reward_k``, constants ``rw``), the readings (``measure``), the error integral they give
     (``integrate_error``) and the observation (``build_observation``; ``prev`` the last speed

@@ -276,9 +276,9 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
     c = p._cache.get((dt, substeps)) or _period_constants(p, dt, substeps)
     # the period after the delay line is compiled (``step1``); the constants go in as they are
     # cached (floats, or the per-sim rows BatchSim rewrites in place at resets)
-    cur, tab = table_arrays(p)
     s = state
     if xp is _ScalarOps:
+        cur, tab = table_arrays(p)
         hist, u_d = delayed_command(state.u_hist, p, i_cmd, dt, c, xp)
         K = c[16] if len(c) > 16 else _kernel_constants(c, p)  # cached for scalar parameters
         w, i, m, th, torque = _step1_packed(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, u_d, K, dt / substeps,
@@ -286,9 +286,13 @@ def step(state: PlantState, params: PlantParams, i_cmd: Scalar, dt: float, subst
         return PlantState(w, i, m, th, torque, hist)
     # n plants: the delay line's clip and weighted sum in the same kernel (as numpy passes they
     # took ~26 µs of a step at n = 4096); the same float operations in the same order
-    u, w, i, m, th, torque = _step_n(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, i_cmd,
-                                     *batch_args(state, p, dt, substeps, c))
-    return PlantState(w, i, m, th, torque, (u,) + state.u_hist[:-1])
+    out = plant_n(s.omega, s.i_coil, s.m_mag, s.theta, s.torque, i_cmd, *batch_args(state, p, dt, substeps, c))
+    return state_from_rows(out, state.u_hist)
+
+
+def state_from_rows(out: np.ndarray, u_hist: tuple) -> PlantState:
+    """The state after ``plant_n`` from its rows ``out`` (6, n) and the delay line ``u_hist`` before it."""
+    return PlantState(out[1], out[2], out[3], out[4], out[5], (out[0],) + u_hist[:-1])
 
 
 def batch_args(state: PlantState, p: PlantParams, dt: float, substeps: int, c: tuple | None = None) -> tuple:
@@ -416,17 +420,10 @@ def _step1_packed(w, i, m, th, torque, u_d, K, h, substeps, cur, tab, dt):
 # run it unable to fork: the child is terminated ("fork() called from a process already using GNU
 # OpenMP"), and a multiprocessing pool hangs (docs/results.md, "The vector env's batch compiled").
 @njit(cache=True, error_model="numpy")
-def _step_n(w, i, m, th, torque, i_cmd, i_max, u_hist, wts, j0, K, h, substeps, cur, tab, dt):
-    """``plant_n``: the clipped command and the five state arrays (n,)."""
-    out = plant_n(w, i, m, th, torque, i_cmd, i_max, u_hist, wts, j0, K, h, substeps, cur, tab, dt)
-    return out[0], out[1], out[2], out[3], out[4], out[5]
-
-
-@njit(cache=True, error_model="numpy")
 def plant_n(w, i, m, th, torque, i_cmd, i_max, u_hist, wts, j0, K, h, substeps, cur, tab, dt):
     """``delayed_command`` and ``step1`` for n plants (state (n,); the command, i_max, each delay weight
     and each constant of ``K`` a float or an array (n,); the arguments after the command are
-    ``batch_args``'): rows clipped command, ω, i, m, θ, T_brake of one array (6, n).  The one batch
+    ``batch_args``'): rows clipped command, ω, i, m, θ, T_brake of one array (6, n) (``state_from_rows``).  The one batch
     plant step: ``step`` calls it, and so does the vector env's compiled step (``envs.core``)."""
     n = w.shape[0]
     out = np.empty((6, n))
