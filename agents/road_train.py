@@ -27,10 +27,10 @@ ROAD_RANGES = {("env", "n_envs"): (1, 4096), ("env", "max_episode_steps"): (1, 3
                ("ppo", "n_epochs"): (1, None), ("ppo", "gamma"): (0.0, 1.0),
                ("ppo", "gae_lambda"): (0.0, 1.0), ("ppo", "sde_sample_freq"): (-1, None), ("train", "total_timesteps"): (1, None),
                ("train", "wall_budget_s"): (0.0, None), ("train", "eval_freq"): (1, None),
-               ("train", "policy_ema"): (0.0, 0.9999)}
+               ("train", "policy_ema"): (0.0, 0.9999), ("train", "eval_draws"): (1, 64)}
 #: older road configs: one frame, no low starts, no weight average, absolute reward
 _OPTIONAL = {("env", "frame_stack"), ("env", "low_start_share"), ("train", "policy_ema"), ("train", "select_on"),
-             ("reward", "relative"), ("ppo", "use_sde"), ("ppo", "sde_sample_freq")}
+             ("train", "eval_draws"), ("reward", "relative"), ("ppo", "use_sde"), ("ppo", "sde_sample_freq")}
 #: ``train.select_on``: what ranks the evaluations (the lowest ``score`` or ``target_score`` ships)
 ROAD_SELECT_ON = ("score", "targets")
 
@@ -121,20 +121,34 @@ def make_road_env(cfg: dict, seed: int):
                         clip_reward=nz["clip_reward"], gamma=cfg["ppo"]["gamma"])
 
 
-def suite_score(policy, preset: str, seed: int = 0, classical: dict | None = None) -> dict[str, float]:
-    """Mean and worst stop distance / bound over the road suite, the longest lock-up (s), the score
-    (mean ratio + longest lock-up).  With ``classical`` (``classical_distances``): also the gap share,
-    the worst stop over the better of abs-rule and slip-pi, and ``target_score``, which ranks by the
-    issue's targets: 1 − gap share, plus 10 per unit of excess over the 1.10 (bound) and 1.02
-    (classical) limits and over 0.1 s of lock-up."""
-    from mrb_gym import road_bound, road_eval
+def _suite_rows(preset: str, draws: int) -> tuple[Any, list, list]:
+    """(preset, the suite's scenarios ``draws`` times over, one (brake bound, ideal stop) per scenario)."""
+    from mrb_gym import road_bound
     from mrb_gym.road_presets import get_road_preset, road_suite
 
     p = get_road_preset(preset)
     scs = road_suite(p)
+    return p, scs * draws, [(road_bound.brake_bound(sc, p), road_bound.ideal_stop(sc, p)) for sc in scs]
+
+
+def suite_score(policy, preset: str, seed: int = 0, classical: dict | None = None, draws: int = 1) -> dict[str, float]:
+    """Mean and worst stop distance / bound over the road suite, the longest lock-up (s), the score
+    (mean ratio + longest lock-up).  With ``classical`` (``classical_distances`` of the same ``draws``):
+    also the gap share, the worst stop over the better of abs-rule and slip-pi, and ``target_score``,
+    which ranks by the issue's targets: 1 − gap share, plus 10 per unit of excess over the 1.10 (bound)
+    and 1.02 (classical) limits and over 0.1 s of lock-up.
+
+    ``draws`` > 1 runs the suite that many times over in one batch, each copy with its own sensor noise
+    and speed-estimate error: means are over every stop, worsts over every stop, so a policy whose
+    figures hold only at one noise draw ranks as it would at the others.  ``draws`` = 1 is the suite at
+    ``seed`` exactly as ``evaluate.py --suite road --seed`` runs it."""
+    from mrb_gym import road_eval
+
+    p, rows, bounds = _suite_rows(preset, draws)
     ratios, locks, dists = [], [], []
-    for sc, tr in zip(scs, road_eval.run_batch(policy, scs, p, seed=seed)):
-        m = road_eval.road_metrics(tr, road_bound.brake_bound(sc, p), road_bound.ideal_stop(sc, p), sc.v0, p.dt)
+    for j, tr in enumerate(road_eval.run_batch(policy, rows, p, seed=seed)):
+        sc, (b, i) = rows[j], bounds[j % len(bounds)]
+        m = road_eval.road_metrics(tr, b, i, sc.v0, p.dt)
         ratios.append(m["distance_ratio"] if m["stopped"] else 10.0)
         locks.append(m["longest_lock"])
         dists.append(m["stop_distance"] if m["stopped"] else 10.0 * m["bound_distance"])
@@ -143,6 +157,9 @@ def suite_score(policy, preset: str, seed: int = 0, classical: dict | None = Non
     if classical is not None:
         d, best, rule_pi, bound = (np.array(x) for x in (dists, classical["best"], classical["rule_pi"],
                                                           classical["bound"]))
+        if best.shape != d.shape:
+            raise ValueError(f"suite_score: classical distances for {best.size} stops, the policy ran {d.size} "
+                             "(classical_distances needs the same draws)")
         gap = best - bound
         share = float(np.mean(np.where(gap > 1e-9, (best - d) / np.where(gap > 1e-9, gap, 1.0), 0.0)))
         vs = float(np.max(d / rule_pi))
@@ -159,15 +176,22 @@ def target_score(gap_share: float, worst_ratio: float, vs_classical: float, long
                                      + max(longest_lock - 0.1, 0.0))
 
 
-def classical_distances(preset: str, seed: int = 0) -> dict[str, list[float]]:
-    """Per road-suite scenario (m): the shortest classical stop (``road_eval.CLASSICAL``: the gap
-    share's reference), the shorter of abs-rule's and slip-pi's (the 2 % target's), and the bound."""
+def classical_distances(preset: str, seed: int = 0, draws: int = 1) -> dict[str, list[float]]:
+    """Per stop of the road suite run ``draws`` times over (m, as ``suite_score`` runs it): the shortest
+    classical stop (``road_eval.CLASSICAL``: the gap share's reference), the shorter of abs-rule's and
+    slip-pi's (the 2 % target's), and the bound.  Each classical controller sees the same noise draws."""
     from mrb_gym import road_eval
+    from mrb_gym.policy import make_policy
 
-    ev = road_eval.run_suite(list(road_eval.CLASSICAL), preset, seed)
-    return {"best": [min(ev.distance(c, sc.name) for c in road_eval.CLASSICAL) for sc in ev.scenarios],
-            "rule_pi": [min(ev.distance(c, sc.name) for c in ("abs-rule", "slip-pi")) for sc in ev.scenarios],
-            "bound": [ev.bounds[sc.name]["bound_distance"] for sc in ev.scenarios]}
+    p, rows, bounds = _suite_rows(preset, draws)
+    dist = {}
+    for spec in road_eval.CLASSICAL:
+        _, pol = make_policy(spec, p, dt=p.dt)
+        dist[spec] = [road_eval.road_metrics(tr, *bounds[j % len(bounds)], rows[j].v0, p.dt)["stop_distance"]
+                      for j, tr in enumerate(road_eval.run_batch(pol, rows, p, seed=seed))]
+    return {"best": [min(dist[c][j] for c in road_eval.CLASSICAL) for j in range(len(rows))],
+            "rule_pi": [min(dist["abs-rule"][j], dist["slip-pi"][j]) for j in range(len(rows))],
+            "bound": [bounds[j % len(bounds)][0].distance for j in range(len(rows))]}
 
 
 def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar: bool = False,
@@ -218,7 +242,8 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
         average = PolicyAverage(model.policy, float(tr["policy_ema"]))
         callbacks.append(average_callback(average))
     key = "target_score" if tr.get("select_on", "score") == "targets" else "score"
-    classical = classical_distances(preset) if key == "target_score" else None
+    draws = int(tr.get("eval_draws", 1))
+    classical = classical_distances(preset, draws=draws) if key == "target_score" else None
     for f in pc.values():
         if isinstance(f, Linear):
             f.start()  # the wall budget's share counts from here, as the budget itself does
@@ -243,7 +268,7 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
 
         def _evaluate(self) -> None:
             exp = from_sb3(self.model, norm, norm.venv.scaling, metadata, frame_stack=k)
-            res = suite_score(exp, preset, classical=classical)
+            res = suite_score(exp, preset, classical=classical, draws=draws)
             res.update(timesteps=int(self.num_timesteps), wall_s=time.perf_counter() - t0)
             self.history.append(res)
             print(f"[road] {res}", flush=True)

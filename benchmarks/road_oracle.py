@@ -156,32 +156,105 @@ def release_lock(preset: str, sc, delay: int, seed: int = 0) -> float:
     return run * p.dt
 
 
+def first_surface_alone(sc):
+    """The stop ``sc`` would be without its changes: a controller not told the surface cannot tell the two
+    apart before the tyre reaches the first change."""
+    from mrb_gym.road_presets import RoadScenario
+
+    return RoadScenario(f"{sc.surfaces[0]}-{sc.v0:g}", sc.v0, sc.surfaces[:1])
+
+
+def blind_release(p, sc, rows: np.ndarray, after_s: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
+    """(m, s) per row of open-loop schedules ``rows`` (A per period), noise-free: the stop on the change's
+    first surface alone, and the longest lock-up on ``sc`` when the same schedule runs until the first
+    period that shows the new surface and 0 A from there (``after_s`` of it: the lock-up the change
+    forces ends well within that).  The two stops are the same stop until the tyre crosses, so the
+    crossing is read from the first."""
+    alone = road_eval.run_batch(CurrentSchedule(rows), [first_surface_alone(sc)] * len(rows), p, noise=False)
+    d = np.array([t.stop_distance for t in alone])
+    rel = rows.copy()
+    cross = np.array([int(np.argmax(t.x >= sc.changes[0])) if np.any(t.x >= sc.changes[0]) else len(t.x)
+                      for t in alone])  # the period whose step crosses the change
+    for j, k in enumerate(cross):
+        rel[j, k + 2:] = 0.0  # period k + 1 starts on the new surface; k + 2 is the first that shows it
+    steps = int(cross.max()) + 2 + int(round(after_s / p.dt))
+    if rel.shape[1] < steps:
+        rel = np.pad(rel, ((0, 0), (0, steps - rel.shape[1])))
+    locks = [road_eval.longest_lock(t, p.dt) for t in road_eval.run_batch(CurrentSchedule(rel), [sc] * len(rows), p,
+                                                                          noise=False, max_steps=steps)]
+    return np.where(np.isfinite(d), d, np.inf), np.array(locks)
+
+
 def soft_start(preset: str, sc, steady=(5.0, 5.25, 5.5), soft=(3.0, 4.0, 4.5, 5.0), hold=(0.2, 0.3, 0.4)):
     """For the change ``sc``: [(steady A, soft A, soft for s, stop on the first surface alone m, lock-up at
     the change s)] of open-loop schedules (``soft`` A for ``hold`` s, then ``steady`` A), noise-free, the
     release to 0 A at the first period that shows the new surface, sorted by the stop."""
-    from mrb_gym.road_presets import RoadScenario
-
     p = get_road_preset(preset)
-    alone = RoadScenario(f"{sc.surfaces[0]}-{sc.v0:g}", sc.v0, sc.surfaces[:1])
     pars = [(a, a, 0.0) for a in steady] + [(a, b, t) for a in steady for b in soft if b < a for t in hold]
     rows = np.full((len(pars), int(60.0 / p.dt)), 0.0)
     for j, (a, b, t) in enumerate(pars):
         rows[j] = a
         rows[j, :int(round(t / p.dt))] = b
-    d = [t.stop_distance for t in road_eval.run_batch(CurrentSchedule(rows), [alone] * len(pars), p, noise=False)]
-    rel = rows.copy()
-    for j, tr in enumerate(road_eval.run_batch(CurrentSchedule(rows), [sc] * len(pars), p, noise=False)):
-        k = int(np.argmax(tr.x >= sc.changes[0]))  # the period whose step crosses the change
-        rel[j, k + 2:] = 0.0  # period k + 1 starts on the new surface; k + 2 is the first that shows it
-    locks = [road_eval.longest_lock(t, p.dt) for t in road_eval.run_batch(CurrentSchedule(rel), [sc] * len(pars), p, noise=False)]
+    d, locks = blind_release(p, sc, rows)
     return sorted(((a, b, t, di, lk) for (a, b, t), di, lk in zip(pars, d, locks)), key=lambda r: r[3])
+
+
+#: shares of the first surface's ideal stop where ``--tradeoff`` places changes (training's sampler: 0.1-0.7)
+TRADEOFF_AT = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
+#: m per s of lock-up over the limit: a schedule 0.01 s over pays 2 m, far more than any stop differs by
+LOCK_PENALTY = 200.0
+
+
+def change_tradeoff(preset: str, sc, limits=(None, 0.12, 0.10, 0.08), at=None, generations: int = 60,
+                    population: int = 128, seed: int = 0, policy: str = "pretrained"):
+    """For the change ``sc``: per lock-up limit L (s; None: no limit), the shortest noise-free stop on the
+    first surface alone that a cross-entropy search over open-loop schedules (``road_schedule_oracle.search``)
+    finds among those whose blind release (``blind_release``) locks the wheel at the change for at most L,
+    as [(L, m, s of lock-up at ``sc``'s change, s of the longest over ``at``, the schedule in A per period)].
+
+    A controller not told the surface runs one schedule on both stops up to the change, so this prices what
+    a lock-up limit at the change costs the stop without it.  With ``at`` (shares of the first surface's
+    ideal stopping distance, as ``road_presets.change_scenario``) the limit must hold for a change at each
+    of those places: a controller that is not told *where* the surface changes either cannot time its
+    caution to one place.  An estimate from a search, not a bound (a search can miss the optimum).  The
+    search starts from the soft starts of ``soft_start``, full current, slip-pi and ``policy``, each run
+    noise-free on the first surface alone."""
+    from road_schedule_oracle import search, seeds_for
+
+    from mrb_gym.policy import make_policy
+    from mrb_gym.road_presets import change_scenario
+
+    p = get_road_preset(preset)
+    alone = first_surface_alone(sc)
+    places = [sc] + [change_scenario(*sc.surfaces, sc.v0, p, share, sc.mass) for share in (at or ())]
+    base = seeds_for(alone, p, make_policy(policy, p, dt=p.dt)[1])
+    n = max(len(s) for s in base)
+    soft = [np.concatenate([np.full(int(round(t / p.dt)), b), np.full(n, a)]) for a, b, t, _, _ in soft_start(preset, sc)]
+
+    def stops(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        runs = [blind_release(p, place, rows) for place in places]
+        return runs[0][0], runs[0][1], np.max([lk for _, lk in runs], axis=0)
+
+    out = []
+    for lim in limits:
+        def cost(rows: np.ndarray, lim=lim) -> np.ndarray:
+            d, _, worst = stops(rows)
+            return d if lim is None else d + LOCK_PENALTY * np.maximum(worst - lim - 1e-9, 0.0)
+
+        _, sched, _, _ = search(alone, p, [s[:n + 30] for s in base + soft], generations=generations,
+                                population=population, elite=max(population // 10, 4), seed=seed, cost=cost)
+        d, lk, worst = stops(sched[None])
+        out.append((lim, float(d[0]), float(lk[0]), float(worst[0]), sched))
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="road_oracle.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", default="vehicle")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--tradeoff", action="store_true",
+                    help="also search what a lock-up limit at dry asphalt -> ice costs the dry stop (minutes)")
+    ap.add_argument("--generations", type=int, default=60, help="of the --tradeoff search")
     a = ap.parse_args(argv)
     try:
         ev, best = run(a.preset, a.seed)
@@ -223,8 +296,20 @@ def main(argv: list[str] | None = None) -> int:
                   f"better of abs-rule and slip-pi ({best:.2f} m), and the lock-up at the change")
             print(f"{'steady A':>8s} {'soft A':>6s} {'for s':>5s} {'dry m':>7s} {'vs best':>7s} {'d/bound':>7s} {'lock s':>6s}")
             bound = ev.bounds[f"dry-asphalt-{sc.v0:g}"]["bound_distance"]
-            for a, b, t, d, lk in rows:
-                print(f"{a:8.2f} {b:6.2f} {t:5.1f} {d:7.3f} {d / best - 1:+7.1%} {d / bound:7.3f} {lk:6.2f}")
+            for st, b, t, d, lk in rows:
+                print(f"{st:8.2f} {b:6.2f} {t:5.1f} {d:7.3f} {d / best - 1:+7.1%} {d / bound:7.3f} {lk:6.2f}")
+            if a.tradeoff:
+                print(f"\n{sc.name}: the shortest dry stop a schedule search finds under a lock-up limit at the change "
+                      f"(open loop, noise-free, {a.generations} generations; the 2 % limit is {1.02 * best:.2f} m), "
+                      f"the limit at the suite's change only, and at a change anywhere in {TRADEOFF_AT[0]:g}-"
+                      f"{TRADEOFF_AT[-1]:g} of the dry ideal stop (as training's sampler places them)")
+                print(f"{'where':>9s} {'limit s':>7s} {'dry m':>7s} {'vs best':>7s} {'d/bound':>7s} {'lock s':>6s} "
+                      f"{'worst s':>7s}")
+                for where, at in (("suite's", None), ("anywhere", TRADEOFF_AT)):
+                    for lim, d, lk, worst, _ in change_tradeoff(ev.preset, sc, at=at, generations=a.generations,
+                                                                seed=a.seed):
+                        print(f"{where:>9s} {'none' if lim is None else format(lim, '.2f'):>7s} {d:7.3f} "
+                              f"{d / best - 1:+7.1%} {d / bound:7.3f} {lk:6.2f} {worst:7.2f}", flush=True)
     return 0
 
 

@@ -47,14 +47,19 @@ SEEDS = ("full current", "slip-pi", "policy")  # what seeds_for returns, in orde
 
 
 def search(sc, p, seeds: list[np.ndarray], generations: int = 60, population: int = 256, elite: int = 25,
-           seed: int = 0) -> tuple[float, np.ndarray, int, float]:
+           seed: int = 0, cost=None) -> tuple[float, np.ndarray, int, float]:
     """(m, A per period, index, m): the shortest noise-free stop found on ``sc`` and its schedule, by a
     cross-entropy search over steps of ``KNOT`` periods, and the seed it started from with that
-    seed's own noise-free stop (the search's gain is the difference)."""
+    seed's own noise-free stop (the search's gain is the difference).  ``cost`` (rows of A per period
+    -> one figure per row, lower is better; default: the stop distance on ``sc``) replaces what is
+    minimised, e.g. a stop with a penalty on another stop's lock-up (``change_tradeoff``)."""
     i_max = p.brake.i_max
     n = max(len(s) for s in seeds) + 50
+    if cost is None:
+        def cost(rows: np.ndarray) -> np.ndarray:
+            return _distance(road_eval.run_batch(CurrentSchedule(rows), [sc] * len(rows), p, noise=False))
     pad = [np.concatenate([s, np.full(n - len(s), s[-1])]) for s in seeds]
-    d0 = _distance(road_eval.run_batch(CurrentSchedule(np.array(pad)), [sc] * len(pad), p, noise=False))
+    d0 = cost(np.array(pad))
     first = int(np.argmin(d0))
     start = pad[first]
     steps = (n + KNOT - 1) // KNOT
@@ -65,8 +70,7 @@ def search(sc, p, seeds: list[np.ndarray], generations: int = 60, population: in
     for _ in range(generations):
         x = np.clip(mu + sig * rng.standard_normal((population, steps)), 0.0, i_max)
         x[0] = best_x  # keep the best so far: the search never gets worse
-        d = _distance(road_eval.run_batch(CurrentSchedule(np.repeat(x, KNOT, axis=1)[:, :n]), [sc] * population, p,
-                                          noise=False))
+        d = cost(np.repeat(x, KNOT, axis=1)[:, :n])
         top = np.argsort(d)[:elite]
         if d[top[0]] < best_d:
             best_d, best_x = float(d[top[0]]), x[top[0]].copy()

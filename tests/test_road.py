@@ -319,6 +319,32 @@ def test_the_schedule_search_never_returns_a_longer_stop_than_its_seeds_and_its_
     assert d >= road_bound.brake_bound(sc, p).distance
 
 
+def test_holding_the_peak_into_dry_asphalt_to_ice_locks_the_wheel_and_the_lock_limit_search_keeps_its_limit(
+        monkeypatch):
+    """benchmarks/road_oracle.py's blind release: a steady current at dry asphalt's peak, released to 0 A at
+    the first period that shows the ice, still locks the vehicle's wheel for longer than 0.1 s (the lags);
+    a softer start does not.  The lock-limit search returns a schedule that keeps the limit, and its dry
+    stop is what the same schedule stops in when run again."""
+    from _scripts import ROOT, load_script
+
+    from baselines.abs import CurrentSchedule
+
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))  # road_oracle imports the schedule search beside it
+    bench = load_script("benchmarks/road_oracle.py")
+    p = get_road_preset("vehicle")
+    sc = road_scenario("dry-asphalt>ice-14", p)
+    rows = np.full((2, 300), 5.25)
+    rows[1, :30] = 4.5  # 4.5 A for the first 0.3 s
+    d, lock = bench.blind_release(p, sc, rows)
+    assert lock[0] > 0.1 >= lock[1] and d[1] > d[0]  # the soft start avoids the lock-up and stops longer
+    (lim, d_lim, lk, worst, sched), = bench.change_tradeoff("vehicle", sc, limits=(0.1,), generations=2,
+                                                            population=16, policy="slip-pi")
+    assert lim == 0.1 and lk <= worst <= 0.1 + 1e-9
+    again = road_eval.run_batch(CurrentSchedule(sched[None]), [bench.first_surface_alone(sc)], p, noise=False)[0]
+    assert again.stop_distance == pytest.approx(d_lim, rel=1e-12)
+    assert d_lim >= road_bound.brake_bound(bench.first_surface_alone(sc), p).distance
+
+
 def test_slip_pi_is_designed_with_the_stated_margin():
     import control
 

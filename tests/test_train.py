@@ -417,6 +417,31 @@ def test_road_selection_on_the_targets_measures_what_the_benchmark_reports():
     assert res["worst_ratio"] == pytest.approx(figs["worst stop / bound <= 1.10"], rel=1e-12)
 
 
+def test_road_selection_over_several_noise_draws_compares_each_stop_with_the_classical_stops_of_its_draw():
+    # train.eval_draws = 2: the suite twice over in one batch, each copy with its own sensor noise, and the
+    # classical references run on the same rows, so slip-pi scored as the policy is never behind itself
+    from agents.road_train import classical_distances, suite_score
+    from mrb_gym import road_eval
+    from mrb_gym.policy import make_policy
+    from mrb_gym.road_presets import get_road_preset, road_suite
+
+    p = get_road_preset("vehicle")
+    n = len(road_suite(p))
+    cl = classical_distances("vehicle", draws=2)
+    assert all(len(v) == 2 * n for v in cl.values())
+    assert cl["bound"][:n] == cl["bound"][n:]  # the same stops ...
+    assert cl["best"][:n] != cl["best"][n:]  # ... under other noise draws
+    d = {c: np.array([t.stop_distance for t in road_eval.run_batch(make_policy(c, p, dt=p.dt)[1], road_suite(p) * 2,
+                                                                    p, seed=0)]) for c in ("abs-rule", "slip-pi")}
+    _, pol = make_policy("slip-pi", p, dt=p.dt)
+    res = suite_score(pol, "vehicle", classical=cl, draws=2)
+    # behind the better of the two only where abs-rule, in the same draw, stops shorter
+    assert res["vs_classical"] == pytest.approx(max(1.0, float(np.max(d["slip-pi"] / d["abs-rule"]))), rel=1e-12)
+    assert res["gap_share"] <= 1e-12  # never shorter than the best classical stop of its draw, which it is one of
+    with pytest.raises(ValueError, match="same draws"):
+        suite_score(pol, "vehicle", classical=classical_distances("vehicle"), draws=2)
+
+
 def test_road_target_score_ranks_inside_the_limits_by_the_gap_and_charges_the_excess():
     from agents.road_train import target_score
 
