@@ -201,8 +201,6 @@ def soft_start(preset: str, sc, steady=(5.0, 5.25, 5.5), soft=(3.0, 4.0, 4.5, 5.
 
 #: shares of the first surface's ideal stop where ``--tradeoff`` places changes (training's sampler: 0.1-0.7)
 TRADEOFF_AT = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
-#: m per s of lock-up over the limit: a schedule 0.01 s over pays 2 m, far more than any stop differs by
-LOCK_PENALTY = 200.0
 
 
 def change_tradeoff(preset: str, sc, limits=(None, 0.12, 0.10, 0.08), at=None, generations: int = 60,
@@ -219,7 +217,7 @@ def change_tradeoff(preset: str, sc, limits=(None, 0.12, 0.10, 0.08), at=None, g
     caution to one place.  An estimate from a search, not a bound (a search can miss the optimum).  The
     search starts from the soft starts of ``soft_start``, full current, slip-pi and ``policy``, each run
     noise-free on the first surface alone."""
-    from road_schedule_oracle import search, seeds_for
+    from road_schedule_oracle import LOCK_PENALTY, search, seeds_for
 
     from mrb_gym.policy import make_policy
     from mrb_gym.road_presets import change_scenario

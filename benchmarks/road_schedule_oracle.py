@@ -80,6 +80,23 @@ def search(sc, p, seeds: list[np.ndarray], generations: int = 60, population: in
     return best_d, best, first, float(d0[first])
 
 
+#: m per s of lock-up over ``--lock-limit``: 0.01 s over costs 2 m, more than any two schedules' stops differ by
+LOCK_PENALTY = 200.0
+
+
+def lock_limited(sc, p, limit: float | None):
+    """A ``search`` cost: the noise-free stop on ``sc`` plus ``LOCK_PENALTY`` per s of its longest lock-up
+    over ``limit`` (None: the stop alone, the default cost)."""
+    if limit is None:
+        return None
+
+    def cost(rows: np.ndarray) -> np.ndarray:
+        trs = road_eval.run_batch(CurrentSchedule(rows), [sc] * len(rows), p, noise=False)
+        lock = np.array([road_eval.longest_lock(t, p.dt) for t in trs])
+        return _distance(trs) + LOCK_PENALTY * np.maximum(lock - limit - 1e-9, 0.0)
+    return cost
+
+
 def seeds_for(sc, p, policy) -> list[np.ndarray]:
     """Noise-free command traces (A) of full current, slip-pi's best slip reference on ``sc``, and ``policy``."""
     base = SlipPI.for_preset(p)
@@ -97,7 +114,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--policy", default="pretrained", help="pretrained or an exported road policy .npz")
     ap.add_argument("--seed", type=int, default=0, help="noise seed of the scored runs and the search's seed")
     ap.add_argument("--generations", type=int, default=60)
+    ap.add_argument("--lock-limit", type=float, default=None, metavar="S",
+                    help="search only among schedules whose longest lock-up is at most S s (issue 11: 0.1); "
+                         "default: no limit, the stop distance alone")
+    ap.add_argument("--scenarios", default=None, help="comma-separated stop names of the suite (default: all)")
     a = ap.parse_args(argv)
+    if a.lock_limit is not None and not (np.isfinite(a.lock_limit) and a.lock_limit >= 0):
+        print(f"road_schedule_oracle.py: error: --lock-limit must be >= 0 s, got {a.lock_limit}", file=sys.stderr)
+        return 2
     try:
         ev = road_eval.run_suite(list(road_eval.CLASSICAL) + [a.policy], a.preset, a.seed)
         p = get_road_preset(a.preset)
@@ -111,19 +135,28 @@ def main(argv: list[str] | None = None) -> int:
           f"{'pol/bnd':>7s} {'orc/bnd':>7s} {'pol share':>9s} {'orc share':>9s} {'orc lock s':>10s} "
           f"{'started from (noise-free m)':>28s} {'s':>4s}")
     ratios, shares, pol_shares = [], [], []
+    names = a.scenarios.split(",") if a.scenarios else [sc.name for sc in ev.scenarios]
+    unknown = sorted(set(names) - {sc.name for sc in ev.scenarios})
+    if unknown:
+        print(f"road_schedule_oracle.py: error: no stop {unknown[0]!r} in the {ev.preset} suite", file=sys.stderr)
+        return 2
     for sc in ev.scenarios:
+        if sc.name not in names:
+            continue
         t0 = time.time()
         bound = ev.bounds[sc.name]["bound_distance"]
         who = min(road_eval.CLASSICAL, key=lambda c: ev.distance(c, sc.name))
         d_c, d_p = ev.distance(who, sc.name), ev.distance(pol, sc.name)
         opt = ev.bounds[sc.name]["optimum_distance"]
-        if opt is not None:
+        full_lock = next(r["metrics"]["longest_lock"] for r in ev.results
+                         if r["policy"] == "no-abs" and r["scenario"] == sc.name)
+        if opt is not None and (a.lock_limit is None or full_lock <= a.lock_limit):
             d_o, lock = opt, next(r["metrics"]["longest_lock"] for r in ev.results
                                   if r["policy"] == "no-abs" and r["scenario"] == sc.name)
             origin = "full current (optimal)"
         else:
             d_o, sched, first, d_first = search(sc, p, seeds_for(sc, p, policy), generations=a.generations,
-                                                seed=a.seed)
+                                                seed=a.seed, cost=lock_limited(sc, p, a.lock_limit))
             origin = f"{SEEDS[first]} ({d_first:.2f})"
             tr = road_eval.run_batch(CurrentSchedule(sched[None]), [sc], p, noise=False)[0]
             lock = road_eval.longest_lock(tr, p.dt)

@@ -536,16 +536,18 @@ def test_pretrained_resolves_to_the_shipped_road_policy(preset):
         pol.predict(np.zeros(8, np.float32))
 
 
-def test_the_shipped_vehicle_policy_keeps_its_reported_targets():
-    """The figures docs/road.md reports for `pretrained` on the vehicle preset at noise seed 0
-    (`benchmarks/road_targets.py --presets vehicle --seed 0`): every stop within 1.10 of the bound,
-    none more than 2 % behind the better of abs-rule and slip-pi, at least half the gap the best
-    classical controller leaves, and a shorter mean stop than slip-pi's.  A retrained file that
-    loses one of them fails here before its figures reach the docs."""
+@pytest.mark.parametrize("seed", [0, 4])
+def test_the_shipped_vehicle_policy_keeps_its_reported_targets(seed):
+    """The figures docs/road.md reports for `pretrained` on the vehicle preset at noise seeds 0-7
+    (`benchmarks/road_targets.py --presets vehicle --seed K`; here 0, and 4, where the policy shipped
+    before session 22 fell to a gap share of -0.70): every stop within 1.10 of the bound, none more
+    than 2 % behind the better of abs-rule and slip-pi, at least half the gap the best classical
+    controller leaves, and a shorter mean stop than slip-pi's.  A retrained file that loses one of
+    them fails here before its figures reach the docs."""
     from _scripts import load_script
 
     bench = load_script("benchmarks/road_targets.py")
-    ev = road_eval.run_suite(list(road_eval.CLASSICAL) + ["pretrained"], "vehicle", 0)
+    ev = road_eval.run_suite(list(road_eval.CLASSICAL) + ["pretrained"], "vehicle", seed)
     figs = {name: fig for name, fig, _ in bench.targets(ev, "pretrained")}
     assert figs["worst stop / bound <= 1.10"] <= 1.10
     assert figs["worst stop / best(abs-rule, slip-pi) <= 1.02"] <= 1.02
