@@ -2,6 +2,7 @@
 
     python benchmarks/road_oracle.py                 # vehicle preset
     python benchmarks/road_oracle.py --preset rig
+    python benchmarks/road_oracle.py --tradeoff      # also: what a lock-up limit at dry asphalt -> ice costs
 
 The bound (``mrb_gym.road_bound``) is not reachable by feedback: it assumes peak friction from the
 first instant and no speed-estimate error.  This script measures an *achievable* reference on the
@@ -33,6 +34,11 @@ that (``soft_start``): noise-free open-loop schedules that hold a lower current 
 0.2-0.4 s of the stop and then a steady one, each stop's lock-up at the suite's change with the
 same blind release, against the same schedule's stop on the first surface alone (the controller
 cannot tell the two apart before the change).
+
+With ``--tradeoff`` (about 8 minutes on one core), a schedule search (``road_schedule_oracle.search``)
+settles that trade for dry asphalt -> ice: per lock-up limit, the shortest dry stop among schedules
+whose blind release keeps the lock-up at the change within the limit, once at the suite's change and
+once for a change anywhere in 0.1-0.7 of the dry ideal stop (``change_tradeoff``).
 """
 from __future__ import annotations
 

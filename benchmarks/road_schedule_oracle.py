@@ -3,6 +3,7 @@ speeds exactly could stop in.
 
     python benchmarks/road_schedule_oracle.py                   # vehicle preset
     python benchmarks/road_schedule_oracle.py --preset rig
+    python benchmarks/road_schedule_oracle.py --preset rig --lock-limit 0.1 --scenarios ice-7,snow-10
 
 The plant is deterministic once the stop is known, so a noise-free schedule i(t) is one controller
 (an oracle: it is told the surface, the speeds and where the surface changes).  Per stop a
@@ -11,7 +12,10 @@ the best of three noise-free runs: full current, slip-pi at the best slip refere
 the policy (``--policy``, default ``pretrained``).  So it is never longer than any of them without
 noise.  It minimises the stop distance alone, so it may lock the wheel where that costs nothing (on
 ice).  Where ``road_eval.full_current_optimum`` proves full current optimal, that stop is taken as it
-is, without a search.
+is, without a search.  ``--lock-limit S`` searches only among schedules whose longest lock-up is at
+most S s (a penalty of ``LOCK_PENALTY`` m per s over it), so it says what issue 11's lock-up target
+costs a controller that knows the stop; full current is then taken as it is only where it keeps
+the limit.
 
 What it is: an achievable stop, not a bound (a search can miss the optimum; the bound of
 ``mrb_gym.road_bound`` stays the floor).  Between the two lies what any controller can do.  Its
