@@ -1,9 +1,10 @@
 """PPO from scratch on ``MRBrakeRoad-v0`` with domain randomization (``python train.py --config configs/ppo_road.toml``).
 
-The run keeps the policy with the shortest stops on the road suite (every surface × 3 speeds
-+ the surface changes, ``mrb_gym.road_eval``), judged as the exported numpy policy that ships:
-score = mean over the suite of stop distance / bound + the longest lock-up in s.  A wall-clock
-budget stops the run (the issue's 15 minutes on a 2-core machine).
+The run keeps the policy that does best on the road suite (every surface × 3 speeds + the surface
+changes, ``mrb_gym.road_eval``), judged as the exported numpy policy that ships: by issue 11's targets
+(``select_on = "targets"``, the shipped config's) or by score = mean stop distance / bound + the longest
+lock-up in s (``"score"``), over ``eval_draws`` noise draws of the suite.  A wall-clock budget stops
+the run (the issue's 15 minutes on a 2-core machine).
 """
 from __future__ import annotations
 
