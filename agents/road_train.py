@@ -8,6 +8,7 @@ the run (the issue's 15 minutes on a 2-core machine).
 """
 from __future__ import annotations
 
+import functools
 import json
 import time
 import tomllib
@@ -122,14 +123,17 @@ def make_road_env(cfg: dict, seed: int):
                         clip_reward=nz["clip_reward"], gamma=cfg["ppo"]["gamma"])
 
 
-def _suite_rows(preset: str, draws: int) -> tuple[Any, list, list]:
-    """(preset, the suite's scenarios ``draws`` times over, one (brake bound, ideal stop) per scenario)."""
+@functools.lru_cache(maxsize=8)
+def _suite_rows(preset: str, draws: int) -> tuple[Any, tuple, tuple]:
+    """(preset, the suite's scenarios ``draws`` times over, one (brake bound, ideal stop) per scenario).
+    Cached: the bounds take 0.1-0.4 s, and a training evaluates the same suite every ``eval_freq`` steps
+    inside its wall budget."""
     from mrb_gym import road_bound
     from mrb_gym.road_presets import get_road_preset, road_suite
 
     p = get_road_preset(preset)
-    scs = road_suite(p)
-    return p, scs * draws, [(road_bound.brake_bound(sc, p), road_bound.ideal_stop(sc, p)) for sc in scs]
+    scs = tuple(road_suite(p))
+    return p, scs * draws, tuple((road_bound.brake_bound(sc, p), road_bound.ideal_stop(sc, p)) for sc in scs)
 
 
 def suite_score(policy, preset: str, seed: int = 0, classical: dict | None = None, draws: int = 1) -> dict[str, float]:

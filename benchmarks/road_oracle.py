@@ -223,14 +223,15 @@ def change_tradeoff(preset: str, sc, limits=(None, 0.12, 0.10, 0.08), at=None, g
     caution to one place.  An estimate from a search, not a bound (a search can miss the optimum).  The
     search starts from the soft starts of ``soft_start``, full current, slip-pi and ``policy``, each run
     noise-free on the first surface alone."""
-    from road_schedule_oracle import LOCK_PENALTY, search, seeds_for
+    from road_schedule_oracle import lock_penalized, search, seeds_for
 
     from mrb_gym.policy import make_policy
     from mrb_gym.road_presets import change_scenario
 
     p = get_road_preset(preset)
     alone = first_surface_alone(sc)
-    places = [sc] + [change_scenario(*sc.surfaces, sc.v0, p, share, sc.mass) for share in (at or ())]
+    others = (change_scenario(*sc.surfaces, sc.v0, p, share, sc.mass) for share in (at or ()))
+    places = [sc] + [x for x in others if x != sc]  # the suite's own place (0.4) is run once
     base = seeds_for(alone, p, make_policy(policy, p, dt=p.dt)[1])
     n = max(len(s) for s in base)
     soft = [np.concatenate([np.full(int(round(t / p.dt)), b), np.full(n, a)]) for a, b, t, _, _ in soft_start(preset, sc)]
@@ -243,7 +244,7 @@ def change_tradeoff(preset: str, sc, limits=(None, 0.12, 0.10, 0.08), at=None, g
     for lim in limits:
         def cost(rows: np.ndarray, lim=lim) -> np.ndarray:
             d, _, worst = stops(rows)
-            return d if lim is None else d + LOCK_PENALTY * np.maximum(worst - lim - 1e-9, 0.0)
+            return lock_penalized(d, worst, lim)
 
         _, sched, _, _ = search(alone, p, [s[:n + 30] for s in base + soft], generations=generations,
                                 population=population, elite=max(population // 10, 4), seed=seed, cost=cost)

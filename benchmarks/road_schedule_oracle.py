@@ -88,16 +88,20 @@ def search(sc, p, seeds: list[np.ndarray], generations: int = 60, population: in
 LOCK_PENALTY = 200.0
 
 
+def lock_penalized(d: np.ndarray, lock: np.ndarray, limit: float | None) -> np.ndarray:
+    """Stops ``d`` (m) plus ``LOCK_PENALTY`` per s of lock-up ``lock`` over ``limit`` (None: ``d`` alone)."""
+    return d if limit is None else d + LOCK_PENALTY * np.maximum(lock - limit - 1e-9, 0.0)
+
+
 def lock_limited(sc, p, limit: float | None):
-    """A ``search`` cost: the noise-free stop on ``sc`` plus ``LOCK_PENALTY`` per s of its longest lock-up
-    over ``limit`` (None: the stop alone, the default cost)."""
+    """A ``search`` cost: the noise-free stop on ``sc``, ``lock_penalized`` by its longest lock-up over
+    ``limit`` (None: the stop alone, the default cost)."""
     if limit is None:
         return None
 
     def cost(rows: np.ndarray) -> np.ndarray:
         trs = road_eval.run_batch(CurrentSchedule(rows), [sc] * len(rows), p, noise=False)
-        lock = np.array([road_eval.longest_lock(t, p.dt) for t in trs])
-        return _distance(trs) + LOCK_PENALTY * np.maximum(lock - limit - 1e-9, 0.0)
+        return lock_penalized(_distance(trs), np.array([road_eval.longest_lock(t, p.dt) for t in trs]), limit)
     return cost
 
 
@@ -155,8 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         full_lock = next(r["metrics"]["longest_lock"] for r in ev.results
                          if r["policy"] == "no-abs" and r["scenario"] == sc.name)
         if opt is not None and (a.lock_limit is None or full_lock <= a.lock_limit):
-            d_o, lock = opt, next(r["metrics"]["longest_lock"] for r in ev.results
-                                  if r["policy"] == "no-abs" and r["scenario"] == sc.name)
+            d_o, lock = opt, full_lock
             origin = "full current (optimal)"
         else:
             d_o, sched, first, d_first = search(sc, p, seeds_for(sc, p, policy), generations=a.generations,
