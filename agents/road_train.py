@@ -32,7 +32,7 @@ ROAD_RANGES = {("env", "n_envs"): (1, 4096), ("env", "max_episode_steps"): (1, 3
                ("train", "policy_ema"): (0.0, 0.9999), ("train", "eval_draws"): (1, 64)}
 #: older road configs: one frame, no low starts, no weight average, absolute reward
 _OPTIONAL = {("env", "frame_stack"), ("env", "low_start_share"), ("train", "policy_ema"), ("train", "select_on"),
-             ("train", "eval_draws"), ("reward", "relative"), ("ppo", "use_sde"), ("ppo", "sde_sample_freq")}
+             ("train", "eval_draws"), ("train", "init_from"), ("reward", "relative"), ("ppo", "use_sde"), ("ppo", "sde_sample_freq")}
 #: ``train.select_on``: what ranks the evaluations (the lowest ``score`` or ``target_score`` ships)
 ROAD_SELECT_ON = ("score", "targets")
 
@@ -99,6 +99,73 @@ def check_road_config(cfg: dict, source: str) -> None:
     sel = cfg["train"].get("select_on", "score")
     if sel not in ROAD_SELECT_ON:
         raise ValueError(f"{source}: train.select_on must be one of {list(ROAD_SELECT_ON)}, got {sel!r}")
+
+
+def load_road_init(cfg: dict, scaling: Any) -> tuple[Any, Any, Path] | None:
+    """(SB3 PPO model, VecNormalize or None, its zip) that ``train.init_from`` names, a road run to go
+    on training (None: a random initialisation), checked against what this config builds: ValueError
+    with one line unless it is a road PPO model of the config's frame stack, network and action map."""
+    from agents.rig_train import init_model_path  # the same lookup as the rig path: a run dir or a zip
+    from agents.sb3_policy import road_parts
+
+    mp = init_model_path(cfg)
+    if mp is None:
+        return None
+    where = f"train.init_from ({mp})"
+    try:
+        model, algo, norm, got, k = road_parts(mp, scaling.high)
+    except ValueError as e:
+        raise ValueError(f"train.init_from: {str(e).splitlines()[0]}") from None
+    if algo != "PPO":
+        raise ValueError(f"{where}: a {algo} model; train.py goes on training PPO models only")
+    if got is None or (got.low, got.high) != (scaling.low, scaling.high):
+        span = "amperes" if got is None else f"[{got.low:g}, {got.high:g}] A"
+        raise ValueError(f"{where}: the model acts over {span}; this run's action spans "
+                         f"[{scaling.low:g}, {scaling.high:g}] A (the preset's coil current)")
+    want_k = int(cfg["env"].get("frame_stack", 1))
+    if k != want_k:
+        raise ValueError(f"{where}: the model sees a stack of {k} observations; this config's env.frame_stack is {want_k}")
+    pol, want = model.policy, cfg["policy"]
+    have = (list(pol.net_arch["pi"]), type(pol.activation_fn()).__name__.lower(), bool(model.use_sde))
+    asked = (list(want["net_arch"]), want["activation"], bool(cfg["ppo"].get("use_sde", False)))
+    if have != asked:
+        raise ValueError(f"{where}: a policy of net_arch {have[0]}, {have[1]}, use_sde {have[2]}; "
+                         f"this config asks for {asked[0]}, {asked[1]}, use_sde {asked[2]}")
+    if norm is None and cfg["normalize"]["norm_obs"]:
+        raise ValueError(f"{where}: no VecNormalize statistics beside the model, and normalize.norm_obs is on")
+    return model, norm, mp
+
+
+def road_model(cfg: dict, env: Any, seed: int, tensorboard_log: str | None) -> tuple[Any, dict]:
+    """(a fresh SB3 PPO on ``env`` as ``[ppo]`` and ``[policy]`` say, its PPO arguments with the
+    schedules built: ``agents.schedules``, linear ones ending at the wall budget)."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from agents.schedules import schedule
+
+    pol, pc = cfg["policy"], dict(cfg["ppo"])
+    for key in _ROAD_SCHEDULES:
+        pc[key[1]] = schedule(pc[key[1]], float(cfg["train"]["wall_budget_s"]))
+    act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[pol["activation"]]
+    model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0, tensorboard_log=tensorboard_log,
+                policy_kwargs=dict(net_arch=dict(pi=list(pol["net_arch"]), vf=list(pol["net_arch"])),
+                                   activation_fn=act, log_std_init=float(pol["log_std_init"])), **pc)
+    return model, pc
+
+
+def go_on_from(cfg: dict, model: Any, norm: Any) -> tuple[Any, Any, Path] | None:
+    """Load ``train.init_from``'s road model (``load_road_init``) into a fresh PPO ``model`` and its
+    VecNormalize ``norm``: actor, critic, exploration std and both statistics (the return's too, so
+    the critic's targets keep their scale); None (nothing changed) without one."""
+    import copy
+
+    init = load_road_init(cfg, norm.venv.scaling)
+    if init is not None:
+        model.policy.load_state_dict(init[0].policy.state_dict())
+        if init[1] is not None:
+            norm.obs_rms, norm.ret_rms = copy.deepcopy(init[1].obs_rms), copy.deepcopy(init[1].ret_rms)
+    return init
 
 
 def make_road_env(cfg: dict, seed: int):
@@ -206,19 +273,22 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
     Each suite evaluation goes to ``evaluations.json``, ``learning_curve.png`` and, with
     ``tensorboard``, to TensorBoard under ``run_dir/tb`` (``road/*`` beside SB3's own curves)."""
     import torch
-    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import set_random_seed
 
     from agents.averaging import PolicyAverage, average_callback, averaged
     from agents.exported import from_sb3
-    from agents.schedules import Linear, schedule
+    from agents.schedules import Linear
 
     torch.set_num_threads(1)
     set_random_seed(seed)
     preset = cfg["env"]["preset"]
     run_name = run_dir.name
-    (run_dir / "config.json").write_text(json.dumps({"seed": seed, "config": cfg, "warm_start": None}, indent=1))
+    from agents.rig_train import init_model_path
+
+    start = init_model_path(cfg)  # None: PPO from scratch
+    (run_dir / "config.json").write_text(json.dumps({"seed": seed, "config": cfg, "warm_start": None,
+                                                     "init_from": start and str(start)}, indent=1))
     (run_dir / "versions.json").write_text(json.dumps(versions, indent=1))
     norm = make_road_env(cfg, seed)
     metadata = {"name": "ppo-road", "run_name": run_name, "config": cfg, "versions": versions,
@@ -231,17 +301,10 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
         env = VecFrameStack(norm, k)
     else:
         env = norm
-    pol = cfg["policy"]
-    act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[pol["activation"]]
     tr = cfg["train"]
     budget = float(tr["wall_budget_s"])
-    pc = dict(cfg["ppo"])
-    for key in _ROAD_SCHEDULES:
-        pc[key[1]] = schedule(pc[key[1]], budget)
-    model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0,
-                tensorboard_log=str(run_dir / "tb") if tensorboard else None,
-                policy_kwargs=dict(net_arch=dict(pi=list(pol["net_arch"]), vf=list(pol["net_arch"])),
-                                   activation_fn=act, log_std_init=float(pol["log_std_init"])), **pc)
+    model, pc = road_model(cfg, env, seed, str(run_dir / "tb") if tensorboard else None)
+    init = go_on_from(cfg, model, norm)
     callbacks, average = [], None
     if float(tr.get("policy_ema", 0.0)) > 0:  # judge and ship an average of the weights (agents/averaging.py)
         average = PolicyAverage(model.policy, float(tr["policy_ema"]))
@@ -264,23 +327,19 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
         def _on_step(self) -> bool:
             if self.num_timesteps >= self._next:
                 self._next += int(tr["eval_freq"])
-                self.evaluate()
+                record_road_figures(self.logger, self.evaluate(), self.num_timesteps)
             return time.perf_counter() - t0 < budget
 
-        def evaluate(self) -> None:
+        def evaluate(self) -> dict:
             with averaged(average, self.model.policy):
-                self._evaluate()
+                return self._evaluate()
 
-        def _evaluate(self) -> None:
+        def _evaluate(self) -> dict:
             exp = from_sb3(self.model, norm, norm.venv.scaling, metadata, frame_stack=k)
             res = suite_score(exp, preset, classical=classical, draws=draws)
             res.update(timesteps=int(self.num_timesteps), wall_s=time.perf_counter() - t0)
             self.history.append(res)
             print(f"[road] {res}", flush=True)
-            for name in CURVE_KEYS:
-                if name in res:
-                    self.logger.record(f"road/{name}", float(res[name]))
-            self.logger.dump(self.num_timesteps)
             plot_road_curve(self.history, run_dir / "learning_curve.png")
             if res[key] < self.best:
                 self.best = res[key]
@@ -288,13 +347,17 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
                 self.model.save(run_dir / "best_model.zip")
                 norm.save(str(run_dir / "best_vecnormalize.pkl"))
             (run_dir / "evaluations.json").write_text(json.dumps(self.history, indent=1))
+            return res
 
     cb = SuiteEval()
+    if init is not None:  # the model it goes on from competes for "best" too, at 0 steps and its own statistics
+        cb.model = model  # (learn()'s first reset moves them; SB3's logger, for TensorBoard, comes with learn())
+        cb.evaluate()
     model.learn(int(tr["total_timesteps"]), callback=[*callbacks, cb], progress_bar=progress_bar, tb_log_name="ppo")
     wall = time.perf_counter() - t0
     if average is not None:
         average.sync(model)  # an update after the last rollout
-    cb.evaluate()  # the final model competes for "best" too
+    record_road_figures(model.logger, cb.evaluate(), cb.num_timesteps)  # the final model competes for "best" too
     model.save(run_dir / "model.zip")
     norm.save(str(run_dir / "vecnormalize.pkl"))
     summary = {"wall_time_s": wall, "total_timesteps": int(model.num_timesteps),
@@ -306,6 +369,14 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
 
 #: the suite evaluation's figures written to TensorBoard (``road/<name>``)
 CURVE_KEYS = ("mean_ratio", "worst_ratio", "longest_lock", "gap_share", "vs_classical", "score", "target_score")
+
+
+def record_road_figures(logger: Any, res: dict, step: int) -> None:
+    """One suite evaluation's ``CURVE_KEYS`` to SB3's logger (TensorBoard's ``road/<name>``) at ``step``."""
+    for name in CURVE_KEYS:
+        if name in res:
+            logger.record(f"road/{name}", float(res[name]))
+    logger.dump(step)
 
 
 def plot_road_curve(history: list[dict], path: Path) -> None:
@@ -351,9 +422,6 @@ def run_from_cli(args: Any, versions) -> Path:
         if getattr(args, "warm_start", None) not in (None, "none"):
             raise ValueError(f"--warm-start {args.warm_start} applies to the rig task; the road config trains PPO "
                              "from scratch (there is no road teacher to clone)")
-        if getattr(args, "init_from", None):
-            raise ValueError("--init-from applies to the rig task; the road training starts from a random "
-                             "initialisation")
         for flag, val in (("--checkpoint-freq", getattr(args, "checkpoint_freq", None)),
                           ("--validation-episodes", getattr(args, "validation_episodes", None))):
             if val is not None:
@@ -366,9 +434,17 @@ def run_from_cli(args: Any, versions) -> Path:
                               ("train", "eval_freq", args.eval_freq)):
             if val is not None:
                 cfg[sec][key] = val
+        if getattr(args, "init_from", None):
+            cfg["train"]["init_from"] = args.init_from
         check_road_config(cfg, args.config)
-        run_name = args.run_name or f"ppo_road-{cfg['env']['preset']}_s{args.seed}"
+        init = None if not cfg["train"].get("init_from") else \
+            load_road_init(cfg, make_road_env(dict(cfg, env=dict(cfg["env"], n_envs=1)), 0).venv.scaling)
+        ft = "-ft" if init is not None else ""  # a run that goes on from another does not take its name
+        run_name = args.run_name or f"ppo_road-{cfg['env']['preset']}{ft}_s{args.seed}"
         run_dir = check_inside(Path(args.out) / run_name, args.out, f"--run-name {run_name!r}")
+        if init is not None and init[2].resolve().is_relative_to(run_dir.resolve()):
+            raise ValueError(f"train.init_from ({init[2]}) lies in this run's own directory {run_dir}, which the "
+                             "run starts by emptying; choose another --run-name")
         fresh_dir(run_dir, "run directory", force=args.force)
     except ValueError as e:
         print(f"train.py: error: {str(e).splitlines()[0]}", file=sys.stderr)

@@ -523,6 +523,55 @@ def test_road_training_smoke_run_ships_a_frame_stacked_policy(tmp_path, capsys):
     assert not (run / "stale.txt").exists() and (run / "road_vehicle.npz").is_file()
 
 
+def _small_road_config(path, **edits):
+    text = (train.DEFAULT_CONFIG.parent / "ppo_road.toml").read_text()
+    for key, val in {"n_envs": "4", "n_steps": "64", "batch_size": "128", "eval_freq": "256", **edits}.items():
+        text, n = re.subn(rf"^{key} = [^#\n]*", f"{key} = {val} ", text, count=1, flags=re.M)
+        assert n == 1, key
+    path.write_text(text)
+    return str(path)
+
+
+def test_a_road_run_goes_on_from_a_trained_road_model(tmp_path, capsys, run_dir):
+    """--init-from RUN on the road config: the run starts from RUN's best model (actor, critic, std and
+    statistics), judges that start first (at 0 steps, on the same suite, so it scores as RUN's own best
+    evaluation did), names itself -ft and records where it started; a model it cannot go on from is refused."""
+    from stable_baselines3 import PPO
+
+    cfg = _small_road_config(tmp_path / "road.toml", preset='"rig"', eval_draws="1")
+    out = tmp_path / "runs"
+    base = ["--config", cfg, "--out", str(out), "--no-progress-bar", "--no-tensorboard"]
+    train.main(base + ["--total-timesteps", "512", "--seed", "3"])
+    src = out / "ppo_road-rig_s3"
+    train.main(base + ["--total-timesteps", "256", "--seed", "4", "--init-from", str(src)])
+    run = out / "ppo_road-rig-ft_s4"
+    assert json.loads((run / "config.json").read_text())["init_from"] == str(src / "best_model.zip")
+    first = json.loads((run / "evaluations.json").read_text())[0]
+    best = min(json.loads((src / "evaluations.json").read_text()), key=lambda e: e["target_score"])
+    assert first["timesteps"] == 0
+    for key in ("mean_ratio", "worst_ratio", "longest_lock", "gap_share", "target_score"):
+        assert first[key] == pytest.approx(best[key], rel=1e-9, abs=1e-12), key
+    a, b = (PPO.load(r / n, device="cpu").policy.state_dict() for r, n in ((src, "best_model.zip"), (run, "model.zip")))
+    for key in a:  # 256 samples: two Adam steps of ~3e-4 away from the start, where a new start is ~0.1 off
+        assert (b[key] - a[key]).abs().max() < 0.02, key
+    import pickle  # the statistics: the source's, updated on
+
+    with open(src / "best_vecnormalize.pkl", "rb") as f, open(run / "vecnormalize.pkl", "rb") as g:
+        n_src, n_run = pickle.load(f).obs_rms.count, pickle.load(g).obs_rms.count
+    assert n_run == pytest.approx(n_src + 256, abs=8)
+    # refused before anything is built, in one line: another frame stack, a rig model, its own directory
+    capsys.readouterr()
+    k2 = _small_road_config(tmp_path / "k2.toml", preset='"rig"', frame_stack="2")
+    for extra, start, msg in ((["--config", k2], src, "sees a stack of 4 observations; this config's env.frame_stack is 2"),
+                              ([], run_dir, "road observations have shape (7,)"),
+                              (["--run-name", src.name, "--force"], src, "lies in this run's own directory")):
+        with pytest.raises(SystemExit) as e:
+            train.main(base + extra + ["--seed", "4", "--init-from", str(start)])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert e.value.code == 2 and len(err) == 1 and msg in err[0], err
+    assert (src / "best_model.zip").is_file()  # --force did not empty the source first
+
+
 def test_the_paper_config_is_the_default_but_for_its_marked_values(tmp_path):
     """configs/ppo_paper.toml (docs/training.md round 7) loads and checks as train.py's config, and
     differs from configs/ppo.toml exactly in the values its comments mark PAPER."""
