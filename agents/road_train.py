@@ -25,13 +25,14 @@ DEFAULT_ROAD_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "ppo_roa
 #: (section, key) -> (lo, hi) for the counts and rates (ints where lo is an int).
 ROAD_RANGES = {("env", "n_envs"): (1, 4096), ("env", "max_episode_steps"): (1, 360_000),
                ("env", "frame_stack"): (1, 64), ("env", "low_start_share"): (0.0, 1.0),
+               ("env", "change_prob"): (0.0, 1.0),
                ("ppo", "n_steps"): (1, None), ("ppo", "batch_size"): (2, None),
                ("ppo", "n_epochs"): (1, None), ("ppo", "gamma"): (0.0, 1.0),
                ("ppo", "gae_lambda"): (0.0, 1.0), ("ppo", "sde_sample_freq"): (-1, None), ("train", "total_timesteps"): (1, None),
                ("train", "wall_budget_s"): (0.0, None), ("train", "eval_freq"): (1, None),
                ("train", "policy_ema"): (0.0, 0.9999), ("train", "eval_draws"): (1, 64)}
 #: older road configs: one frame, no low starts, no weight average, absolute reward
-_OPTIONAL = {("env", "frame_stack"), ("env", "low_start_share"), ("train", "policy_ema"), ("train", "select_on"),
+_OPTIONAL = {("env", "frame_stack"), ("env", "low_start_share"), ("env", "change_prob"), ("train", "policy_ema"), ("train", "select_on"),
              ("train", "eval_draws"), ("train", "init_from"), ("reward", "relative"), ("ppo", "use_sde"), ("ppo", "sde_sample_freq")}
 #: ``train.select_on``: what ranks the evaluations (the lowest ``score`` or ``target_score`` ships)
 ROAD_SELECT_ON = ("score", "targets")
@@ -183,7 +184,8 @@ def make_road_env(cfg: dict, seed: int):
     venv = make_road_sb3_vec_env(int(e["n_envs"]), seed=seed, max_episode_steps=int(e["max_episode_steps"]),
                                  preset=e["preset"], surface="random", randomize=rnd, noise=bool(e["noise"]),
                                  reward=RoadReward(**cfg["reward"]),
-                                 sampler=RoadSampler(low_start_share=float(e.get("low_start_share", 0.0))))
+                                 sampler=RoadSampler(low_start_share=float(e.get("low_start_share", 0.0)),
+                                                     change_prob=float(e.get("change_prob", RoadSampler.change_prob))))
     venv = NormalizedActionVecEnv(venv)
     nz = cfg["normalize"]
     return VecNormalize(venv, norm_obs=nz["norm_obs"], norm_reward=nz["norm_reward"], clip_obs=nz["clip_obs"],

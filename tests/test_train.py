@@ -380,7 +380,7 @@ def test_bad_config_or_preset_is_one_line_exit_2(argv, msg, capsys):
     assert e.value.code == 2 and msg in err and err.count("\n") == 1 and "Traceback" not in err
 
 
-def test_road_config_low_start_share_reaches_the_training_sims():
+def test_road_config_sampler_keys_reach_the_training_sims():
     # [env] low_start_share (RoadSampler.low_start_share) is what the training sims draw with: at 1 every
     # stop starts below the preset's speed range; the shipped config leaves it at 0 (draws as before)
     from agents.road_train import DEFAULT_ROAD_CONFIG, load_road_config, make_road_env
@@ -394,6 +394,16 @@ def test_road_config_low_start_share_reaches_the_training_sims():
         env = make_road_env(cfg, 0)
         env.reset()
         assert all((sc.v0 < lo) == below for sc in env.venv.venv.sim.scenarios)
+    # [env] change_prob (RoadSampler.change_prob, shipped at its 0.3): the share of stops with a surface change
+    # (a second draw of the same surface is no change, so at 1 about 5 in 6 stops change)
+    assert cfg["env"]["change_prob"] == 0.3
+    cfg["env"]["low_start_share"], cfg["env"]["n_envs"] = 0.0, 64
+    for prob in (0.0, 1.0):
+        cfg["env"]["change_prob"] = prob
+        env = make_road_env(cfg, 0)
+        env.reset()
+        changes = sum(len(sc.surfaces) > 1 for sc in env.venv.venv.sim.scenarios)
+        assert changes == 0 if prob == 0 else changes >= 40, (prob, changes)
 
 
 def test_road_selection_on_the_targets_measures_what_the_benchmark_reports():
