@@ -35,6 +35,12 @@ that (``soft_start``): noise-free open-loop schedules that hold a lower current 
 same blind release, against the same schedule's stop on the first surface alone (the controller
 cannot tell the two apart before the change).
 
+For each change onto a surface of more friction (ice -> dry asphalt), ``hold_then_full`` prices the other
+side of the lock-up target: a constant current on the first surface, full current from the first period
+that shows the second (or 50 ms later), noise-free.  On flat-μ ice a controller that keeps the wheel
+turning can hold only the current whose torque the tyre carries; it prints the most that locks for at
+most 0.1 s and its stop against the bound.
+
 With ``--tradeoff`` (about 8 minutes on one core), a schedule search (``road_schedule_oracle.search``)
 settles that trade for dry asphalt -> ice: per lock-up limit, the shortest dry stop among schedules
 whose blind release keeps the lock-up at the change within the limit, once at the suite's change and
@@ -191,6 +197,29 @@ def blind_release(p, sc, rows: np.ndarray, after_s: float = 1.5) -> tuple[np.nda
     return np.where(np.isfinite(d), d, np.inf), np.array(locks)
 
 
+def hold_then_full(preset: str, sc, holds=None, delays=(0, 5)) -> list[tuple[float, int, float, float]]:
+    """For a change onto a surface of more friction ``sc``: [(hold A, delay periods, stop m, longest lock-up s)]
+    of open-loop schedules that hold ``hold`` A on the first surface and full current from the first period
+    that shows the new one, plus ``delay`` periods (0: a detection as fast as a controller not told the
+    surface can have), noise-free.  The most a lock-free controller can hold on a flat-μ surface such as
+    ice is the current whose torque the tyre carries; it starts the second surface from there, through the
+    actuator's lags."""
+    p = get_road_preset(preset)
+    holds = np.round(np.arange(0.5, 3.01, 0.1), 2) if holds is None else np.asarray(holds, dtype=float)
+    alone = road_eval.run_batch(CurrentSchedule(holds[:, None]), [first_surface_alone(sc)] * len(holds), p, noise=False)
+    n = int(60.0 / p.dt)
+    pars, rows = [], []
+    for h, t in zip(holds, alone):
+        cross = int(np.argmax(t.x >= sc.changes[0])) if np.any(t.x >= sc.changes[0]) else n
+        for d in delays:
+            r = np.full(n, h)
+            r[min(cross + 2 + d, n):] = p.i_max  # period cross + 1 starts on the new surface; cross + 2 shows it
+            pars.append((float(h), int(d)))
+            rows.append(r)
+    trs = road_eval.run_batch(CurrentSchedule(np.array(rows)), [sc] * len(rows), p, noise=False)
+    return [(h, d, t.stop_distance, road_eval.longest_lock(t, p.dt)) for (h, d), t in zip(pars, trs)]
+
+
 def soft_start(preset: str, sc, steady=(5.0, 5.25, 5.5), soft=(3.0, 4.0, 4.5, 5.0), hold=(0.2, 0.3, 0.4)):
     """For the change ``sc``: [(steady A, soft A, soft for s, stop on the first surface alone m, lock-up at
     the change s)] of open-loop schedules (``soft`` A for ``hold`` s, then ``steady`` A), noise-free, the
@@ -253,6 +282,11 @@ def change_tradeoff(preset: str, sc, limits=(None, 0.12, 0.10, 0.08), at=None, g
     return out
 
 
+def p_dt(ev) -> float:
+    """ms per control period of the evaluation's preset."""
+    return get_road_preset(ev.preset).dt * 1e3
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="road_oracle.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", default="vehicle")
@@ -293,6 +327,19 @@ def main(argv: list[str] | None = None) -> int:
             blind, told = release_lock(ev.preset, sc, 1, a.seed), release_lock(ev.preset, sc, 0, a.seed)
             print(f"{sc.name}: lock-up after the change, slip-pi released at the first period that shows it "
                   f"{blind:.2f} s (released at the crossing: {told:.2f} s)")
+    for sc in ev.scenarios:
+        if sc.changes and surface(sc.surfaces[1]).peak()[1] > surface(sc.surfaces[0]).peak()[1]:
+            bound = ev.bounds[sc.name]["bound_distance"]
+            rows = hold_then_full(ev.preset, sc)
+            print(f"\n{sc.name}: a constant current on {sc.surfaces[0]}, full current from the first period that shows "
+                  f"{sc.surfaces[1]} (+0 / +50 ms; open loop, noise-free; bound {bound:.2f} m, no-abs "
+                  f"{ev.distance('no-abs', sc.name) / bound:.3f} x)")
+            free = [r for r in rows if r[3] <= 0.1]
+            for d in sorted({r[1] for r in rows}):
+                best = max((r for r in free if r[1] == d), key=lambda r: r[0], default=None)
+                if best is not None:
+                    print(f"  the most current held with lock-ups within 0.1 s: {best[0]:.1f} A, detection +{d * p_dt(ev):.0f} ms: "
+                          f"stop {best[2]:.2f} m = {best[2] / bound:.3f} x the bound")
     for sc in ev.scenarios:
         if sc.changes and sc.surfaces == ("dry-asphalt", "ice"):
             rows = soft_start(ev.preset, sc)

@@ -345,6 +345,27 @@ def test_holding_the_peak_into_dry_asphalt_to_ice_locks_the_wheel_and_the_lock_l
     assert d_lim >= road_bound.brake_bound(bench.first_surface_alone(sc), p).distance
 
 
+def test_on_the_rig_ice_to_dry_asphalt_the_current_ice_takes_without_locking_costs_the_dry_start(monkeypatch):
+    """benchmarks/road_oracle.py's hold_then_full on the rig's ice -> dry asphalt: holding more current on
+    the ice shortens the stop until the tyre can no longer carry it and the wheel locks; every such stop is
+    longer than full current throughout (the ramp through the 0.15 s coil lag), and a later switch is longer."""
+    from _scripts import ROOT, load_script
+
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    bench = load_script("benchmarks/road_oracle.py")
+    p = get_road_preset("rig")
+    sc = road_scenario("ice>dry-asphalt-7", p)
+    rows = bench.hold_then_full("rig", sc, holds=(1.0, 1.5, 2.5), delays=(0, 5))
+    by = {(h, d): (stop, lock) for h, d, stop, lock in rows}
+    from baselines.abs import NoABS
+
+    full = road_eval.run_batch(NoABS(p.i_max), [sc], p, noise=False)[0].stop_distance
+    assert by[(1.0, 0)][1] == by[(1.5, 0)][1] == 0.0 and by[(2.5, 0)][1] > 0.1  # ice carries ~1.3 N·m
+    assert by[(1.0, 0)][0] > by[(1.5, 0)][0] > by[(2.5, 0)][0] > full
+    assert all(by[(h, 5)][0] > by[(h, 0)][0] for h in (1.0, 1.5, 2.5))
+    assert full >= road_bound.brake_bound(sc, p).distance
+
+
 def test_slip_pi_is_designed_with_the_stated_margin():
     import control
 

@@ -597,6 +597,28 @@ def test_the_paper_config_is_the_default_but_for_its_marked_values(tmp_path):
     assert paper["env"]["preset"] == "paper" and paper["ppo"]["use_sde"] is False
 
 
+def test_the_rig_road_configs_are_the_road_config_but_for_their_marked_values(tmp_path):
+    """configs/ppo_road_rig.toml and ppo_road_rig_ft.toml (the shipped rig road policy's two stages) load
+    and check as road configs, differ from configs/ppo_road.toml exactly in the values their comments mark
+    RIG (and FT), and stage 2 starts from the run directory stage 1's documented command writes."""
+    from agents.road_train import load_road_config
+
+    road_file = train.DEFAULT_CONFIG.with_name("ppo_road.toml")
+    road = load_road_config(road_file)
+    stage1 = train.DEFAULT_CONFIG.with_name("ppo_road_rig.toml")
+    for path, marks in ((stage1, ("# RIG",)), (train.DEFAULT_CONFIG.with_name("ppo_road_rig_ft.toml"), ("# RIG", "# FT"))):
+        cfg = load_road_config(path)
+        changed = {(sec, k) for sec in road if isinstance(road[sec], dict) for k in road[sec]
+                   if cfg[sec].get(k) != road[sec][k]}
+        marked = {(sec, line.split("=")[0].strip()) for sec, line in _lines_by_section(path)
+                  if any(m in line for m in marks)}
+        assert changed == marked and {("env", "preset"), ("env", "low_start_share")} <= changed, path.name
+        assert all(set(cfg[s]) == set(road[s]) for s in road if isinstance(road[s], dict))
+    ft = load_road_config(train.DEFAULT_CONFIG.with_name("ppo_road_rig_ft.toml"))
+    seed = re.search(r"ppo_road_rig.toml --seed (\d+)", stage1.read_text()).group(1)
+    assert ft["train"]["init_from"] == f"runs/ppo_road-rig_s{seed}"  # train.py's default run name for stage 1
+
+
 def _lines_by_section(path):
     sec = None
     for line in path.read_text().splitlines():
