@@ -282,9 +282,23 @@ def change_tradeoff(preset: str, sc, limits=(None, 0.12, 0.10, 0.08), at=None, g
     return out
 
 
-def p_dt(ev) -> float:
-    """ms per control period of the evaluation's preset."""
-    return get_road_preset(ev.preset).dt * 1e3
+def print_holds(ev) -> None:
+    """``hold_then_full``'s summary for each change of ``ev``'s suite onto a surface of more friction: the
+    most current held with lock-ups within 0.1 s, and its stop against the bound, per detection delay."""
+    ms = get_road_preset(ev.preset).dt * 1e3
+    for sc in ev.scenarios:
+        if not (sc.changes and surface(sc.surfaces[1]).peak()[1] > surface(sc.surfaces[0]).peak()[1]):
+            continue
+        bound = ev.bounds[sc.name]["bound_distance"]
+        rows = hold_then_full(ev.preset, sc)
+        print(f"\n{sc.name}: a constant current on {sc.surfaces[0]}, full current from the first period that shows "
+              f"{sc.surfaces[1]} (+0 / +50 ms; open loop, noise-free; bound {bound:.2f} m, no-abs "
+              f"{ev.distance('no-abs', sc.name) / bound:.3f} x)")
+        for d in sorted({r[1] for r in rows}):
+            best = max((r for r in rows if r[1] == d and r[3] <= 0.1), key=lambda r: r[0], default=None)
+            if best is not None:
+                print(f"  the most current held with lock-ups within 0.1 s: {best[0]:.1f} A, detection +{d * ms:.0f} ms: "
+                      f"stop {best[2]:.2f} m = {best[2] / bound:.3f} x the bound")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -327,19 +341,7 @@ def main(argv: list[str] | None = None) -> int:
             blind, told = release_lock(ev.preset, sc, 1, a.seed), release_lock(ev.preset, sc, 0, a.seed)
             print(f"{sc.name}: lock-up after the change, slip-pi released at the first period that shows it "
                   f"{blind:.2f} s (released at the crossing: {told:.2f} s)")
-    for sc in ev.scenarios:
-        if sc.changes and surface(sc.surfaces[1]).peak()[1] > surface(sc.surfaces[0]).peak()[1]:
-            bound = ev.bounds[sc.name]["bound_distance"]
-            rows = hold_then_full(ev.preset, sc)
-            print(f"\n{sc.name}: a constant current on {sc.surfaces[0]}, full current from the first period that shows "
-                  f"{sc.surfaces[1]} (+0 / +50 ms; open loop, noise-free; bound {bound:.2f} m, no-abs "
-                  f"{ev.distance('no-abs', sc.name) / bound:.3f} x)")
-            free = [r for r in rows if r[3] <= 0.1]
-            for d in sorted({r[1] for r in rows}):
-                best = max((r for r in free if r[1] == d), key=lambda r: r[0], default=None)
-                if best is not None:
-                    print(f"  the most current held with lock-ups within 0.1 s: {best[0]:.1f} A, detection +{d * p_dt(ev):.0f} ms: "
-                          f"stop {best[2]:.2f} m = {best[2] / bound:.3f} x the bound")
+    print_holds(ev)
     for sc in ev.scenarios:
         if sc.changes and sc.surfaces == ("dry-asphalt", "ice"):
             rows = soft_start(ev.preset, sc)

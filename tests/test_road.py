@@ -577,20 +577,24 @@ def test_the_shipped_vehicle_policy_keeps_its_reported_targets(seed):
     assert mean["pretrained"] < mean["slip-pi"]
 
 
-def test_the_shipped_rig_road_policy_keeps_its_reported_targets():
-    """docs/road.md's figures for `pretrained` on the rig preset at noise seed 0: every stop within 1.10
-    of the bound, no lock-up over 0.1 s, none more than 2 % behind the better of abs-rule and slip-pi,
-    a shorter mean stop than every classical controller, and a gap share above 0 but under the ceiling
-    no controller can pass."""
+@pytest.mark.parametrize("seed", [0, 2])
+def test_the_shipped_rig_road_policy_keeps_its_reported_targets(seed):
+    """docs/road.md's figures for `pretrained` on the rig preset at noise seeds 0 and 2 (where the file
+    shipped before session 23 locked for 0.11 s): every stop within 1.10 of the bound, no lock-up over
+    0.1 s, none more than 2 % behind the better of abs-rule and slip-pi, a shorter mean stop than every
+    classical controller, a gap share above every classical controller's and under the ceiling no
+    controller can pass, and a positive share of the summed distances."""
     from _scripts import load_script
 
     bench = load_script("benchmarks/road_targets.py")
-    ev = road_eval.run_suite(list(road_eval.CLASSICAL) + ["pretrained"], "rig", 0)
+    ev = road_eval.run_suite(list(road_eval.CLASSICAL) + ["pretrained"], "rig", seed)
     figs = {name: fig for name, fig, _ in bench.targets(ev, "pretrained")}
     assert figs["longest lock-up <= 0.1 s"] <= 0.1
     assert figs["worst stop / best(abs-rule, slip-pi) <= 1.02"] <= 1.02
     assert figs["worst stop / bound <= 1.10"] <= 1.10
-    assert 0.0 < figs["gap share >= 0.5"] <= road_eval.gap_share_ceiling(ev)
+    share = road_eval.gap_share(ev)
+    assert max(share[c] for c in road_eval.CLASSICAL) < figs["gap share >= 0.5"] <= road_eval.gap_share_ceiling(ev)
+    assert road_eval.gap_share_total(ev)["pretrained"] > 0
     mean = {p: np.mean([r["metrics"]["distance_ratio"] for r in ev.results if r["policy"] == p]) for p in ev.policies}
     assert mean["pretrained"] < min(mean[c] for c in road_eval.CLASSICAL)
 
