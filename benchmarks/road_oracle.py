@@ -33,7 +33,8 @@ that brakes below the first surface's peak near the change can lock for less; th
 that (``soft_start``): noise-free open-loop schedules that hold a lower current for the first
 0.2-0.4 s of the stop and then a steady one, each stop's lock-up at the suite's change with the
 same blind release, against the same schedule's stop on the first surface alone (the controller
-cannot tell the two apart before the change).
+cannot tell the two apart before the change).  It is printed where slip-pi's blind release locks for
+more than 0.1 s (the vehicle; the rig's brake cannot lock dry asphalt, so there is nothing to trade).
 
 For each change onto a surface of more friction (ice -> dry asphalt), ``hold_then_full`` prices the other
 side of the lock-up target: a constant current on the first surface, full current from the first period
@@ -205,7 +206,9 @@ def hold_then_full(preset: str, sc, holds=None, delays=(0, 5)) -> list[tuple[flo
     ice is the current whose torque the tyre carries; it starts the second surface from there, through the
     actuator's lags."""
     p = get_road_preset(preset)
-    holds = np.round(np.arange(0.5, 3.01, 0.1), 2) if holds is None else np.asarray(holds, dtype=float)
+    if holds is None:  # 0 to 3/8 of full current in steps of 1/160 (0.05 A of 8 A): ice takes little
+        holds = np.round(np.arange(0.0, 0.375 * p.i_max + 1e-9, p.i_max / 160), 6)
+    holds = np.asarray(holds, dtype=float)
     alone = road_eval.run_batch(CurrentSchedule(holds[:, None]), [first_surface_alone(sc)] * len(holds), p, noise=False)
     n = int(60.0 / p.dt)
     pars, rows = [], []
@@ -283,11 +286,17 @@ def change_tradeoff(preset: str, sc, limits=(None, 0.12, 0.10, 0.08), at=None, g
 
 
 def print_holds(ev) -> None:
-    """``hold_then_full``'s summary for each change of ``ev``'s suite onto a surface of more friction: the
-    most current held with lock-ups within 0.1 s, and its stop against the bound, per detection delay."""
+    """``hold_then_full``'s summary for each change of ``ev``'s suite onto a surface of more friction on which
+    full current is the optimum (the rig's ice -> dry asphalt): the most current held with lock-ups within
+    0.1 s, and its stop against the bound, per detection delay."""
     ms = get_road_preset(ev.preset).dt * 1e3
     for sc in ev.scenarios:
         if not (sc.changes and surface(sc.surfaces[1]).peak()[1] > surface(sc.surfaces[0]).peak()[1]):
+            continue
+        alone = ev.bounds.get(f"{sc.surfaces[1]}-{sc.v0:g}", {})
+        if alone.get("optimum_distance") is None:  # full current passes the second surface's peak slip there
+            print(f"\n{sc.name}: full current does not brake {sc.surfaces[1]} best on this preset (its slip passes "
+                  "the peak), so its ABS, not the hold on the first surface, sets the stop")
             continue
         bound = ev.bounds[sc.name]["bound_distance"]
         rows = hold_then_full(ev.preset, sc)
@@ -296,9 +305,36 @@ def print_holds(ev) -> None:
               f"{ev.distance('no-abs', sc.name) / bound:.3f} x)")
         for d in sorted({r[1] for r in rows}):
             best = max((r for r in rows if r[1] == d and r[3] <= 0.1), key=lambda r: r[0], default=None)
-            if best is not None:
-                print(f"  the most current held with lock-ups within 0.1 s: {best[0]:.1f} A, detection +{d * ms:.0f} ms: "
+            if best is None:
+                print(f"  detection +{d * ms:.0f} ms: every current held locks for more than 0.1 s")
+            else:
+                print(f"  the most current held with lock-ups within 0.1 s: {best[0]:.2f} A, detection +{d * ms:.0f} ms: "
                       f"stop {best[2]:.2f} m = {best[2] / bound:.3f} x the bound")
+
+
+def print_soft_starts(ev, sc, a) -> None:
+    """The soft-start table for dry asphalt -> ice ``sc`` (``soft_start``), and with ``a.tradeoff`` the
+    schedule search's trade-off (``change_tradeoff``) under it."""
+    rows = soft_start(ev.preset, sc)
+    best = min(ev.distance(c, f"dry-asphalt-{sc.v0:g}") for c in ("abs-rule", "slip-pi"))
+    print(f"\n{sc.name}: soft starts (open loop, noise-free), the stop on dry asphalt alone against the "
+          f"better of abs-rule and slip-pi ({best:.2f} m), and the lock-up at the change")
+    print(f"{'steady A':>8s} {'soft A':>6s} {'for s':>5s} {'dry m':>7s} {'vs best':>7s} {'d/bound':>7s} {'lock s':>6s}")
+    bound = ev.bounds[f"dry-asphalt-{sc.v0:g}"]["bound_distance"]
+    for st, b, t, d, lk in rows:
+        print(f"{st:8.2f} {b:6.2f} {t:5.1f} {d:7.3f} {d / best - 1:+7.1%} {d / bound:7.3f} {lk:6.2f}")
+    if not a.tradeoff:
+        return
+    print(f"\n{sc.name}: the shortest dry stop a schedule search finds under a lock-up limit at the change "
+          f"(open loop, noise-free, {a.generations} generations; the 2 % limit is {1.02 * best:.2f} m), "
+          f"the limit at the suite's change only, and at a change anywhere in {TRADEOFF_AT[0]:g}-"
+          f"{TRADEOFF_AT[-1]:g} of the dry ideal stop (as training's sampler places them)")
+    print(f"{'where':>9s} {'limit s':>7s} {'dry m':>7s} {'vs best':>7s} {'d/bound':>7s} {'lock s':>6s} "
+          f"{'worst s':>7s}")
+    for where, at in (("suite's", None), ("anywhere", TRADEOFF_AT)):
+        for lim, d, lk, worst, _ in change_tradeoff(ev.preset, sc, at=at, generations=a.generations, seed=a.seed):
+            print(f"{where:>9s} {'none' if lim is None else format(lim, '.2f'):>7s} {d:7.3f} "
+                  f"{d / best - 1:+7.1%} {d / bound:7.3f} {lk:6.2f} {worst:7.2f}", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -336,34 +372,20 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:24s} {ratio:9.3f} {dmin:+17.4f} {shorter:7d} {n:5d}  "
               f"{'full current' if optimum[name] is not None else '—'}")
     print(f"gap share ceiling {road_eval.gap_share_ceiling(ev):.3f} (no controller above it)\n")
+    forced = {}
     for sc in ev.scenarios:
         if sc.changes:
-            blind, told = release_lock(ev.preset, sc, 1, a.seed), release_lock(ev.preset, sc, 0, a.seed)
+            forced[sc.name], told = release_lock(ev.preset, sc, 1, a.seed), release_lock(ev.preset, sc, 0, a.seed)
             print(f"{sc.name}: lock-up after the change, slip-pi released at the first period that shows it "
-                  f"{blind:.2f} s (released at the crossing: {told:.2f} s)")
+                  f"{forced[sc.name]:.2f} s (released at the crossing: {told:.2f} s)")
     print_holds(ev)
     for sc in ev.scenarios:
         if sc.changes and sc.surfaces == ("dry-asphalt", "ice"):
-            rows = soft_start(ev.preset, sc)
-            best = min(ev.distance(c, f"dry-asphalt-{sc.v0:g}") for c in ("abs-rule", "slip-pi"))
-            print(f"\n{sc.name}: soft starts (open loop, noise-free), the stop on dry asphalt alone against the "
-                  f"better of abs-rule and slip-pi ({best:.2f} m), and the lock-up at the change")
-            print(f"{'steady A':>8s} {'soft A':>6s} {'for s':>5s} {'dry m':>7s} {'vs best':>7s} {'d/bound':>7s} {'lock s':>6s}")
-            bound = ev.bounds[f"dry-asphalt-{sc.v0:g}"]["bound_distance"]
-            for st, b, t, d, lk in rows:
-                print(f"{st:8.2f} {b:6.2f} {t:5.1f} {d:7.3f} {d / best - 1:+7.1%} {d / bound:7.3f} {lk:6.2f}")
-            if a.tradeoff:
-                print(f"\n{sc.name}: the shortest dry stop a schedule search finds under a lock-up limit at the change "
-                      f"(open loop, noise-free, {a.generations} generations; the 2 % limit is {1.02 * best:.2f} m), "
-                      f"the limit at the suite's change only, and at a change anywhere in {TRADEOFF_AT[0]:g}-"
-                      f"{TRADEOFF_AT[-1]:g} of the dry ideal stop (as training's sampler places them)")
-                print(f"{'where':>9s} {'limit s':>7s} {'dry m':>7s} {'vs best':>7s} {'d/bound':>7s} {'lock s':>6s} "
-                      f"{'worst s':>7s}")
-                for where, at in (("suite's", None), ("anywhere", TRADEOFF_AT)):
-                    for lim, d, lk, worst, _ in change_tradeoff(ev.preset, sc, at=at, generations=a.generations,
-                                                                seed=a.seed):
-                        print(f"{where:>9s} {'none' if lim is None else format(lim, '.2f'):>7s} {d:7.3f} "
-                              f"{d / best - 1:+7.1%} {d / bound:7.3f} {lk:6.2f} {worst:7.2f}", flush=True)
+            if forced[sc.name] <= 0.1:  # the rig: its brake cannot lock dry asphalt, so nothing to trade
+                print(f"\n{sc.name}: slip-pi's blind release locks for {forced[sc.name]:.2f} s, within 0.1 s: "
+                      "no soft start to price")
+            else:
+                print_soft_starts(ev, sc, a)
     return 0
 
 
