@@ -321,24 +321,36 @@ def load_init(cfg: dict, scaling) -> Any:
         raise ValueError(f"{where}: a run goes on from a model or clones a teacher, not both "
                          f"(warm start {warm_start_teacher(cfg)!r})")
     src = SB3Policy.load(mp, name=str(mp))
-    if src.algo != "PPO":
-        raise ValueError(f"{where}: a {src.algo} model; train.py goes on training PPO models only")
-    if src.scaling is None or (src.scaling.low, src.scaling.high) != (scaling.low, scaling.high):
-        got = "amperes" if src.scaling is None else f"[{src.scaling.low:g}, {src.scaling.high:g}] A"
-        raise ValueError(f"{where}: the model acts over {got}; this run's action spans "
-                         f"[{scaling.low:g}, {scaling.high:g}] A")
+    check_start_acts(where, src.algo, src.scaling, scaling)
     if src.accel_filter != accel_filter(cfg):
         raise ValueError(f"{where}: trained behind env.accel_filter = {src.accel_filter:g}; "
                          f"this config has {accel_filter(cfg):g}")
-    pol, want = src.model.policy, cfg["policy"]
-    have = (list(pol.net_arch["pi"]), type(pol.activation_fn()).__name__.lower(), bool(src.model.use_sde))
+    check_start_network(where, src.model, src.obs_norm, cfg)
+    return src
+
+
+def check_start_acts(where: str, algo: str, got, scaling) -> None:
+    """A model to go on training (``train.init_from``, rig and road paths): PPO, acting through the action
+    scaling ``got`` (None: in amperes) equal to this run's ``scaling``; else ValueError naming ``where``."""
+    if algo != "PPO":
+        raise ValueError(f"{where}: a {algo} model; train.py goes on training PPO models only")
+    if got is None or (got.low, got.high) != (scaling.low, scaling.high):
+        span = "amperes" if got is None else f"[{got.low:g}, {got.high:g}] A"
+        raise ValueError(f"{where}: the model acts over {span}; this run's action spans "
+                         f"[{scaling.low:g}, {scaling.high:g}] A")
+
+
+def check_start_network(where: str, model: Any, norm: Any, cfg: dict) -> None:
+    """The same model's network is the config's (``net_arch``, ``activation``, ``use_sde``), and its
+    VecNormalize statistics ``norm`` are there if ``normalize.norm_obs`` is on; else ValueError."""
+    pol, want = model.policy, cfg["policy"]
+    have = (list(pol.net_arch["pi"]), type(pol.activation_fn()).__name__.lower(), bool(model.use_sde))
     asked = (list(want["net_arch"]), want["activation"], bool(cfg["ppo"].get("use_sde", False)))
     if have != asked:
         raise ValueError(f"{where}: a policy of net_arch {have[0]}, {have[1]}, use_sde {have[2]}; "
                          f"this config asks for {asked[0]}, {asked[1]}, use_sde {asked[2]}")
-    if src.obs_norm is None and cfg["normalize"]["norm_obs"]:
+    if norm is None and cfg["normalize"]["norm_obs"]:
         raise ValueError(f"{where}: no VecNormalize statistics beside the model, and normalize.norm_obs is on")
-    return src
 
 
 def accel_filter(cfg: dict) -> float:

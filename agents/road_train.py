@@ -106,7 +106,7 @@ def load_road_init(cfg: dict, scaling: Any) -> tuple[Any, Any, Path] | None:
     """(SB3 PPO model, VecNormalize or None, its zip) that ``train.init_from`` names, a road run to go
     on training (None: a random initialisation), checked against what this config builds: ValueError
     with one line unless it is a road PPO model of the config's frame stack, network and action map."""
-    from agents.rig_train import init_model_path  # the same lookup as the rig path: a run dir or a zip
+    from agents.rig_train import check_start_acts, check_start_network, init_model_path  # as the rig path
     from agents.sb3_policy import road_parts
 
     mp = init_model_path(cfg)
@@ -117,23 +117,11 @@ def load_road_init(cfg: dict, scaling: Any) -> tuple[Any, Any, Path] | None:
         model, algo, norm, got, k = road_parts(mp, scaling.high)
     except ValueError as e:
         raise ValueError(f"train.init_from: {str(e).splitlines()[0]}") from None
-    if algo != "PPO":
-        raise ValueError(f"{where}: a {algo} model; train.py goes on training PPO models only")
-    if got is None or (got.low, got.high) != (scaling.low, scaling.high):
-        span = "amperes" if got is None else f"[{got.low:g}, {got.high:g}] A"
-        raise ValueError(f"{where}: the model acts over {span}; this run's action spans "
-                         f"[{scaling.low:g}, {scaling.high:g}] A (the preset's coil current)")
+    check_start_acts(where, algo, got, scaling)
     want_k = int(cfg["env"].get("frame_stack", 1))
     if k != want_k:
         raise ValueError(f"{where}: the model sees a stack of {k} observations; this config's env.frame_stack is {want_k}")
-    pol, want = model.policy, cfg["policy"]
-    have = (list(pol.net_arch["pi"]), type(pol.activation_fn()).__name__.lower(), bool(model.use_sde))
-    asked = (list(want["net_arch"]), want["activation"], bool(cfg["ppo"].get("use_sde", False)))
-    if have != asked:
-        raise ValueError(f"{where}: a policy of net_arch {have[0]}, {have[1]}, use_sde {have[2]}; "
-                         f"this config asks for {asked[0]}, {asked[1]}, use_sde {asked[2]}")
-    if norm is None and cfg["normalize"]["norm_obs"]:
-        raise ValueError(f"{where}: no VecNormalize statistics beside the model, and normalize.norm_obs is on")
+    check_start_network(where, model, norm, cfg)
     return model, norm, mp
 
 

@@ -177,6 +177,14 @@ def first_surface_alone(sc):
     return RoadScenario(f"{sc.surfaces[0]}-{sc.v0:g}", sc.v0, sc.surfaces[:1])
 
 
+def first_showing(t, sc) -> int:
+    """The first period of trace ``t`` (a stop on ``sc``'s first surface alone) whose observation shows
+    ``sc``'s change: period k's step crosses it, k + 1 starts on the new surface, k + 2 shows it (with no
+    crossing, k is the trace's length)."""
+    cross = int(np.argmax(t.x >= sc.changes[0])) if np.any(t.x >= sc.changes[0]) else len(t.x)
+    return cross + 2
+
+
 def blind_release(p, sc, rows: np.ndarray, after_s: float = 1.5) -> tuple[np.ndarray, np.ndarray]:
     """(m, s) per row of open-loop schedules ``rows`` (A per period), noise-free: the stop on the change's
     first surface alone, and the longest lock-up on ``sc`` when the same schedule runs until the first
@@ -186,11 +194,10 @@ def blind_release(p, sc, rows: np.ndarray, after_s: float = 1.5) -> tuple[np.nda
     alone = road_eval.run_batch(CurrentSchedule(rows), [first_surface_alone(sc)] * len(rows), p, noise=False)
     d = np.array([t.stop_distance for t in alone])
     rel = rows.copy()
-    cross = np.array([int(np.argmax(t.x >= sc.changes[0])) if np.any(t.x >= sc.changes[0]) else len(t.x)
-                      for t in alone])  # the period whose step crosses the change
-    for j, k in enumerate(cross):
-        rel[j, k + 2:] = 0.0  # period k + 1 starts on the new surface; k + 2 is the first that shows it
-    steps = int(cross.max()) + 2 + int(round(after_s / p.dt))
+    shows = np.array([first_showing(t, sc) for t in alone])
+    for j, k in enumerate(shows):
+        rel[j, k:] = 0.0
+    steps = int(shows.max()) + int(round(after_s / p.dt))
     if rel.shape[1] < steps:
         rel = np.pad(rel, ((0, 0), (0, steps - rel.shape[1])))
     locks = [road_eval.longest_lock(t, p.dt) for t in road_eval.run_batch(CurrentSchedule(rel), [sc] * len(rows), p,
@@ -213,10 +220,9 @@ def hold_then_full(preset: str, sc, holds=None, delays=(0, 5)) -> list[tuple[flo
     n = int(60.0 / p.dt)
     pars, rows = [], []
     for h, t in zip(holds, alone):
-        cross = int(np.argmax(t.x >= sc.changes[0])) if np.any(t.x >= sc.changes[0]) else n
         for d in delays:
             r = np.full(n, h)
-            r[min(cross + 2 + d, n):] = p.i_max  # period cross + 1 starts on the new surface; cross + 2 shows it
+            r[first_showing(t, sc) + d:] = p.i_max
             pars.append((float(h), int(d)))
             rows.append(r)
     trs = road_eval.run_batch(CurrentSchedule(np.array(rows)), [sc] * len(rows), p, noise=False)

@@ -463,20 +463,25 @@ def test_road_target_score_ranks_inside_the_limits_by_the_gap_and_charges_the_ex
     assert target_score(0.45, 1.08, 1.015, 0.16) == pytest.approx(inside + 0.6)  # 0.06 s of lock-up over
 
 
+def _small_road_config(path, **edits):
+    """configs/ppo_road.toml shrunk for a smoke run (4 envs, 64-step rollouts, an evaluation every 256
+    steps), with ``edits`` (key: TOML value) over it; returns the written path."""
+    text = (train.DEFAULT_CONFIG.parent / "ppo_road.toml").read_text()
+    for key, val in {"n_envs": "4", "n_steps": "64", "batch_size": "128", "eval_freq": "256", **edits}.items():
+        text, n = re.subn(rf"^{key} = [^#\n]*", f"{key} = {val} ", text, count=1, flags=re.M)
+        assert n == 1, key
+    path.write_text(text)
+    return str(path)
+
+
 def test_road_training_smoke_run_ships_a_frame_stacked_policy(tmp_path, capsys):
     """`train.py --config configs/ppo_road.toml`, shortened: PPO from scratch on the road sims; the
     best export is a frame-stacked numpy policy that loads back and acts like the saved SB3 model."""
     from stable_baselines3 import PPO
 
-    text = (train.DEFAULT_CONFIG.parent / "ppo_road.toml").read_text()
-    for key, val in (("n_envs", "4"), ("n_steps", "64"), ("batch_size", "128"), ("eval_freq", "256"),
-                     ("select_on", '"targets"')):
-        text, n = re.subn(rf"^{key} = [^#\n]*", f"{key} = {val} ", text, count=1, flags=re.M)
-        assert n == 1, key
-    cfg = tmp_path / "road.toml"
-    cfg.write_text(text)
+    cfg = _small_road_config(tmp_path / "road.toml", select_on='"targets"')
     out = tmp_path / "runs"
-    argv = ["--config", str(cfg), "--total-timesteps", "512", "--out", str(out), "--seed", "3", "--no-progress-bar"]
+    argv = ["--config", cfg, "--total-timesteps", "512", "--out", str(out), "--seed", "3", "--no-progress-bar"]
     train.main(argv)
     run = out / "ppo_road-vehicle_s3"
     for f in ("road_vehicle.npz", "best_model.zip", "best_vecnormalize.pkl", "model.zip", "config.json",
@@ -531,15 +536,6 @@ def test_road_training_smoke_run_ships_a_frame_stacked_policy(tmp_path, capsys):
     (run / "stale.txt").write_text("an earlier run's file")
     train.main(argv + ["--force"])
     assert not (run / "stale.txt").exists() and (run / "road_vehicle.npz").is_file()
-
-
-def _small_road_config(path, **edits):
-    text = (train.DEFAULT_CONFIG.parent / "ppo_road.toml").read_text()
-    for key, val in {"n_envs": "4", "n_steps": "64", "batch_size": "128", "eval_freq": "256", **edits}.items():
-        text, n = re.subn(rf"^{key} = [^#\n]*", f"{key} = {val} ", text, count=1, flags=re.M)
-        assert n == 1, key
-    path.write_text(text)
-    return str(path)
 
 
 def test_a_road_run_goes_on_from_a_trained_road_model(tmp_path, capsys, run_dir):
@@ -597,7 +593,7 @@ def test_the_paper_config_is_the_default_but_for_its_marked_values(tmp_path):
     assert paper["env"]["preset"] == "paper" and paper["ppo"]["use_sde"] is False
 
 
-def test_the_rig_road_configs_are_the_road_config_but_for_their_marked_values(tmp_path):
+def test_the_rig_road_configs_are_the_road_config_but_for_their_marked_values():
     """configs/ppo_road_rig.toml and ppo_road_rig_ft.toml (the shipped rig road policy's two stages) load
     and check as road configs, differ from configs/ppo_road.toml exactly in the values their comments mark
     RIG (and FT), and stage 2 starts from the run directory stage 1's documented command writes."""
