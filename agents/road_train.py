@@ -125,6 +125,19 @@ def load_road_init(cfg: dict, scaling: Any) -> tuple[Any, Any, Path] | None:
     return model, norm, mp
 
 
+def start_stage(model_zip: "Path | None") -> int:
+    """The training stage of a run that starts from ``model_zip``: 1 from scratch, else one more than
+    the run that wrote it (its ``config.json``'s ``stage``; without one, 2 if that run had an
+    ``init_from`` itself, else 1; without a ``config.json``, a model from elsewhere: 1)."""
+    if model_zip is None:
+        return 1
+    try:
+        meta = json.loads((Path(model_zip).parent / "config.json").read_text())
+        return 1 + int(meta.get("stage", 2 if meta.get("init_from") else 1))
+    except (OSError, ValueError, TypeError, AttributeError):
+        return 2
+
+
 def road_model(cfg: dict, env: Any, seed: int, tensorboard_log: str | None) -> tuple[Any, dict]:
     """(a fresh SB3 PPO on ``env`` as ``[ppo]`` and ``[policy]`` say, its PPO arguments with the
     schedules built: ``agents.schedules``, linear ones ending at the wall budget)."""
@@ -278,7 +291,8 @@ def train_road(cfg: dict, seed: int, run_dir: Path, versions: dict, progress_bar
 
     start = init_model_path(cfg)  # None: PPO from scratch
     (run_dir / "config.json").write_text(json.dumps({"seed": seed, "config": cfg, "warm_start": None,
-                                                     "init_from": start and str(start)}, indent=1))
+                                                     "init_from": start and str(start),
+                                                     "stage": start_stage(start)}, indent=1))
     (run_dir / "versions.json").write_text(json.dumps(versions, indent=1))
     norm = make_road_env(cfg, seed)
     metadata = {"name": "ppo-road", "run_name": run_name, "config": cfg, "versions": versions,
@@ -429,7 +443,9 @@ def run_from_cli(args: Any, versions) -> Path:
         check_road_config(cfg, args.config)
         init = None if not cfg["train"].get("init_from") else \
             load_road_init(cfg, make_road_env(dict(cfg, env=dict(cfg["env"], n_envs=1)), 0).venv.scaling)
-        ft = "-ft" if init is not None else ""  # a run that goes on from another does not take its name
+        stage = start_stage(init and init[2])
+        # a run that goes on from another does not take its name: -ft for stage 2, -ft2 for stage 3, ...
+        ft = "" if stage == 1 else "-ft" if stage == 2 else f"-ft{stage - 1}"
         run_name = args.run_name or f"ppo_road-{cfg['env']['preset']}{ft}_s{args.seed}"
         run_dir = check_inside(Path(args.out) / run_name, args.out, f"--run-name {run_name!r}")
         if init is not None and init[2].resolve().is_relative_to(run_dir.resolve()):

@@ -577,10 +577,11 @@ def test_the_shipped_vehicle_policy_keeps_its_reported_targets(seed):
     assert mean["pretrained"] < mean["slip-pi"]
 
 
-@pytest.mark.parametrize("seed", [0, 2])
+@pytest.mark.parametrize("seed", [0, 2, 8])
 def test_the_shipped_rig_road_policy_keeps_its_reported_targets(seed):
-    """docs/road.md's figures for `pretrained` on the rig preset at noise seeds 0 and 2 (where the file
-    shipped before session 23 locked for 0.11 s): every stop within 1.10 of the bound, no lock-up over
+    """docs/road.md's figures for `pretrained` on the rig preset at noise seeds 0, 2 (where the file
+    shipped before session 23 locked for 0.11 s) and 8 (where session 23's stopped over 1.10 x the bound
+    after ice -> dry asphalt): every stop within 1.10 of the bound, no lock-up over
     0.1 s, none more than 2 % behind the better of abs-rule and slip-pi, a shorter mean stop than every
     classical controller, a gap share above every classical controller's and under the ceiling no
     controller can pass, and a positive share of the summed distances."""

@@ -565,6 +565,10 @@ def test_a_road_run_goes_on_from_a_trained_road_model(tmp_path, capsys, run_dir)
     with open(src / "best_vecnormalize.pkl", "rb") as f, open(run / "vecnormalize.pkl", "rb") as g:
         n_src, n_run = pickle.load(f).obs_rms.count, pickle.load(g).obs_rms.count
     assert n_run == pytest.approx(n_src + 256, abs=8)
+    # a third stage, from the second: named -ft2, and each run records its stage
+    train.main(base + ["--total-timesteps", "256", "--seed", "4", "--init-from", str(run)])
+    assert [json.loads((r / "config.json").read_text())["stage"]
+            for r in (src, run, out / "ppo_road-rig-ft2_s4")] == [1, 2, 3]
     # refused before anything is built, in one line: another frame stack, a rig model, its own directory
     capsys.readouterr()
     k2 = _small_road_config(tmp_path / "k2.toml", preset='"rig"', frame_stack="2")
@@ -593,16 +597,35 @@ def test_the_paper_config_is_the_default_but_for_its_marked_values(tmp_path):
     assert paper["env"]["preset"] == "paper" and paper["ppo"]["use_sde"] is False
 
 
+def test_a_start_model_stage_is_read_from_the_run_that_wrote_it(tmp_path):
+    """start_stage: 1 from scratch; one more than the source run's recorded stage; a run from before
+    stages were recorded counts 2 if it had a start of its own, else 1; a zip from no run counts as 1."""
+    from agents.road_train import start_stage
+
+    def run(name, **meta):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "config.json").write_text(json.dumps(meta))
+        return tmp_path / name / "best_model.zip"
+
+    assert start_stage(None) == 1
+    assert start_stage(run("a", stage=3, init_from="x")) == 4
+    assert start_stage(run("b", init_from="runs/x/best_model.zip")) == 3
+    assert start_stage(run("c", init_from=None)) == 2
+    assert start_stage(tmp_path / "elsewhere.zip") == 2
+
+
 def test_the_rig_road_configs_are_the_road_config_but_for_their_marked_values():
-    """configs/ppo_road_rig.toml and ppo_road_rig_ft.toml (the shipped rig road policy's two stages) load
-    and check as road configs, differ from configs/ppo_road.toml exactly in the values their comments mark
-    RIG (and FT), and stage 2 starts from the run directory stage 1's documented command writes."""
+    """configs/ppo_road_rig.toml, ppo_road_rig_ft.toml and ppo_road_rig_ft2.toml (the shipped rig road
+    policy's three stages) load and check as road configs, differ from configs/ppo_road.toml exactly in
+    the values their comments mark RIG (and FT, FT2), and each later stage starts from the run directory
+    the stage before's documented command writes."""
     from agents.road_train import load_road_config
 
     road_file = train.DEFAULT_CONFIG.with_name("ppo_road.toml")
     road = load_road_config(road_file)
     stage1 = train.DEFAULT_CONFIG.with_name("ppo_road_rig.toml")
-    for path, marks in ((stage1, ("# RIG",)), (train.DEFAULT_CONFIG.with_name("ppo_road_rig_ft.toml"), ("# RIG", "# FT"))):
+    stage2, stage3 = (train.DEFAULT_CONFIG.with_name(f"ppo_road_rig_{n}.toml") for n in ("ft", "ft2"))
+    for path, marks in ((stage1, ("# RIG",)), (stage2, ("# RIG", "# FT ", "# FT:")), (stage3, ("# RIG", "# FT"))):
         cfg = load_road_config(path)
         changed = {(sec, k) for sec in road if isinstance(road[sec], dict) for k in road[sec]
                    if cfg[sec].get(k) != road[sec][k]}
@@ -610,9 +633,11 @@ def test_the_rig_road_configs_are_the_road_config_but_for_their_marked_values():
                   if any(m in line for m in marks)}
         assert changed == marked and {("env", "preset"), ("env", "low_start_share")} <= changed, path.name
         assert all(set(cfg[s]) == set(road[s]) for s in road if isinstance(road[s], dict))
-    ft = load_road_config(train.DEFAULT_CONFIG.with_name("ppo_road_rig_ft.toml"))
+    ft, ft2 = load_road_config(stage2), load_road_config(stage3)
     seed = re.search(r"ppo_road_rig.toml --seed (\d+)", stage1.read_text()).group(1)
     assert ft["train"]["init_from"] == f"runs/ppo_road-rig_s{seed}"  # train.py's default run name for stage 1
+    seed = re.search(r"ppo_road_rig_ft.toml --seed (\d+)", stage2.read_text()).group(1)
+    assert ft2["train"]["init_from"] == f"runs/ppo_road-rig-ft_s{seed}"  # and for stage 2
 
 
 def _lines_by_section(path):
