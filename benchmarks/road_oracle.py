@@ -229,6 +229,31 @@ def hold_then_full(preset: str, sc, holds=None, delays=(0, 5)) -> list[tuple[flo
     return [(h, d, t.stop_distance, road_eval.longest_lock(t, p.dt)) for (h, d), t in zip(pars, trs)]
 
 
+def policy_then_full(preset: str, sc, spec: str = "pretrained", seed: int = 0,
+                     delays=(0, 2)) -> tuple[float, float, list[tuple[int, float, float]]]:
+    """For a change onto a surface of more friction ``sc``: (the policy ``spec``'s stop at noise seed ``seed``,
+    its own commanded current replayed open loop and noise-free, [(delay periods, stop m, longest lock-up s)]
+    of that replay switched to full current from the first period that shows the new surface plus ``delay``).
+    The sensor noise moves only what the policy sees, so the plain replay is its stop; the switched ones
+    keep its first-surface phase and price what it did after the change."""
+    from mrb_gym.policy import make_policy
+
+    p = get_road_preset(preset)
+    _, pol = make_policy(spec, p, dt=p.dt)
+    own = road_eval.run_batch(pol, [sc], p, seed=seed)[0]
+    k0, n = first_showing(own, sc), int(60.0 / p.dt)  # until the crossing the stop is the first surface's alone
+    rows = []
+    for d in (None, *delays):
+        r = np.full(n, p.i_max)
+        r[:len(own.command)] = own.command
+        if d is not None:
+            r[k0 + d:] = p.i_max
+        rows.append(r)
+    trs = road_eval.run_batch(CurrentSchedule(np.array(rows)), [sc] * len(rows), p, noise=False)
+    return own.stop_distance, trs[0].stop_distance, [(int(d), t.stop_distance, road_eval.longest_lock(t, p.dt))
+                                                     for d, t in zip(delays, trs[1:])]
+
+
 def soft_start(preset: str, sc, steady=(5.0, 5.25, 5.5), soft=(3.0, 4.0, 4.5, 5.0), hold=(0.2, 0.3, 0.4)):
     """For the change ``sc``: [(steady A, soft A, soft for s, stop on the first surface alone m, lock-up at
     the change s)] of open-loop schedules (``soft`` A for ``hold`` s, then ``steady`` A), noise-free, the
@@ -291,10 +316,10 @@ def change_tradeoff(preset: str, sc, limits=(None, 0.12, 0.10, 0.08), at=None, g
     return out
 
 
-def print_holds(ev) -> None:
+def print_holds(ev, seed: int = 0) -> None:
     """``hold_then_full``'s summary for each change of ``ev``'s suite onto a surface of more friction on which
     full current is the optimum (the rig's ice -> dry asphalt): the most current held with lock-ups within
-    0.1 s, and its stop against the bound, per detection delay."""
+    0.1 s, and its stop against the bound, per detection delay; then ``policy_then_full`` for `pretrained`."""
     ms = get_road_preset(ev.preset).dt * 1e3
     for sc in ev.scenarios:
         if not (sc.changes and surface(sc.surfaces[1]).peak()[1] > surface(sc.surfaces[0]).peak()[1]):
@@ -316,6 +341,10 @@ def print_holds(ev) -> None:
             else:
                 print(f"  the most current held with lock-ups within 0.1 s: {best[0]:.2f} A, detection +{d * ms:.0f} ms: "
                       f"stop {best[2]:.2f} m = {best[2] / bound:.3f} x the bound")
+        own, _, switched = policy_then_full(ev.preset, sc, seed=seed)
+        print(f"  pretrained (noise seed {seed}) stops at {own / bound:.3f} x; its own current on {sc.surfaces[0]}, then "
+              f"full current from the first period that shows {sc.surfaces[1]}: "
+              + ", ".join(f"+{d * ms:.0f} ms {stop / bound:.3f} x" for d, stop, _ in switched))
 
 
 def print_soft_starts(ev, sc, a) -> None:
@@ -384,7 +413,7 @@ def main(argv: list[str] | None = None) -> int:
             forced[sc.name], told = release_lock(ev.preset, sc, 1, a.seed), release_lock(ev.preset, sc, 0, a.seed)
             print(f"{sc.name}: lock-up after the change, slip-pi released at the first period that shows it "
                   f"{forced[sc.name]:.2f} s (released at the crossing: {told:.2f} s)")
-    print_holds(ev)
+    print_holds(ev, a.seed)
     for sc in ev.scenarios:
         if sc.changes and sc.surfaces == ("dry-asphalt", "ice"):
             if forced[sc.name] <= 0.1:  # the rig: its brake cannot lock dry asphalt, so nothing to trade

@@ -366,6 +366,26 @@ def test_on_the_rig_ice_to_dry_asphalt_the_current_ice_takes_without_locking_cos
     assert full >= road_bound.brake_bound(sc, p).distance
 
 
+def test_a_policy_replayed_open_loop_stops_where_it_ran_and_full_current_sooner_is_shorter(monkeypatch):
+    """benchmarks/road_oracle.py's policy_then_full on the rig's ice -> dry asphalt: the policy's own current
+    replayed without noise stops where the policy stopped with it (the noise moves only what it sees), and
+    switching that replay to full current when the dry asphalt shows stops no longer the sooner it switches,
+    and no longer than the policy (full current is the dry asphalt's optimum), never below the bound and
+    with no lock-up added."""
+    from _scripts import ROOT, load_script
+
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    bench = load_script("benchmarks/road_oracle.py")
+    p = get_road_preset("rig")
+    sc = road_scenario("ice>dry-asphalt-7", p)
+    own, replay, switched = bench.policy_then_full("rig", sc, seed=3, delays=(0, 2, 10))
+    assert replay == pytest.approx(own, rel=1e-9)
+    stops = [stop for _, stop, _ in switched]
+    assert road_bound.brake_bound(sc, p).distance < stops[0] <= stops[1] <= stops[2] <= own
+    assert stops[0] < stops[2]
+    assert all(lock == 0.0 for _, _, lock in switched)
+
+
 def test_slip_pi_is_designed_with_the_stated_margin():
     import control
 
